@@ -1,0 +1,1 @@
+"""gesturebot flows: composition of tasks only (STYLE.md rule 1)."""

@@ -1,0 +1,113 @@
+"""The `gesturebot` command line: tables, queries, and the pipeline's entry points."""
+
+from __future__ import annotations
+
+import sys
+from enum import StrEnum
+from pathlib import Path
+
+import polars as pl
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from storage_schemas import TABLES, io
+from tasks.errors import GesturebotError
+from tasks.settings import Settings, apply_offline_env
+
+app = typer.Typer(
+    help="gesturebot: conversational body gestures for avatars and robots.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+console = Console()
+err = Console(stderr=True)
+
+
+def fail(message: str) -> None:
+    """One clear line on stderr and a non-zero exit, no traceback."""
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=1)
+
+
+def settings_from_env() -> Settings:
+    apply_offline_env()
+    return Settings.from_env()
+
+
+@app.command()
+def tables() -> None:
+    """List every table: rows, partitions and schema."""
+    settings = settings_from_env()
+    view = Table(title=f"tables under {settings.data_root}")
+    for name in ("table", "rows", "partitions", "partitioned by", "columns"):
+        view.add_column(name, overflow="fold")
+    for name, spec in TABLES.items():
+        files = io.partition_files(spec, settings)
+        rows = io.scan(spec, settings).select(pl.len()).collect().item() if files else 0
+        columns = ", ".join(f"{f.name}: {f.type}" for f in spec.schema)
+        view.add_row(name, str(rows), str(len(files)), "/".join(spec.partition_by) or "-",
+                     columns)
+    console.print(view)
+
+
+class OutputFormat(StrEnum):
+    table = "table"
+    csv = "csv"
+    json = "json"
+    parquet = "parquet"
+
+
+@app.command()
+def query(
+    sql: str = typer.Argument(..., help="polars SQL; every table is available by its name"),
+    format: OutputFormat = typer.Option(OutputFormat.table, "--format", "-f"),
+    output: Path | None = typer.Option(None, "--output", "-o", help="write to FILE"),
+    limit: int = typer.Option(50, help="rows shown in table format (files get all rows)"),
+) -> None:
+    """Run SQL over all tables, e.g. `gesturebot query "select count(*) as n from poses"`."""
+    settings = settings_from_env()
+    context = pl.SQLContext({name: io.scan(spec, settings) for name, spec in TABLES.items()})
+    try:
+        result = context.execute(sql, eager=True)
+    except Exception as exc:  # polars raises several types for bad SQL; all become one line
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        fail(f"query failed: {first} (tables: {', '.join(TABLES)})")
+        return
+    if format is OutputFormat.parquet and output is None:
+        fail("--format parquet needs --output FILE")
+    if format is OutputFormat.table:
+        if output is not None:
+            fail("--output needs --format csv, json or parquet")
+        with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
+            console.print(str(result), highlight=False, soft_wrap=True)
+        return
+    if format is OutputFormat.csv:
+        flat = result.select(
+            pl.col(c).cast(pl.String) if isinstance(result.schema[c], pl.List | pl.Array)
+            else pl.col(c) for c in result.columns
+        ) if any(isinstance(t, pl.List | pl.Array) for t in result.schema.values()) else result
+        text = flat.write_csv()
+    elif format is OutputFormat.json:
+        text = result.write_json()
+    else:
+        result.write_parquet(output)
+        err.print(f"wrote {result.height} rows to {output}")
+        return
+    if output is None:
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+    else:
+        output.write_text(text)
+        err.print(f"wrote {result.height} rows to {output}")
+
+
+def main() -> None:
+    try:
+        app()
+    except GesturebotError as exc:
+        err.print(f"[bold red]error:[/] {exc}", highlight=False)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""gesturebot models: pure torch (no I/O, no MLflow, no Prefect)."""

@@ -1,0 +1,33 @@
+"""Every table gesturebot writes, declared once (STYLE.md rule 5).
+
+``TABLES[name]`` is the `TableSpec`; `storage_schemas.io` is the one writer and reader.
+"""
+
+from storage_schemas import (
+    clips,
+    normalization_stats,
+    poses,
+    poses_normalized,
+    samples,
+    videos,
+    words,
+)
+from storage_schemas.table import TableSpec
+from tasks.errors import UnknownTableError
+
+TABLES: dict[str, TableSpec] = {
+    module.TABLE.name: module.TABLE
+    for module in (videos, clips, words, poses, poses_normalized, normalization_stats, samples)
+}
+
+
+def get_table(name: str) -> TableSpec:
+    try:
+        return TABLES[name]
+    except KeyError:
+        raise UnknownTableError(
+            f"unknown table {name!r}; known tables: {', '.join(sorted(TABLES))}"
+        ) from None
+
+
+__all__ = ["TABLES", "TableSpec", "get_table"]

@@ -1,0 +1,35 @@
+"""poses: per frame and person, 2D keypoints and the 12 3D keypoints in the paper's frame."""
+
+import pyarrow as pa
+
+from storage_schemas.skeleton import N_KEYPOINTS
+from storage_schemas.table import Column, TableSpec, increasing, keypoints
+
+ROLES = ("host", "guest")
+SOURCES = ("mediapipe", "ground_truth")
+
+TABLE = TableSpec(
+    name="poses",
+    doc=(
+        "Keypoints of both people in every kept frame (25 fps): 2D in normalised image "
+        "coordinates (x, y per keypoint), 3D in metres in the paper's frame (z up), visibility."
+    ),
+    columns=(
+        Column("show", pa.string()),
+        Column("video_id", pa.string()),
+        Column("clip_id", pa.string()),
+        Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video"),
+        Column("time_s", pa.float64(), bounds=(0, None)),
+        Column("role", pa.string(), choices=ROLES),
+        Column("track_id", pa.int32(), doc="tracker identity within the clip"),
+        Column("speaking", pa.bool_(), doc="this person is the clip's speaker"),
+        Column("keypoints_2d", keypoints(2 * N_KEYPOINTS), doc="(12, 2) row-major, in [0, 1]"),
+        Column("keypoints_3d", keypoints(3 * N_KEYPOINTS), doc="(12, 3) row-major, metres"),
+        Column("visibility", keypoints(N_KEYPOINTS), bounds=(0, 1)),
+        Column("swap_repaired", pa.bool_(), doc="tracker swapped identities back in this frame"),
+        Column("source", pa.string(), choices=SOURCES),
+    ),
+    primary_key=("clip_id", "role", "frame"),
+    partition_by=("show", "video_id"),
+    extra_invariants=(increasing("frame", within=("clip_id", "role")),),
+)

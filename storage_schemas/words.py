@@ -1,0 +1,33 @@
+"""words: every spoken word with its timing, assigned to the clip it falls in."""
+
+import polars as pl
+import pyarrow as pa
+
+from storage_schemas.table import Column, TableSpec, increasing, rule
+
+SOURCES = ("json3", "vtt", "srt", "synth", "asr", "ground_truth")
+
+TABLE = TableSpec(
+    name="words",
+    doc="Caption/ASR words with start/end times; `approximate` when only cue-level times existed.",
+    columns=(
+        Column("show", pa.string()),
+        Column("video_id", pa.string()),
+        Column("clip_id", pa.string(), doc="clip the word's midpoint falls in"),
+        Column("word_index", pa.int32(), bounds=(0, None), doc="position within the clip"),
+        Column("word", pa.string(), doc="normalised token (lower case, no punctuation)"),
+        Column("raw", pa.string(), nullable=True, doc="the token as the caption wrote it"),
+        Column("start_s", pa.float64(), bounds=(0, None)),
+        Column("end_s", pa.float64(), bounds=(0, None)),
+        Column("speaker", pa.string(), nullable=True, choices=("host", "guest", "other")),
+        Column("source", pa.string(), choices=SOURCES),
+        Column("approximate", pa.bool_(), doc="time spread over a cue, not a word offset"),
+    ),
+    primary_key=("clip_id", "word_index"),
+    partition_by=("show", "video_id"),
+    extra_invariants=(
+        rule("end_not_before_start", "end_s must not be before start_s",
+             pl.col("end_s") >= pl.col("start_s"), ("start_s", "end_s")),
+        increasing("word_index", within=("clip_id",)),
+    ),
+)

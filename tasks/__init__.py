@@ -1,0 +1,1 @@
+"""gesturebot stages: one module per pipeline stage, pure functions plus a thin Prefect task."""
