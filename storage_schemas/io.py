@@ -156,6 +156,7 @@ def write_partition(
     final = f"{folder}/{layout.PARTITION_FILE}"
     temp = f"{folder}/{layout.TEMP_PREFIX}{uuid.uuid4().hex}.parquet"
     fs.create_dir(folder, recursive=True)
+    _remove_stale_temporaries(fs, folder)
     try:
         with fs.open_output_stream(temp) as out:
             out.write(payload)
@@ -164,6 +165,17 @@ def write_partition(
         if fs.get_file_info(temp).type != pafs.FileType.NotFound:
             fs.delete_file(temp)
     return WriteResult(spec.name, final, data.num_rows, digest)
+
+
+def _remove_stale_temporaries(fs: pafs.FileSystem, folder: str) -> None:
+    """Delete temporary files a killed writer left in this partition (readers never see them).
+
+    One task owns a partition at a time (its key is the partition), so any temporary file
+    present before this write belongs to a write that died.
+    """
+    for info in fs.get_file_info(pafs.FileSelector(folder)):
+        if info.type == pafs.FileType.File and info.base_name.startswith(layout.TEMP_PREFIX):
+            fs.delete_file(info.path)
 
 
 def delete_partition(table: str | TableSpec, settings: Settings, **partition: str) -> bool:
