@@ -36,19 +36,30 @@ def settings_from_env() -> Settings:
 
 
 @app.command()
-def tables() -> None:
+def tables(
+    schema: bool = typer.Option(True, "--schema/--no-schema", help="print each table's columns"),
+) -> None:
     """List every table: rows, partitions and schema."""
     settings = settings_from_env()
     view = Table(title=f"tables under {settings.data_root}")
-    for name in ("table", "rows", "partitions", "partitioned by", "columns"):
-        view.add_column(name, overflow="fold")
+    view.add_column("table", no_wrap=True)
+    view.add_column("rows", justify="right")
+    view.add_column("partitions", justify="right")
+    view.add_column("partitioned by")
+    view.add_column("key")
     for name, spec in TABLES.items():
         files = io.partition_files(spec, settings)
         rows = io.scan(spec, settings).select(pl.len()).collect().item() if files else 0
-        columns = ", ".join(f"{f.name}: {f.type}" for f in spec.schema)
         view.add_row(name, str(rows), str(len(files)), "/".join(spec.partition_by) or "-",
-                     columns)
+                     ", ".join(spec.primary_key))
     console.print(view)
+    if not schema:
+        return
+    for name, spec in TABLES.items():
+        console.print(f"\n[bold]{name}[/]: {spec.doc}", highlight=False)
+        for column in spec.columns:
+            null = "" if column.nullable else " not null"
+            console.print(f"  {column.name}: {column.type}{null}", highlight=False)
 
 
 class OutputFormat(StrEnum):

@@ -1,0 +1,278 @@
+"""The one writer and reader: round-trips, invariants, atomicity, idempotence, pruning, ids."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import polars as pl
+import pyarrow as pa
+import pytest
+
+from storage_schemas import TABLES, io, layout
+from storage_schemas.skeleton import SKELETON
+from tasks.errors import InvalidIdError, InvariantError, SchemaError
+from tasks.settings import Settings
+from tests.helpers import REPO_ROOT
+from tests.storage_schemas.factories import partition_of, valid_rows
+
+ALL_TABLES = sorted(TABLES)
+
+
+def _temporaries(settings: Settings) -> list[Path]:
+    return [p for p in Path(settings.data_root).rglob(f"{layout.TEMP_PREFIX}*")]
+
+
+@pytest.mark.parametrize("name", ALL_TABLES)
+def test_every_schema_round_trips(settings: Settings, name: str) -> None:
+    spec = TABLES[name]
+    rows = valid_rows(spec)
+    result = io.write_partition(spec, rows, settings, **partition_of(spec))
+    assert result.rows == len(rows)
+    back = io.read(spec, settings)
+    assert back.columns == spec.column_names
+    expected = pl.from_arrow(pa.Table.from_pylist(rows, schema=spec.schema))
+    assert back.sort(list(spec.primary_key)).equals(expected.sort(list(spec.primary_key)))
+    # fixed-size keypoint lists come back as polars Arrays (DESIGN.md)
+    for column in spec.columns:
+        if pa.types.is_fixed_size_list(column.type):
+            assert isinstance(back.schema[column.name], pl.Array)
+
+
+def _invariant_cases():
+    for name in ALL_TABLES:
+        spec = TABLES[name]
+        for column in spec.columns:
+            if column.name in spec.partition_by:
+                continue
+            if not column.nullable:
+                yield pytest.param(name, column.name, None, "must not be null",
+                                   id=f"{name}.{column.name}-null")
+            if column.choices:
+                yield pytest.param(name, column.name, "bogus", "must be one of",
+                                   id=f"{name}.{column.name}-choice")
+            if column.bounds and column.bounds[0] is not None and not pa.types.is_list(
+                    column.type) and not pa.types.is_fixed_size_list(column.type):
+                bad = column.bounds[0] - 1
+                bad = int(bad) if pa.types.is_integer(column.type) else float(bad)
+                yield pytest.param(name, column.name, bad, "must lie in",
+                                   id=f"{name}.{column.name}-range")
+
+
+@pytest.mark.parametrize(("name", "column", "bad", "message"), list(_invariant_cases()))
+def test_each_column_invariant_rejects_a_bad_row(
+    settings: Settings, name: str, column: str, bad: object, message: str
+) -> None:
+    spec = TABLES[name]
+    rows = valid_rows(spec)
+    rows[1][column] = bad
+    with pytest.raises((InvariantError, SchemaError)) as info:
+        io.write_partition(spec, rows, settings, **partition_of(spec))
+    text = str(info.value)
+    assert name in text and column in text
+    if isinstance(info.value, InvariantError):
+        assert message in text
+    assert io.partition_files(spec, settings) == []
+
+
+@pytest.mark.parametrize("name", ALL_TABLES)
+def test_duplicate_primary_key_is_rejected(settings: Settings, name: str) -> None:
+    spec = TABLES[name]
+    rows = valid_rows(spec)
+    rows.append(dict(rows[0]))
+    with pytest.raises(InvariantError, match="must be unique"):
+        io.write_partition(spec, rows, settings, **partition_of(spec))
+
+
+ROW_RULES = [
+    ("clips", {"end_s": 0.0, "start_s": 1.0}, "end_s must be greater than start_s"),
+    ("clips", {"kept": False, "drop_reason": None}, "must have a drop_reason"),
+    ("words", {"end_s": 0.0, "start_s": 1.0}, "end_s must not be before start_s"),
+    ("videos", {"status": "ok", "sha256": None}, "must have media_path and sha256"),
+    ("videos", {"status": "failed", "error": None}, "must say why"),
+    ("normalization_stats", {"k_max": [-1.0, 1.0, 1.0]}, "k_max must exceed k_min"),
+]
+
+
+@pytest.mark.parametrize(("name", "change", "message"), ROW_RULES)
+def test_declared_row_rules(settings: Settings, name: str, change: dict, message: str) -> None:
+    spec = TABLES[name]
+    rows = valid_rows(spec)
+    rows[0].update(change)
+    with pytest.raises(InvariantError, match=message):
+        io.write_partition(spec, rows, settings, **partition_of(spec))
+
+
+@pytest.mark.parametrize(("name", "column", "group"), [
+    ("poses", "frame", "clip_id"), ("words", "word_index", "clip_id")])
+def test_order_within_group_is_enforced(settings: Settings, name: str, column: str,
+                                        group: str) -> None:
+    spec = TABLES[name]
+    rows = valid_rows(spec, n=2)
+    for i, row in enumerate(rows):
+        row[group] = "same"
+        row[column] = 5 - i  # decreasing
+    with pytest.raises(InvariantError, match=f"{column} must strictly increase"):
+        io.write_partition(spec, rows, settings, **partition_of(spec))
+
+
+def test_schema_mismatch_names_table_column_and_rows(settings: Settings) -> None:
+    rows = valid_rows("clips")
+    rows[2]["start_s"] = "not a number"
+    with pytest.raises(SchemaError) as info:
+        io.write_partition("clips", pl.DataFrame(rows, infer_schema_length=None), settings,
+                           show="synth", video_id="vid-001")
+    assert "clips" in str(info.value) and "start_s" in str(info.value)
+    assert "not a number" in str(info.value)
+
+
+def test_missing_and_undeclared_columns_are_named(settings: Settings) -> None:
+    rows = valid_rows("clips")
+    for row in rows:
+        del row["confidence"]
+        row["colour"] = "red"
+    with pytest.raises(SchemaError, match=r"missing columns \['confidence'\].*\['colour'\]"):
+        io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+
+
+def test_partition_column_must_match_partition(settings: Settings) -> None:
+    rows = valid_rows("clips")
+    rows[0]["video_id"] = "other"
+    with pytest.raises(SchemaError, match="partition being written"):
+        io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+
+
+def test_writing_a_partition_twice_keeps_each_row_once(settings: Settings) -> None:
+    rows = valid_rows("clips")
+    io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    assert io.read("clips", settings).height == len(rows)
+    io.write_partition("clips", rows[:1], settings, show="synth", video_id="vid-001")
+    assert io.read("clips", settings).height == 1
+
+
+class _FailingMove:
+    """A filesystem that fails after the temporary file is fully written."""
+
+    def __init__(self, real):
+        self._real = real
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+    def move(self, src, dest):
+        raise OSError("disk vanished")
+
+
+def test_failure_after_temp_file_keeps_old_partition(settings: Settings, monkeypatch) -> None:
+    old = valid_rows("clips", n=2)
+    io.write_partition("clips", old, settings, show="synth", video_id="vid-001")
+    real = layout.filesystem
+    monkeypatch.setattr(layout, "filesystem",
+                        lambda s: (_FailingMove(real(s)[0]), real(s)[1]))
+    with pytest.raises(OSError, match="disk vanished"):
+        io.write_partition("clips", valid_rows("clips", n=3), settings,
+                           show="synth", video_id="vid-001")
+    monkeypatch.setattr(layout, "filesystem", real)
+    assert io.read("clips", settings).height == 2
+    assert _temporaries(settings) == []
+
+
+def test_killed_writer_leaves_old_partition_and_rerun_cleans_up(settings: Settings) -> None:
+    io.write_partition("clips", valid_rows("clips", n=2), settings,
+                       show="synth", video_id="vid-001")
+    script = textwrap.dedent(f"""
+        import os, sys, time
+        from pyarrow import fs as pafs
+        from storage_schemas import io, layout
+        from tasks.settings import Settings
+        from tests.storage_schemas.factories import valid_rows
+
+        class Hang:
+            def __init__(self, real): self._real = real
+            def __getattr__(self, n): return getattr(self._real, n)
+            def move(self, src, dest):
+                print("TEMP-WRITTEN", flush=True)
+                time.sleep(60)
+        real = layout.filesystem
+        layout.filesystem = lambda s: (Hang(real(s)[0]), real(s)[1])
+        root = Settings(data_root={settings.data_root!r})
+        rows = valid_rows("clips", n=5)
+        io.write_partition("clips", rows, root, show="synth", video_id="vid-001")
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO_ROOT,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "TEMP-WRITTEN"
+        assert len(_temporaries(settings)) == 1  # the kill happens with the temp file on disk
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert io.read("clips", settings).height == 2  # readers never see the temporary
+    io.write_partition("clips", valid_rows("clips", n=3), settings,
+                       show="synth", video_id="vid-001")
+    assert io.read("clips", settings).height == 3
+    assert _temporaries(settings) == []
+
+
+def test_filter_on_partition_scans_only_that_partition(settings: Settings) -> None:
+    for video in ("vid-001", "0012", "vid-003"):
+        rows = valid_rows("clips", n=2)
+        for row in rows:
+            row["video_id"] = video
+            row["clip_id"] = f"{video}-{row['clip_id']}"
+        io.write_partition("clips", rows, settings, show="synth", video_id=video)
+    frame = io.scan("clips", settings).filter(pl.col("video_id") == "0012")
+    plan = frame.explain()
+    assert "video_id=0012" in plan
+    assert "vid-001" not in plan and "vid-003" not in plan
+    result = frame.collect()
+    assert result.height == 2 and result["video_id"].to_list() == ["0012", "0012"]
+    assert result.schema["video_id"] == pl.String  # not inferred as an integer
+
+
+@pytest.mark.parametrize("bad", ["../escape", "a/b", "..", ".hidden", "x\ny", "", "a b"])
+def test_path_traversal_ids_are_rejected(settings: Settings, bad: str) -> None:
+    with pytest.raises(InvalidIdError, match="path component"):
+        io.write_partition("clips", valid_rows("clips"), settings, show="synth", video_id=bad)
+    assert not any(Path(settings.data_root).parent.glob("escape*"))
+
+
+def test_empty_table_scans_to_declared_schema(settings: Settings) -> None:
+    frame = io.scan("poses", settings).collect()
+    assert frame.height == 0
+    assert frame.columns == TABLES["poses"].column_names
+
+
+def test_fingerprint_changes_with_content_and_filters_partitions(settings: Settings) -> None:
+    rows = valid_rows("clips")
+    io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    first = io.fingerprint("clips", settings)
+    assert first == io.fingerprint("clips", settings)
+    other = [dict(r, video_id="vid-002", clip_id=r["clip_id"] + "b") for r in rows]
+    io.write_partition("clips", other, settings, show="synth", video_id="vid-002")
+    only_first = io.fingerprint("clips", settings, video_id="vid-001")
+    assert io.fingerprint("clips", settings) != first
+    rows[0]["confidence"] = 0.5
+    io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    assert io.fingerprint("clips", settings, video_id="vid-001") != only_first
+
+
+def test_skeleton_tree_matches_the_paper() -> None:
+    parent = dict(zip(SKELETON.names, SKELETON.parents, strict=True))
+    assert SKELETON.root == "belly"
+    assert parent["chest"] == parent["left_hip"] == parent["right_hip"] == "belly"
+    assert parent["neck"] == parent["left_shoulder"] == parent["right_shoulder"] == "chest"
+    assert parent["head_top"] == "neck"
+    assert parent["left_elbow"] == "left_shoulder" and parent["left_wrist"] == "left_elbow"
+    assert parent["right_elbow"] == "right_shoulder" and parent["right_wrist"] == "right_elbow"
+    assert len(SKELETON) == 12
+    mirrored = [SKELETON.names[i] for i in SKELETON.mirror_indices]
+    assert mirrored[SKELETON.index("left_wrist")] == "right_wrist"
+    assert mirrored[SKELETON.index("neck")] == "neck"
