@@ -1,0 +1,152 @@
+"""Where a flow run meets its environment: settings, Prefect result storage, the task runner.
+
+This is the one place that maps the environment to concrete orchestration settings (STYLE.md
+rule 4). The same flows run three ways, and all three go through here:
+
+- `gesturebot build ...` / `python -m flows.demo`: `run_flow` sets the result storage under the
+  data root for the duration of the run and swaps in the chosen task runner;
+- a deployment run on a `process` worker: the worker is started by `python -m flows.services
+  worker`, which exports `worker_env(settings)`, and the flows' default task runner comes from
+  `GESTUREBOT_TASK_RUNNER` / `GESTUREBOT_DASK_ADDRESS` at import in the flow-run process;
+- tests: `run_flow` with a `settings` fixture.
+
+Task runners: `threads` (Prefect's ThreadPoolTaskRunner, the default) or `dask`
+(prefect-dask's DaskTaskRunner on a `distributed.LocalCluster` bound to 127.0.0.1, or on an
+existing scheduler when `address` is given). No scheduling code of ours.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from prefect.flows import Flow
+from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
+
+from storage_schemas import layout
+from tasks.errors import ConfigError
+from tasks.settings import OFFLINE_ENV, Settings, apply_offline_env
+
+TASK_RUNNERS = ("threads", "dask")
+DEFAULT_API_URL = "http://127.0.0.1:4200/api"
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """Which task runner executes a flow's tasks.
+
+    kind: "threads" (one process, a thread pool) or "dask" (prefect-dask).
+    address: an existing Dask scheduler (``tcp://host:8786``); None starts a LocalCluster.
+    workers: thread-pool size, or LocalCluster worker processes.
+    threads_per_worker: threads in each LocalCluster worker (1: stages release the GIL rarely).
+    """
+
+    kind: str = "threads"
+    address: str | None = None
+    workers: int = 2
+    threads_per_worker: int = 1
+
+    def __post_init__(self) -> None:
+        if self.kind not in TASK_RUNNERS:
+            raise ConfigError(f"task runner {self.kind!r} is unknown: use one of {TASK_RUNNERS}")
+        if self.workers < 1 or self.threads_per_worker < 1:
+            raise ConfigError(f"task runner needs workers >= 1 and threads_per_worker >= 1, got "
+                              f"{self.workers} and {self.threads_per_worker}")
+        if self.address is not None and self.kind != "dask":
+            raise ConfigError("a scheduler address needs --task-runner dask")
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None) -> RunnerConfig:
+        env = os.environ if environ is None else environ
+        address = env.get("GESTUREBOT_DASK_ADDRESS") or None
+        return cls(
+            kind=env.get("GESTUREBOT_TASK_RUNNER", "dask" if address else "threads"),
+            address=address,
+            workers=int(env.get("GESTUREBOT_WORKERS", "2")),
+        )
+
+
+def make_task_runner(config: RunnerConfig) -> TaskRunner:
+    """The Prefect task runner for `config`."""
+    if config.kind == "threads":
+        return ThreadPoolTaskRunner(max_workers=config.workers)
+    from prefect_dask import DaskTaskRunner  # imports distributed: only when asked for
+
+    if config.address:
+        return DaskTaskRunner(address=config.address)
+    return DaskTaskRunner(
+        cluster_class="distributed.LocalCluster",
+        # Loopback only, no dashboard port: the offline rule (DESIGN.md) holds for Dask too.
+        cluster_kwargs={
+            "n_workers": config.workers,
+            "threads_per_worker": config.threads_per_worker,
+            "processes": True,
+            "host": "127.0.0.1",
+            "dashboard_address": None,
+        },
+    )
+
+
+def default_task_runner() -> TaskRunner:
+    """The task runner named by the environment (used on the flow decorators)."""
+    return make_task_runner(RunnerConfig.from_env())
+
+
+def resolve_settings(data_root: str | None = None) -> Settings:
+    """Settings from the environment, with the data root overridden when a flow is given one."""
+    apply_offline_env()
+    settings = Settings.from_env()
+    if data_root is None or data_root == settings.data_root:
+        return settings
+    return Settings(
+        data_root=data_root,
+        mlflow_tracking_uri=os.environ.get("MLFLOW_TRACKING_URI") or None,
+        mlflow_artifact_root=os.environ.get("GESTUREBOT_MLFLOW_ARTIFACTS") or None,
+        s3_endpoint_url=settings.s3_endpoint_url,
+        storage_options=settings.storage_options,
+    )
+
+
+def prefect_result_settings(settings: Settings) -> dict[Any, Any]:
+    """Prefect settings that put persisted task results (and cache records) under the data root."""
+    from prefect.settings import PREFECT_RESULTS_LOCAL_STORAGE_PATH
+
+    return {PREFECT_RESULTS_LOCAL_STORAGE_PATH: layout.prefect_results_dir(settings)}
+
+
+def worker_env(settings: Settings, environ: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment a worker (and every flow-run process it starts) needs."""
+    env = dict(os.environ if environ is None else environ)
+    for key, value in OFFLINE_ENV.items():
+        env.setdefault(key, value)
+    env.setdefault("PREFECT_API_URL", DEFAULT_API_URL)
+    env["GESTUREBOT_DATA"] = settings.data_root
+    env.setdefault("MLFLOW_TRACKING_URI", settings.mlflow_tracking_uri or "")
+    env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] = layout.prefect_results_dir(settings)
+    return env
+
+
+@contextmanager
+def flow_environment(settings: Settings) -> Iterator[None]:
+    """Offline env + result storage under the data root, for flows called in this process."""
+    from prefect.settings import temporary_settings
+
+    apply_offline_env()
+    with temporary_settings(prefect_result_settings(settings)):
+        yield
+
+
+def run_flow(flow: Flow[..., Any], settings: Settings, runner: RunnerConfig | None = None,
+             **parameters: Any) -> Any:
+    """Run `flow` in this process with its results under the data root and the chosen runner.
+
+    Every gesturebot flow takes `data_root`; it is filled from `settings`. Returns the flow's
+    final State (never raises on a failed run: callers report it).
+    """
+    configured = flow.with_options(task_runner=make_task_runner(runner or RunnerConfig()))
+    parameters.setdefault("data_root", settings.data_root)
+    with flow_environment(settings):
+        return configured(**parameters, return_state=True)
