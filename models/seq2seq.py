@@ -1,0 +1,232 @@
+"""The paper's seq2seq listening and speaking models (Hua et al., V; Fig. "architecture").
+
+Shapes: B batch, T steps (MAX_STEPS = 7 LSTM units, paper VI-A), W word dimension (360),
+S step dimension (360 = 10 frames x 36), H hidden size, N LSTM layers.
+
+- TextEncoder: LSTM over the word vectors of a sentence (zero-padded at the tail).
+- KeypointEncoder: LSTM over the speaker's 360-D steps (listening model only).
+- Fusion: the two encoders' final (h, c) states are added element-wise (paper V).
+- KeypointDecoder: LSTM that generates T steps one at a time; the first unit starts from the
+  (fused) encoder state, every later unit takes the previous prediction as its input (paper V).
+  The same autoregressive path is used in training and generation (no teacher forcing, as in
+  the paper), so what is trained is exactly what runs on the robot.
+
+Pure torch: no file I/O, no MLflow, no Prefect (STYLE.md rule 8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from storage_schemas.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
+
+State = tuple[Tensor, Tensor]  # (h, c), each (N, B, H)
+
+
+@dataclass(frozen=True)
+class Seq2SeqConfig:
+    """Sizes of the listening/speaking models."""
+
+    # 360-D Word2Vec vectors, equal to the step size by design (paper V).
+    word_dim: int = WORD_DIM
+    # one step = 10 frames x 36 coordinates (paper V).
+    step_dim: int = STEP_DIM
+    # 7 LSTM units in encoder and decoder: 7 words / 70 frames (paper VI-A).
+    max_steps: int = MAX_STEPS
+    # The paper does not state the LSTM width; 360 matches its 360-D features (its decoder fed
+    # each output straight back as the next input). A linear output layer maps H -> S, so any
+    # width works; the benchmark's "paper size" is this default.
+    hidden_size: int = 360
+    # The paper uses one LSTM layer per encoder/decoder.
+    num_layers: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"Seq2SeqConfig.{name} must be a positive integer, got {value!r}")
+
+
+class _CellStack(nn.Module):
+    """N stacked LSTM cells advanced one time step per call.
+
+    Cells instead of `nn.LSTM`: measured here, one `nn.LSTM` call costs ~1.3 ms of fixed
+    overhead on CPU against ~0.2 ms for an `nn.LSTMCell` step, and the decoder runs one
+    step per call by construction (its input is its own previous prediction).
+    """
+
+    def __init__(self, input_dim: int, config: Seq2SeqConfig) -> None:
+        super().__init__()
+        sizes = [input_dim] + [config.hidden_size] * (config.num_layers - 1)
+        self.cells = nn.ModuleList(nn.LSTMCell(size, config.hidden_size) for size in sizes)
+
+    def forward(self, x: Tensor, state: State) -> tuple[Tensor, State]:
+        """x (B, D), (h, c) each (N, B, H) -> top output (B, H), new (h, c)."""
+        hs, cs = [], []
+        for layer, cell in enumerate(self.cells):
+            h, c = cell(x, (state[0][layer], state[1][layer]))  # (B, H) each
+            hs.append(h)
+            cs.append(c)
+            x = h
+        return x, (torch.stack(hs), torch.stack(cs))
+
+
+def _lstm_update(gates: Tensor, c: Tensor) -> State:
+    """One LSTM state update (paper eq. for i, f, o, c~, c, h) from pre-activations.
+
+    gates (B, 4H) in torch's (i, f, g, o) order, c (B, H) -> new (h, c), each (B, H);
+    the same arithmetic as `nn.LSTMCell`.
+    """
+    i, f, g, o = gates.chunk(4, dim=1)  # (B, H) each
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    return torch.sigmoid(o) * torch.tanh(c), c
+
+
+class _MaskedEncoder(nn.Module):
+    """An LSTM whose final state is the state after each sequence's last valid element."""
+
+    def __init__(self, input_dim: int, config: Seq2SeqConfig) -> None:
+        super().__init__()
+        sizes = [input_dim] + [config.hidden_size] * (config.num_layers - 1)
+        self.layers = nn.ModuleList(nn.LSTMCell(size, config.hidden_size) for size in sizes)
+
+    def forward(self, x: Tensor, mask: Tensor) -> State:
+        """x (B, T, D), mask (B, T) bool, valid elements first (tail padding) -> (h, c),
+        each (N, B, H).
+
+        The state only advances on valid elements, so padding never enters it; a sequence
+        with no valid element (a window without words) keeps the zero state and contributes
+        nothing to the fusion. The input projection of all T elements is one matrix product
+        (the recurrence only needs the hidden-state product per step): this halves the
+        weight traffic that bounds a batch-1 generation on CPU.
+        """
+        inputs = x  # (B, T, D) for layer 1, then the previous layer's outputs (B, T, H)
+        hs, cs = [], []
+        for cell in self.layers:
+            projected = F.linear(inputs, cell.weight_ih, cell.bias_ih)  # (B, T, 4H)
+            h = x.new_zeros(x.shape[0], cell.hidden_size)  # (B, H)
+            c = torch.zeros_like(h)  # (B, H)
+            outputs = []
+            for t in range(x.shape[1]):
+                gates = projected[:, t] + F.linear(h, cell.weight_hh, cell.bias_hh)  # (B, 4H)
+                h_next, c_next = _lstm_update(gates, c)
+                valid = mask[:, t].unsqueeze(1)  # (B, 1)
+                h = torch.where(valid, h_next, h)
+                c = torch.where(valid, c_next, c)
+                outputs.append(h)
+            inputs = torch.stack(outputs, dim=1)  # (B, T, H)
+            hs.append(h)
+            cs.append(c)
+        return torch.stack(hs), torch.stack(cs)  # (N, B, H) each
+
+
+class TextEncoder(_MaskedEncoder):
+    """LSTM over a sentence's word vectors (paper V, green in the architecture figure)."""
+
+    def __init__(self, config: Seq2SeqConfig) -> None:
+        super().__init__(config.word_dim, config)
+
+
+class KeypointEncoder(_MaskedEncoder):
+    """LSTM over the speaker's keypoint steps (paper V, orange; listening model only)."""
+
+    def __init__(self, config: Seq2SeqConfig) -> None:
+        super().__init__(config.step_dim, config)
+
+
+class KeypointDecoder(nn.Module):
+    """LSTM generating keypoint steps autoregressively from an encoder state (paper V, blue)."""
+
+    def __init__(self, config: Seq2SeqConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.lstm = _CellStack(config.step_dim, config)
+        self.project = nn.Linear(config.hidden_size, config.step_dim)
+
+    def forward(self, state: State) -> Tensor:
+        """(h, c) each (N, B, H) -> predicted steps (B, T, S).
+
+        Step 1 starts from `state` with an all-zero "go" input; step t > 1 takes the
+        prediction of step t - 1 as its input.
+        """
+        h = state[0]
+        previous = h.new_zeros(h.shape[1], self.config.step_dim)  # (B, S) go input
+        outputs = []
+        for _ in range(self.config.max_steps):
+            out, state = self.lstm(previous, state)  # (B, H)
+            previous = self.project(out)  # (B, S)
+            outputs.append(previous)
+        return torch.stack(outputs, dim=1)  # (B, T, S)
+
+
+class SpeakingModel(nn.Module):
+    """Response sentence -> the speaker's keypoint steps (paper V, speaking phase)."""
+
+    KIND: ClassVar[str] = "speaking"
+
+    def __init__(self, config: Seq2SeqConfig = Seq2SeqConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.text_encoder = TextEncoder(config)
+        self.decoder = KeypointDecoder(config)
+
+    def forward(self, word_vectors: Tensor, word_mask: Tensor) -> Tensor:
+        """word_vectors (B, T, W), word_mask (B, T) bool -> steps (B, T, S)."""
+        return self.decoder(self.text_encoder(word_vectors, word_mask))
+
+    @torch.inference_mode()
+    def generate(self, word_vectors: Tensor, word_mask: Tensor) -> Tensor:
+        """Inference: like forward, in eval mode without autograd; (B, T, S)."""
+        self.eval()
+        return self(word_vectors, word_mask)
+
+
+class ListeningModel(nn.Module):
+    """Speaker's sentence + speaker's keypoint steps -> listener's steps (paper V)."""
+
+    KIND: ClassVar[str] = "listening"
+
+    def __init__(self, config: Seq2SeqConfig = Seq2SeqConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.text_encoder = TextEncoder(config)
+        self.keypoint_encoder = KeypointEncoder(config)
+        self.decoder = KeypointDecoder(config)
+
+    def forward(
+        self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor
+    ) -> Tensor:
+        """word_vectors (B, T, W), word_mask (B, T), input_steps (B, T, S), step_mask (B, T)
+        -> listener's steps (B, T, S)."""
+        h_text, c_text = self.text_encoder(word_vectors, word_mask)  # (N, B, H) each
+        h_keys, c_keys = self.keypoint_encoder(input_steps, step_mask)  # (N, B, H) each
+        # Paper V: "they are fused by element-wise addition and passed into the decoder".
+        return self.decoder((h_text + h_keys, c_text + c_keys))
+
+    @torch.inference_mode()
+    def generate(
+        self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor
+    ) -> Tensor:
+        """Inference: like forward, in eval mode without autograd; (B, T, S)."""
+        self.eval()
+        return self(word_vectors, word_mask, input_steps, step_mask)
+
+
+MODEL_CLASSES: dict[str, type[SpeakingModel] | type[ListeningModel]] = {
+    SpeakingModel.KIND: SpeakingModel,
+    ListeningModel.KIND: ListeningModel,
+}
+
+
+def build_model(kind: str, config: Seq2SeqConfig = Seq2SeqConfig()) -> nn.Module:
+    """A fresh `ListeningModel` or `SpeakingModel` for `kind` ('listening' | 'speaking')."""
+    try:
+        return MODEL_CLASSES[kind](config)
+    except KeyError:
+        raise ValueError(f"unknown model kind {kind!r}; expected one of "
+                         f"{sorted(MODEL_CLASSES)}") from None
