@@ -1,0 +1,103 @@
+"""What a flow run did, branch by branch: outcomes of mapped work and the summary artifact.
+
+A mapped stage fails only its own branch (one video, one clip); `outcomes` turns the branches'
+final states into plain records, and `publish_summary` writes them, with the row count of every
+table, as a Prefect table artifact plus a markdown artifact visible in the UI on the flow run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import polars as pl
+from prefect import get_run_logger, task
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
+from prefect.futures import PrefectFuture, wait
+
+from storage_schemas import TABLES, io
+from tasks.settings import Settings
+
+OK_STATES = ("Completed", "Cached")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The final state of one branch of a mapped stage."""
+
+    stage: str
+    item: str
+    state: str
+    ok: bool
+    message: str = ""
+
+
+def outcomes(stage: str, items: Iterable[object],
+             futures: Sequence[PrefectFuture]) -> list[Outcome]:
+    """Wait for `futures` (one per item) and record how each branch ended."""
+    wait(list(futures))
+    records = []
+    for item, future in zip(items, futures, strict=True):
+        state = future.state
+        message = "" if state.is_completed() else (state.message or "")
+        first_line = message.splitlines()[0][:300] if message else ""
+        records.append(Outcome(stage, str(item), state.name or str(state.type),
+                               state.is_completed(), first_line))
+    return records
+
+
+def failed(records: Iterable[Outcome]) -> list[Outcome]:
+    return [r for r in records if not r.ok]
+
+
+def table_counts(settings: Settings) -> dict[str, int]:
+    """Rows per table under the data root (0 for tables not written yet)."""
+    counts = {}
+    for name, spec in TABLES.items():
+        files = io.partition_files(spec, settings)
+        counts[name] = io.scan(spec, settings).select(pl.len()).collect().item() if files else 0
+    return counts
+
+
+def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, int]) -> str:
+    """The summary as Markdown: per-stage totals, failed branches, table row counts."""
+    lines = [f"# {title}", "", "| stage | branches | completed | cached | failed |",
+             "|---|---|---|---|---|"]
+    for stage in dict.fromkeys(r.stage for r in records):
+        mine = [r for r in records if r.stage == stage]
+        cached = sum(r.state == "Cached" for r in mine)
+        done = sum(r.ok for r in mine) - cached
+        lines.append(f"| {stage} | {len(mine)} | {done} | {cached} | {len(failed(mine))} |")
+    bad = failed(records)
+    if bad:
+        lines += ["", "## Failed branches", "", "| stage | item | state | message |",
+                  "|---|---|---|---|"]
+        lines += [f"| {r.stage} | {r.item} | {r.state} | {r.message.replace('|', '/')} |"
+                  for r in bad]
+    lines += ["", "## Tables", "", "| table | rows |", "|---|---|"]
+    lines += [f"| {name} | {rows} |" for name, rows in counts.items()]
+    return "\n".join(lines) + "\n"
+
+
+@task(name="publish_summary")
+def publish_summary(flow_name: str, records: list[Outcome], settings: Settings) -> dict[str, int]:
+    """Write the run's summary artifacts; returns the table row counts."""
+    counts = table_counts(settings)
+    key = flow_name.lower().replace("_", "-")
+    create_table_artifact(
+        key=f"{key}-branches",
+        table=[{"stage": r.stage, "item": r.item, "state": r.state, "message": r.message}
+               for r in records],
+        description=f"{flow_name}: the final state of every mapped branch",
+    )
+    create_markdown_artifact(key=f"{key}-summary",
+                             markdown=summary_markdown(flow_name, records, counts),
+                             description=f"{flow_name}: stages, failures and table sizes")
+    bad = failed(records)
+    logger = get_run_logger()
+    logger.info("%s: %d branches, %d failed; rows per table %s", flow_name, len(records),
+                len(bad), counts)
+    for record in bad:
+        logger.warning("failed branch %s[%s]: %s %s", record.stage, record.item, record.state,
+                       record.message)
+    return counts

@@ -1,0 +1,79 @@
+# gesturebot deployments (Prefect 3). Register them with the server running:
+#   python -m flows.services deploy      (= prefect --no-prompt deploy --all --prefect-file infra/prefect.yaml)
+# Run one and watch it:
+#   prefect deployment run build-dataset/synth --watch
+# Every deployment runs on the `process` work pool `gesturebot`: start a worker with
+#   python -m flows.services worker
+# The worker's environment (GESTUREBOT_DATA, PREFECT_RESULTS_LOCAL_STORAGE_PATH, the offline
+# settings, GESTUREBOT_TASK_RUNNER=dask for a cluster) reaches every flow-run process it starts.
+name: gesturebot
+prefect-version: 3.9.0
+
+# The flow code is this checkout: a process worker runs each flow run in the repository root.
+# GESTUREBOT_REPO is set by `python -m flows.services deploy` (resolved when deploying).
+build: null
+push: null
+pull:
+  - prefect.deployments.steps.set_working_directory:
+      directory: "{{ $GESTUREBOT_REPO }}"
+
+definitions:
+  work_pool: &pool
+    name: gesturebot
+    work_queue_name: default
+    job_variables: {}
+
+deployments:
+  # One dataset build per example show (manifests in infra/shows/).
+  - name: ellen
+    entrypoint: flows/build_dataset.py:build_dataset
+    description: Build every table for The Ellen Show example (downloads from YouTube).
+    tags: [dataset, ellen]
+    parameters:
+      manifest: infra/shows/ellen.toml
+    work_pool: *pool
+  - name: fallon
+    entrypoint: flows/build_dataset.py:build_dataset
+    description: Build every table for The Tonight Show example (downloads from YouTube).
+    tags: [dataset, fallon]
+    parameters:
+      manifest: infra/shows/fallon.toml
+    work_pool: *pool
+  - name: synth
+    entrypoint: flows/build_dataset.py:build_dataset
+    description: Build every table for the generated Synth Show (offline).
+    tags: [dataset, synth]
+    parameters:
+      manifest: infra/shows/synth.toml
+    work_pool: *pool
+
+  - name: default
+    entrypoint: flows/train.py:train
+    description: Train the listening and speaking models on the samples table.
+    tags: [train]
+    work_pool: *pool
+
+  - name: default
+    entrypoint: flows/evaluate.py:evaluate
+    description: Evaluate the champion models (the paper's tables) and log them to MLflow.
+    tags: [evaluate]
+    work_pool: *pool
+
+  - name: default
+    entrypoint: flows/synthesize.py:synthesize
+    description: Text (+ speaker motion) -> keypoints -> avatar video and Pepper timeline.
+    tags: [synthesize]
+    work_pool: *pool
+
+  # Weekly: incremental build of the Synth Show, train, evaluate, promote only when better.
+  - name: weekly
+    entrypoint: flows/retrain.py:retrain
+    description: Incremental build + train + evaluate; promotes the champion only when better.
+    tags: [retrain]
+    parameters:
+      manifest: infra/shows/synth.toml
+    schedules:
+      - cron: "0 3 * * 0"
+        timezone: UTC
+        active: true
+    work_pool: *pool
