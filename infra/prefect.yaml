@@ -7,7 +7,7 @@
 # The worker's environment (GESTUREBOT_DATA, PREFECT_RESULTS_LOCAL_STORAGE_PATH, the offline
 # settings, GESTUREBOT_TASK_RUNNER=dask for a cluster) reaches every flow-run process it starts.
 name: gesturebot
-prefect-version: 3.9.0
+prefect-version: 3.9.4
 
 # The flow code is this checkout: a process worker runs each flow run in the repository root.
 # GESTUREBOT_REPO is set by `python -m flows.services deploy` (resolved when deploying).
