@@ -86,21 +86,21 @@ class Flag(enum.IntFlag):
     LOW_VISIBILITY = 16
 
 
-# Bone length (metres) from each keypoint's parent: the avatar's proportions. Anthropometric
-# segment lengths for a ~1.70 m adult (Drillis & Contini fractions of height) placed on this
-# skeleton's derived keypoints (chest/neck/head top lie on the shoulder-mouth-eye line,
-# DESIGN.md).
+# Bone length (metres) from each keypoint's parent: the avatar's proportions, at the scale of
+# the data the models learn. Measured with MediaPipe world landmarks (this stage's input) on the
+# astronaut and messi5 photos, left/right averaged, rounded to 1 cm; MediaPipe's people come out
+# smaller than anthropometric tables (upper arm 0.23 m, not ~0.30 m).
 DEFAULT_BONE_LENGTHS_BY_NAME: dict[str, float] = {
     "belly": 0.0,
-    "chest": 0.30,  # torso middle -> a little above the shoulder line
-    "neck": 0.10,
-    "head_top": 0.22,
-    "left_shoulder": 0.20,
-    "left_elbow": 0.30,  # upper arm
-    "left_wrist": 0.25,  # forearm
-    "right_shoulder": 0.20,
-    "right_elbow": 0.30,
-    "right_wrist": 0.25,
+    "chest": 0.26,  # torso middle -> a little above the shoulder line
+    "neck": 0.09,
+    "head_top": 0.19,
+    "left_shoulder": 0.17,
+    "left_elbow": 0.23,  # upper arm
+    "left_wrist": 0.21,  # forearm
+    "right_shoulder": 0.17,
+    "right_elbow": 0.23,
+    "right_wrist": 0.21,
     "left_hip": 0.27,
     "right_hip": 0.27,
 }

@@ -136,3 +136,59 @@ def test_world_to_paper_axes() -> None:
     np.testing.assert_allclose(mediapipe_world_to_paper(up_in_mediapipe), [0, 0, 1])
     np.testing.assert_allclose(mediapipe_world_to_paper(away_in_mediapipe), [0, 1, 0])
     np.testing.assert_allclose(mediapipe_world_to_paper(np.array([1.0, 0, 0])), [1, 0, 0])
+
+
+# --- real photos through the real pose model ---------------------------------------------------
+
+@pytest.fixture(scope="module")
+def astronaut_person():
+    """MediaPipe's one person in skimage's astronaut photo (facing the camera, upper body)."""
+    skimage_data = pytest.importorskip("skimage.data")
+    from tasks.pose.estimator import EstimatorConfig, open_estimator
+
+    with open_estimator(EstimatorConfig(num_poses=1)) as estimator:
+        found = estimator.estimate(skimage_data.astronaut(), 0)
+    assert found.count == 1
+    return found
+
+
+@pytest.mark.slow
+def test_mediapipe_world_axes_on_a_real_photo(astronaut_person) -> None:
+    """The axis directions the conversion relies on, measured rather than assumed."""
+    world = astronaut_person.world[0]
+    nose, ls, rs = world[lm("nose")], world[lm("left_shoulder")], world[lm("right_shoulder")]
+    hips = (world[lm("left_hip")] + world[lm("right_hip")]) / 2
+    assert ls[0] > rs[0]  # x to the image's right: the facing person's left shoulder
+    assert astronaut_person.landmarks[0, lm("left_shoulder"), 0] > 0.5  # on the image's right
+    assert nose[1] < hips[1] - 0.4  # y down: the nose is ~0.6 m above the hips
+    assert nose[2] < min(ls[2], rs[2])  # z away from the camera: the nose is nearest
+    np.testing.assert_allclose(hips, 0.0, atol=0.05)  # world landmarks are hip-centred
+
+
+@pytest.mark.slow
+def test_astronaut_after_conversion_and_rotation(astronaut_person) -> None:
+    from tasks.normalize import rotate
+
+    world = mediapipe_world_to_paper(astronaut_person.world[0])
+    keypoints, vis = landmarks_to_keypoints(world, astronaut_person.visibility[0])
+    K, _, flags = rotate(keypoints)
+    assert flags == 0
+    left, right = K[kp("left_shoulder")], K[kp("right_shoulder")]
+    height = K[:, 2].max() - K[:, 2].min()
+    assert left[1] == pytest.approx(right[1], abs=1e-6)  # level in y (eq. 1-2)
+    assert abs(left[2] - right[2]) < 0.1 * height  # the paper's level-shoulders hypothesis
+    assert left[0] > right[0]
+    assert int(np.argmax(K[:, 2])) == kp("head_top")
+    # the face landmarks behind the derived keypoints are seen; hips hide below the frame
+    assert vis[kp("head_top")] > 0.9 and vis[kp("neck")] > 0.9
+    assert vis[kp("left_hip")] < 0.5
+
+
+@pytest.mark.slow
+def test_derived_keypoints_in_the_image_sit_where_a_person_expects(astronaut_person) -> None:
+    image, _ = landmarks_to_keypoints(astronaut_person.landmarks[0], astronaut_person.visibility[0])
+    y = image[:, 1]  # image y points down
+    eyes = astronaut_person.landmarks[0, [lm("left_eye"), lm("right_eye")], 1].mean()
+    shoulders = (y[kp("left_shoulder")] + y[kp("right_shoulder")]) / 2
+    assert y[kp("head_top")] < eyes < y[kp("neck")] < y[kp("chest")] < shoulders
+    assert shoulders < y[kp("belly")]
