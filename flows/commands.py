@@ -1,0 +1,87 @@
+"""`gesturebot build | train | demo`: run a flow in this process (no server or worker needed).
+
+Prefect runs the flow against `PREFECT_API_URL` when it is set (the local server: the run shows
+in its UI) and an ephemeral API otherwise. `--task-runner dask` runs the tasks on a Dask
+LocalCluster (or on `--dask-address`), with the same caches.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from flows.runtime import RunnerConfig
+
+console = Console()
+
+
+class TaskRunnerKind(StrEnum):
+    threads = "threads"
+    dask = "dask"
+
+
+RUNNER_OPTION = typer.Option(TaskRunnerKind.threads, "--task-runner",
+                             help="threads (one process) or dask (prefect-dask)")
+ADDRESS_OPTION = typer.Option(None, "--dask-address",
+                              help="existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+WORKERS_OPTION = typer.Option(2, "--workers", help="threads, or LocalCluster worker processes")
+
+
+def _runner(kind: TaskRunnerKind, address: str | None, workers: int) -> RunnerConfig:
+    return RunnerConfig(kind=kind.value, address=address, workers=workers)
+
+
+def _report(state) -> None:  # noqa: ANN001 - a Prefect State
+    if state.is_completed():
+        console.print(f"[green]{state.name}[/]")
+        return
+    console.print(f"[bold red]{state.name}:[/] {state.message}", soft_wrap=True)
+    raise typer.Exit(code=1)
+
+
+def build(
+    manifest: Path = typer.Argument(..., help="show manifest, e.g. infra/shows/synth.toml"),
+    task_runner: TaskRunnerKind = RUNNER_OPTION,
+    dask_address: str | None = ADDRESS_OPTION,
+    workers: int = WORKERS_OPTION,
+) -> None:
+    """Run the build-dataset flow for one show manifest."""
+    from flows.build_dataset import build_dataset
+    from flows.runtime import resolve_settings, run_flow
+
+    settings = resolve_settings()
+    _report(run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
+                     manifest=str(manifest)))
+
+
+def train(
+    show: str = typer.Argument(..., help="show name (the `show` partition of the tables)"),
+    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
+    learning_target: str = typer.Option("both", help="host | guest | both"),
+    task_runner: TaskRunnerKind = RUNNER_OPTION,
+    dask_address: str | None = ADDRESS_OPTION,
+    workers: int = WORKERS_OPTION,
+) -> None:
+    """Run the train flow: listening and speaking models for one show."""
+    from flows.runtime import resolve_settings, run_flow
+    from flows.train import train as train_flow
+
+    settings = resolve_settings()
+    _report(run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
+                     show=show, methods=tuple(method), learning_target=learning_target))
+
+
+def demo() -> None:
+    """The end-to-end demo on a generated Synth Show (same as `make demo`)."""
+    from flows.demo import main
+
+    main()
+
+
+def register(app: typer.Typer) -> None:
+    """Add the pipeline commands to the `gesturebot` CLI."""
+    for command in (build, train, demo):
+        app.command()(command)

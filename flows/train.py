@@ -1,0 +1,45 @@
+"""Flow `train`: samples -> one model per (kind, normalisation method) for a learning target.
+
+Each model is its own mapped branch (a failed fit fails only that model); `train_model` is
+cached on the samples partitions it reads, its config and its code, and resumes from its last
+checkpoint when retried (tasks/train.py).
+"""
+
+from __future__ import annotations
+
+from itertools import product
+
+from prefect import flow
+
+from flows.reporting import Outcome, outcomes, publish_summary
+from flows.runtime import default_task_runner, resolve_settings
+from storage_schemas.samples import KINDS
+from tasks.settings import Settings
+from tasks.train import TrainConfig, TrainResult, train_model
+
+DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare
+DEFAULT_CONFIG = TrainConfig()
+
+
+def train_models(settings: Settings, show: str, kinds: tuple[str, ...], methods: tuple[str, ...],
+                 learning_target: str, config: TrainConfig
+                 ) -> tuple[list[TrainResult | None], list[Outcome]]:
+    """Map `train_model` over kinds x methods; failed branches give None."""
+    combos = list(product(kinds, methods))
+    futures = [train_model.submit(settings, show, kind, method, learning_target, config)
+               for kind, method in combos]
+    records = outcomes("train_model", [f"{k}/{m}/{learning_target}" for k, m in combos], futures)
+    results = [f.result() if r.ok else None for f, r in zip(futures, records, strict=True)]
+    return results, records
+
+
+@flow(name="train", task_runner=default_task_runner())
+def train(show: str = "synth", data_root: str | None = None,
+          kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
+          learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG
+          ) -> list[TrainResult]:
+    """Train listening and speaking models of one show; returns the models that trained."""
+    settings = resolve_settings(data_root)
+    results, records = train_models(settings, show, kinds, methods, learning_target, config)
+    publish_summary("train", records, settings)
+    return [r for r in results if r is not None]
