@@ -54,6 +54,7 @@ from prefect import get_run_logger, task
 from tqdm import tqdm
 
 from storage_schemas import io
+from storage_schemas.poses_normalized import METHODS
 from storage_schemas.skeleton import FRAME_DIM, N_KEYPOINTS, SKELETON
 from tasks.caching import stage_cache
 from tasks.errors import ConfigError, InputError
@@ -65,8 +66,7 @@ log = logging.getLogger(__name__)
 EPS = 1e-6  # metres: far below MediaPipe's ~mm resolution, far above float32 noise at 1 m
 CHUNK_FRAMES = 16384  # (12, 3, 16384) float32 = 2.4 MB: a block stays in L2/L3 cache
 
-Method = Literal["individual", "global", "vector"]
-METHODS: tuple[Method, ...] = ("individual", "global", "vector")
+Method = Literal["individual", "global", "vector"]  # = storage_schemas.poses_normalized.METHODS
 
 _LEFT_SHOULDER = SKELETON.index("left_shoulder")
 _RIGHT_SHOULDER = SKELETON.index("right_shoulder")
@@ -177,7 +177,7 @@ def _stats_from_bounds(lo: np.ndarray, hi: np.ndarray) -> GlobalStats:
 def compute_global_stats(K_train: np.ndarray, valid: np.ndarray | None = None) -> GlobalStats:
     """Per-axis min/max over the rotated training frames (..., 12, 3) that are finite and valid."""
     K_train = _check_keypoints(K_train, "K_train").reshape(-1, N_KEYPOINTS, 3)
-    keep = _finite_frames(K_train)
+    keep = _finite_frames(K_train, frame_axis=0)
     if valid is not None:
         keep &= np.asarray(valid, dtype=bool).reshape(-1)
     bounds = _bounds(K_train, keep)
@@ -205,18 +205,18 @@ def _check_keypoints(K: np.ndarray, what: str = "K") -> np.ndarray:
     return K
 
 
-def _finite_frames(K: np.ndarray, axes: tuple[int, int] = (-2, -1)) -> np.ndarray:
-    """True where every coordinate of the frame is finite (`axes` are the per-frame axes)."""
+def _finite_frames(frames: np.ndarray, frame_axis: int) -> np.ndarray:
+    """True per frame (along `frame_axis` of a 3-D array) where every coordinate is finite."""
+    axes = tuple(a for a in range(frames.ndim) if a != frame_axis)
     # A NaN/inf anywhere makes the frame's sum non-finite: one reduction, ~10x cheaper than
     # isfinite().all(); only the suspicious frames are checked exactly (huge finite values can
     # overflow the sum).
     with np.errstate(over="ignore", invalid="ignore"):
-        finite = np.isfinite(K.sum(axis=axes))
+        finite = np.isfinite(frames.sum(axis=axes))
     if not finite.all():
-        frame_axis = next(a for a in range(K.ndim) if a - K.ndim not in axes and a not in axes)
         suspicious = np.flatnonzero(~finite)
-        exact = np.isfinite(np.take(K, suspicious, axis=frame_axis)).all(axis=axes)
-        finite[suspicious] = exact
+        picked = np.take(frames, suspicious, axis=frame_axis)
+        finite[suspicious] = np.isfinite(picked).all(axis=axes)
     return finite
 
 
@@ -300,7 +300,7 @@ def _run(K: np.ndarray, kernels: tuple[Kernel, ...]) -> tuple[np.ndarray, np.nda
     for start in range(0, len(frames), CHUNK_FRAMES):
         block = slice(start, start + CHUNK_FRAMES)
         kt = np.ascontiguousarray(frames[block].transpose(1, 2, 0))  # (12, 3, b)
-        finite = _finite_frames(kt, axes=(0, 1))
+        finite = _finite_frames(kt, frame_axis=2)
         block_flags = _flag(~finite, Flag.NON_FINITE)
         for kernel in kernels:
             kt, kernel_flags, *rest = kernel(kt, finite)
