@@ -1,0 +1,116 @@
+"""SynthShowConfig: what one generated show is, validated at construction (STYLE.md rule 4)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from storage_schemas.layout import validate_id
+from storage_schemas.skeleton import FPS
+from tasks.errors import ConfigError
+
+# Bump when a change to the generator changes its output for the same config: every cached
+# episode is then regenerated (its stored config hash no longer matches).
+GENERATOR_VERSION = "1"
+
+# Random streams: one per concern, so that e.g. a change to the dialogue grammar does not move
+# the camera of every episode.
+STREAM_DIALOGUE = 1
+STREAM_STYLE = 2
+STREAM_GESTURE = 3
+STREAM_VOICE = 4
+
+
+@dataclass(frozen=True)
+class SynthShowConfig:
+    """A generated talk show: `n_episodes` episodes drawn from `seed`.
+
+    show: show name (a path-safe id; becomes the `show` partition of every table).
+    n_episodes: how many episodes `generate_show` makes (episode i depends only on
+        (config minus n_episodes, i), so growing a show keeps existing episodes cached).
+    seed: master seed; episode i draws from SeedSequence([seed, i, stream]).
+    min_duration_s / max_duration_s: each episode's length is drawn uniformly from this range
+        (the issue asks for 20-120 s talk-show segments; short episodes of >= 5 s are allowed
+        for tests).
+    width / height / fps: the video format (the study in DESIGN.md measured MediaPipe at
+        640x360, 25 fps; the paper's models assume 25 fps).
+    focal_px: the camera's focal length at this resolution (~600 px: a 55 degree field).
+    host_voice / guest_voice: espeak-ng voices (DESIGN.md: these two worked through ctypes).
+    turn_min_s / turn_max_s: spoken length of one turn (issue: 1-8 s).
+    crf: H.264 quality (lower = better; 20 keeps MediaPipe's accuracy on the mannequin).
+    """
+
+    show: str = "synth-show"
+    n_episodes: int = 3
+    seed: int = 0
+    min_duration_s: float = 20.0
+    max_duration_s: float = 120.0
+    width: int = 640
+    height: int = 360
+    fps: float = FPS
+    focal_px: float = 600.0
+    host_voice: str = "en-us+m3"
+    guest_voice: str = "en+f3"
+    turn_min_s: float = 1.0
+    turn_max_s: float = 8.0
+    crf: int = 20
+
+    def __post_init__(self) -> None:
+        try:
+            validate_id(self.show, "show")
+        except Exception as exc:
+            raise ConfigError(f"SynthShowConfig.show: {exc}") from None
+        problems = []
+        if not 1 <= self.n_episodes <= 100_000:
+            problems.append(f"n_episodes must be in [1, 100000], got {self.n_episodes}")
+        if self.seed < 0:
+            problems.append(f"seed must be >= 0, got {self.seed}")
+        if not 5.0 <= self.min_duration_s <= self.max_duration_s <= 600.0:
+            problems.append(
+                "durations must satisfy 5 <= min_duration_s <= max_duration_s <= 600, got "
+                f"{self.min_duration_s}..{self.max_duration_s}"
+            )
+        if self.width < 160 or self.height < 90 or self.width % 2 or self.height % 2:
+            problems.append(f"resolution must be even and >= 160x90, got "
+                            f"{self.width}x{self.height}")
+        if self.fps != FPS:
+            # The paper packs 10 frames per word at 25 fps; other rates would need resampling
+            # that the ground truth would then have to repeat.
+            problems.append(f"fps must be {FPS} (the paper's rate), got {self.fps}")
+        if not 100.0 <= self.focal_px <= 5000.0:
+            problems.append(f"focal_px must be in [100, 5000], got {self.focal_px}")
+        if not 0.5 <= self.turn_min_s < self.turn_max_s <= 20.0:
+            problems.append(
+                f"turn lengths must satisfy 0.5 <= turn_min_s < turn_max_s <= 20, got "
+                f"{self.turn_min_s}..{self.turn_max_s}"
+            )
+        if self.turn_max_s + 1.0 > self.min_duration_s:
+            problems.append(
+                f"min_duration_s ({self.min_duration_s}) must exceed turn_max_s + 1 "
+                f"({self.turn_max_s + 1}) so that every episode holds at least one full turn"
+            )
+        if not 0 <= self.crf <= 51:
+            problems.append(f"crf must be in [0, 51], got {self.crf}")
+        if problems:
+            raise ConfigError("SynthShowConfig: " + "; ".join(problems))
+
+    def video_id(self, index: int) -> str:
+        """The episode's video id: path-safe and unique per (show, seed, index)."""
+        if index < 0:
+            raise ConfigError(f"episode index must be >= 0, got {index}")
+        return validate_id(f"{self.show}-{self.seed}-e{index:03d}", "video_id")
+
+    def episode_hash(self, index: int) -> str:
+        """Content key of episode `index`: every field but n_episodes, plus the code version."""
+        fields = asdict(self)
+        fields.pop("n_episodes")
+        payload = json.dumps({"fields": fields, "index": index, "version": GENERATOR_VERSION},
+                             sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+    def rng(self, index: int, stream: int) -> np.random.Generator:
+        """The independent random stream `stream` of episode `index`."""
+        return np.random.default_rng(np.random.SeedSequence([self.seed, index, stream]))

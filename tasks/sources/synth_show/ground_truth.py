@@ -1,0 +1,338 @@
+"""An episode's ground truth, computed without rendering: speech, turns, words, gestures, joints.
+
+`generate_truth(config, index)` is the fast path (no video): it speaks the script, lays the
+turns on the time line, runs the gesture grammar and computes both people's joints per frame.
+The rendered path (`episode.py`) draws exactly these channels, so its truth is this truth.
+
+Joint representation (identical to what the real pose path produces from MediaPipe):
+* ``landmarks_world`` (frames, 2 people, 33, 3): MediaPipe's world convention, metres, origin at
+  the hip midpoint, camera-aligned axes (x image-right, y down, z away from the camera).
+  Landmarks the mannequin has (eyes, mouth corners, ears, nose, shoulders, elbows, wrists, hips,
+  knees, ankles) are its own points; hand landmarks sit at the hand, feet at the ankle.
+* ``keypoints_3d`` (frames, 2, 12, 3): `tasks.keypoints.landmarks_to_keypoints` of those, in the
+  paper's frame (`mediapipe_world_to_paper`: (x, z, -y), z up). head_top/neck/chest/belly thus
+  follow DESIGN.md's formulas from the mannequin's own eye/mouth/shoulder/hip points.
+* ``keypoints_2d`` (frames, 2, 12, 2): the same conversion on the landmarks' projections, in
+  normalised image coordinates (x / width, y / height).
+* Shoulders and elbows are the kinematic joint centres. MediaPipe marks the shoulder/elbow
+  surface ~5-15 px above the centre (DESIGN.md); the pose-model test reports errors raw and after
+  removing that constant offset.
+Role axis order is `ROLES` = (host, guest); host sits on the image's left.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tasks.errors import InputError
+from tasks.keypoints import (
+    MEDIAPIPE_LANDMARKS,
+    landmarks_to_keypoints,
+    mediapipe_world_to_paper,
+)
+from tasks.sources.synth_show import dialogue, grammar
+from tasks.sources.synth_show.body import (
+    SceneStyle,
+    body_points,
+    draw_scene,
+    project,
+    to_camera,
+)
+from tasks.sources.synth_show.config import (
+    STREAM_DIALOGUE,
+    STREAM_GESTURE,
+    STREAM_STYLE,
+    STREAM_VOICE,
+    SynthShowConfig,
+)
+from tasks.sources.synth_show.speech import SpeechRequest, Utterance, speak_isolated
+
+ROLES = ("host", "guest")
+TRACK_IDS = {"host": 0, "guest": 1}
+SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
+TURN_GAP_S = (0.25, 0.9)  # silence between turns
+LEAD_S = (0.3, 0.6)  # silence before the first turn
+TAIL_S = 0.3  # silence kept after the last turn
+
+# Which of the mannequin's points stands in for each MediaPipe landmark.
+_LANDMARK_SOURCE = {
+    "nose": "nose", "left_eye_inner": "left_eye", "left_eye": "left_eye",
+    "left_eye_outer": "left_eye", "right_eye_inner": "right_eye", "right_eye": "right_eye",
+    "right_eye_outer": "right_eye", "left_ear": "left_ear", "right_ear": "right_ear",
+    "mouth_left": "mouth_left", "mouth_right": "mouth_right",
+    **{f"{side}_{part}": f"{side}_{part}" for side in ("left", "right")
+       for part in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")},
+    **{f"{side}_{part}": f"{side}_hand" for side in ("left", "right")
+       for part in ("pinky", "index", "thumb")},
+    **{f"{side}_{part}": f"{side}_ankle" for side in ("left", "right")
+       for part in ("heel", "foot_index")},
+}
+
+
+@dataclass(frozen=True)
+class EpisodeTruth:
+    """Everything known about one episode (arrays per frame; role axis = ROLES)."""
+
+    show: str
+    video_id: str
+    index: int
+    config_hash: str
+    fps: float
+    n_frames: int
+    sample_rate: int
+    turns: tuple[grammar.Turn, ...]
+    words: tuple[grammar.Word, ...]
+    events: tuple[grammar.GestureEvent, ...]
+    personas: dict[str, grammar.Persona]
+    scene: SceneStyle
+    voices: dict[str, dict[str, object]]
+    channels: np.ndarray  # (frames, 2, N_CHANNELS) float64 pose channels (render input)
+    landmarks_world: np.ndarray  # (frames, 2, 33, 3) float32
+    landmarks_image: np.ndarray  # (frames, 2, 33, 2) float32, normalised
+    keypoints_3d: np.ndarray  # (frames, 2, 12, 3) float32, paper frame
+    keypoints_2d: np.ndarray  # (frames, 2, 12, 2) float32, normalised
+    visibility: np.ndarray  # (frames, 2, 12) float32
+    audio: np.ndarray  # (samples,) float32 mono, the whole episode
+    enrollment: np.ndarray  # (samples,) float32: the host saying other text
+
+    @property
+    def duration_s(self) -> float:
+        return self.n_frames / self.fps
+
+    def frame_times(self) -> np.ndarray:
+        return np.arange(self.n_frames) / self.fps
+
+
+def _voices(rng: np.random.Generator, config: SynthShowConfig) -> dict[str, dict[str, object]]:
+    return {
+        "host": {"voice": config.host_voice, "rate_wpm": int(rng.integers(150, 176)),
+                 "pitch": int(rng.integers(38, 56))},
+        "guest": {"voice": config.guest_voice, "rate_wpm": int(rng.integers(155, 186)),
+                  "pitch": int(rng.integers(48, 66))},
+    }
+
+
+def _normalise(token: str) -> str:
+    return "".join(ch for ch in token.lower() if ch.isalnum())
+
+
+def _assemble(config, plans, utterances, n_frames, rng):
+    """Lay turns on the time line. Returns turns, words, per-role audio tracks."""
+    sr = utterances[0].sample_rate
+    duration = n_frames / config.fps
+    tracks = {role: np.zeros(int(np.ceil(duration * sr)) + 1, np.float32) for role in ROLES}
+    turns: list[grammar.Turn] = []
+    words: list[grammar.Word] = []
+    t = float(rng.uniform(*LEAD_S))
+    sentence_index = 0
+    k = 0
+    for plan in plans:
+        sentences = utterances[k:k + len(plan.sentences)]
+        k += len(plan.sentences)
+        target = float(rng.uniform(config.turn_min_s, config.turn_max_s))
+        gaps = rng.uniform(*SENTENCE_GAP_S, size=len(sentences))
+        # The last turn is cut to what still fits before the episode's tail.
+        limit = min(config.turn_max_s, duration - TAIL_S - t)
+        chosen: list[int] = []
+        length = 0.0
+        for j, utt in enumerate(sentences):
+            extra = utt.duration_s + (gaps[j] if chosen else 0.0)
+            if length + extra > limit:
+                continue
+            chosen.append(j)
+            length += extra
+            if length >= target:
+                break
+        if length < config.turn_min_s:
+            break
+        start = t
+        for n_in_turn, j in enumerate(chosen):
+            if n_in_turn:
+                t += float(gaps[j])
+            utt, text = sentences[j], plan.sentences[j]
+            first = int(round(t * sr))
+            tracks[plan.speaker][first:first + len(utt.samples)] += utt.samples
+            for w_i, w in enumerate(utt.words):
+                words.append(grammar.Word(
+                    text=_normalise(w.text), raw=w.text, start_s=t + w.start_s, end_s=t + w.end_s,
+                    speaker=plan.speaker, turn_index=len(turns), sentence_index=sentence_index,
+                    sentence_end=w_i == len(utt.words) - 1, question=text.endswith("?"),
+                ))
+            sentence_index += 1
+            t += utt.duration_s
+        turns.append(grammar.Turn(len(turns), plan.speaker, start, t))
+        t += float(rng.uniform(*TURN_GAP_S))
+    if len(turns) < 2:
+        raise InputError(
+            f"episode of {duration:.1f} s holds fewer than two turns: raise min_duration_s"
+        )
+    return turns, words, {role: track[: int(round(duration * sr))] for role, track in
+                          tracks.items()}
+
+
+def _mouth(track: np.ndarray, sr: int, n_frames: int, fps: float) -> np.ndarray:
+    """Mouth opening per frame from the RMS of the person's own audio (0..1)."""
+    hop = sr / fps
+    out = np.zeros(n_frames)
+    for f in range(n_frames):
+        chunk = track[int(f * hop): int((f + 1) * hop)]
+        if chunk.size:
+            out[f] = np.sqrt(np.mean(chunk.astype(np.float64) ** 2))
+    return np.clip(out / 0.12, 0.0, 1.0)
+
+
+def _landmarks(scene: SceneStyle, role: str, channels: np.ndarray):
+    """(frames, 33, 3) world landmarks (MediaPipe convention), (frames, 33, 2) normalised image."""
+    points = body_points(scene.person(role), channels)
+    cam = scene.camera
+    names = [_LANDMARK_SOURCE[name] for name in MEDIAPIPE_LANDMARKS]
+    world = np.stack([points[n] for n in names], axis=1)  # (frames, 33, 3)
+    in_camera = to_camera(cam, world)
+    hips = 0.5 * (in_camera[:, MEDIAPIPE_LANDMARKS.index("left_hip")]
+                  + in_camera[:, MEDIAPIPE_LANDMARKS.index("right_hip")])
+    image = project(cam, in_camera) / np.array([cam.width, cam.height])
+    return in_camera - hips[:, None, :], image
+
+
+def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = True):
+    """The ground truth of episode `index` of `config`'s show, without rendering."""
+    rng_dialogue = config.rng(index, STREAM_DIALOGUE)
+    rng_style = config.rng(index, STREAM_STYLE)
+    rng_gesture = config.rng(index, STREAM_GESTURE)
+    voices = _voices(config.rng(index, STREAM_VOICE), config)
+    duration = float(rng_dialogue.uniform(config.min_duration_s, config.max_duration_s))
+    n_frames = int(round(duration * config.fps))
+    n_plans = int(np.ceil(n_frames / config.fps / 2.0)) + 2  # turns are >= 1 s plus gaps
+    plans = dialogue.plan_turns(n_plans, rng_dialogue)
+    requests = [SpeechRequest(text, str(voices[p.speaker]["voice"]),
+                              int(voices[p.speaker]["rate_wpm"]), int(voices[p.speaker]["pitch"]))
+                for p in plans for text in p.sentences]
+    host = voices["host"]
+    requests.append(SpeechRequest(dialogue.ENROLLMENT_TEXT, str(host["voice"]),
+                                  int(host["rate_wpm"]), int(host["pitch"])))
+    utterances: list[Utterance] = speak_isolated(requests, isolate=isolate_speech)
+    enrollment = utterances.pop()
+    turns, words, tracks = _assemble(config, plans, utterances, n_frames, rng_dialogue)
+    sr = enrollment.sample_rate
+
+    scene = draw_scene(rng_style, config.width, config.height, config.focal_px)
+    personas = grammar.draw_personas(rng_gesture)
+    events = grammar.plan_events(turns, words, personas, rng_gesture)
+    mouth = {role: _mouth(tracks[role], sr, n_frames, config.fps) for role in ROLES}
+    signs = {role: scene.person(role).partner_sign for role in ROLES}
+    channels = grammar.animate(events, turns, words, personas, signs, mouth, n_frames,
+                               config.fps, rng_gesture)
+
+    world, image = zip(*(_landmarks(scene, role, channels[role]) for role in ROLES), strict=True)
+    world_lm = np.stack(world, axis=1)  # (frames, 2, 33, 3)
+    image_lm = np.stack(image, axis=1)  # (frames, 2, 33, 2)
+    inside = np.all((image_lm >= 0.0) & (image_lm <= 1.0), axis=-1).astype(np.float64)
+    kp3, vis = landmarks_to_keypoints(world_lm, inside)
+    kp2, _ = landmarks_to_keypoints(image_lm, inside)
+    return EpisodeTruth(
+        show=config.show, video_id=config.video_id(index), index=index,
+        config_hash=config.episode_hash(index), fps=config.fps, n_frames=n_frames,
+        sample_rate=sr, turns=tuple(turns), words=tuple(words), events=tuple(events),
+        personas=personas, scene=scene, voices=voices,
+        channels=np.stack([channels[r] for r in ROLES], axis=1),
+        landmarks_world=world_lm.astype(np.float32),
+        landmarks_image=image_lm.astype(np.float32),
+        keypoints_3d=mediapipe_world_to_paper(kp3).astype(np.float32),
+        keypoints_2d=kp2.astype(np.float32),
+        visibility=vis.astype(np.float32),
+        audio=(tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32),
+        enrollment=enrollment.samples,
+    )
+
+
+# --- files --------------------------------------------------------------------------------
+
+TRUTH_JSON = "truth.json"
+TRUTH_ARRAYS = "truth_arrays.npz"
+_ARRAYS = ("channels", "landmarks_world", "landmarks_image", "keypoints_3d", "keypoints_2d",
+           "visibility")
+
+
+def truth_document(truth: EpisodeTruth) -> dict[str, object]:
+    """The JSON part of the ground truth: meta, turns, words, events, personas, scene."""
+    return {
+        "show": truth.show, "video_id": truth.video_id, "index": truth.index,
+        "config_hash": truth.config_hash, "fps": truth.fps, "n_frames": truth.n_frames,
+        "duration_s": truth.duration_s, "sample_rate": truth.sample_rate,
+        "roles": list(ROLES), "track_ids": TRACK_IDS,
+        "landmarks": list(MEDIAPIPE_LANDMARKS),
+        "turns": [asdict(t) for t in truth.turns],
+        "words": [asdict(w) for w in truth.words],
+        "events": [asdict(e) for e in truth.events],
+        "personas": {r: asdict(p) for r, p in truth.personas.items()},
+        "scene": asdict(truth.scene),
+        "voices": truth.voices,
+        "arrays": {name: list(getattr(truth, name).shape) for name in _ARRAYS},
+    }
+
+
+def write_truth(truth: EpisodeTruth, folder: Path) -> tuple[Path, Path]:
+    """Write truth.json and truth_arrays.npz, byte-identical for identical truth."""
+    folder.mkdir(parents=True, exist_ok=True)
+    doc_path, arrays_path = folder / TRUTH_JSON, folder / TRUTH_ARRAYS
+    text = json.dumps(truth_document(truth), sort_keys=True, indent=1, default=float)
+    _atomic_write(doc_path, text.encode())
+    buffer = io.BytesIO()
+    # np.savez stamps the current time into the zip; fixed timestamps make the file a pure
+    # function of the arrays (the same seed gives the same bytes).
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name in _ARRAYS:
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            payload = io.BytesIO()
+            np.lib.format.write_array(payload, np.ascontiguousarray(getattr(truth, name)),
+                                      allow_pickle=False)
+            archive.writestr(info, payload.getvalue())
+    _atomic_write(arrays_path, buffer.getvalue())
+    return doc_path, arrays_path
+
+
+def _atomic_write(path: Path, payload: bytes) -> None:
+    temp = path.with_name(f".tmp-{path.name}")
+    temp.write_bytes(payload)
+    temp.replace(path)
+
+
+@dataclass(frozen=True)
+class LoadedTruth:
+    """Ground truth read back from an episode folder (what the tables need)."""
+
+    document: dict
+    arrays: dict[str, np.ndarray]
+
+    @property
+    def show(self) -> str:
+        return str(self.document["show"])
+
+    @property
+    def video_id(self) -> str:
+        return str(self.document["video_id"])
+
+
+def read_truth(folder: Path) -> LoadedTruth:
+    """Read an episode's truth.json + truth_arrays.npz."""
+    doc_path, arrays_path = Path(folder) / TRUTH_JSON, Path(folder) / TRUTH_ARRAYS
+    if not doc_path.exists() or not arrays_path.exists():
+        raise InputError(f"no ground truth in {folder}: generate the episode first "
+                         "(generate_episode / generate_show)")
+    document = json.loads(doc_path.read_text())
+    with np.load(arrays_path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    return LoadedTruth(document, arrays)
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+

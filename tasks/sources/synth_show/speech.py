@@ -1,0 +1,229 @@
+"""Speech for the Synth Show: espeak-ng through ctypes, with each word's start and end time.
+
+`espeakng-loader` ships libespeak-ng 1.52 and its voice data (DESIGN.md). In retrieval mode
+(`AUDIO_OUTPUT_RETRIEVAL`) espeak calls our callback synchronously with 16-bit samples and
+events; WORD events carry the word's character position and its first sample. A word's end is
+the last loud sample before the next word (or clause end) starts, so pauses between words are
+real silences in the time line, which the gesture grammar uses for listener nods.
+
+espeak-ng keeps global state: one `Speaker` per process, calls serialised by a lock, and a
+whole episode's script spoken in a fresh process (`speak_isolated`, see there why).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import multiprocessing
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import espeakng_loader
+import numpy as np
+
+from tasks.errors import ConfigError, InputError
+
+_AUDIO_OUTPUT_RETRIEVAL = 1
+_INITIALIZE_DONT_EXIT = 0x8000
+_POS_CHARACTER = 1
+_CHARS_AUTO = 0
+_EVENT_LIST_TERMINATED = 0
+_EVENT_WORD = 1
+_EVENT_END = 5
+_EVENT_MSG_TERMINATED = 6
+_PARAM_RATE = 1
+_PARAM_PITCH = 3
+
+# A word's audible end: the envelope (10 ms RMS) drops below this fraction of full scale.
+_SILENCE_RMS = 0.02
+_ENVELOPE_S = 0.010
+
+
+class _Event(ctypes.Structure):
+    _fields_ = [
+        ("type", ctypes.c_int),
+        ("unique_identifier", ctypes.c_uint),
+        ("text_position", ctypes.c_int),  # 1-based character position in the text
+        ("length", ctypes.c_int),  # characters of the word
+        ("audio_position", ctypes.c_int),  # milliseconds
+        ("sample", ctypes.c_int),  # sample index of the event
+        ("user_data", ctypes.c_void_p),
+        ("id", ctypes.c_void_p),
+    ]
+
+
+_CALLBACK = ctypes.CFUNCTYPE(
+    ctypes.c_int, ctypes.POINTER(ctypes.c_short), ctypes.c_int, ctypes.POINTER(_Event)
+)
+
+
+@dataclass(frozen=True)
+class SpokenWord:
+    """One word of an utterance: its text span and its time (s, from the utterance start)."""
+
+    text: str
+    char_start: int
+    start_s: float
+    end_s: float
+
+
+@dataclass(frozen=True)
+class Utterance:
+    """Synthesised speech: float32 mono samples in [-1, 1] and the words' timings."""
+
+    samples: np.ndarray
+    sample_rate: int
+    words: tuple[SpokenWord, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.samples) / self.sample_rate
+
+
+class Speaker:
+    """The process-wide espeak-ng engine (use `speaker()`)."""
+
+    def __init__(self) -> None:
+        self._lib = ctypes.CDLL(espeakng_loader.get_library_path())
+        self._lib.espeak_Initialize.restype = ctypes.c_int
+        rate = self._lib.espeak_Initialize(
+            _AUDIO_OUTPUT_RETRIEVAL, 0, espeakng_loader.get_data_path().encode(),
+            _INITIALIZE_DONT_EXIT,
+        )
+        if rate <= 0:
+            raise InputError(
+                f"espeak-ng failed to initialise from {espeakng_loader.get_data_path()}: "
+                "reinstall espeakng-loader (make setup)"
+            )
+        self.sample_rate = rate
+        self._chunks: list[np.ndarray] = []
+        self._events: list[tuple[int, int, int, int]] = []
+        # Keep a reference: ctypes frees the trampoline when the Python object dies.
+        self._callback = _CALLBACK(self._on_audio)
+        self._lib.espeak_SetSynthCallback(self._callback)
+        self._lock = threading.Lock()
+
+    def _on_audio(self, wav, n_samples, events) -> int:  # noqa: ANN001 (ctypes pointers)
+        if n_samples > 0:
+            self._chunks.append(np.ctypeslib.as_array(wav, shape=(n_samples,)).copy())
+        i = 0
+        while events[i].type != _EVENT_LIST_TERMINATED:
+            e = events[i]
+            self._events.append((e.type, e.text_position, e.length, e.sample))
+            i += 1
+        return 0
+
+    def say(self, text: str, voice: str, rate_wpm: int = 165, pitch: int = 50) -> Utterance:
+        """Synthesise `text` (ASCII) with `voice`; word times come from espeak's events."""
+        if not text.isascii():
+            raise InputError(f"speech text must be ASCII, got {text!r}")
+        with self._lock:
+            if self._lib.espeak_SetVoiceByName(voice.encode()) != 0:
+                raise ConfigError(
+                    f"espeak-ng voice {voice!r} is not available; try 'en-us+m3' or 'en+f3' "
+                    "(DESIGN.md: 'en-gb' fails through this call)"
+                )
+            self._lib.espeak_SetParameter(_PARAM_RATE, int(rate_wpm), 0)
+            self._lib.espeak_SetParameter(_PARAM_PITCH, int(pitch), 0)
+            self._chunks.clear()
+            self._events.clear()
+            data = text.encode()
+            # espeak-ng's noise sources draw from its own generator, seeded from the clock at
+            # start-up: a fixed seed per call makes a fresh process reproducible.
+            self._lib.espeak_ng_SetRandSeed(ctypes.c_long(0))
+            status = self._lib.espeak_Synth(
+                data, len(data) + 1, 0, _POS_CHARACTER, 0, _CHARS_AUTO, None, None
+            )
+            self._lib.espeak_Synchronize()
+            if status != 0:
+                raise InputError(f"espeak-ng could not synthesise {text!r} (status {status})")
+            pcm = np.concatenate(self._chunks) if self._chunks else np.zeros(0, np.int16)
+            events = list(self._events)
+        samples = pcm.astype(np.float32) / 32768.0
+        return Utterance(samples, self.sample_rate, _words(text, events, samples,
+                                                           self.sample_rate))
+
+
+def _envelope(samples: np.ndarray, sample_rate: int) -> tuple[np.ndarray, int]:
+    hop = max(1, int(_ENVELOPE_S * sample_rate))
+    n = len(samples) // hop
+    frames = samples[: n * hop].reshape(n, hop)
+    return np.sqrt((frames.astype(np.float64) ** 2).mean(axis=1)), hop
+
+
+def _words(
+    text: str, events: list[tuple[int, int, int, int]], samples: np.ndarray, sample_rate: int
+) -> tuple[SpokenWord, ...]:
+    """Word spans from WORD events; a word ends at its last loud sample before the next event."""
+    rms, hop = _envelope(samples, sample_rate)
+    starts = [(pos, length, sample) for kind, pos, length, sample in events
+              if kind == _EVENT_WORD and length > 0]
+    # Anything after a word that is not that word: the next word, a clause end, the message end.
+    boundaries = sorted({sample for kind, _, _, sample in events
+                         if kind in (_EVENT_WORD, _EVENT_END, _EVENT_MSG_TERMINATED)} |
+                        {len(samples)})
+    words = []
+    for pos, length, first in starts:
+        chunk = text[pos - 1: pos - 1 + length]
+        token = chunk.strip(" ,.?!;:\"")
+        if not token:
+            continue
+        limit = next((b for b in boundaries if b > first), len(samples))
+        lo, hi = first // hop, max(first // hop + 1, limit // hop)
+        loud = np.flatnonzero(rms[lo:hi] > _SILENCE_RMS)
+        last = (lo + loud[-1] + 1) * hop if loud.size else limit
+        end = min(max(last, first + hop), limit)
+        words.append(SpokenWord(token, pos - 1, first / sample_rate, float(end) / sample_rate))
+    return tuple(words)
+
+
+@dataclass(frozen=True)
+class SpeechRequest:
+    """One sentence to speak: text, espeak-ng voice, rate (words/min) and pitch (0-99)."""
+
+    text: str
+    voice: str
+    rate_wpm: int
+    pitch: int
+
+
+def _speak_all(requests: tuple[SpeechRequest, ...]) -> list[Utterance]:
+    engine = Speaker()
+    return [engine.say(r.text, r.voice, r.rate_wpm, r.pitch) for r in requests]
+
+
+def speak_isolated(requests: list[SpeechRequest], isolate: bool = True) -> list[Utterance]:
+    """Speak `requests` in order in a fresh process, so the samples depend only on the requests.
+
+    espeak-ng carries state from one utterance to the next (measured: the same sentence spoken
+    twice in one process differs by ~10 ms and in its samples, even after espeak_Terminate; a
+    fixed espeak_ng_SetRandSeed only removes the noise part), while the same sequence of calls
+    in a fresh process is identical run after run. The same seed must give the same episode, so
+    each episode speaks its whole script in a process of its own ("forkserver": a clean child,
+    safe from threaded parents such as Prefect workers). `isolate=False` is for callers that
+    already run one episode per fresh process.
+    """
+    if not isolate:
+        return _speak_all(tuple(requests))
+    with ProcessPoolExecutor(max_workers=1, mp_context=fresh_process_context()) as pool:
+        return pool.submit(_speak_all, tuple(requests)).result()
+
+
+def fresh_process_context() -> multiprocessing.context.BaseContext:
+    """A forkserver context whose server has this module imported but espeak not started."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([__name__])
+    return context
+
+
+def trim_silence(utterance: Utterance) -> Utterance:
+    """Cut leading/trailing silence: the audio starts at the first and ends at the last word."""
+    if not utterance.words:
+        return utterance
+    sr = utterance.sample_rate
+    first = int(utterance.words[0].start_s * sr)
+    last = int(np.ceil(utterance.words[-1].end_s * sr))
+    shift = first / sr
+    words = tuple(SpokenWord(w.text, w.char_start, w.start_s - shift, w.end_s - shift)
+                  for w in utterance.words)
+    return Utterance(utterance.samples[first:last].copy(), sr, words)
