@@ -173,6 +173,7 @@ def words_in_window(midpoints_s: np.ndarray, start_frame: int, n_steps: int) -> 
 class ClipFrames:
     """One clip's features per role on a dense frame grid starting at `first_frame`."""
 
+    clip_id: str
     first_frame: int
     features: dict[str, np.ndarray]  # role -> (n_frames, 36) float32, zeros where unusable
     usable: dict[str, np.ndarray]  # role -> (n_frames,) bool: row present and valid
@@ -180,6 +181,7 @@ class ClipFrames:
     @classmethod
     def from_rows(cls, rows: pl.DataFrame) -> ClipFrames:
         """From one clip's `poses_normalized` rows of one method."""
+        clip_id = rows.item(0, "clip_id")
         frames = rows.get_column("frame").to_numpy()
         first = int(frames.min())
         n_frames = int(frames.max()) - first + 1
@@ -194,14 +196,19 @@ class ClipFrames:
                 feats[offsets[valid]] = part.get_column("features").to_numpy()[valid]
                 ok[offsets[valid]] = True
             features[role], usable[role] = feats, ok
-        return cls(first, features, usable)
+        return cls(clip_id, first, features, usable)
 
     def steps(self, role: str, start_frame: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """(7, 360) steps and (7,) mask of `role` for the window (zero-padded)."""
         offset = start_frame - self.first_frame
         frames = self.features[role][offset: offset + n_steps * FRAMES_PER_STEP]
-        steps, mask = pack_steps(frames, max_steps=MAX_STEPS, frames_per_step=FRAMES_PER_STEP)
-        return np.asarray(steps, dtype=np.float32), np.asarray(mask, dtype=bool)
+        try:
+            steps, mask = pack_steps(frames, max_steps=MAX_STEPS,
+                                     frames_per_step=FRAMES_PER_STEP)
+        except InputError as exc:
+            raise InputError(f"clip {self.clip_id}, {role}, frames {start_frame}.."
+                             f"{start_frame + len(frames) - 1}: {exc}") from None
+        return steps, mask
 
 
 @dataclass(frozen=True)

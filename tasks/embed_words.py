@@ -38,7 +38,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gensim
 import numpy as np
@@ -55,6 +55,9 @@ from tasks.errors import ConfigError, InputError
 from tasks.settings import Settings
 from tasks.splits import SplitConfig, split_of
 
+if TYPE_CHECKING:
+    from mlflow import MlflowClient
+
 log = logging.getLogger(__name__)
 
 OOV_POLICIES = ("mean", "zero")
@@ -63,6 +66,7 @@ VECTORS_FILE = "vectors.kv"
 META_FILE = "meta.json"
 # Changing this module changes every model id and cache key (STYLE.md rule 10).
 CODE_VERSION = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
+_PARAM_VALUE_LIMIT = 6000  # MLflow's maximum parameter value length
 _PRETRAINED_FORMATS = {".txt": "text", ".vec": "text", ".bin": "binary", ".kv": "keyedvectors"}
 
 
@@ -359,41 +363,55 @@ def load_word_lookup(word_model: WordModel) -> WordLookup:
     return WordLookup(vectors=vectors, oov_vector=oov)
 
 
-def log_word_model(settings: Settings, word_model: WordModel) -> str:
-    """Record the word model in MLflow (params, corpus fingerprint, files); returns the run id.
+def _ensure_experiment(mlflow_client: MlflowClient, settings: Settings, show: str) -> str:
+    """The show's experiment id, `gesturebot/<show>` with artifacts under `<artifacts>/<show>`.
 
-    Idempotent: a run already tagged with this model id is returned instead of a new one.
+    The same convention as tasks/tracking.py (the models room's MLflow helper, not yet on main
+    when this was written); switch to `tracking.ensure_experiment` once it is.
     """
-    # tasks/tracking.py (the models room's MLflow helper) is not on main yet: this talks to
-    # MLflow through an explicit client on the Settings' URIs (no global mlflow state).
-    from mlflow.tracking import MlflowClient
+    name = f"gesturebot/{layout.validate_id(show, 'show')}"
+    existing = mlflow_client.get_experiment_by_name(name)
+    if existing is not None:
+        return existing.experiment_id
+    location = f"{settings.mlflow_artifact_root.rstrip('/')}/{show}"
+    return mlflow_client.create_experiment(name, artifact_location=location,
+                                           tags={"gesturebot.show": show})
 
-    client = MlflowClient(tracking_uri=settings.mlflow_tracking_uri)
-    name = f"gesturebot-{word_model.show}"
-    experiment = client.get_experiment_by_name(name)
-    experiment_id = experiment.experiment_id if experiment else client.create_experiment(
-        name, artifact_location=f"{settings.mlflow_artifact_root}/{name}")
-    existing = client.search_runs(
+
+def log_word_model(settings: Settings, word_model: WordModel) -> str:
+    """Record the word model in the show's MLflow experiment; returns the run id.
+
+    Params are the config, tags carry the model id and the corpus fingerprint, the model folder
+    is the run's `word2vec/` artifact. Idempotent: the run already tagged with this model id is
+    returned instead of logging a second one.
+    """
+    from mlflow import MlflowClient  # ~3 s to import: only the logging path pays for it
+
+    mlflow_client = MlflowClient(tracking_uri=settings.mlflow_tracking_uri)
+    experiment_id = _ensure_experiment(mlflow_client, settings, word_model.show)
+    existing = mlflow_client.search_runs(
         [experiment_id], filter_string=f"tags.word_model_id = '{word_model.model_id}'",
         max_results=1)
     if existing:
         return existing[0].info.run_id
-    run = client.create_run(experiment_id, run_name=f"word2vec-{word_model.model_id}", tags={
-        "stage": "embed_words", "word_model_id": word_model.model_id,
-        "corpus_fingerprint": word_model.corpus_fingerprint, "show": word_model.show,
-        "train_videos": ",".join(word_model.train_videos)[:5000],
-    })
+    run = mlflow_client.create_run(
+        experiment_id, run_name=f"word2vec-{word_model.model_id}",
+        tags={"stage": "embed_words", "word_model_id": word_model.model_id,
+              "corpus_fingerprint": word_model.corpus_fingerprint,
+              "gesturebot.show": word_model.show})
     run_id = run.info.run_id
     config = asdict(word_model.config)
     split = config.pop("split")
-    for key, value in {**config, **{f"split_{k}": v for k, v in split.items()},
-                       "vector_size": WORD_DIM, "sg": 0}.items():
-        client.log_param(run_id, key, value)
+    params = {**config, **{f"split.{k}": v for k, v in split.items()},
+              "vector_size": WORD_DIM, "sg": 0,
+              "train_videos": ",".join(word_model.train_videos)[:_PARAM_VALUE_LIMIT]}
+    for key, value in params.items():
+        mlflow_client.log_param(run_id, key, str(value))
     for key in ("vocab_size", "lookup_size", "n_sentences", "n_tokens", "n_pretrained_overlap"):
-        client.log_metric(run_id, key, getattr(word_model, key))
-    client.log_metric(run_id, "n_train_videos", len(word_model.train_videos))
-    client.log_artifacts(run_id, word_model.path, artifact_path="word2vec")
-    client.set_terminated(run_id)
+        mlflow_client.log_metric(run_id, key, getattr(word_model, key))
+    mlflow_client.log_metric(run_id, "n_train_videos", len(word_model.train_videos))
+    mlflow_client.log_artifacts(run_id, word_model.path, artifact_path="word2vec")
+    mlflow_client.set_terminated(run_id)
     return run_id
 
 

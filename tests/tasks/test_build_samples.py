@@ -6,41 +6,19 @@ import csv
 import datetime as dt
 import io as text_io
 import json
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 import pytest
+from prefect import flow
+from typer.testing import CliRunner
 
-# --- LOCAL TEST DOUBLE (delete once tasks/packing.py is on main) -----------------------------
-# The gesture-parsing room owns tasks/packing.py; until it lands, this stands in for the agreed
-# contract (COMMON.md): pack_steps(frames (T, 36)) -> (steps (7, 360) float32, mask (7,) bool),
-# step i = frames[10 i: 10 i + 10] flattened row-major, zero-padded after the last whole step.
-try:
-    import tasks.packing  # noqa: F401
-except ModuleNotFoundError:
-    def _pack_steps(frames, max_steps=7, frames_per_step=10):
-        n = len(frames) // frames_per_step
-        steps = np.zeros((max_steps, 36 * frames_per_step), dtype=np.float32)
-        steps[:n] = np.asarray(frames[: n * frames_per_step]).reshape(n, -1)
-        return steps, np.arange(max_steps) < n
-
-    _fake = types.ModuleType("tasks.packing")
-    _fake.pack_steps = _pack_steps
-    _fake.__file__ = __file__  # the stage cache hashes the module's source
-    sys.modules["tasks.packing"] = _fake
-# ----------------------------------------------------------------------------------------------
-
-from prefect import flow  # noqa: E402
-from typer.testing import CliRunner  # noqa: E402
-
-from flows.cli import app  # noqa: E402
-from flows.runtime import flow_environment  # noqa: E402
-from storage_schemas import io  # noqa: E402
-from storage_schemas.skeleton import FRAME_DIM, MAX_STEPS, STEP_DIM, WORD_DIM  # noqa: E402
-from tasks.build_samples import (  # noqa: E402
+from flows.cli import app
+from flows.runtime import flow_environment
+from storage_schemas import io
+from storage_schemas.skeleton import FRAME_DIM, MAX_STEPS, STEP_DIM, WORD_DIM
+from tasks.build_samples import (
     SampleConfig,
     build_samples,
     build_samples_task,
@@ -50,15 +28,15 @@ from tasks.build_samples import (  # noqa: E402
     windows_in_run,
     words_in_window,
 )
-from tasks.embed_words import (  # noqa: E402
+from tasks.embed_words import (
     WordVectorConfig,
     load_word_lookup,
     train_word_vectors,
     train_word_vectors_task,
 )
-from tasks.errors import ConfigError, InputError  # noqa: E402
-from tasks.settings import Settings  # noqa: E402
-from tasks.splits import SplitConfig, split_of  # noqa: E402
+from tasks.errors import ConfigError, InputError
+from tasks.settings import Settings
+from tasks.splits import SplitConfig, split_of
 
 SHOW = "talk"
 WORDS = WordVectorConfig(min_count=1, epochs=3)
