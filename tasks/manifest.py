@@ -238,9 +238,14 @@ def _enrollment(table: dict[str, Any], base: Path, where: str) -> HostEnrollment
         raise ConfigError(f"{where} file: must be a path string relative to the manifest")
     video = table.get("video")
     if video is not None:
-        video = video_id_of(video) if isinstance(video, str) else None
-        if video is None:
+        if not isinstance(video, str):
             raise ConfigError(f"{where} video: must be a YouTube id/url or a local video's id")
+        video = video_id_of(video) or video
+        try:
+            layout.validate_id(video, "video")
+        except InvalidIdError as exc:
+            raise ConfigError(f"{where} video: {exc}; write a YouTube id/url or the stem of "
+                              "a local file") from None
     generated = table.get("generated", False)
     if not isinstance(generated, bool):
         raise ConfigError(f"{where} generated: must be true or false")

@@ -54,12 +54,12 @@ Kind: captions
 Language: en
 
 00:00:00.160 --> 00:00:02.070 align:start position:0%
- 
+<SPACE>
 hello<00:00:00.560><c> everybody</c><00:00:01.280><c> welcome</c>
 
 00:00:02.070 --> 00:00:02.080 align:start position:0%
 hello everybody welcome
- 
+<SPACE>
 
 00:00:02.080 --> 00:00:05.040 align:start position:0%
 hello everybody welcome
@@ -67,8 +67,8 @@ hello everybody welcome
 
 00:00:05.040 --> 00:00:05.050 align:start position:0%
 [Applause] to the show
- 
-"""
+<SPACE>
+""".replace("<SPACE>", " ")  # YouTube writes lines holding one space
 
 VTT_PLAIN = """WEBVTT
 
@@ -117,7 +117,7 @@ def test_json3_without_offsets_spreads_words_over_the_event() -> None:
     assert all(w.approximate for w in words)
     assert words[0].start_s == pytest.approx(1.0)
     assert words[-1].end_s == pytest.approx(3.0)
-    assert all(a.end_s == pytest.approx(b.start_s) for a, b in zip(words, words[1:]))
+    assert all(a.end_s == pytest.approx(b.start_s) for a, b in zip(words, words[1:], strict=False))
 
 
 def test_youtube_vtt_uses_inline_times_and_skips_repeated_lines() -> None:
