@@ -43,7 +43,7 @@ class SynthShowConfig:
     crf: H.264 quality (lower = better; 20 keeps MediaPipe's accuracy on the mannequin).
     """
 
-    show: str = "synth-show"
+    show: str = "synth"  # infra/shows/synth.toml names the demo show "synth"
     n_episodes: int = 3
     seed: int = 0
     min_duration_s: float = 20.0

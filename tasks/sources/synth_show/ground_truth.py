@@ -26,12 +26,14 @@ import hashlib
 import io
 import json
 import zipfile
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from tasks.errors import InputError
+from tasks.errors import ConfigError, InputError
 from tasks.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
@@ -52,7 +54,12 @@ from tasks.sources.synth_show.config import (
     STREAM_VOICE,
     SynthShowConfig,
 )
-from tasks.sources.synth_show.speech import SpeechRequest, Utterance, speak_isolated
+from tasks.sources.synth_show.speech import (
+    SpeechRequest,
+    Utterance,
+    fresh_process_context,
+    speak_isolated,
+)
 
 ROLES = ("host", "guest")
 TRACK_IDS = {"host": 0, "guest": 1}
@@ -201,8 +208,13 @@ def _landmarks(scene: SceneStyle, role: str, channels: np.ndarray):
     return in_camera - hips[:, None, :], image
 
 
-def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = True):
-    """The ground truth of episode `index` of `config`'s show, without rendering."""
+def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = True
+                   ) -> EpisodeTruth:
+    """The ground truth of episode `index` of `config`'s show, without rendering.
+
+    isolate_speech: speak in a fresh process (see `speech.speak_isolated`); False only where the
+    caller already runs each episode in a fresh process (`generate_truths`).
+    """
     rng_dialogue = config.rng(index, STREAM_DIALOGUE)
     rng_style = config.rng(index, STREAM_STYLE)
     rng_gesture = config.rng(index, STREAM_GESTURE)
@@ -250,6 +262,27 @@ def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = T
         audio=(tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32),
         enrollment=enrollment.samples,
     )
+
+
+def _truth_in_fresh_process(config: SynthShowConfig, index: int) -> EpisodeTruth:
+    return generate_truth(config, index, isolate_speech=False)
+
+
+def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = None,
+                    workers: int = 2) -> Iterator[EpisodeTruth]:
+    """Truth of many episodes (default: all of the show), in order, `workers` at a time.
+
+    Each episode runs in a process of its own (max_tasks_per_child=1), which is what makes its
+    speech reproducible without a second process per episode.
+    """
+    todo = list(range(config.n_episodes) if indices is None else indices)
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
+    with ProcessPoolExecutor(workers, mp_context=fresh_process_context(),
+                             max_tasks_per_child=1) as pool:
+        futures = [pool.submit(_truth_in_fresh_process, config, i) for i in todo]
+        for future in futures:
+            yield future.result()
 
 
 # --- files --------------------------------------------------------------------------------

@@ -1,0 +1,50 @@
+"""Prefect tasks of the Synth Show: the rendered show and the fast ground-truth tables.
+
+`generate_synth_show` is not cached by Prefect: `generate_show` keeps its own cache on disk
+(episode.json + config hash per episode), which also notices deleted or partial episodes that a
+Prefect cache record would not. `write_synth_ground_truth` is cached on config + code
+(tasks/caching.py); its WriteResults carry the partitions' content hashes downstream.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from prefect import get_run_logger, task
+from prefect.cache_policies import NO_CACHE
+
+from storage_schemas.layout import synth_dir
+from tasks.caching import stage_cache
+from tasks.settings import Settings
+from tasks.sources.synth_show.config import SynthShowConfig
+from tasks.sources.synth_show.episode import EpisodeFiles, generate_show
+from tasks.sources.synth_show.tables import write_show_ground_truth
+
+CODE = tuple(f"tasks.sources.synth_show.{m}" for m in (
+    "config", "speech", "dialogue", "grammar", "body", "ground_truth", "tables"))
+
+
+def show_folder(config: SynthShowConfig, settings: Settings) -> Path:
+    """Where a show's episodes live under the data root (storage_schemas.layout)."""
+    return Path(synth_dir(settings, config.show))
+
+
+@task(name="generate_synth_show", retries=1, retry_delay_seconds=[5], cache_policy=NO_CACHE)
+def generate_synth_show(config: SynthShowConfig, settings: Settings, workers: int = 2
+                        ) -> list[EpisodeFiles]:
+    """Render (or find cached) every episode of the show under <data root>/synth/<show>/."""
+    episodes = generate_show(config, show_folder(config, settings), workers=workers)
+    get_run_logger().info("synth show %s: %d episodes in %s", config.show, len(episodes),
+                          show_folder(config, settings))
+    return episodes
+
+
+@task(name="write_synth_ground_truth", retries=1, retry_delay_seconds=[5],
+      **stage_cache(code=CODE, exclude=("workers",)))
+def write_synth_ground_truth(config: SynthShowConfig, settings: Settings, workers: int = 2
+                             ) -> list[str]:
+    """Fast mode: clips/words/poses with source='ground_truth' for every episode, no video."""
+    video_ids = write_show_ground_truth(config, settings, workers=workers)
+    get_run_logger().info("synth show %s: ground truth of %d episodes written", config.show,
+                          len(video_ids))
+    return video_ids

@@ -1,0 +1,165 @@
+"""The fast ground-truth mode: `clips`, `words` and `poses` straight from the generator's truth.
+
+Rows are those the real pipeline writes for the same episode, with `source='ground_truth'`:
+* clips: one per speaker turn (clip_id `<video_id>-c<NNNN>`, NNNN = the turn's index), the
+  turn's speech span, confidence 1, kept, n_frames, two_person_fraction 1;
+* words: every word with its espeak-ng time, assigned to its turn's clip, `approximate=False`;
+* poses: both people in every frame of every clip, frames chosen as the pose stage chooses
+  them (`FrameRange.of_span`: the 25 fps instants in [start_s, end_s)), track_id 0 for the host
+  and 1 for the guest, `speaking` = the clip's speaker, `swap_repaired=False`.
+Only the pose estimator's error separates these rows from the rendered path's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from storage_schemas import io
+from storage_schemas.io import WriteResult
+from storage_schemas.skeleton import N_KEYPOINTS
+from tasks.errors import InputError
+from tasks.pose.decode import FrameRange
+from tasks.settings import Settings
+from tasks.sources.synth_show.config import SynthShowConfig
+from tasks.sources.synth_show.episode import EpisodeFiles
+from tasks.sources.synth_show.ground_truth import (
+    ROLES,
+    TRACK_IDS,
+    EpisodeTruth,
+    LoadedTruth,
+    generate_truths,
+    read_truth,
+    truth_document,
+)
+
+SOURCE = "ground_truth"
+
+
+def clip_id(video_id: str, clip_index: int) -> str:
+    """The project's clip id scheme."""
+    return f"{video_id}-c{clip_index:04d}"
+
+
+def as_loaded(episode: EpisodeTruth | EpisodeFiles | LoadedTruth | Path) -> LoadedTruth:
+    """Any form of an episode's truth -> the document + arrays form the rows are built from."""
+    if isinstance(episode, LoadedTruth):
+        return episode
+    if isinstance(episode, EpisodeTruth):
+        arrays = {name: getattr(episode, name) for name in
+                  ("keypoints_2d", "keypoints_3d", "visibility")}
+        return LoadedTruth(truth_document(episode), arrays)
+    if isinstance(episode, EpisodeFiles):
+        return read_truth(episode.folder)
+    if isinstance(episode, Path | str):
+        return read_truth(Path(episode))
+    raise InputError(f"cannot read ground truth from {type(episode).__name__}")
+
+
+def _frames(turn: dict) -> FrameRange:
+    return FrameRange.of_span(float(turn["start_s"]), float(turn["end_s"]))
+
+
+def clip_rows(truth: LoadedTruth, show: str) -> list[dict]:
+    doc = truth.document
+    rows = []
+    for turn in doc["turns"]:
+        frames = _frames(turn)
+        n = max(0, min(frames.stop, int(doc["n_frames"])) - frames.first)
+        rows.append({
+            "show": show, "video_id": truth.video_id,
+            "clip_id": clip_id(truth.video_id, int(turn["index"])),
+            "clip_index": int(turn["index"]), "start_s": float(turn["start_s"]),
+            "end_s": float(turn["end_s"]), "speaker": turn["speaker"], "confidence": 1.0,
+            "source": SOURCE, "has_words": True, "kept": True, "drop_reason": None,
+            "n_frames": n, "two_person_fraction": 1.0,
+        })
+    return rows
+
+
+def word_rows(truth: LoadedTruth, show: str) -> list[dict]:
+    rows = []
+    position: dict[int, int] = {}
+    for word in truth.document["words"]:
+        turn = int(word["turn_index"])
+        rows.append({
+            "show": show, "video_id": truth.video_id, "clip_id": clip_id(truth.video_id, turn),
+            "word_index": position.get(turn, 0), "word": word["text"], "raw": word["raw"],
+            "start_s": float(word["start_s"]), "end_s": float(word["end_s"]),
+            "speaker": word["speaker"], "source": SOURCE, "approximate": False,
+        })
+        position[turn] = position.get(turn, 0) + 1
+    return rows
+
+
+def _fixed(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
+    flat = pa.array(np.ascontiguousarray(values, np.float32).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, width)
+
+
+def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
+    """Both people in every frame of every clip, as an Arrow table of the `poses` schema."""
+    doc, arrays = truth.document, truth.arrays
+    fps, n_frames = float(doc["fps"]), int(doc["n_frames"])
+    parts = []
+    for turn in doc["turns"]:
+        frames = _frames(turn)
+        idx = np.arange(frames.first, min(frames.stop, n_frames))
+        n = len(idx)
+        for r, role in enumerate(ROLES):
+            parts.append(pa.table({
+                "show": pa.array([show] * n, pa.string()),
+                "video_id": pa.array([truth.video_id] * n, pa.string()),
+                "clip_id": pa.array([clip_id(truth.video_id, int(turn["index"]))] * n),
+                "frame": pa.array(idx.astype(np.int32)),
+                "time_s": pa.array(idx / fps),
+                "role": pa.array([role] * n, pa.string()),
+                "track_id": pa.array(np.full(n, TRACK_IDS[role], np.int32)),
+                "speaking": pa.array(np.full(n, turn["speaker"] == role)),
+                "keypoints_2d": _fixed(arrays["keypoints_2d"][idx, r], 2 * N_KEYPOINTS),
+                "keypoints_3d": _fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),
+                "visibility": _fixed(arrays["visibility"][idx, r], N_KEYPOINTS),
+                "swap_repaired": pa.array(np.zeros(n, bool)),
+                "source": pa.array([SOURCE] * n, pa.string()),
+            }))
+    return pa.concat_tables(parts)
+
+
+def write_ground_truth_tables(
+    episodes: Iterable[EpisodeTruth | EpisodeFiles | LoadedTruth | Path],
+    settings: Settings,
+    show: str | None = None,
+) -> dict[str, list[WriteResult]]:
+    """Write clips, words and poses of each episode (one partition per table and episode).
+
+    `show` names the `show` partition (default: the show the episodes were generated for).
+    Rewriting an episode replaces its partitions (the writer is atomic per partition).
+    """
+    written: dict[str, list[WriteResult]] = {"clips": [], "words": [], "poses": []}
+    for episode in episodes:
+        truth = as_loaded(episode)
+        name = show or truth.show
+        key = {"show": name, "video_id": truth.video_id}
+        written["clips"].append(io.write_partition("clips", clip_rows(truth, name), settings,
+                                                   **key))
+        written["words"].append(io.write_partition("words", word_rows(truth, name), settings,
+                                                   **key))
+        written["poses"].append(io.write_partition("poses", pose_table(truth, name), settings,
+                                                   **key))
+    return written
+
+
+def write_show_ground_truth(config: SynthShowConfig, settings: Settings, workers: int = 2
+                           ) -> list[str]:
+    """The fast mode for a whole show: generate every episode's truth and write its tables.
+
+    Nothing is rendered; returns the video ids written.
+    """
+    written = []
+    for truth in generate_truths(config, workers=workers):
+        write_ground_truth_tables([truth], settings, config.show)
+        written.append(truth.video_id)
+    return written
