@@ -40,16 +40,17 @@ class CameraConfig:
 
     distance_m: camera-to-belly distance; long enough that perspective is gentle (a talk-show
         shot), short enough that near/far arms differ visibly in size.
-    view_height_m: height of the world visible at the belly's depth; 1.8 m fits hips to raised
-        hands (belly at 0, hips ~-0.25 m, head top ~0.6 m, raised hands ~1.3 m).
+    view_height_m: height of the world visible at the belly's depth; 1.5 m fits hips to raised
+        hands at DEFAULT_BONE_LENGTHS (belly at 0, hips ~-0.25 m, head top ~0.55 m, raised
+        hands ~1.0 m) with a margin.
     centre_z_m: height the image centre looks at.
     """
 
     width: int = 360
     height: int = 400
     distance_m: float = 3.0
-    view_height_m: float = 1.8
-    centre_z_m: float = 0.4
+    view_height_m: float = 1.5
+    centre_z_m: float = 0.3
 
     def __post_init__(self) -> None:
         if self.width < 16 or self.height < 16 or self.width % 2 or self.height % 2:
