@@ -1,0 +1,149 @@
+"""Run the pose estimator over frame ranges of a video: decode overlapped with inference, and one
+landmarker per worker process so both cores work (the landmarker itself uses about one core).
+
+Each range gets a fresh landmarker, so results do not depend on how ranges are spread over
+workers (VIDEO mode carries tracking state from frame to frame). This module imports no Prefect,
+so spawned workers start quickly.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import TypeVar
+
+import numpy as np
+
+from storage_schemas.skeleton import FPS
+from tasks.pose.decode import FrameRange, sample_frames
+from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
+
+T = TypeVar("T")
+
+THUMBNAIL_WIDTH = 160  # grey thumbnails for the still-picture filter
+PREFETCH_FRAMES = 8
+
+
+@dataclass(frozen=True)
+class RangeJob:
+    """One unit of work: frames [first, stop) of a video through one landmarker."""
+
+    media_path: str
+    frames: FrameRange
+    estimator: EstimatorConfig
+    model_path: str
+
+
+@dataclass(frozen=True)
+class RangeResult:
+    """What a range gave: per decoded frame its index, the people found and a thumbnail."""
+
+    job: RangeJob
+    frames: np.ndarray  # (n,) int64, 25 fps frame indices (frames past the video's end absent)
+    detections: list[Detections]
+    thumbnails: np.ndarray  # (n, h, w) uint8 grey
+
+
+def prefetch(items: Iterable[T], depth: int = PREFETCH_FRAMES) -> Iterator[T]:
+    """Iterate `items` in a background thread, `depth` ahead (PyAV decodes without the GIL)."""
+    buffer: queue.Queue[tuple[str, object]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        buffer.put(("item", item), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            buffer.put(("end", None))
+        except BaseException as exc:  # handed to the consumer, re-raised there
+            buffer.put(("error", exc))
+
+    worker = threading.Thread(target=produce, name="pose-decode", daemon=True)
+    worker.start()
+    try:
+        while True:
+            kind, value = buffer.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                assert isinstance(value, BaseException)
+                raise value
+            yield value  # type: ignore[misc]
+    finally:
+        stop.set()
+        worker.join()
+
+
+def thumbnail(rgb: np.ndarray) -> np.ndarray:
+    import cv2
+
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    height = max(1, round(grey.shape[0] * THUMBNAIL_WIDTH / grey.shape[1]))
+    return cv2.resize(grey, (THUMBNAIL_WIDTH, height), interpolation=cv2.INTER_AREA)
+
+
+def timestamp_ms(frame: int) -> int:
+    """The VIDEO-mode timestamp of 25 fps frame `frame` (strictly increasing in the frame)."""
+    return round(frame * 1000 / FPS)
+
+
+def estimate_range(job: RangeJob) -> RangeResult:
+    """Decode the job's frames (in a thread) and find the people in each."""
+    indices: list[int] = []
+    detections: list[Detections] = []
+    thumbnails: list[np.ndarray] = []
+    decoded = sample_frames(job.media_path, job.frames, max_width=job.estimator.inference_width)
+    with MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
+        for frame, rgb in prefetch(decoded):
+            indices.append(frame)
+            detections.append(estimator.estimate(rgb, timestamp_ms(frame)))
+            thumbnails.append(thumbnail(rgb))
+    stacked = np.stack(thumbnails) if thumbnails else np.zeros((0, 1, THUMBNAIL_WIDTH), np.uint8)
+    return RangeResult(job, np.asarray(indices, dtype=np.int64), detections, stacked)
+
+
+def _quiet_worker() -> None:
+    # MediaPipe/TFLite log through absl/glog to stderr on every landmarker: keep workers quiet.
+    import os
+
+    os.environ.setdefault("GLOG_minloglevel", "2")
+
+
+def run_jobs(
+    jobs: list[RangeJob],
+    workers: int,
+    on_done: Callable[[RangeResult], None] | None = None,
+    estimate: Callable[[RangeJob], RangeResult] = estimate_range,
+) -> list[RangeResult]:
+    """Run every job (in `workers` spawned processes when > 1); results in job order.
+
+    estimate: what runs one job (a module-level function, so spawned workers can import it).
+    """
+    if workers <= 1 or len(jobs) <= 1:
+        results = []
+        for job in jobs:
+            results.append(estimate(job))
+            if on_done is not None:
+                on_done(results[-1])
+        return results
+    # spawn, not fork: MediaPipe's and PyAV's threads do not survive a fork safely.
+    context = get_context("spawn")
+    done: dict[int, RangeResult] = {}
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context,
+                             initializer=_quiet_worker) as pool:
+        futures = {pool.submit(estimate, job): i for i, job in enumerate(jobs)}
+        for future in as_completed(futures):
+            done[futures[future]] = future.result()
+            if on_done is not None:
+                on_done(done[futures[future]])
+    return [done[i] for i in range(len(jobs))]

@@ -1,0 +1,208 @@
+"""Pose estimation behind a small interface: MediaPipe PoseLandmarker (VIDEO mode) and its config.
+
+An estimator takes one RGB frame and its timestamp and returns every person found, as MediaPipe's
+33 landmarks: 2D in normalised image coordinates, 3D world landmarks in metres (hip-centred,
+MediaPipe axes; `tasks.keypoints` converts both to the paper's 12 keypoints) and visibility.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Protocol, Self
+
+import numpy as np
+
+from tasks.errors import ConfigError, InputError
+from tasks.keypoints import N_LANDMARKS, landmark_index
+
+# Landmarks that locate a person's body for de-duplication (head and torso, never the hands:
+# two real people can hold their hands close, one person found twice has the same torso).
+_BODY_LANDMARKS = tuple(
+    landmark_index(n)
+    for n in ("nose", "left_shoulder", "right_shoulder", "left_hip", "right_hip")
+)
+_SHOULDERS = (landmark_index("left_shoulder"), landmark_index("right_shoulder"))
+_HIPS = (landmark_index("left_hip"), landmark_index("right_hip"))
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """PoseLandmarker settings; the defaults find both people in basketball2.png."""
+
+    # A user's official pose_landmarker_{full,heavy}.task; None = the offline bundle (bundle.py).
+    model_path: str | None = None
+    # The paper's shows have two people; the landmarker returns at most this many per frame.
+    num_poses: int = 2
+    min_detection_confidence: float = 0.5
+    min_presence_confidence: float = 0.5
+    min_tracking_confidence: float = 0.5
+    # Two detections whose head/torso landmarks lie closer than this (mean distance, in units
+    # of the larger body's torso size) are one person found twice (seen at low thresholds).
+    duplicate_distance: float = 0.3
+    # Frames wider than this are downscaled before inference (the models see 224/256 px crops,
+    # so 640 px keeps talk-show people sharp and halves the decode and copy cost of 720p).
+    # None infers at the source resolution. Outputs are normalised, so this changes no units.
+    inference_width: int | None = 640
+
+    def __post_init__(self) -> None:
+        if self.num_poses < 1:
+            raise ConfigError(f"num_poses must be >= 1, got {self.num_poses}")
+        for name in ("min_detection_confidence", "min_presence_confidence",
+                     "min_tracking_confidence"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"{name} must lie in [0, 1], got {value}")
+        if self.duplicate_distance < 0:
+            raise ConfigError(f"duplicate_distance must be >= 0, got {self.duplicate_distance}")
+        if self.inference_width is not None and self.inference_width < 64:
+            raise ConfigError(f"inference_width must be >= 64 or None, got {self.inference_width}")
+
+
+@dataclass(frozen=True)
+class Detections:
+    """The people found in one frame (P of them, in no particular order)."""
+
+    landmarks: np.ndarray  # (P, 33, 2) float32, x / width and y / height
+    world: np.ndarray  # (P, 33, 3) float32, metres, MediaPipe world axes
+    visibility: np.ndarray  # (P, 33) float32 in [0, 1]
+
+    @property
+    def count(self) -> int:
+        return int(self.landmarks.shape[0])
+
+    @classmethod
+    def empty(cls) -> Detections:
+        return cls(
+            np.zeros((0, N_LANDMARKS, 2), np.float32),
+            np.zeros((0, N_LANDMARKS, 3), np.float32),
+            np.zeros((0, N_LANDMARKS), np.float32),
+        )
+
+    def take(self, indices: list[int]) -> Detections:
+        return Detections(self.landmarks[indices], self.world[indices], self.visibility[indices])
+
+
+class PoseEstimator(Protocol):
+    """Anything that finds people in video frames; used as a context manager (always closed)."""
+
+    def estimate(self, rgb: np.ndarray, timestamp_ms: int) -> Detections:
+        """People in one RGB frame (H, W, 3) uint8; timestamps must strictly increase."""
+        ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self, kind: type[BaseException] | None, error: BaseException | None,
+        trace: TracebackType | None,
+    ) -> None: ...
+
+
+def remove_duplicates(found: Detections, aspect: float, max_distance: float) -> Detections:
+    """Drop detections of a person already found (keep the more visible one).
+
+    aspect: frame height / width, so distances are measured in one unit on both axes.
+    """
+    if found.count < 2:
+        return found
+    scale = np.array([1.0, aspect], np.float32)
+    body = found.landmarks[:, _BODY_LANDMARKS] * scale  # (P, 5, 2)
+    shoulders = found.landmarks[:, _SHOULDERS].mean(axis=1) * scale  # (P, 2)
+    hips = found.landmarks[:, _HIPS].mean(axis=1) * scale
+    torso = np.linalg.norm(shoulders - hips, axis=-1)  # (P,)
+    order = np.argsort(-found.visibility[:, _BODY_LANDMARKS].mean(axis=1), kind="stable")
+    kept: list[int] = []
+    for i in order:
+        duplicate = any(
+            np.linalg.norm(body[i] - body[j], axis=-1).mean()
+            < max_distance * max(torso[i], torso[j], 1e-6)
+            for j in kept
+        )
+        if not duplicate:
+            kept.append(int(i))
+    return found.take(sorted(kept))
+
+
+def _resize_for_inference(rgb: np.ndarray, width: int | None) -> np.ndarray:
+    if width is None or rgb.shape[1] <= width:
+        return rgb
+    import cv2
+
+    height = max(1, round(rgb.shape[0] * width / rgb.shape[1]))
+    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+
+
+class MediaPipePoseEstimator:
+    """MediaPipe Tasks PoseLandmarker in VIDEO mode (tracks between frames, so it is fast)."""
+
+    def __init__(self, config: EstimatorConfig, model_path: str | Path) -> None:
+        from mediapipe.tasks.python import BaseOptions, vision
+
+        self.config = config
+        options = vision.PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_path=str(model_path)),
+            running_mode=vision.RunningMode.VIDEO,
+            num_poses=config.num_poses,
+            min_pose_detection_confidence=config.min_detection_confidence,
+            min_pose_presence_confidence=config.min_presence_confidence,
+            min_tracking_confidence=config.min_tracking_confidence,
+        )
+        try:
+            self._landmarker = vision.PoseLandmarker.create_from_options(options)
+        except (RuntimeError, ValueError) as exc:
+            raise InputError(
+                f"MediaPipe could not load the pose model {model_path}: {exc}; rebuild it with "
+                "ensure_pose_bundle() or pass an official pose_landmarker .task"
+            ) from None
+        self._last_ms: int | None = None
+
+    def estimate(self, rgb: np.ndarray, timestamp_ms: int) -> Detections:
+        import mediapipe as mp
+
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise InputError(f"frame must be RGB uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+        # VIDEO mode rejects a timestamp that does not increase (DESIGN.md pitfall); say which.
+        if self._last_ms is not None and timestamp_ms <= self._last_ms:
+            raise InputError(
+                f"timestamps must strictly increase: {timestamp_ms} ms after {self._last_ms} ms; "
+                "use one estimator per clip and frames in time order"
+            )
+        self._last_ms = timestamp_ms
+        small = np.ascontiguousarray(_resize_for_inference(rgb, self.config.inference_width))
+        image = mp.Image(image_format=mp.ImageFormat.SRGB, data=small)
+        result = self._landmarker.detect_for_video(image, timestamp_ms)
+        if not result.pose_landmarks:
+            return Detections.empty()
+        landmarks = np.array(
+            [[(p.x, p.y) for p in pose] for pose in result.pose_landmarks], np.float32
+        )
+        world = np.array(
+            [[(p.x, p.y, p.z) for p in pose] for pose in result.pose_world_landmarks], np.float32
+        )
+        visibility = np.array(
+            [[p.visibility or 0.0 for p in pose] for pose in result.pose_landmarks], np.float32
+        )
+        found = Detections(landmarks, world, np.clip(visibility, 0.0, 1.0))
+        return remove_duplicates(found, rgb.shape[0] / rgb.shape[1], self.config.duplicate_distance)
+
+    def close(self) -> None:
+        self._landmarker.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, error: BaseException | None,
+        trace: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def open_estimator(config: EstimatorConfig) -> MediaPipePoseEstimator:
+    """The configured MediaPipe estimator (offline bundle unless config.model_path is set)."""
+    from tasks.pose.bundle import ensure_pose_bundle
+
+    return MediaPipePoseEstimator(config, ensure_pose_bundle(model_path=config.model_path))

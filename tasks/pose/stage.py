@@ -1,0 +1,373 @@
+"""Pose stage: both people of every candidate clip in 2D and 3D, tracked, named, filtered.
+
+Paper IV-B/IV-C. For one video: read its `videos` row (media file) and its `clips`, decode only
+the candidate clips' frames at 25 fps, run the landmarker (one per worker process, decode
+overlapped with inference), track the two people and name host and guest by the show's host
+side, judge each clip (filters.py), and write
+
+* `poses` (partition show/video_id): both people in every frame of every kept clip where both
+  were tracked: 12 keypoints 2D (normalised image coordinates) and 3D (metres, the paper's
+  frame), visibility, role, speaking (= the clip's speaker), track id, swap flag;
+* `clips` (same partition, rewritten): kept / drop_reason / n_frames / two_person_fraction of
+  every candidate clip. Candidates are the clips kept upstream plus those this stage dropped
+  before (so a rerun with another config judges them again); clips dropped upstream stay as
+  they are.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+from prefect import get_run_logger, task
+from prefect.cache_policies import CachePolicy
+from prefect.context import TaskRunContext
+
+from storage_schemas import get_table, io
+from storage_schemas.skeleton import FPS, N_KEYPOINTS
+from tasks.caching import stage_cache_policy
+from tasks.errors import ConfigError, InputError
+from tasks.keypoints import landmarks_to_keypoints, mediapipe_world_to_paper
+from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
+from tasks.pose.bundle import ensure_pose_bundle
+from tasks.pose.decode import FrameRange, VideoDecodeError, probe_size
+from tasks.pose.estimator import EstimatorConfig
+from tasks.pose.filters import POSE_DROP_REASONS, ClipFilterConfig, ClipVerdict, judge_clip
+from tasks.pose.tracking import (
+    HOST_SIDES,
+    HostSide,
+    RoleTracks,
+    TrackingConfig,
+    assign_roles,
+)
+from tasks.settings import Settings
+
+POSES = get_table("poses")
+CLIPS = get_table("clips")
+ROLES = ("host", "guest")
+SOURCE = "mediapipe"
+
+
+def _default_workers() -> int:
+    import os
+
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+@dataclass(frozen=True)
+class PoseStageConfig:
+    """Everything the pose stage's output depends on, plus how many processes to use."""
+
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    filters: ClipFilterConfig = field(default_factory=ClipFilterConfig)
+    # One landmarker per worker process (the landmarker keeps about one core busy).
+    workers: int = field(default_factory=_default_workers)
+    # Clips longer than this are cut into pieces for the workers (a fresh landmarker each).
+    chunk_s: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ConfigError(f"workers must be >= 1, got {self.workers}")
+        if self.chunk_s < 1.0:
+            raise ConfigError(f"chunk_s must be >= 1 s, got {self.chunk_s}")
+
+
+@dataclass(frozen=True)
+class PoseStageResult:
+    """What the stage wrote for one video."""
+
+    show: str
+    video_id: str
+    poses: io.WriteResult | None  # None: no clip kept, no poses partition
+    clips: io.WriteResult
+    clips_judged: int
+    clips_kept: int
+    drop_reasons: dict[str, int]
+    frames_decoded: int
+    frames_written: int  # frames with both people in kept clips (rows = 2 x this)
+    swaps_repaired: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class ClipPoses:
+    """One judged clip: the verdict and, when kept, its `poses` rows."""
+
+    clip_id: str
+    verdict: ClipVerdict
+    n_frames: int
+    rows: pa.Table | None
+
+
+def is_candidate(clips: pl.DataFrame) -> pl.Series:
+    """Clips this stage judges: kept upstream, or dropped by this stage before."""
+    return clips.get_column("kept") | clips.get_column("drop_reason").is_in(POSE_DROP_REASONS)
+
+
+def candidates_fingerprint(clips: pl.DataFrame) -> str:
+    """Content hash of what the stage reads from `clips` (not of what it writes back).
+
+    `io.fingerprint` of the partition would change when this stage rewrites kept/drop_reason,
+    so the next run would miss the cache once; this hashes only the candidates' upstream facts.
+    """
+    cols = ["clip_id", "start_s", "end_s", "speaker"]
+    chosen = clips.filter(is_candidate(clips)).select(cols).sort("clip_id")
+    digest = hashlib.sha256()
+    for row in chosen.iter_rows():
+        digest.update(repr(row).encode())
+    return digest.hexdigest()
+
+
+def video_media(settings: Settings, show: str, video_id: str) -> tuple[str, str]:
+    """(local media path, sha256) of an ingested video; InputError naming what is missing."""
+    videos = io.read("videos", settings, show=show, video_id=video_id)
+    if videos.height == 0:
+        raise InputError(f"video {show}/{video_id} is not in the videos table: ingest it first")
+    row = videos.row(0, named=True)
+    if row["status"] != "ok" or row["media_path"] is None:
+        raise InputError(
+            f"video {show}/{video_id} has status {row['status']!r} ({row['error']}): "
+            "there is no media to estimate poses on; fix the download and rerun ingest"
+        )
+    path = Path(row["media_path"])
+    if not path.is_absolute():
+        path = settings.local_path(str(path))
+    if not path.is_file():
+        raise InputError(f"media file {path} of video {show}/{video_id} does not exist: "
+                         "rerun the download")
+    return str(path), row["sha256"]
+
+
+def read_clips(settings: Settings, show: str, video_id: str) -> pl.DataFrame:
+    clips = io.read("clips", settings, show=show, video_id=video_id).sort("clip_index")
+    if clips.height == 0:
+        raise InputError(f"video {show}/{video_id} has no clips: run segment_speakers first")
+    return clips
+
+
+def _stack(results: list[RangeResult]) -> tuple[np.ndarray, list[Any], np.ndarray]:
+    frames = np.concatenate([r.frames for r in results]) if results else np.zeros(0, np.int64)
+    detections = [d for r in results for d in r.detections]
+    thumbnails = [r.thumbnails for r in results if len(r.frames)]
+    return frames, detections, (np.concatenate(thumbnails) if thumbnails
+                                else np.zeros((0, 1, 1), np.uint8))
+
+
+def _person(detections: list[Any], chosen: np.ndarray, which: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Landmarks (F, 33, 2), world (F, 33, 3), visibility (F, 33) of one role in frames `which`."""
+    picks = [(detections[t], int(chosen[t])) for t in np.flatnonzero(which)]
+    return (np.stack([d.landmarks[i] for d, i in picks]),
+            np.stack([d.world[i] for d, i in picks]),
+            np.stack([d.visibility[i] for d, i in picks]))
+
+
+def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
+    flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, width)
+
+
+def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Any],
+              roles: RoleTracks) -> pa.Table:
+    """The `poses` rows of one clip: host block then guest block, frames increasing."""
+    which = roles.both
+    frame_idx = frames[which].astype(np.int32)
+    blocks = []
+    for role, chosen, track in (("host", roles.host, roles.host_track),
+                                ("guest", roles.guest, roles.guest_track)):
+        landmarks, world, visibility = _person(detections, chosen, which)
+        kp_2d, vis = landmarks_to_keypoints(landmarks, visibility)  # (F, 12, 2), (F, 12)
+        kp_world, _ = landmarks_to_keypoints(world, visibility)  # (F, 12, 3)
+        kp_3d = mediapipe_world_to_paper(kp_world)
+        n = len(frame_idx)
+        blocks.append(pa.table({
+            "clip_id": pa.array([clip["clip_id"]] * n, pa.string()),
+            "frame": pa.array(frame_idx, pa.int32()),
+            "time_s": pa.array(frame_idx / FPS, pa.float64()),
+            "role": pa.array([role] * n, pa.string()),
+            "track_id": pa.array(np.full(n, track, np.int32)),
+            "speaking": pa.array(np.full(n, clip["speaker"] == role)),
+            "keypoints_2d": _fixed_lists(kp_2d, 2 * N_KEYPOINTS),
+            "keypoints_3d": _fixed_lists(kp_3d, 3 * N_KEYPOINTS),
+            "visibility": _fixed_lists(np.clip(vis, 0.0, 1.0), N_KEYPOINTS),
+            "swap_repaired": pa.array(roles.swap_repaired[which]),
+            "source": pa.array([SOURCE] * n, pa.string()),
+        }))
+    return pa.concat_tables(blocks)
+
+
+def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
+                   frame_size: tuple[int, int], host_side: HostSide,
+                   config: PoseStageConfig) -> tuple[ClipPoses, RoleTracks]:
+    """Track, name and judge one clip from its estimator results (pure: no I/O)."""
+    frames, detections, thumbnails = _stack(results)
+    width, height = frame_size
+    roles = assign_roles(detections, height / width, host_side, config.tracking)
+    both = roles.both
+    host_lm = np.zeros((0, 2, 33, 2), np.float32)
+    host_vis = np.zeros((0, 2, 33), np.float32)
+    if both.any():
+        h_lm, _, h_vis = _person(detections, roles.host, both)
+        g_lm, _, g_vis = _person(detections, roles.guest, both)
+        host_lm, host_vis = np.stack([h_lm, g_lm], axis=1), np.stack([h_vis, g_vis], axis=1)
+    expected = sum(len(r.job.frames) for r in results)
+    verdict = judge_clip(expected, host_lm, host_vis, thumbnails, frame_size, config.filters)
+    rows = pose_rows(clip, frames, detections, roles) if verdict.kept else None
+    return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0,
+                     rows), roles
+
+
+def estimate_video_poses(
+    show: str,
+    video_id: str,
+    settings: Settings,
+    config: PoseStageConfig = PoseStageConfig(),
+    host_side: HostSide = "left",
+    estimate: Callable[[RangeJob], RangeResult] = estimate_range,
+    progress: bool = False,
+) -> PoseStageResult:
+    """Run the pose stage for one video and write `poses` and `clips` (see module docstring).
+
+    estimate: the per-range estimator (MediaPipe by default; unit tests pass a fake).
+    """
+    if host_side not in HOST_SIDES:
+        raise ConfigError(f"host_side must be one of {list(HOST_SIDES)}, got {host_side!r}")
+    started = time.perf_counter()
+    media_path, _ = video_media(settings, show, video_id)
+    clips = read_clips(settings, show, video_id)
+    frame_size = probe_size(media_path)
+    model_path = str(ensure_pose_bundle(settings, config.estimator.model_path))
+
+    candidates = clips.filter(is_candidate(clips)).to_dicts()
+    chunk = max(1, round(config.chunk_s * FPS))
+    jobs: list[RangeJob] = []
+    owner: list[int] = []  # clip (position in candidates) of each job
+    for position, clip in enumerate(candidates):
+        for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
+            jobs.append(RangeJob(media_path, piece, config.estimator, model_path))
+            owner.append(position)
+    results = _run_with_progress(jobs, config.workers, estimate, progress)
+
+    judged: list[ClipPoses] = []
+    swaps = 0
+    for position, clip in enumerate(candidates):
+        mine = [r for r, o in zip(results, owner, strict=True) if o == position]
+        clip_poses, roles = judge_and_rows(clip, mine, frame_size, host_side, config)
+        swaps += int(roles.swap_repaired[roles.both].sum()) if clip_poses.rows is not None else 0
+        judged.append(clip_poses)
+
+    tables = [c.rows for c in judged if c.rows is not None]
+    if tables:
+        poses_written: io.WriteResult | None = io.write_partition(
+            POSES, pa.concat_tables(tables), settings, show=show, video_id=video_id)
+    else:
+        # No kept clip: the video has no poses; remove what an earlier run wrote. (The writer
+        # cannot write an empty partition of a table with array bounds: storage_schemas bug.)
+        io.delete_partition(POSES, settings, show=show, video_id=video_id)
+        poses_written = None
+    clips_written = io.write_partition(CLIPS, updated_clips(clips, judged), settings,
+                                       show=show, video_id=video_id)
+    reasons = Counter(c.verdict.drop_reason for c in judged if not c.verdict.kept)
+    return PoseStageResult(
+        show=show, video_id=video_id, poses=poses_written, clips=clips_written,
+        clips_judged=len(judged), clips_kept=sum(c.verdict.kept for c in judged),
+        drop_reasons=dict(sorted(reasons.items())),
+        frames_decoded=sum(len(r.frames) for r in results),
+        frames_written=sum(c.n_frames for c in judged), swaps_repaired=swaps,
+        seconds=time.perf_counter() - started,
+    )
+
+
+def updated_clips(clips: pl.DataFrame, judged: list[ClipPoses]) -> pl.DataFrame:
+    """The video's clips with the verdict columns of the judged ones filled in."""
+    verdicts = pl.DataFrame(
+        {
+            "clip_id": [c.clip_id for c in judged],
+            "new_kept": [c.verdict.kept for c in judged],
+            "new_reason": [c.verdict.drop_reason for c in judged],
+            "new_frames": [c.n_frames for c in judged],
+            "new_fraction": [c.verdict.two_person_fraction for c in judged],
+        },
+        schema={"clip_id": pl.String, "new_kept": pl.Boolean, "new_reason": pl.String,
+                "new_frames": pl.Int32, "new_fraction": pl.Float32},
+    )
+    joined = clips.join(verdicts, on="clip_id", how="left")
+    judged_row = pl.col("new_kept").is_not_null()
+    return joined.with_columns(
+        pl.when(judged_row).then(pl.col("new_kept")).otherwise(pl.col("kept")).alias("kept"),
+        pl.when(judged_row).then(pl.col("new_reason")).otherwise(pl.col("drop_reason"))
+        .alias("drop_reason"),
+        pl.when(judged_row).then(pl.col("new_frames")).otherwise(pl.col("n_frames"))
+        .alias("n_frames"),
+        pl.when(judged_row).then(pl.col("new_fraction"))
+        .otherwise(pl.col("two_person_fraction")).alias("two_person_fraction"),
+    ).select(CLIPS.column_names)
+
+
+def _run_with_progress(jobs: list[RangeJob], workers: int,
+                       estimate: Callable[[RangeJob], RangeResult],
+                       progress: bool) -> list[RangeResult]:
+    if not progress:
+        return run_jobs(jobs, workers, estimate=estimate)
+    from tqdm import tqdm
+
+    with tqdm(total=sum(len(j.frames) for j in jobs), unit="frame", desc="poses") as bar:
+        return run_jobs(jobs, workers, on_done=lambda r: bar.update(len(r.job.frames)),
+                        estimate=estimate)
+
+
+# --- the Prefect task -------------------------------------------------------------------------
+
+_CODE = ("tasks.pose.batch", "tasks.pose.bundle", "tasks.pose.decode", "tasks.pose.estimator",
+         "tasks.pose.filters", "tasks.pose.tracking", "tasks.keypoints")
+
+
+@dataclass
+class PoseInputs(CachePolicy):
+    """The video's sha256 and the candidate clips' fingerprint (candidates_fingerprint)."""
+
+    def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
+                    flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
+        settings, show, video_id = inputs["settings"], inputs["show"], inputs["video_id"]
+        _, sha256 = video_media(settings, show, video_id)
+        clips = read_clips(settings, show, video_id)
+        return hashlib.sha256(f"{sha256}:{candidates_fingerprint(clips)}".encode()).hexdigest()
+
+
+def _retry_on_decode_error(task_: Any, run: Any, state: Any) -> bool:
+    # Decoding can fail transiently (a network filesystem, a file still being written);
+    # configuration and schema errors will not go away on a retry.
+    return isinstance(state.result(raise_on_failure=False), VideoDecodeError)
+
+
+@task(name="estimate_poses", retries=2, retry_delay_seconds=[2, 10],
+      retry_condition_fn=_retry_on_decode_error,
+      cache_policy=stage_cache_policy(code=_CODE, exclude=("progress",)) + PoseInputs(),
+      persist_result=True)
+def estimate_poses(
+    show: str,
+    video_id: str,
+    settings: Settings,
+    config: PoseStageConfig = PoseStageConfig(),
+    host_side: HostSide = "left",
+    progress: bool = False,
+) -> PoseStageResult:
+    """Stage: poses of both people in one video's candidate clips; clips kept or dropped."""
+    result = estimate_video_poses(show, video_id, settings, config, host_side, progress=progress)
+    get_run_logger().info(
+        "%s/%s: %d/%d clips kept (dropped: %s), %d frames decoded, %d frames written, "
+        "%d swaps repaired, %.1f s (%.1f frames/s)", show, video_id, result.clips_kept,
+        result.clips_judged, result.drop_reasons or "none", result.frames_decoded,
+        result.frames_written, result.swaps_repaired, result.seconds,
+        result.frames_decoded / max(result.seconds, 1e-9),
+    )
+    return result

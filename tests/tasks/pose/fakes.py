@@ -1,0 +1,52 @@
+"""Factory data for the pose stage's unit tests: people as MediaPipe-shaped landmark arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tasks.keypoints import N_LANDMARKS, landmark_index
+from tasks.pose.batch import RangeJob, RangeResult
+from tasks.pose.estimator import Detections
+
+LS, RS = landmark_index("left_shoulder"), landmark_index("right_shoulder")
+LH, RH = landmark_index("left_hip"), landmark_index("right_hip")
+
+
+def person(x: float, y: float = 0.5, width: float = 0.1, facing: bool = True,
+           visibility: float = 0.9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One person's (33, 2) landmarks, (33, 3) world and (33,) visibility around (x, y)."""
+    lm = np.tile(np.array([x, y], np.float32), (N_LANDMARKS, 1))
+    half = width / 2 if facing else -width / 2  # facing the camera: left shoulder at larger x
+    lm[LS] = (x + half, y - 0.1)
+    lm[RS] = (x - half, y - 0.1)
+    lm[LH] = (x + half * 0.6, y + 0.1)
+    lm[RH] = (x - half * 0.6, y + 0.1)
+    world = np.zeros((N_LANDMARKS, 3), np.float32)
+    world[LS], world[RS] = (0.2, -0.5, 0.0), (-0.2, -0.5, 0.0)
+    return lm, world, np.full(N_LANDMARKS, visibility, np.float32)
+
+
+def frame(*people: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Detections:
+    if not people:
+        return Detections.empty()
+    return Detections(np.stack([p[0] for p in people]), np.stack([p[1] for p in people]),
+                      np.stack([p[2] for p in people]))
+
+
+def fake_estimate(job: RangeJob) -> RangeResult:
+    """A range estimator without a model: two people before 25 fps frame 100, one after.
+
+    Host at x=0.3 (the left), guest at x=0.7; listed in alternating order (as MediaPipe may).
+    """
+    frames = np.arange(job.frames.first, job.frames.stop, dtype=np.int64)
+    found = []
+    for k in frames.tolist():
+        wobble = 0.01 * np.sin(k / 5)
+        host, guest = person(0.3 + wobble), person(0.7 - wobble)
+        if k >= 100:
+            found.append(frame(host))
+        else:
+            found.append(frame(host, guest) if k % 2 else frame(guest, host))
+    rng = np.random.default_rng(int(job.frames.first))
+    thumbnails = rng.integers(0, 255, (len(frames), 9, 16), dtype=np.uint8)
+    return RangeResult(job, frames, found, thumbnails)

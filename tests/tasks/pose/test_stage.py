@@ -1,0 +1,106 @@
+"""The pose stage on a fake estimator: rows, roles, speaking, clips verdicts, reruns."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from storage_schemas import io
+from storage_schemas.skeleton import FPS, SKELETON
+from tasks.errors import InputError
+from tasks.pose.filters import ClipFilterConfig
+from tasks.pose.stage import (
+    PoseStageConfig,
+    candidates_fingerprint,
+    estimate_video_poses,
+    read_clips,
+)
+from tasks.settings import Settings
+from tests.tasks.pose.fakes import fake_estimate
+from tests.tasks.pose.media import register_video, write_video
+
+CONFIG = PoseStageConfig(workers=1)
+
+
+@pytest.fixture
+def video(settings: Settings, tmp_path: Path) -> str:
+    media = write_video(tmp_path / "tiny.mp4",
+                        (np.zeros((360, 640, 3), np.uint8) for _ in range(200)), 25)
+    # clip 2 is one person only (the fake has one person from frame 100 = 4 s on)
+    register_video(settings, "show", "vid", media,
+                   [(0.0, 2.0, "host"), (2.0, 3.9, "guest"), (4.0, 8.0, "host")])
+    return "vid"
+
+
+def run(settings: Settings, config: PoseStageConfig = CONFIG, host_side: str = "left"):
+    return estimate_video_poses("show", "vid", settings, config, host_side,  # type: ignore[arg-type]
+                                estimate=fake_estimate)
+
+
+def test_poses_rows_and_clip_verdicts(settings: Settings, video: str) -> None:
+    result = run(settings)
+    assert result.clips_judged == 3 and result.clips_kept == 2
+    assert result.drop_reasons == {"not two people": 1}
+    clips = io.read("clips", settings, show="show", video_id="vid").sort("clip_index")
+    assert clips["kept"].to_list() == [True, True, False]
+    assert clips["drop_reason"].to_list() == [None, None, "not two people"]
+    assert clips["n_frames"].to_list() == [50, 48, 0]
+    assert clips["two_person_fraction"].to_list() == [1.0, 1.0, 0.0]
+
+    poses = io.read("poses", settings, show="show", video_id="vid")
+    assert poses.height == 2 * (50 + 48) == 2 * result.frames_written
+    assert set(poses["source"]) == {"mediapipe"}
+    first = poses.filter(pl.col("clip_id") == "vid-c0000")
+    assert first.filter(pl.col("role") == "host")["frame"].to_list() == list(range(50))
+    assert np.allclose(first["time_s"].to_numpy(), first["frame"].to_numpy() / FPS)
+    # speaking = the role that is the clip's speaker
+    speaking = poses.group_by("clip_id", "role").agg(pl.col("speaking").all()).sort("clip_id",
+                                                                                   "role")
+    assert speaking.filter(pl.col("speaking"))["role"].to_list() == ["host", "guest"]
+    # the host is the left person: its 2D belly x < the guest's in every frame
+    belly = SKELETON.index("belly")
+    x = {role: np.stack(poses.filter(pl.col("role") == role)["keypoints_2d"].to_numpy())
+         [:, 2 * belly] for role in ("host", "guest")}
+    assert (x["host"] < x["guest"]).all()
+    assert poses["track_id"].n_unique() == 2 and not poses["swap_repaired"].any()
+
+
+def test_host_on_the_right(settings: Settings, video: str) -> None:
+    run(settings, host_side="right")
+    poses = io.read("poses", settings, show="show", video_id="vid")
+    belly = SKELETON.index("belly")
+    x = {role: np.stack(poses.filter(pl.col("role") == role)["keypoints_2d"].to_numpy())
+         [:, 2 * belly] for role in ("host", "guest")}
+    assert (x["host"] > x["guest"]).all()
+
+
+def test_rerun_rejudges_own_drops_and_keeps_upstream_ones(settings: Settings, video: str) -> None:
+    clips = read_clips(settings, "show", "vid")
+    before = candidates_fingerprint(clips)
+    upstream = clips.with_columns(
+        pl.when(pl.col("clip_index") == 1).then(False).otherwise(pl.col("kept")).alias("kept"),
+        pl.when(pl.col("clip_index") == 1).then(pl.lit("low speaker confidence"))
+        .otherwise(pl.col("drop_reason")).alias("drop_reason"))
+    io.write_partition("clips", upstream, settings, show="show", video_id="vid")
+    run(settings)
+    after = read_clips(settings, "show", "vid")
+    assert after["drop_reason"].to_list() == [None, "low speaker confidence", "not two people"]
+    assert after["n_frames"].to_list() == [50, None, 0]
+    # our own verdicts do not change what we read: the cache key is stable across reruns
+    assert candidates_fingerprint(after) == candidates_fingerprint(
+        read_clips(settings, "show", "vid")) != before
+    # a stricter rule on a rerun drops the clips kept before, and their poses go too
+    strict = PoseStageConfig(workers=1, filters=ClipFilterConfig(min_shoulder_width_px=100))
+    result = run(settings, strict)
+    assert result.clips_kept == 0 and result.poses is None
+    assert io.read("poses", settings, show="show", video_id="vid").height == 0
+    assert read_clips(settings, "show", "vid")["drop_reason"].to_list() == [
+        "person too small", "low speaker confidence", "not two people"]
+
+
+def test_missing_inputs_say_what_to_do(settings: Settings) -> None:
+    with pytest.raises(InputError, match="ingest it first"):
+        run(settings)
