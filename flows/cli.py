@@ -112,6 +112,42 @@ def query(
         err.print(f"wrote {result.height} rows to {output}")
 
 
+@app.command()
+def synthesize(
+    out: Path = typer.Option(..., "--out", help="folder for avatar video, timeline, report"),
+    text: str | None = typer.Option(None, "--text", help="a sentence for the speaking model"),
+    listen_to: str | None = typer.Option(
+        None, "--listen-to", help="clip id: the listening model replies to its speaker"),
+    sample: str | None = typer.Option(
+        None, "--sample", help="a samples row: ground truth vs the model's prediction"),
+    clip: str | None = typer.Option(None, "--clip", help="a clip's two people (ground truth)"),
+    model: str = typer.Option(
+        "champion", "--model", help="registry alias or version; 'none': ground truth only"),
+    method: str = typer.Option("vector", help="normalisation of the rows when --model none"),
+    key_every: int = typer.Option(10, help="Pepper key frames: 1 in N (paper: 10)"),
+    gif: bool = typer.Option(False, "--gif", help="write a GIF instead of an mp4"),
+    robot: str | None = typer.Option(
+        None, "--robot", help="play on Pepper: tcp://host:9559 (needs gesturebot[robot])"),
+) -> None:
+    """Avatar video + Pepper timeline from a registered model (or ground truth from the tables)."""
+    from tasks import synthesize as synthesis
+    from tasks.pepper import NaoqiRobot, TimelineConfig
+
+    settings = settings_from_env()
+    scene = synthesis.build_scene(settings, text=text, listen_to=listen_to, sample=sample,
+                                  clip=clip, model=model, method=method)
+    config = synthesis.SynthesisConfig(timeline=TimelineConfig(key_every=key_every),
+                                       video_format="gif" if gif else "mp4")
+    result = synthesis.synthesize(scene, out, config, NaoqiRobot(robot) if robot else None)
+    console.print(f"avatar: {result.video} ({result.n_frames} frames, "
+                  f"{result.render_fps:.0f} frames/s drawn)\ntimeline: {result.timeline}\n"
+                  f"report: {result.report}", highlight=False)
+    for error in result.key_rate_errors:
+        console.print(f"key frames 1/{error.key_every}: arm error vs every frame "
+                      f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max",
+                      highlight=False)
+
+
 def main() -> None:
     try:
         app()

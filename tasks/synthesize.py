@@ -476,3 +476,48 @@ def text_scene(text: str, model: LoadedModel, lookup,
     motion = Motion(f"speaking ({model.name} v{model.version})",
                     frames_to_vectors(frames, model.method, stats), drives_robot=True)
     return Scene(name="text", motions=(motion,), words=timed)
+
+
+NO_MODEL = "none"
+
+
+def sample_kind(settings: Settings, sample_id: str, method: str) -> str:
+    """'listening' or 'speaking': the kind of a samples row (to pick the model that predicts it)."""
+    kinds = io.scan("samples", settings).filter(
+        (pl.col("sample_id") == sample_id) & (pl.col("method") == method)
+    ).select("kind").unique().collect().get_column("kind").to_list()
+    if not kinds:
+        raise InputError(f"no {method} sample {sample_id!r} in the samples table")
+    return sorted(kinds)[0]
+
+
+def build_scene(settings: Settings, *, text: str | None = None, listen_to: str | None = None,
+                sample: str | None = None, clip: str | None = None, model: str = "champion",
+                method: str = "vector") -> Scene:
+    """The scene one of the CLI's sources asks for (exactly one of text/listen_to/sample/clip).
+
+    `model` is a registry alias or version of the kind the source needs, or "none" (sample and
+    clip only) for ground truth alone; `method` picks the rows when there is no model.
+    """
+    given = {k: v for k, v in {"--text": text, "--listen-to": listen_to, "--sample": sample,
+                               "--clip": clip}.items() if v is not None}
+    if len(given) != 1:
+        raise ConfigError(f"give exactly one of --text, --listen-to, --sample, --clip "
+                          f"(got {sorted(given) or 'none'})")
+    use_model = model.lower() != NO_MODEL
+    if clip is not None:
+        return clip_scene(settings, clip, method)
+    if sample is not None:
+        if not use_model:
+            return sample_scene(settings, sample, None, method)
+        loaded = load_registered_model(settings, sample_kind(settings, sample, method), model)
+        return sample_scene(settings, sample, loaded)
+    if not use_model:
+        raise ConfigError("--text and --listen-to generate motion: they need a model "
+                          "(--model champion or a version number)")
+    if text is not None:
+        loaded = load_registered_model(settings, "speaking", model)
+        stats = global_stats(settings, loaded.show) if loaded.method == "global" else None
+        return text_scene(text, loaded, word_lookup_for(settings, loaded), stats)
+    loaded = load_registered_model(settings, "listening", model)
+    return listen_scene(settings, str(listen_to), loaded, word_lookup_for(settings, loaded))

@@ -272,3 +272,35 @@ def test_synthesize_task_runs_under_prefect(prefect_harness, tmp_path):
     motion = S.Motion("m", vector_frames(person_coordinates(20)).reshape(20, 12, 3))
     result = S.synthesize_task(S.Scene("p", (motion,)), str(tmp_path))
     assert result.video.is_file() and result.n_frames == 20
+
+
+# --- the command line -------------------------------------------------------------------------
+
+
+def test_cli_synthesize_renders_a_sample_and_refuses_unclear_requests(settings, monkeypatch,
+                                                                       tmp_path):
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    monkeypatch.setenv("GESTUREBOT_DATA", settings.data_root)
+    write_listening_sample(settings)
+    write_words(settings)
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    result = runner.invoke(app, ["synthesize", "--sample", f"{CLIP}-f000250", "--model", "none",
+                                 "--out", str(out), "--key-every", "5"])
+    assert result.exit_code == 0, result.output
+    assert "key frames 1/10" in result.output and "timeline:" in result.output
+    assert (out / "avatar.mp4").is_file() and (out / "report.json").is_file()
+    timeline = json.loads((out / "pepper_timeline.json").read_text())
+    assert len(timeline["timeLists"][0]) == len(pepper.key_frame_indices(50, 5))
+
+    both = runner.invoke(app, ["synthesize", "--text", "hi", "--clip", CLIP, "--out", str(out)])
+    assert isinstance(both.exception, ConfigError) and "exactly one" in str(both.exception)
+    no_model = runner.invoke(app, ["synthesize", "--text", "hi", "--model", "none",
+                                   "--out", str(out)])
+    assert isinstance(no_model.exception, ConfigError)
+    unregistered = runner.invoke(app, ["synthesize", "--text", "hi", "--out", str(out)])
+    assert isinstance(unregistered.exception, InputError)
+    assert "gesturebot-speaking@champion" in str(unregistered.exception)
