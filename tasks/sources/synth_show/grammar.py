@@ -50,8 +50,9 @@ is jittered (amplitude x0.8-1.2, probabilities +-0.1, lags, timing jitter sd 30-
 event draws its own amplitude and onset jitter.
 
 Pose gestures blend the body toward a target (attack, hold, release with smoothstep ramps);
-additive gestures (nods, shakes, beats) add an oscillation on top. One pose gesture per person
-at a time: a trigger that arrives while the previous one still holds is skipped (not recorded).
+additive gestures (nods, shakes, beats) add an oscillation on top. A later pose gesture takes
+over from an earlier one smoothly, but only once the earlier one has reached its stroke (+0.1 s):
+a trigger that arrives sooner is skipped (and not recorded).
 """
 
 from __future__ import annotations
@@ -185,6 +186,7 @@ POSES = {
     "palms_up": _Pose("both", 28, 32, -35, 78, 0.25, 0.35, 0.40, head_roll=0.12),
 }
 MIRRORED = ("arms_wide", "self_touch", "hands_close")
+STROKE_GUARD_S = 0.1  # a pose gesture cannot be taken over until this long after its stroke
 
 
 def word_rule(word: Word, last_of_question: bool) -> str | None:
@@ -253,7 +255,7 @@ class _Planner:
         if start < self.busy_until[role]:
             return False
         end = start + spec.attack + spec.hold + spec.release
-        self.busy_until[role] = start + spec.attack + spec.hold
+        self.busy_until[role] = start + spec.attack + STROKE_GUARD_S
         self.events.append(GestureEvent(role, rule, float(start), float(end), float(amplitude),
                                         trigger.text if trigger else None, word_index,
                                         reacting_to))
@@ -313,7 +315,7 @@ def _mirror(plan: _Planner, listener: str, rule: str, stroke: float, word: Word,
     start = stroke - spec.attack
     if start < plan.busy_until[listener]:
         return
-    plan.busy_until[listener] = start + spec.attack + spec.hold
+    plan.busy_until[listener] = start + spec.attack + STROKE_GUARD_S
     plan.events.append(GestureEvent(listener, "mirror", float(start),
                                     float(start + spec.attack + spec.hold + spec.release), 0.5,
                                     word.text, index, speaker))

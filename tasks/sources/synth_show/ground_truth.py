@@ -59,6 +59,7 @@ from tasks.sources.synth_show.speech import (
     Utterance,
     fresh_process_context,
     speak_isolated,
+    trim_silence,
 )
 
 ROLES = ("host", "guest")
@@ -141,7 +142,8 @@ def _assemble(config, plans, utterances, n_frames, rng):
     sentence_index = 0
     k = 0
     for plan in plans:
-        sentences = utterances[k:k + len(plan.sentences)]
+        # Each sentence's audio runs from its first word's onset to its last word's end.
+        sentences = [trim_silence(u) for u in utterances[k:k + len(plan.sentences)]]
         k += len(plan.sentences)
         target = float(rng.uniform(config.turn_min_s, config.turn_max_s))
         gaps = rng.uniform(*SENTENCE_GAP_S, size=len(sentences))
@@ -159,7 +161,6 @@ def _assemble(config, plans, utterances, n_frames, rng):
                 break
         if length < config.turn_min_s:
             break
-        start = t
         for n_in_turn, j in enumerate(chosen):
             if n_in_turn:
                 t += float(gaps[j])
@@ -167,14 +168,18 @@ def _assemble(config, plans, utterances, n_frames, rng):
             first = int(round(t * sr))
             tracks[plan.speaker][first:first + len(utt.samples)] += utt.samples
             for w_i, w in enumerate(utt.words):
+                # Millisecond times: what WebVTT can carry, so words parsed back from the
+                # captions equal these exactly.
                 words.append(grammar.Word(
-                    text=_normalise(w.text), raw=w.text, start_s=t + w.start_s, end_s=t + w.end_s,
+                    text=_normalise(w.text), raw=w.text, start_s=round(t + w.start_s, 3),
+                    end_s=round(t + w.end_s, 3),
                     speaker=plan.speaker, turn_index=len(turns), sentence_index=sentence_index,
                     sentence_end=w_i == len(utt.words) - 1, question=text.endswith("?"),
                 ))
             sentence_index += 1
             t += utt.duration_s
-        turns.append(grammar.Turn(len(turns), plan.speaker, start, t))
+        spoken = [w for w in words if w.turn_index == len(turns)]
+        turns.append(grammar.Turn(len(turns), plan.speaker, spoken[0].start_s, spoken[-1].end_s))
         t += float(rng.uniform(*TURN_GAP_S))
     if len(turns) < 2:
         raise InputError(

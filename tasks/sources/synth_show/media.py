@@ -75,7 +75,12 @@ SPEAKER_LABELS = {"host": "Host", "guest": "Guest"}
 
 
 def vtt_text(words: Iterable[Word]) -> str:
-    """WebVTT with one cue per sentence: `<v Host>` voice spans and inline word times."""
+    """WebVTT with one cue per sentence: `<v Host>` voice spans and inline word times.
+
+    Each word is `<start><c>word</c><end>`: the end stamp before the next word's start lets a
+    reader take a word's true end (not the next word's start), so the words parsed back from
+    the captions equal the ground truth's (tasks/transcripts.py reads them so).
+    """
     by_sentence: dict[int, list[Word]] = {}
     for word in words:
         by_sentence.setdefault(word.sentence_index, []).append(word)
@@ -83,7 +88,8 @@ def vtt_text(words: Iterable[Word]) -> str:
     for index in sorted(by_sentence):
         sentence = by_sentence[index]
         label = SPEAKER_LABELS[sentence[0].speaker]
-        body = " ".join(f"<{vtt_time(w.start_s)}><c>{w.raw}</c>" for w in sentence)
+        body = " ".join(f"<{vtt_time(w.start_s)}><c>{w.raw}</c><{vtt_time(w.end_s)}>"
+                        for w in sentence)
         lines += [
             f"{vtt_time(sentence[0].start_s)} --> {vtt_time(sentence[-1].end_s)}",
             f"<v {label}>{body}</v>",
