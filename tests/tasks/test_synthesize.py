@@ -304,3 +304,25 @@ def test_cli_synthesize_renders_a_sample_and_refuses_unclear_requests(settings, 
     unregistered = runner.invoke(app, ["synthesize", "--text", "hi", "--out", str(out)])
     assert isinstance(unregistered.exception, InputError)
     assert "gesturebot-speaking@champion" in str(unregistered.exception)
+
+
+@pytest.mark.slow
+def test_synth_show_episode_ground_truth_renders_and_retargets(settings, tmp_path):
+    """Real Synth Show truth -> real tables -> normalize stage -> a clip's video and timeline."""
+    from tasks.normalize import normalize_show
+    from tasks.sources.synth_show import SynthShowConfig, generate_truth, write_ground_truth_tables
+
+    config = SynthShowConfig(show="synth", n_episodes=1, min_duration_s=20, max_duration_s=20)
+    write_ground_truth_tables([generate_truth(config, 0)], settings)
+    normalize_show("synth", settings)
+    clip = io.read("clips", settings).sort("clip_index").row(0, named=True)
+    scene = S.clip_scene(settings, clip["clip_id"])
+    result = S.synthesize(scene, tmp_path)
+    with av.open(str(result.video)) as container:
+        assert sum(1 for _ in container.decode(video=0)) == clip["n_frames"]
+    pepper.validate_timeline(pepper.Timeline.from_json(json.loads(result.timeline.read_text())))
+    report = json.loads(result.report.read_text())
+    assert report["n_frames"] == clip["n_frames"] and len(scene.words) > 0
+    assert all(np.isfinite(v) for v in report["deviation_deg"].values())
+    # the generator's arms stay mostly within Pepper's reach: the upper arms are reproduced
+    assert report["deviation_deg"]["left_upper_arm_mean_deg"] < 5.0
