@@ -11,10 +11,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from prefect import get_run_logger, task
 
+from storage_schemas import layout
+from tasks.caching import stage_cache
 from tasks.errors import InputError
+from tasks.settings import Settings
 
 SAMPLE_RATE = 16_000
+AUDIO_FILE = "audio-16k.npy"
 
 
 @dataclass(frozen=True)
@@ -80,3 +85,56 @@ def decode_audio_file(path: str | Path, sample_rate: int = SAMPLE_RATE,
         raise InputError(f"{path}: the audio stream decoded to no samples (empty or truncated "
                          "file); download it again")
     return Audio(np.clip(samples, -1.0, 1.0), sample_rate)
+
+
+@dataclass(frozen=True)
+class DecodedAudio:
+    """Where a video's 16 kHz mono samples were written, or why they could not be decoded."""
+
+    show: str
+    video_id: str
+    media_path: str
+    audio_path: str | None
+    duration_s: float | None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+    def load(self) -> Audio:
+        """The samples (memory-mapped); decoded again from the media if the file went away."""
+        if self.audio_path is None:
+            raise InputError(f"{self.show}/{self.video_id}: audio was not decoded: {self.error}")
+        path = Path(self.audio_path)
+        if not path.is_file():
+            return decode_audio_file(self.media_path)
+        return Audio(np.load(path, mmap_mode="r"))
+
+
+def decode_to_file(show: str, video_id: str, media_path: str, settings: Settings) -> DecodedAudio:
+    """Decode a video's audio into the media folder as .npy; a bad input is returned, not raised."""
+    try:
+        audio = decode_audio_file(media_path)
+    except InputError as exc:
+        return DecodedAudio(show, video_id, media_path, None, None, str(exc))
+    folder = Path(layout.media_dir(settings, show, video_id))
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / AUDIO_FILE
+    temp = target.with_suffix(".tmp.npy")
+    np.save(temp, audio.samples)
+    temp.replace(target)  # atomic: a killed decode never leaves a half file under the name
+    return DecodedAudio(show, video_id, media_path, str(target), audio.duration_s)
+
+
+@task(name="decode_audio", retries=1, retry_delay_seconds=[5],
+      **stage_cache(files=("media_path",)))
+def decode_audio(show: str, video_id: str, media_path: str, settings: Settings) -> DecodedAudio:
+    """Stage: a video's sound as 16 kHz mono float32 (no audio / truncated -> the reason)."""
+    result = decode_to_file(show, video_id, media_path, settings)
+    logger = get_run_logger()
+    if result.ok:
+        logger.info("%s/%s: %.1f s of audio", show, video_id, result.duration_s)
+    else:
+        logger.warning("%s/%s: %s", show, video_id, result.error)
+    return result

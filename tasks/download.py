@@ -26,7 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from storage_schemas import layout
+from prefect import get_run_logger, task
+from prefect.cache_policies import NO_CACHE
+from prefect.tasks import exponential_backoff
+
+from storage_schemas import io, layout
 from tasks.caching import file_sha256
 from tasks.errors import InputError
 from tasks.manifest import Filters, ShowManifest, Source, video_id_of
@@ -145,7 +149,7 @@ def _ok_row(show: str, source: Source, video_id: str, media: Path, sha256: str,
 
 
 def ingest_local(show: str, source: Source) -> dict[str, Any]:
-    """A `videos` row for a local file: hashed and probed where it lies (no copy)."""
+    """A `videos` row for a local (or generated) file: hashed and probed where it lies."""
     media = Path(source.location)
     video_id = source.video_id or media.stem
     if not media.is_file():
@@ -430,7 +434,7 @@ def collection_video_id(source: Source) -> str:
 
 def acquire(show: str, source: Source, settings: Settings, config: DownloadConfig) -> dict:
     """One source -> one `videos` row, never raising for a bad source (recorded instead)."""
-    if source.kind == "local":
+    if source.kind in ("local", "synth"):
         return ingest_local(show, source)
     try:
         return download_video(show, source, settings, config)
@@ -468,3 +472,73 @@ def download_show(manifest: ShowManifest, settings: Settings,
                        disable=not config.progress):
         rows.append(acquire(manifest.name, source, settings, config))
     return rows
+
+
+# ------------------------------------------------------------------------------ the stage
+
+DOWNLOAD_RETRIES = 3
+
+
+def synth_source(video_id: str, video: Path, captions: Path | None) -> Source:
+    """A generated Synth Show episode as a source: ingested in place like a local file."""
+    return Source("synth", str(video), video_id, captions=captions)
+
+
+@task(name="download", retries=DOWNLOAD_RETRIES,
+      retry_delay_seconds=exponential_backoff(backoff_factor=10), retry_jitter_factor=0.5,
+      # No Prefect cache record: a recorded failure must be retried by the next build, and a
+      # deleted file fetched again. Idempotence comes from the on-disk check instead (a file
+      # still matching its download.json size and sha256 is not fetched again).
+      cache_policy=NO_CACHE)
+def download(show: str, source: Source, settings: Settings,
+             config: DownloadConfig = DownloadConfig()) -> dict[str, Any]:
+    """Stage: one source -> its `videos` row; after the last retry a failure is recorded."""
+    from prefect.runtime import task_run
+
+    if source.kind in ("local", "synth"):
+        return ingest_local(show, source)
+    try:
+        return download_video(show, source, settings, config)
+    except DownloadError as exc:
+        attempt = task_run.run_count or 1
+        if attempt <= DOWNLOAD_RETRIES:
+            raise  # Prefect retries with backoff
+        get_run_logger().warning("%s: giving up after %d attempts: %s", source.location,
+                                 attempt, exc)
+        return failed_row(show, source, source.video_id or collection_video_id(source),
+                          str(exc), attempts=attempt)
+
+
+@task(name="list_sources", retries=DOWNLOAD_RETRIES,
+      retry_delay_seconds=exponential_backoff(backoff_factor=10), cache_policy=NO_CACHE)
+def list_sources(manifest: ShowManifest,
+                 config: DownloadConfig = DownloadConfig()) -> tuple[list[Source], list[dict]]:
+    """Stage: a manifest's single-video sources (channels/playlists listed) + failed listings."""
+    singles, failures = plan_sources(manifest, config)
+    get_run_logger().info("%s: %d videos to fetch, %d sources could not be listed",
+                          manifest.name, len(singles), len(failures))
+    return singles, failures
+
+
+def merge_audio_failures(rows: Sequence[dict[str, Any]],
+                         audio_errors: dict[str, str]) -> list[dict[str, Any]]:
+    """Rows with the audio stage's failures recorded (status failed, the reason in error)."""
+    merged = []
+    for row in rows:
+        reason = audio_errors.get(row["video_id"])
+        if reason and row["status"] == "ok":
+            row = {**row, "status": "failed", "error": f"audio: {reason}"}
+        merged.append(row)
+    return merged
+
+
+@task(name="write_videos", retries=2, retry_delay_seconds=[1, 10], cache_policy=NO_CACHE)
+def write_videos(show: str, rows: list[dict[str, Any]], settings: Settings,
+                 audio_errors: dict[str, str] | None = None) -> io.WriteResult:
+    """Stage: the show's `videos` partition, one row per source (the single writer of it)."""
+    merged = merge_audio_failures(rows, audio_errors or {})
+    result = io.write_partition("videos", merged, settings, show=show)
+    failed = [r for r in merged if r["status"] == "failed"]
+    get_run_logger().info("%s: %d videos, %d failed%s", show, len(merged), len(failed),
+                          "".join(f"\n  {r['video_id']}: {r['error']}" for r in failed[:20]))
+    return result

@@ -10,14 +10,20 @@ are dropped with a reason. DESIGN.md "Speaker change" has the measured study beh
 from __future__ import annotations
 
 import logging
+import threading
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+from prefect import get_run_logger, task
 
+from storage_schemas import io
+from tasks.caching import stage_cache
 from tasks.errors import ConfigError, InputError
+from tasks.settings import Settings
 
 log = logging.getLogger(__name__)
 
@@ -264,7 +270,11 @@ def cluster_two_voices(embeddings: np.ndarray, seed: int = 0) -> np.ndarray:
     pruned = np.where(mask | mask.T, affinity, 0.0)
     model = SpectralClustering(n_clusters=2, affinity="precomputed", random_state=seed,
                                assign_labels="cluster_qr")
-    return model.fit_predict(pruned)
+    with warnings.catch_warnings():
+        # Two voices that never resemble each other give a graph in two pieces: that is the
+        # easy case, not a problem, and sklearn's warning about it would only be noise.
+        warnings.filterwarnings("ignore", message="Graph is not fully connected")
+        return model.fit_predict(pruned)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -477,6 +487,95 @@ def segment_audio(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels
     margin, best = np.mean(margins, axis=0), np.mean(bests, axis=0)
     names = frame_labels(times, margin, best, config)
     return turns_from_frames(times, names, margin, prob, models.vad.frame_s, config)
+
+
+# --------------------------------------------------------------------------------------------
+# Clips and the stage
+
+DROP_OTHER = "a third voice (neither host nor guest)"
+
+
+def clip_id(video_id: str, index: int) -> str:
+    return f"{video_id}-c{index:04d}"
+
+
+def clip_rows(show: str, video_id: str, turns: Sequence[Turn],
+              config: SegmentationConfig) -> list[dict[str, object]]:
+    """Rows of the `clips` table; third voices and too-short turns are kept but dropped."""
+    rows = []
+    for index, turn in enumerate(turns):
+        reason = None
+        if turn.speaker == "other":
+            reason = DROP_OTHER
+        elif turn.duration_s < config.min_clip_s:
+            reason = (f"shorter than min_clip_s ({turn.duration_s:.2f} s < "
+                      f"{config.min_clip_s:.2f} s)")
+        rows.append({
+            "show": show, "video_id": video_id, "clip_id": clip_id(video_id, index),
+            "clip_index": index, "start_s": turn.start_s, "end_s": turn.end_s,
+            "speaker": turn.speaker, "confidence": turn.confidence, "source": "estimated",
+            "has_words": False, "kept": reason is None, "drop_reason": reason,
+            "n_frames": None, "two_person_fraction": None,
+        })
+    return rows
+
+
+_THREAD = threading.local()
+
+
+def shared_models() -> SpeakerModels:
+    """This thread's VAD and embedder (silero keeps state between calls: one per thread)."""
+    if getattr(_THREAD, "models", None) is None:
+        _THREAD.models = SpeakerModels.load()
+    return _THREAD.models
+
+
+def load_enrollment(path: str | Path, span: tuple[float, float] | None) -> np.ndarray:
+    """16 kHz samples of the host's enrollment: an audio/video file or decoded .npy, or a span."""
+    from tasks.audio import decode_audio_file
+
+    path = Path(path)
+    if path.suffix == ".npy":
+        if not path.is_file():
+            raise InputError(f"host enrollment {path} does not exist; decode its video first")
+        samples = np.load(path, mmap_mode="r")
+        if span is not None:
+            samples = samples[int(span[0] * SAMPLE_RATE):int(span[1] * SAMPLE_RATE)]
+        wav = np.asarray(samples, dtype=np.float32)
+    else:
+        wav = decode_audio_file(path, start_s=span[0] if span else None,
+                                end_s=span[1] if span else None).samples
+    if len(wav) < SAMPLE_RATE:
+        raise InputError(f"host enrollment {path} {span or ''} holds {len(wav) / SAMPLE_RATE:.2f}"
+                         " s of audio; give at least 1 s (10-20 s of the host alone is best)")
+    return wav
+
+
+def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav: np.ndarray,
+                  models: SpeakerModels, config: SegmentationConfig) -> list[dict[str, object]]:
+    """The `clips` rows of one video."""
+    enrollment = embed_enrollment(enrollment_wav, models, config)
+    turns = segment_audio(np.ascontiguousarray(samples, dtype=np.float32), enrollment, models,
+                          config)
+    return clip_rows(show, video_id, turns, config)
+
+
+@task(name="segment_speakers", retries=1, retry_delay_seconds=[5],
+      **stage_cache(files=("audio_path", "enrollment_path")))
+def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path: str,
+                     enrollment_span: tuple[float, float] | None,
+                     config: SegmentationConfig, settings: Settings) -> io.WriteResult:
+    """Stage: cut one video at every change of speaker -> its `clips` partition."""
+    samples = np.load(audio_path, mmap_mode="r")
+    rows = segment_video(show, video_id, samples, load_enrollment(enrollment_path,
+                                                                  enrollment_span),
+                         shared_models(), config)
+    result = io.write_partition("clips", rows, settings, show=show, video_id=video_id)
+    kept = [r for r in rows if r["kept"]]
+    get_run_logger().info("%s/%s: %d clips (%d host, %d guest kept; %d dropped)", show,
+                          video_id, len(rows), sum(r["speaker"] == "host" for r in kept),
+                          sum(r["speaker"] == "guest" for r in kept), len(rows) - len(kept))
+    return result
 
 
 # --------------------------------------------------------------------------------------------
