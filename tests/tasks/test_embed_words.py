@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 from gensim.models import KeyedVectors, Word2Vec
 
@@ -86,8 +87,6 @@ def test_training_sentences_come_from_training_videos_only(corpus: Settings) -> 
 
 def test_training_sentences_follow_word_index_not_row_order(settings: Settings) -> None:
     rows = word_rows(TRAIN, {0: ["a", "b", "c"]})
-    import polars as pl
-
     shuffled = pl.DataFrame(rows[::-1])
     sentences, _ = training_sentences(shuffled, TINY.split)
     assert sentences == [["a", "b", "c"]]
