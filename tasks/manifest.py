@@ -41,7 +41,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qs, urlparse
+from urllib.parse import parse_qs, unquote, urlparse
 
 from storage_schemas import layout
 from tasks.errors import ConfigError, InvalidIdError
@@ -55,6 +55,7 @@ _YOUTUBE_ID = re.compile(r"[A-Za-z0-9_-]{11}")
 _YOUTUBE_HOSTS = ("youtube.com", "www.youtube.com", "m.youtube.com", "youtu.be",
                   "music.youtube.com")
 _SLUG_BAD = re.compile(r"[^A-Za-z0-9._-]+")
+_LANGUAGE_TAG = re.compile(r"[a-z]{2,3}(?:-[A-Za-z0-9]+)*")  # en, en-US, en-orig
 
 
 @dataclass(frozen=True)
@@ -314,22 +315,23 @@ def video_id_of(value: str) -> str | None:
 
 def url_video_id(url: str) -> str:
     """A stable id for a non-YouTube url: its file stem plus a short hash of the whole url."""
-    stem = Path(urlparse(url).path).stem or urlparse(url).hostname or "video"
+    stem = Path(unquote(urlparse(url).path)).stem or urlparse(url).hostname or "video"
     return f"{slug(stem)[:80]}-{hashlib.sha1(url.encode()).hexdigest()[:8]}"
 
 
 def sidecar_captions(media: Path) -> Path | None:
-    """Captions beside a local video with the same stem (`show.mp4` -> `show.vtt`), if any."""
+    """Captions beside a local video with the same stem, json3 first, then vtt, then srt.
+
+    `show.vtt` or, as yt-dlp names them, with a language tag: `show.en.vtt`, `show.en-US.vtt`.
+    """
     for suffix in CAPTION_SUFFIXES:
-        candidates = sorted(media.parent.glob(f"{glob.escape(media.stem)}*{suffix}"))
         exact = media.with_suffix(suffix)
-        if exact.exists():
+        if exact.is_file():
             return exact
-        # yt-dlp style language infix: show.en.vtt
-        for candidate in candidates:
-            if candidate.name[len(media.stem)] == "." and candidate.stem.count(".") == \
-                    media.stem.count(".") + 1:
-                return candidate
+        tagged = sorted(p for p in media.parent.glob(f"{glob.escape(media.stem)}.*{suffix}")
+                        if _LANGUAGE_TAG.fullmatch(p.name[len(media.stem) + 1:-len(suffix)]))
+        if tagged:
+            return tagged[0]
     return None
 
 

@@ -15,7 +15,7 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from prefect import get_run_logger, task
@@ -24,6 +24,9 @@ from storage_schemas import io
 from tasks.caching import stage_cache
 from tasks.errors import ConfigError, InputError
 from tasks.settings import Settings
+
+if TYPE_CHECKING:  # tasks.manifest imports SegmentationConfig from here
+    from tasks.manifest import ShowManifest
 
 log = logging.getLogger(__name__)
 
@@ -549,6 +552,30 @@ def load_enrollment(path: str | Path, span: tuple[float, float] | None) -> np.nd
         raise InputError(f"host enrollment {path} {span or ''} holds {len(wav) / SAMPLE_RATE:.2f}"
                          " s of audio; give at least 1 s (10-20 s of the host alone is best)")
     return wav
+
+
+def enrollment_input(manifest: ShowManifest, videos: Sequence[dict[str, object]],
+                     generated: str | None = None) -> tuple[str, tuple[float, float] | None]:
+    """(path, span) of the host's enrollment audio for `segment_speakers`.
+
+    A `file` enrollment is that file; a `video` one is a span of that video's media (it must be
+    one of the show's downloaded videos); a `generated` one is the generator's wav, `generated`.
+    """
+    enrollment = manifest.enrollment
+    if enrollment.file is not None:
+        return str(manifest.enrollment_file()), None
+    if enrollment.video is not None:
+        for row in videos:
+            if row["video_id"] == enrollment.video and row["status"] == "ok":
+                return str(row["media_path"]), (float(enrollment.start_s or 0),
+                                                float(enrollment.end_s or 0))
+        raise ConfigError(
+            f"{manifest.path} [host_enrollment] video: {enrollment.video!r} is not among the "
+            "show's downloaded videos (check its id, or the videos table for its failure)")
+    if generated is None:
+        raise ConfigError(f"{manifest.path} [host_enrollment] generated: the Synth Show "
+                          "generator must run first and hand over its enrollment wav")
+    return generated, None
 
 
 def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav: np.ndarray,
