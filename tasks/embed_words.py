@@ -38,7 +38,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gensim
 import numpy as np
@@ -55,9 +55,6 @@ from tasks.errors import ConfigError, InputError
 from tasks.settings import Settings
 from tasks.splits import SplitConfig, split_of
 
-if TYPE_CHECKING:
-    from mlflow import MlflowClient
-
 log = logging.getLogger(__name__)
 
 OOV_POLICIES = ("mean", "zero")
@@ -66,7 +63,6 @@ VECTORS_FILE = "vectors.kv"
 META_FILE = "meta.json"
 # Changing this module changes every model id and cache key (STYLE.md rule 10).
 CODE_VERSION = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
-_PARAM_VALUE_LIMIT = 6000  # MLflow's maximum parameter value length
 _PRETRAINED_FORMATS = {".txt": "text", ".vec": "text", ".bin": "binary", ".kv": "keyedvectors"}
 
 
@@ -363,21 +359,6 @@ def load_word_lookup(word_model: WordModel) -> WordLookup:
     return WordLookup(vectors=vectors, oov_vector=oov)
 
 
-def _ensure_experiment(mlflow_client: MlflowClient, settings: Settings, show: str) -> str:
-    """The show's experiment id, `gesturebot/<show>` with artifacts under `<artifacts>/<show>`.
-
-    The same convention as tasks/tracking.py (the models room's MLflow helper, not yet on main
-    when this was written); switch to `tracking.ensure_experiment` once it is.
-    """
-    name = f"gesturebot/{layout.validate_id(show, 'show')}"
-    existing = mlflow_client.get_experiment_by_name(name)
-    if existing is not None:
-        return existing.experiment_id
-    location = f"{settings.mlflow_artifact_root.rstrip('/')}/{show}"
-    return mlflow_client.create_experiment(name, artifact_location=location,
-                                           tags={"gesturebot.show": show})
-
-
 def log_word_model(settings: Settings, word_model: WordModel) -> str:
     """Record the word model in the show's MLflow experiment; returns the run id.
 
@@ -385,10 +366,10 @@ def log_word_model(settings: Settings, word_model: WordModel) -> str:
     is the run's `word2vec/` artifact. Idempotent: the run already tagged with this model id is
     returned instead of logging a second one.
     """
-    from mlflow import MlflowClient  # ~3 s to import: only the logging path pays for it
+    from tasks import tracking  # imports mlflow (~3 s): only the logging path pays for it
 
-    mlflow_client = MlflowClient(tracking_uri=settings.mlflow_tracking_uri)
-    experiment_id = _ensure_experiment(mlflow_client, settings, word_model.show)
+    mlflow_client = tracking.client(settings)
+    experiment_id = tracking.ensure_experiment(settings, word_model.show)
     existing = mlflow_client.search_runs(
         [experiment_id], filter_string=f"tags.word_model_id = '{word_model.model_id}'",
         max_results=1)
@@ -400,13 +381,11 @@ def log_word_model(settings: Settings, word_model: WordModel) -> str:
               "corpus_fingerprint": word_model.corpus_fingerprint,
               "gesturebot.show": word_model.show})
     run_id = run.info.run_id
-    config = asdict(word_model.config)
-    split = config.pop("split")
-    params = {**config, **{f"split.{k}": v for k, v in split.items()},
-              "vector_size": WORD_DIM, "sg": 0,
-              "train_videos": ",".join(word_model.train_videos)[:_PARAM_VALUE_LIMIT]}
+    params = tracking.flatten_params(word_model.config) | {
+        "vector_size": str(WORD_DIM), "sg": "0",
+        "train_videos": ",".join(word_model.train_videos)[:tracking.PARAM_VALUE_LIMIT]}
     for key, value in params.items():
-        mlflow_client.log_param(run_id, key, str(value))
+        mlflow_client.log_param(run_id, key, value)
     for key in ("vocab_size", "lookup_size", "n_sentences", "n_tokens", "n_pretrained_overlap"):
         mlflow_client.log_metric(run_id, key, getattr(word_model, key))
     mlflow_client.log_metric(run_id, "n_train_videos", len(word_model.train_videos))
