@@ -422,3 +422,13 @@ def test_a_video_without_kept_clips_loses_its_partitions(show: Settings) -> None
         assert samples(show, kind, VAL).height == 0
     assert result.partitions_deleted == 2
     assert len(io.partition_files("samples", show)) == 4
+
+
+def test_a_video_without_captions_gives_listening_samples_only(show: Settings) -> None:
+    word_model = train_word_vectors(show, SHOW, WORDS)
+    io.delete_partition("words", show, show=SHOW, video_id=TEST)
+    build_samples(show, SHOW, word_model, SampleConfig(methods=(METHOD,)))
+    listening = samples(show, "listening", TEST)
+    assert listening.height == 5 and set(listening.get_column("n_words")) == {0}
+    assert not np.asarray(listening.get_column("word_vectors").to_list()).any()
+    assert samples(show, "speaking", TEST).height == 0
