@@ -14,7 +14,7 @@ from typing import Protocol, Self
 
 import numpy as np
 
-from tasks.errors import ConfigError, InputError
+from tasks.errors import ConfigError, GesturebotError, InputError
 from tasks.keypoints import N_LANDMARKS, landmark_index
 
 # Landmarks that locate a person's body for de-duplication (head and torso, never the hands:
@@ -158,10 +158,14 @@ class MediaPipePoseEstimator:
                 "ensure_pose_bundle() or pass an official pose_landmarker .task"
             ) from None
         self._last_ms: int | None = None
+        self._closed = False
 
     def estimate(self, rgb: np.ndarray, timestamp_ms: int) -> Detections:
         import mediapipe as mp
 
+        if self._closed:
+            # mediapipe 1.2.3 silently accepts frames after close(); make that a loud error
+            raise GesturebotError("this pose estimator is closed: open a new one per clip")
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"frame must be RGB uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
         # VIDEO mode rejects a timestamp that does not increase (DESIGN.md pitfall); say which.
@@ -189,7 +193,9 @@ class MediaPipePoseEstimator:
         return remove_duplicates(found, rgb.shape[0] / rgb.shape[1], self.config.duplicate_distance)
 
     def close(self) -> None:
-        self._landmarker.close()
+        if not self._closed:
+            self._closed = True
+            self._landmarker.close()
 
     def __enter__(self) -> Self:
         return self

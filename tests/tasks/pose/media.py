@@ -79,8 +79,8 @@ def two_person_video(path: Path, seconds: float, width: int = 640, height: int =
 
 
 def register_video(settings, show: str, video_id: str, media: Path,
-                   turns: list[tuple[float, float, str]]) -> None:
-    """Write the `videos` row and `clips` rows (speaker turns) the pose stage reads."""
+                   turns: list[tuple[float, float, str]] | None = None) -> None:
+    """Write the `videos` row and (given speaker turns) the `clips` rows the pose stage reads."""
     import datetime as dt
     import hashlib
 
@@ -100,6 +100,8 @@ def register_video(settings, show: str, video_id: str, media: Path,
         "captions_format": None, "info_path": None, "attempts": 1,
         "ingested_at": dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
     }], settings, show=show)
+    if turns is None:
+        return
     io.write_partition("clips", [{
         "show": show, "video_id": video_id, "clip_id": f"{video_id}-c{i:04d}", "clip_index": i,
         "start_s": start, "end_s": end, "speaker": speaker, "confidence": 0.9,
