@@ -316,7 +316,10 @@ def write_gif(frames: Iterable[np.ndarray], path: Path, fps: float) -> int:
     """Write RGB frames as a looping GIF with Pillow; returns the frame count."""
     from PIL import Image
 
-    images = [Image.fromarray(f) for f in frames]
+    # The avatar has few flat colours: a fast octree palette without dithering keeps them clean
+    # and is ~5x faster than Pillow's default median-cut conversion.
+    images = [Image.fromarray(f).quantize(colors=128, method=Image.Quantize.FASTOCTREE,
+                                          dither=Image.Dither.NONE) for f in frames]
     if not images:
         raise InputError(f"{path}: no frames to write")
     # GIF stores delays in centiseconds: 25 fps (40 ms) is exact, other rates round.

@@ -242,7 +242,10 @@ def test_text_scene_gives_one_step_per_word_across_windows():
 
 
 @pytest.mark.slow
-def test_champion_from_the_real_registry_generates_steps(settings):
+def test_champion_from_the_real_registry_generates_steps(settings, monkeypatch):
+    # mlflow.set_tracking_uri exports MLFLOW_TRACKING_URI, which Settings.from_env would read in
+    # later tests: pin it here so monkeypatch removes it again afterwards
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", settings.mlflow_tracking_uri)
     import mlflow
     import mlflow.pytorch
 
@@ -284,6 +287,7 @@ def test_cli_synthesize_renders_a_sample_and_refuses_unclear_requests(settings, 
     from flows.cli import app
 
     monkeypatch.setenv("GESTUREBOT_DATA", settings.data_root)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # the registry under the data root
     write_listening_sample(settings)
     write_words(settings)
     runner = CliRunner()
