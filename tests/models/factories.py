@@ -1,10 +1,12 @@
 """Tiny synthetic, learnable `samples` tables for model/training tests (no other stage needed).
 
 The rule is fixed and simple so a small model learns it in a few hundred steps:
-- every word of a small vocabulary has a random 360-D vector and a "gesture" pose (36-D);
-- speaking: the target step i holds the pose of word i (10 identical frames, a small ramp);
-- listening: the speaker's input step i is that speaker's pose for word i; the listener's
-  target step is the mirror image of the speaker's step (the synth show's posture mirroring).
+- every word of a small vocabulary has a random 360-D vector and a "gesture" pose (12 x 3);
+- the speaker holds the pose of the sentence's LAST word over all valid steps, plus a small
+  ramp that differs per step (speaking: that is the target);
+- listening: the speaker's steps are the input; the listener's target is their exact mirror
+  image in the method's representation (tasks.evaluate.mirror_steps), so the mimicry
+  baseline is perfect there and the model can learn the same mapping.
 Videos v0-v3 are train, v4 val, v5 test.
 """
 
@@ -35,18 +37,18 @@ def _word_tables(seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
     return vectors, poses
 
 
-def mirror_pose(pose: np.ndarray) -> np.ndarray:
-    """(..., 12, 3) coordinates in [0, 1]: swap left/right keypoints and flip x about 0.5."""
+def mirror_pose(pose: np.ndarray, method: str) -> np.ndarray:
+    """(..., 12, 3): swap left/right keypoints and reflect x (-x for vector, else 1 - x)."""
     mirrored = pose[..., SKELETON.mirror_indices, :].copy()
-    mirrored[..., 0] = 1.0 - mirrored[..., 0]
+    mirrored[..., 0] = -mirrored[..., 0] if method == "vector" else 1.0 - mirrored[..., 0]
     return mirrored
 
 
 def _steps(poses: np.ndarray, n_steps: int) -> np.ndarray:
-    """(n, 12, 3) one pose per step -> (7, 360) steps with a small within-step ramp."""
+    """(n, 12, 3) one pose per step -> (7, 360) steps, each with a per-step offset."""
     steps = np.zeros((MAX_STEPS, FRAMES_PER_STEP, N_KEYPOINTS, 3), np.float32)
-    ramp = np.linspace(-0.02, 0.02, FRAMES_PER_STEP, dtype=np.float32)[:, None, None]
-    steps[:n_steps] = poses[:n_steps, None] + ramp
+    offset = np.linspace(-0.1, 0.1, MAX_STEPS, dtype=np.float32)[:n_steps, None, None, None]
+    steps[:n_steps] = poses[:n_steps, None] + offset
     return steps.reshape(MAX_STEPS, -1)
 
 
@@ -60,12 +62,16 @@ def make_rows(kind: str, method: str, show: str, video: str, count: int, seed: i
         word_vectors = np.zeros((MAX_STEPS, WORD_DIM), np.float32)
         word_vectors[:n] = vectors[word_ids]
         mask = [j < n for j in range(MAX_STEPS)]
-        speaker = _steps(poses[word_ids], n)
+        held = np.repeat(poses[word_ids[-1:]], n, axis=0)  # (n, 12, 3)
+        speaker = _steps(held, n)
         if kind == "speaking":
             inputs, target = None, speaker
         else:
             inputs = speaker
-            target = _steps(mirror_pose(poses[word_ids]), n)
+            frames = speaker.reshape(MAX_STEPS, FRAMES_PER_STEP, N_KEYPOINTS, 3)
+            target = np.zeros_like(frames)
+            target[:n] = mirror_pose(frames[:n], method)
+            target = target.reshape(MAX_STEPS, -1)
         speaker_role = "host" if i % 2 == 0 else "guest"
         listener_role = "guest" if speaker_role == "host" else "host"
         rows.append({
