@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -94,11 +95,7 @@ def query(
             console.print(str(result), highlight=False, soft_wrap=True)
         return
     if format is OutputFormat.csv:
-        flat = result.select(
-            pl.col(c).cast(pl.String) if isinstance(result.schema[c], pl.List | pl.Array)
-            else pl.col(c) for c in result.columns
-        ) if any(isinstance(t, pl.List | pl.Array) for t in result.schema.values()) else result
-        text = flat.write_csv()
+        text = _flatten_nested(result).write_csv()
     elif format is OutputFormat.json:
         text = result.write_json()
     else:
@@ -146,6 +143,18 @@ def synthesize(
         console.print(f"key frames 1/{error.key_every}: arm error vs every frame "
                       f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max",
                       highlight=False)
+
+
+def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:
+    """CSV has no lists: list/array columns become JSON arrays in one text cell."""
+    nested = [c for c, t in frame.schema.items() if isinstance(t, pl.List | pl.Array)]
+    if not nested:
+        return frame
+    return frame.with_columns(
+        pl.Series(c, [None if v is None else json.dumps(v) for v in frame[c].to_list()],
+                  dtype=pl.String)
+        for c in nested
+    )
 
 
 def main() -> None:

@@ -81,7 +81,7 @@ def in_range(column: str, lo: float | None, hi: float | None) -> Invariant:
         else:
             lo_ok = values >= lo if lo is not None else None
             hi_ok = values <= hi if hi is not None else None
-        mask = pl.Series([True] * len(values))
+        mask = pl.Series([True] * len(values), dtype=pl.Boolean)
         for part in (lo_ok, hi_ok):
             if part is not None:
                 mask = mask & part.fill_null(True)

@@ -63,6 +63,16 @@ def test_query_joins_tables_and_writes_files(env: Settings, tmp_path) -> None:
     assert pl.read_parquet(out).height == 4
 
 
+def test_csv_turns_list_columns_into_json_cells(env: Settings) -> None:
+    _fill(env)
+    result = runner.invoke(app, ["query", "select sample_id, words, step_mask from samples",
+                                 "-f", "csv"])
+    assert result.exit_code == 0, result.output
+    header, first = result.stdout.splitlines()[:2]
+    assert header == "sample_id,words,step_mask"
+    assert '[""words-0""]' in first and "[true, true" in first
+
+
 @pytest.mark.parametrize(("sql", "message"), [
     ("select * from nope", "nope"),
     ("selec count(*) from poses", "query failed"),

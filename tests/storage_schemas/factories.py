@@ -22,6 +22,9 @@ OVERRIDES: dict[str, dict[str, Any]] = {
     "words": {"end_s": lambda i: i + 0.4, "start_s": lambda i: float(i)},
     "normalization_stats": {"k_min": lambda i: [-1.0, -1.0, -1.0], "k_max": lambda i: [1.0] * 3},
     "videos": {"status": lambda i: "ok", "error": lambda i: None},
+    "samples": {"start_s": lambda i: float(i), "end_s": lambda i: i + 2.8,
+                "n_steps": lambda i: 7, "n_words": lambda i: 7,
+                "speaker_role": lambda i: "guest", "target_role": lambda i: "host"},
 }
 
 

@@ -95,7 +95,20 @@ ROW_RULES = [
     ("videos", {"status": "ok", "sha256": None}, "must have media_path and sha256"),
     ("videos", {"status": "failed", "error": None}, "must say why"),
     ("normalization_stats", {"k_max": [-1.0, 1.0, 1.0]}, "k_max must exceed k_min"),
+    ("samples", {"end_s": 0.0, "start_s": 1.0}, "end_s must be greater than start_s"),
+    ("samples", {"n_steps": 3}, "n_steps must equal"),
+    ("samples", {"n_words": 2}, "n_words must equal"),
+    ("samples", {"target_role": "guest"}, "the target is the listener"),
+    ("samples", {"input_steps": None}, "input_steps must be set for listening"),
 ]
+
+
+@pytest.mark.parametrize("name", ALL_TABLES)
+def test_an_empty_partition_can_be_written(settings: Settings, name: str) -> None:
+    spec = TABLES[name]
+    result = io.write_partition(spec, [], settings, **partition_of(spec))
+    assert result.rows == 0
+    assert io.read(spec, settings).height == 0
 
 
 @pytest.mark.parametrize(("name", "change", "message"), ROW_RULES)
