@@ -330,3 +330,51 @@ def test_synth_show_episode_ground_truth_renders_and_retargets(settings, tmp_pat
     assert all(np.isfinite(v) for v in report["deviation_deg"].values())
     # the generator's arms stay mostly within Pepper's reach: the upper arms are reproduced
     assert report["deviation_deg"]["left_upper_arm_mean_deg"] < 5.0
+
+
+@pytest.mark.slow
+def test_cli_text_and_listen_to_with_registered_champions_end_to_end(settings, monkeypatch,
+                                                                       tmp_path):
+    """Real tables, word vectors, samples and registry (untrained weights) behind the CLI."""
+    import mlflow.pytorch
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+    from models.seq2seq import Seq2SeqConfig, build_model
+    from tasks import registry, tracking
+    from tasks.build_samples import SampleConfig, build_samples
+    from tasks.embed_words import train_word_vectors
+    from tasks.normalize import normalize_show
+    from tasks.sources.synth_show import SynthShowConfig, generate_truth, write_ground_truth_tables
+
+    monkeypatch.setenv("GESTUREBOT_DATA", settings.data_root)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", settings.mlflow_tracking_uri)
+    show = "synth"
+    config = SynthShowConfig(show=show, n_episodes=1, min_duration_s=20, max_duration_s=20)
+    write_ground_truth_tables([generate_truth(config, 0)], settings)
+    normalize_show(show, settings)
+    build_samples(settings, show, train_word_vectors(settings, show),
+                  SampleConfig(methods=("vector",)))
+    for kind in ("speaking", "listening"):
+        model = build_model(kind, Seq2SeqConfig(hidden_size=16)).eval()
+        with tracking.start_run(settings, show, run_name=f"e2e-{kind}"):
+            info = mlflow.pytorch.log_model(model, name="model", serialization_format="pickle",
+                                            pip_requirements=["torch"])
+        version = registry.register_model(settings, info.model_uri, kind, tags={
+            "gesturebot.method": "vector", "gesturebot.show": show})
+        tracking.client(settings).set_registered_model_alias(version.name, registry.CHAMPION,
+                                                             version.version)
+    runner = CliRunner()
+    spoken = runner.invoke(app, ["synthesize", "--text", "I think you know this is big, right?",
+                                 "--out", str(tmp_path / "text")])
+    assert spoken.exit_code == 0, spoken.output
+    report = json.loads((tmp_path / "text" / "report.json").read_text())
+    assert report["n_frames"] == 8 * 10 and report["robot_motion"].startswith("speaking")
+    clip = io.read("clips", settings).sort("clip_index").row(0, named=True)
+    listened = runner.invoke(app, ["synthesize", "--listen-to", clip["clip_id"],
+                                   "--out", str(tmp_path / "listen"), "--gif"])
+    assert listened.exit_code == 0, listened.output
+    report = json.loads((tmp_path / "listen" / "report.json").read_text())
+    assert report["panels"][0].startswith("speaker") and len(report["panels"]) == 3
+    assert report["n_frames"] == clip["n_frames"]
+    assert (tmp_path / "listen" / "avatar.gif").is_file()
