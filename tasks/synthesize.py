@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 from prefect import get_run_logger, task
+from prefect.cache_policies import NO_CACHE
 
 from storage_schemas import io
 from storage_schemas.skeleton import (
@@ -216,7 +217,7 @@ def synthesize(scene: Scene, out_dir: str | Path, config: SynthesisConfig | None
 
 # No cache on this task: its outputs are files in a folder the caller names, and a cache hit
 # would hand back paths that may since have been deleted; a scene renders in about a second.
-@task(name="synthesize", retries=1, retry_delay_seconds=2)
+@task(name="synthesize", retries=1, retry_delay_seconds=2, cache_policy=NO_CACHE)
 def synthesize_task(scene: Scene, out_dir: str, config: SynthesisConfig | None = None,
                     robot_url: str | None = None) -> SynthesisResult:
     """Avatar video + validated Pepper timeline + deviation report for one scene."""
