@@ -198,7 +198,8 @@ def _steps(frame: pl.DataFrame, column: str, dim: int) -> Tensor:
 
 
 def _mask(frame: pl.DataFrame, column: str) -> Tensor:
-    values = np.asarray(frame.get_column(column).to_numpy(), dtype=bool).reshape(len(frame), -1)
+    values = np.asarray(frame.get_column(column).to_numpy(), dtype=bool).reshape(len(frame),
+                                                                                 MAX_STEPS)
     mask = torch.from_numpy(values.copy())
     # The encoders treat padding as a tail (paper VI-A: "zero-paddings ... to their tails").
     gaps = (mask[:, 1:] & ~mask[:, :-1]).any(dim=1)
