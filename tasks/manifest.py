@@ -372,7 +372,7 @@ def _sources(entry: Any, base: Path, where: str) -> list[Source]:
     if kind == "synth":
         if not isinstance(value, dict):
             raise ConfigError(f"{where} synth: a table of Synth Show options, e.g. "
-                              "synth = { episodes = 4, seed = 0 }")
+                              "synth = { n_episodes = 4, seed = 0 }")
         return [Source("synth", "synth", options=dict(value))]
     out = []
     for pattern in _strings(value, f"{where} files"):

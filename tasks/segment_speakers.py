@@ -189,14 +189,25 @@ class ResemblyzerEmbedder:
         frames = np.clip(np.round(spans / self.MEL_STEP).astype(int), 0, len(mel))
         lengths = frames[:, 1] - frames[:, 0]
         out = np.zeros((len(spans), 256), np.float32)
-        # Windows of equal length run as one batch; short edge windows in small batches.
+        # An LSTM's output after k frames is the final state of the k-frame window with the
+        # same start: a short window that starts where a long one does costs nothing extra.
+        longest: dict[int, int] = {}
+        for (start, _), length in zip(frames, lengths, strict=True):
+            longest[start] = max(longest.get(start, 0), length)
+        encoder = self._encoder
         with torch.inference_mode():
-            for length in np.unique(lengths):
-                idx = np.flatnonzero(lengths == length)
+            for length in sorted(set(longest.values())):
                 if length <= 0:
                     continue
-                batch = torch.stack([mel[frames[i, 0]:frames[i, 1]] for i in idx])
-                out[idx] = self._encoder(batch).numpy()
+                starts = [st for st, n in longest.items() if n == length]
+                batch = torch.stack([mel[st:st + length] for st in starts])  # (B, T, 40)
+                hidden, _ = encoder.lstm(batch)  # (B, T, 256): last layer's state per frame
+                row = {st: k for k, st in enumerate(starts)}
+                idx = [i for i, st in enumerate(frames[:, 0]) if st in row and lengths[i] > 0]
+                states = hidden[[row[frames[i, 0]] for i in idx],
+                                [int(lengths[i]) - 1 for i in idx]]  # (N, 256)
+                raw = encoder.relu(encoder.linear(states))
+                out[idx] = (raw / torch.norm(raw, dim=1, keepdim=True)).numpy()
         return out
 
 
@@ -444,11 +455,15 @@ class SpeakerModels:
         return cls(vad=SileroVAD(), embedder=ResemblyzerEmbedder())
 
 
-def _embed(wav: np.ndarray, regions: np.ndarray, window_s: float, models: SpeakerModels,
-           config: SegmentationConfig) -> tuple[np.ndarray, np.ndarray]:
-    spans = window_spans(regions, window_s, config.hop_s)
-    embeddings = models.embedder.embed_windows(wav, np.round(spans * SAMPLE_RATE).astype(int))
-    return spans, embeddings
+def _embed_scales(wav: np.ndarray, regions: np.ndarray, models: SpeakerModels,
+                  config: SegmentationConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(spans_s, embeddings) per window length, embedded in one call (shared LSTM prefixes)."""
+    spans = [window_spans(regions, w, config.hop_s) for w in config.windows_s]
+    every = np.concatenate(spans)
+    embeddings = models.embedder.embed_windows(wav, np.round(every * SAMPLE_RATE).astype(int))
+    bounds = np.cumsum([0] + [len(x) for x in spans])
+    return [(x, embeddings[lo:hi]) for x, lo, hi in zip(spans, bounds[:-1], bounds[1:],
+                                                         strict=True)]
 
 
 def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
@@ -461,7 +476,7 @@ def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
             "host enrollment audio contains no speech (silero-vad found none): give a span or "
             "file where the host is talking"
         )
-    means = [_embed(wav, regions, w, models, config)[1].mean(axis=0) for w in config.windows_s]
+    means = [e.mean(axis=0) for _, e in _embed_scales(wav, regions, models, config)]
     return _unit(np.mean([_unit(m) for m in means], axis=0))
 
 
@@ -481,8 +496,7 @@ def segment_audio(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels
         in_speech |= (times >= a) & (times < b)
     times = times[in_speech]
     margins, bests = [], []
-    for window_s in config.windows_s:
-        spans, embeddings = _embed(wav, regions, window_s, models, config)
+    for spans, embeddings in _embed_scales(wav, regions, models, config):
         margin, best = overlap_add(score_windows(embeddings, spans, _unit(enrollment), config),
                                    times)
         margins.append(margin)

@@ -2,8 +2,10 @@
 
 Enrolls speaker90 (the host here) from one of its own turns, segments the 30 s conversation
 and scores it against sample.rttm: frame label accuracy over single-speaker speech, boundary
-precision/recall/F1 at ±0.5 s, and speed as multiples of real time (models loaded beforehand,
-torch on one thread). Run: .venv/bin/python tests/benchmarks/bench_speakers.py
+precision/recall/F1 at ±0.5 s, and speed as multiples of real time by wall clock and by CPU
+time (models loaded beforehand, torch on one thread). Then the same on Synth Show episodes
+(speech and turns from the generator's fast path, no rendering), scored against its truth.
+Run: .venv/bin/python tests/benchmarks/bench_speakers.py
 """
 
 from __future__ import annotations
@@ -15,6 +17,36 @@ from pathlib import Path
 FIXTURES = Path(__file__).resolve().parents[2].parent / "shared" / "fixtures" / "audio"
 ENROLL_TURN = (10.57, 14.49)  # speaker90's longest turn before speaker91 overlaps it
 REPEATS = 5
+SYNTH_EPISODES = 3
+
+
+def synth_scores(models, config) -> list:
+    """Scores on generated episodes (espeak-ng speech at its own rate, resampled to 16 kHz)."""
+    from math import gcd
+
+    from scipy.signal import resample_poly
+
+    from tasks.segment_speakers import (
+        ReferenceTurn,
+        embed_enrollment,
+        score_segmentation,
+        segment_audio,
+    )
+    from tasks.sources.synth_show import SynthShowConfig, generate_truths
+
+    show = SynthShowConfig(n_episodes=SYNTH_EPISODES, min_duration_s=30, max_duration_s=60)
+    scores = []
+    for truth in generate_truths(show, range(SYNTH_EPISODES)):
+        g = gcd(16_000, truth.sample_rate)
+
+        def to_16k(x, g=g, rate=truth.sample_rate):
+            return resample_poly(x, 16_000 // g, rate // g).astype("float32")
+
+        enrollment = embed_enrollment(to_16k(truth.enrollment), models, config)
+        turns = segment_audio(to_16k(truth.audio), enrollment, models, config)
+        reference = [ReferenceTurn(t.start_s, t.end_s, t.speaker) for t in truth.turns]
+        scores.append(score_segmentation(turns, reference, {"host": "host", "guest": "guest"}))
+    return scores
 
 
 def main() -> int:
@@ -35,20 +67,33 @@ def main() -> int:
     config = SegmentationConfig()
     audio = decode_audio_file(wav_path)
     models = SpeakerModels.load()
+    try:
+        synth = synth_scores(models, config)
+    except ImportError as exc:
+        print(f"# Synth Show not available ({exc}); skipped", file=sys.stderr)
+        synth = []
     enrollment = embed_enrollment(audio.slice(*ENROLL_TURN), models, config)
     turns = segment_audio(audio.samples, enrollment, models, config)  # warm-up
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     for _ in range(REPEATS):
         turns = segment_audio(audio.samples, enrollment, models, config)
     elapsed = (time.perf_counter() - started) / REPEATS
+    cpu = (time.process_time() - cpu_started) / REPEATS
     score = score_segmentation(turns, read_rttm(rttm_path),
                                {"speaker90": "host", "speaker91": "guest"})
     for t in turns:
         print(f"# {t.start_s:6.2f} {t.end_s:6.2f} {t.speaker:5s} {t.confidence:.2f}")
+    if synth:
+        accuracy = sum(x.label_accuracy for x in synth) / len(synth)
+        f1 = sum(x.boundary_f1 for x in synth) / len(synth)
+        print(f"RESULT synth_label_accuracy={accuracy:.3f} fraction")
+        print(f"RESULT synth_boundary_f1={f1:.3f} fraction")
     print(f"RESULT label_accuracy={score.label_accuracy:.3f} fraction")
     print(f"RESULT boundary_precision={score.boundary_precision:.3f} fraction")
     print(f"RESULT boundary_recall={score.boundary_recall:.3f} fraction")
     print(f"RESULT boundary_f1={score.boundary_f1:.3f} fraction")
+    # CPU time is what the method costs; wall time is what a user sees (noisy on a busy host).
+    print(f"RESULT cpu_x_realtime={audio.duration_s / cpu:.1f} x")
     print(f"RESULT x_realtime={audio.duration_s / elapsed:.1f} x")
     return 0
 

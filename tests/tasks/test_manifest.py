@@ -46,7 +46,7 @@ def test_real_show_manifests_use_the_channel_and_a_filter(show: str, channel: st
 def test_synth_manifest() -> None:
     manifest = ShowManifest.load(SHOWS / "synth.toml")
     assert manifest.enrollment.generated
-    assert manifest.sources[0].kind == "synth" and manifest.sources[0].options["episodes"] >= 1
+    assert manifest.sources[0].kind == "synth" and manifest.sources[0].options["n_episodes"] >= 1
 
 
 def test_all_source_kinds_and_settings(tmp_path: Path) -> None:

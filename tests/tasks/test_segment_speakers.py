@@ -193,3 +193,27 @@ def test_real_models_on_the_real_sample() -> None:
     at = {t.speaker: t for t in turns if t.start_s <= 12.0 < t.end_s or t.start_s <= 25 < t.end_s}
     assert at["host"].start_s <= 12.0 < at["host"].end_s
     assert at["guest"].start_s <= 25.0 < at["guest"].end_s
+
+
+@pytest.mark.slow
+def test_real_models_on_a_synth_show_episode() -> None:
+    """The generator's two espeak voices: accuracy >= 0.97 against its turn truth."""
+    from math import gcd
+
+    from scipy.signal import resample_poly
+
+    synth = pytest.importorskip("tasks.sources.synth_show")
+    truth = synth.generate_truth(synth.SynthShowConfig(n_episodes=1, min_duration_s=25,
+                                                       max_duration_s=35), 0)
+    g = gcd(SR, truth.sample_rate)
+
+    def to_16k(x: np.ndarray) -> np.ndarray:
+        return resample_poly(x, SR // g, truth.sample_rate // g).astype(np.float32)
+
+    models, config = SpeakerModels.load(), SegmentationConfig()
+    turns = segment_audio(to_16k(truth.audio), embed_enrollment(to_16k(truth.enrollment),
+                                                                models, config), models, config)
+    reference = [ReferenceTurn(t.start_s, t.end_s, t.speaker) for t in truth.turns]
+    score = score_segmentation(turns, reference, {"host": "host", "guest": "guest"})
+    assert score.label_accuracy >= 0.97
+    assert score.boundary_f1 >= 0.9
