@@ -234,3 +234,45 @@ def test_probe_rejects_non_video(tmp_path: Path) -> None:
         probe_media(bad)
     assert ingest_local("s", Source("local", str(tmp_path / "gone.mp4"), "gone"))["status"] \
         == "failed"
+
+
+def test_download_task_retries_then_records_the_failure(prefect_harness, site: Site,
+                                                        mp4_bytes: bytes, tmp_path: Path,
+                                                        settings) -> None:
+    from prefect import flow
+
+    from flows.runtime import flow_environment
+    from tasks.download import DOWNLOAD_RETRIES, download
+
+    site.files["/media/direct.mp4"] = (mp4_bytes, "video/mp4")
+    manifest = _manifest(tmp_path, [f"{site.url}/media/direct.mp4",
+                                    f"{site.url}/media/missing.mp4"])
+    quick = download.with_options(retry_delay_seconds=0)
+
+    @flow
+    def fetch_all() -> list[dict]:
+        return [quick(manifest.name, s, settings, FAST) for s in manifest.sources]
+
+    with flow_environment(settings):
+        ok, missing = fetch_all()
+    assert ok["status"] == "ok"
+    assert missing["status"] == "failed" and "404" in missing["error"]
+    assert missing["attempts"] == DOWNLOAD_RETRIES + 1
+    assert site.requests[("GET", "/media/missing.mp4")] == DOWNLOAD_RETRIES + 1
+
+
+def test_collection_filters() -> None:
+    import datetime as dt
+
+    from tasks.download import _flatten, _passes
+    from tasks.manifest import Filters
+
+    window = Filters(date_after=dt.date(2019, 1, 1), date_before=dt.date(2019, 12, 31),
+                     min_duration_s=60)
+    assert _passes({"upload_date": "20190601", "duration": 300}, window)
+    assert not _passes({"upload_date": "20181231", "duration": 300}, window)
+    assert not _passes({"upload_date": "20200101", "duration": 300}, window)
+    assert not _passes({"upload_date": "20190601", "duration": 30}, window)
+    assert _passes({}, window)  # unknown metadata is not a reason to drop a video
+    tabs = [{"_type": "playlist", "entries": [{"id": "a"}, {"id": "b"}]}, {"id": "c"}, None]
+    assert [e["id"] for e in _flatten(tabs)] == ["a", "b", "c"]

@@ -193,3 +193,26 @@ def test_assign_words_by_midpoint_with_per_clip_index() -> None:
     assert got == [("v-c0000", 0, "hello", "host"), ("v-c0000", 1, "everybody", "host"),
                    ("v-c0001", 0, "to", "guest"), ("v-c0001", 1, "the", "guest"),
                    ("v-c0001", 2, "show", "guest")]
+
+
+# The Synth Show's writer (tasks/sources/synth_show/media.py): `<start><c>word</c><end>` per
+# word, so a word's true end is known, not only the next word's start.
+VTT_SYNTH_WITH_ENDS = """WEBVTT
+Kind: captions
+Language: en
+
+00:00:00.575 --> 00:00:01.194
+<v Host><00:00:00.575><c>have</c><00:00:00.745> <00:00:00.811><c>you</c><00:00:00.914> \
+<00:00:00.915><c>ever</c><00:00:01.194></v>
+
+00:00:01.900 --> 00:00:02.400
+<v Guest><00:00:01.900><c>Never!</c><00:00:02.400></v>
+"""
+
+
+def test_synth_vtt_word_end_stamps() -> None:
+    words = parse_vtt(VTT_SYNTH_WITH_ENDS)
+    assert [(w.word, w.start_s, w.end_s, w.speaker) for w in words] == [
+        ("have", 0.575, 0.745, "host"), ("you", 0.811, 0.914, "host"),
+        ("ever", 0.915, 1.194, "host"), ("never", 1.9, 2.4, "guest")]
+    assert not any(w.approximate for w in words)
