@@ -32,8 +32,8 @@ from prefect.tasks import exponential_backoff
 
 from storage_schemas import io, layout
 from tasks.caching import file_sha256
-from tasks.errors import InputError
-from tasks.manifest import Filters, ShowManifest, Source, video_id_of
+from tasks.errors import ConfigError, InputError
+from tasks.manifest import Filters, ShowManifest, Source, url_video_id, video_id_of
 from tasks.settings import Settings
 from tasks.transcripts import caption_format
 
@@ -62,8 +62,6 @@ class DownloadConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        from tasks.errors import ConfigError
-
         if self.max_height < 144:
             raise ConfigError(f"download max_height={self.max_height} must be >= 144")
         if self.retries < 0 or self.backoff_s < 0 or self.max_backoff_s < self.backoff_s:
@@ -304,7 +302,8 @@ def fetch(url: str, out_dir: Path, config: DownloadConfig, label: str = "") -> d
     try:
         with yt_dlp.YoutubeDL(ydl_options(config, out_dir, [bar])) as ydl:
             info = ydl.extract_info(url, download=True)
-            media = Path(ydl.prepare_filename(info)) if info else None
+            done = (info or {}).get("requested_downloads") or [{}]
+            media = Path(done[0].get("filepath") or ydl.prepare_filename(info)) if info else None
     except yt_dlp.utils.YoutubeDLError as exc:
         raise DownloadError(f"{url}: {_clean(str(exc))}") from None
     finally:
@@ -424,8 +423,6 @@ def _flatten(entries: Any) -> Iterator[dict[str, Any]]:
 
 def collection_video_id(source: Source) -> str:
     """The id under which a collection that cannot be listed is recorded as failed."""
-    from tasks.manifest import url_video_id
-
     return url_video_id(source.location)
 
 
