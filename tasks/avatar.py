@@ -83,6 +83,13 @@ class AvatarStyle:
     depth_shading: float = 0.5  # brightness change per metre of depth from the belly
 
 
+# White and grey, like Pepper: for a panel that shows the robot's retargeted pose.
+ROBOT_STYLE = AvatarStyle(torso=(246, 246, 248), left=(196, 202, 214), right=(172, 182, 200),
+                          head=(250, 250, 252), upper_arm_radius_m=0.035,
+                          forearm_radius_m=0.03, neck_radius_m=0.04, hand_radius_m=0.035,
+                          head_width_ratio=1.1)
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """Everything a video needs besides the motion."""
@@ -107,6 +114,7 @@ class Panel:
 
     title: str
     keypoints: np.ndarray
+    style: AvatarStyle | None = None  # None: the render config's style
 
     def __post_init__(self) -> None:
         k = np.asarray(self.keypoints)
@@ -286,7 +294,7 @@ def render_frames(panels: Sequence[Panel], config: RenderConfig | None = None,
             k = panel.keypoints[min(t, panel.keypoints.shape[0] - 1)]
             x0 = i * cam.width
             view = canvas[config.title_height:panel_h, x0:x0 + cam.width]
-            draw_body(view, k, cam, style)
+            draw_body(view, k, cam, panel.style or style)
         if words:
             _draw_caption(canvas[panel_h:], words, t / config.fps, config.caption_window_s)
         yield canvas.copy()

@@ -749,6 +749,66 @@ def validate_timeline(timeline: Timeline, config: TimelineConfig | None = None) 
 
 
 # ---------------------------------------------------------------------------------------------
+# Pepper's body as the paper's 12 keypoints, to show the robot beside the avatar
+
+TORSO_TO_BELLY = np.array([2e-05, 0.0, -0.139])  # HipRoll joint origin (URDF): the hips' pivot
+TORSO_TO_NECK = np.array([-0.038, 0.0, 0.1699])  # HeadYaw joint origin
+LEFT_SHOULDER_OFFSET = np.array([-0.057, 0.14974, 0.08682])  # LShoulderPitch joint origin
+HEAD_HEIGHT_M = 0.2  # neck joint to the top of Pepper's head (approximate, for drawing)
+# Pepper has a wheeled base, not legs: "hips" at fixed points on it, below the hip pivot.
+BASE_HIPS = {"left_hip": np.array([0.0, 0.1, -0.12]), "right_hip": np.array([0.0, -0.1, -0.12])}
+
+
+def pepper_keypoints(angles: np.ndarray) -> np.ndarray:
+    """Pepper's link points for angles (T, J) as the 12 keypoints (T, 12, 3), paper frame.
+
+    Belly = the hip pivot at the origin, chest = the torso frame's origin, neck = the head
+    joint; shoulders, elbows and wrists from the URDF offsets and the arm FK. Drawn with the
+    avatar renderer, it shows what the robot does (limits and key-frame interpolation included).
+    """
+    angles = np.asarray(angles, dtype=np.float64)
+    n = angles.shape[0]
+
+    def a(name: str) -> np.ndarray:
+        return angles[:, JOINT_NAMES.index(name)]
+
+    torso = torso_rotation(a("HipRoll"), a("HipPitch"), a("KneePitch"))  # (T, 3, 3)
+
+    def in_base(v: np.ndarray) -> np.ndarray:  # torso-frame offsets from the torso origin
+        return np.einsum("tij,tj->ti", torso, np.broadcast_to(v - TORSO_TO_BELLY, (n, 3)))
+
+    points = {name: np.zeros((n, 3)) for name in SKELETON.names}
+    points["chest"] = in_base(np.zeros(3))
+    points["neck"] = in_base(TORSO_TO_NECK)
+    head = torso @ _rot("z", a("HeadYaw")) @ _rot("y", a("HeadPitch"))
+    points["head_top"] = points["neck"] + head[:, :, 2] * HEAD_HEIGHT_M
+    for side, mirror in (("left", np.eye(3)), ("right", MIRROR_Y)):
+        prefix = side[0].upper()
+        shoulder = in_base(mirror @ LEFT_SHOULDER_OFFSET)
+        frame = _rot("y", a(f"{prefix}ShoulderPitch")) @ _rot("z", a(f"{prefix}ShoulderRoll"))
+        elbow_frame = frame @ _rot("y", ELBOW_YAW_PITCH_OFFSET) @ \
+            _rot("x", a(f"{prefix}ElbowYaw")) @ _rot("z", a(f"{prefix}ElbowRoll"))
+        elbow = shoulder + np.einsum("tij,j->ti", torso @ frame, mirror @ LEFT_UPPER_ARM_LINK)
+        wrist = elbow + np.einsum("tij,j->ti", torso @ elbow_frame, FOREARM_LINK)
+        points[f"{side}_shoulder"], points[f"{side}_elbow"] = shoulder, elbow
+        points[f"{side}_wrist"] = wrist
+    for name, offset in BASE_HIPS.items():
+        points[name] = np.broadcast_to(offset, (n, 3))
+    base = np.stack([points[name] for name in SKELETON.names], axis=1)  # (T, 12, 3)
+    return base @ PAPER_TO_PEPPER  # rows: v_paper = PAPER_TO_PEPPER^T v_base
+
+
+def timeline_angles(timeline: Timeline, n_frames: int, fps: float = FPS,
+                    interpolation: str = "linear") -> np.ndarray:
+    """Per-frame angles (n_frames, J) the robot passes through, times relative to the first key."""
+    times = np.asarray(timeline.time_lists[0])
+    keys = np.stack([np.asarray(a) for a in timeline.angle_lists], axis=1)  # (K, J)
+    order = [timeline.names.index(n) for n in JOINT_NAMES]
+    return interpolate_angles(times - times[0], keys[:, order], np.arange(n_frames) / fps,
+                              interpolation)
+
+
+# ---------------------------------------------------------------------------------------------
 # Playback on a robot (STYLE.md rule 9: a small interface; the real one talks NAOqi via `qi`)
 
 

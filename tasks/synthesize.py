@@ -4,7 +4,9 @@ A scene is one or more motions shown side by side (ground truth | prediction; sp
 listener) with the words being said. One motion drives the robot: the prediction when there is
 one, else the first. What is written to the output folder:
 
-* ``avatar.mp4`` (or ``.gif``): the panels, titled, with captions (tasks/avatar.py);
+* ``avatar.mp4`` (or ``.gif``): the panels, titled, with captions (tasks/avatar.py), and a last
+  panel drawing Pepper as the timeline moves it (joint limits and key-frame interpolation
+  included), so the robot's version can be judged beside the motion it was asked to follow;
 * ``pepper_timeline.json``: ALMotion.angleInterpolation arguments, validated against Pepper's
   limits and speed limits (tasks/pepper.py);
 * ``report.json``: how far the (clamped) robot is from the requested directions, per chain and
@@ -47,7 +49,7 @@ from storage_schemas.skeleton import (
     STEP_DIM,
     WORD_DIM,
 )
-from tasks.avatar import Panel, RenderConfig, Word, render_video
+from tasks.avatar import ROBOT_STYLE, Panel, RenderConfig, Word, render_video
 from tasks.errors import ConfigError, InputError
 from tasks.normalize import (
     GlobalStats,
@@ -64,7 +66,9 @@ from tasks.pepper import (
     TimelineConfig,
     build_timeline,
     key_rate_error,
+    pepper_keypoints,
     retarget,
+    timeline_angles,
 )
 from tasks.settings import Settings
 
@@ -86,6 +90,8 @@ class SynthesisConfig:
     video_format: str = "mp4"
     key_rates: tuple[int, ...] = (10, 5, 3)
     interpolation: str = "linear"
+    # A last panel drawing Pepper as the timeline moves it (limits and key frames included).
+    show_robot: bool = True
 
     def __post_init__(self) -> None:
         if self.video_format not in VIDEO_FORMATS:
@@ -178,20 +184,25 @@ def synthesize(scene: Scene, out_dir: str | Path, config: SynthesisConfig | None
     config = config or SynthesisConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    panels = [Panel(m.title, vectors_to_coordinates(m.vectors, m.lengths)) for m in scene.motions]
-    video = render_video(panels, out / f"{VIDEO_NAME}.{config.video_format}", config.render,
-                         scene.words)
-
     driver = scene.robot_motion
     result = retarget(driver.vectors, config.retarget)
     timeline_config = config.timeline
     timeline = build_timeline(result.angles, timeline_config)
     timeline_path = timeline.write(out / TIMELINE_NAME)
+
+    panels = [Panel(m.title, vectors_to_coordinates(m.vectors, m.lengths)) for m in scene.motions]
+    if config.show_robot:
+        robot_angles = timeline_angles(timeline, driver.vectors.shape[0], timeline_config.fps,
+                                       config.interpolation)
+        panels.append(Panel(f"Pepper (1/{timeline_config.key_every} keys)",
+                            pepper_keypoints(robot_angles), ROBOT_STYLE))
+    video = render_video(panels, out / f"{VIDEO_NAME}.{config.video_format}", config.render,
+                         scene.words)
     errors = tuple(key_rate_error(result, k, timeline_config.fps, config.interpolation)
                    for k in config.key_rates)
     report = {
         "scene": scene.name,
-        "panels": [m.title for m in scene.motions],
+        "panels": [p.title for p in panels],
         "robot_motion": driver.title,
         "n_frames": int(driver.vectors.shape[0]),
         "fps": timeline_config.fps,

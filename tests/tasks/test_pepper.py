@@ -283,3 +283,33 @@ def test_robot_unreachable_and_playback_through_a_fake_qi(monkeypatch):
     assert names == list(timeline.names) and absolute is True
     assert angle_lists[0] == list(timeline.angle_lists[0])
     assert time_lists[0] == list(timeline.time_lists[0])
+
+
+def test_pepper_keypoints_follow_the_fk_and_the_paper_frame():
+    angles = random_poses(40, seed=11)
+    points = P.pepper_keypoints(angles)
+    assert points.shape == (40, 12, 3)
+    assert np.allclose(points[:, SKELETON.index("belly")], 0.0)
+    left, right = SKELETON.index("left_shoulder"), SKELETON.index("right_shoulder")
+    directions = P.forward_kinematics(angles)  # base frame
+    for chain, (a, b) in {"left_upper_arm": ("left_shoulder", "left_elbow"),
+                          "left_forearm": ("left_elbow", "left_wrist"),
+                          "right_forearm": ("right_elbow", "right_wrist")}.items():
+        bone = points[:, SKELETON.index(b)] - points[:, SKELETON.index(a)]
+        want = directions[:, P.CHAINS.index(chain)] @ P.PAPER_TO_PEPPER  # to the paper frame
+        assert P.angle_between_deg(bone, want).max() < 1e-9
+    upright = np.array([[P.NEUTRAL_POSE[n] for n in P.JOINT_NAMES]])
+    neutral = P.pepper_keypoints(upright)[0]
+    assert neutral[left, 0] > 0 > neutral[right, 0]  # the left shoulder towards paper +x
+    assert neutral[SKELETON.index("left_wrist"), 2] < neutral[left, 2]  # arms hang down
+    raised = upright.copy()
+    raised[0, P.JOINT_NAMES.index("LShoulderPitch")] = -1.5
+    assert P.pepper_keypoints(raised)[0, SKELETON.index("left_wrist"), 2] > neutral[left, 2]
+
+
+def test_timeline_angles_pass_through_the_keys_from_time_zero():
+    result = P.retarget(wave(40))
+    timeline = P.build_timeline(result.angles, P.TimelineConfig(key_every=10))
+    per_frame = P.timeline_angles(timeline, 40)
+    keys = P.key_frame_indices(40, 10)
+    assert np.allclose(per_frame[keys], np.array(timeline.angle_lists).T)

@@ -375,6 +375,7 @@ def test_cli_text_and_listen_to_with_registered_champions_end_to_end(settings, m
                                    "--out", str(tmp_path / "listen"), "--gif"])
     assert listened.exit_code == 0, listened.output
     report = json.loads((tmp_path / "listen" / "report.json").read_text())
-    assert report["panels"][0].startswith("speaker") and len(report["panels"]) == 3
+    assert report["panels"][0].startswith("speaker") and len(report["panels"]) == 4
+    assert report["panels"][-1] == "Pepper (1/10 keys)"
     assert report["n_frames"] == clip["n_frames"]
     assert (tmp_path / "listen" / "avatar.gif").is_file()
