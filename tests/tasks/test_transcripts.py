@@ -216,3 +216,59 @@ def test_synth_vtt_word_end_stamps() -> None:
         ("have", 0.575, 0.745, "host"), ("you", 0.811, 0.914, "host"),
         ("ever", 0.915, 1.194, "host"), ("never", 1.9, 2.4, "guest")]
     assert not any(w.approximate for w in words)
+
+
+class FakeAsr:
+    """Test double of tasks.asr.AsrBackend: two words at fixed times."""
+
+    name = "fake"
+
+    def transcribe(self, samples, sample_rate):
+        from tasks.transcripts import CaptionWord
+
+        return [CaptionWord(0.5, 0.9, "Hi", "hi"), CaptionWord(2.5, 2.9, "there", "there")]
+
+
+def _clips(settings) -> None:
+    from storage_schemas import io
+    from tasks.segment_speakers import SegmentationConfig, Turn, clip_rows
+
+    turns = [Turn(0.0, 2.0, "host", 0.9), Turn(2.0, 4.0, "guest", 0.9),
+             Turn(4.0, 4.5, "host", 0.9)]
+    io.write_partition("clips", clip_rows("s", "v", turns, SegmentationConfig()), settings,
+                       show="s", video_id="v")
+
+
+def test_transcribe_video_without_captions_or_asr_keeps_clips_without_words(settings) -> None:
+    from storage_schemas import io
+    from tasks.transcripts import transcribe_video
+
+    _clips(settings)
+    result = transcribe_video("s", "v", settings, None, None)
+    assert result.source is None and result.words.rows == 0
+    clips = io.read("clips", settings, show="s", video_id="v").sort("clip_index")
+    assert not clips["has_words"].any()
+    assert clips["kept"].to_list() == [True, True, False]  # unchanged: short clip dropped
+
+
+def test_transcribe_video_with_captions_or_asr_marks_has_words(settings, tmp_path: Path) -> None:
+    import numpy as np
+
+    from storage_schemas import io
+    from tasks.audio import Audio
+    from tasks.transcripts import transcribe_video
+
+    _clips(settings)
+    asr = transcribe_video("s", "v", settings, None, None, FakeAsr(), Audio(np.zeros(16000)))
+    assert asr.source == "asr" and asr.clips_with_words == 2
+    words = io.read("words", settings, show="s", video_id="v")
+    assert set(words["source"]) == {"asr"} and not words["approximate"].any()
+
+    captions = tmp_path / "v.srt"
+    captions.write_text(SRT)
+    srt = transcribe_video("s", "v", settings, str(captions), "srt")
+    assert srt.source == "srt" and srt.words.rows == 6
+    clips = io.read("clips", settings, show="s", video_id="v").sort("clip_index")
+    # "doing" (spread to ~4.1-4.5 s) falls in the last clip; the rewrite replaced the ASR words
+    assert clips["has_words"].to_list() == [True, True, True]
+    assert set(io.read("words", settings, show="s", video_id="v")["source"]) == {"srt"}
