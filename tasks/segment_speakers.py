@@ -58,6 +58,8 @@ class SegmentationConfig:
     min_clip_s: float = 1.0
     # Longer turns are split at their deepest pause so one clip never exceeds this.
     max_clip_s: float = 20.0
+    # Windows clustered at most (an even subsample of longer videos; all are scored).
+    max_cluster_windows: int = 2000
     # Threads for torch inside one task; parallelism comes from running videos side by side.
     torch_threads: int = 1
 
@@ -84,6 +86,8 @@ class SegmentationConfig:
                 f"min_clip_s={self.min_clip_s}, max_clip_s={self.max_clip_s}: need "
                 "0 <= min_clip_s < max_clip_s"
             )
+        if self.max_cluster_windows < 10:
+            problems.append(f"max_cluster_windows={self.max_cluster_windows} must be >= 10")
         if self.torch_threads < 1:
             problems.append(f"torch_threads={self.torch_threads} must be >= 1")
         if problems:
@@ -168,12 +172,24 @@ class ResemblyzerEmbedder:
         self._window = torch.hann_window(self._n_fft)
         self._target_dbfs = hp.audio_norm_target_dBFS
 
+    # Frames per STFT block: a long video's full complex spectrogram would need ~10 MB per
+    # minute; blocks keep the peak small and give the same frames as one centred STFT.
+    MEL_BLOCK_FRAMES = 6000
+
     def mel(self, wav: np.ndarray):
         import torch
 
-        spec = torch.stft(torch.from_numpy(wav), self._n_fft, self.MEL_STEP, window=self._window,
-                          center=True, pad_mode="constant", return_complex=True)
-        return (self._fbank @ spec.abs() ** 2).T.contiguous()  # (frames, 40)
+        half = self._n_fft // 2
+        padded = torch.from_numpy(np.pad(wav, (half, half)))  # = center=True, constant padding
+        n_frames = len(wav) // self.MEL_STEP + 1
+        blocks = []
+        for first in range(0, n_frames, self.MEL_BLOCK_FRAMES):
+            last = min(first + self.MEL_BLOCK_FRAMES, n_frames)
+            chunk = padded[first * self.MEL_STEP:(last - 1) * self.MEL_STEP + self._n_fft]
+            spec = torch.stft(chunk, self._n_fft, self.MEL_STEP, window=self._window,
+                              center=False, return_complex=True)
+            blocks.append((self._fbank @ spec.abs() ** 2).T)
+        return torch.cat(blocks).contiguous()  # (frames, 40)
 
     def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
         import torch
@@ -278,7 +294,7 @@ def cluster_two_voices(embeddings: np.ndarray, seed: int = 0) -> np.ndarray:
     # Keep each window's nearest neighbours only: the pruned graph separates voices better
     # than the dense one, where every window is fairly similar to every other.
     k = max(5, n // 5)
-    nearest = np.argsort(-affinity, axis=1)[:, :k]
+    nearest = np.argpartition(-affinity, k - 1, axis=1)[:, :k]
     mask = np.zeros_like(affinity, dtype=bool)
     np.put_along_axis(mask, nearest, True, axis=1)
     pruned = np.where(mask | mask.T, affinity, 0.0)
@@ -345,8 +361,13 @@ class WindowScores:
 def score_windows(embeddings: np.ndarray, spans_s: np.ndarray, enrollment: np.ndarray,
                   config: SegmentationConfig) -> WindowScores:
     """Cluster windows into two voices, name the host's by the enrollment, score each window."""
-    labels = cluster_two_voices(embeddings)
-    centroids = [_unit(embeddings[labels == k].mean(axis=0)) if np.any(labels == k)
+    # The affinity matrix grows with the square of the windows: a long video clusters an even
+    # subsample, and the refinement below then scores every window against the two voices.
+    sample = np.unique(np.linspace(0, len(embeddings) - 1, config.max_cluster_windows)
+                       .astype(int)) if len(embeddings) > config.max_cluster_windows else \
+        np.arange(len(embeddings))
+    labels = cluster_two_voices(embeddings[sample])
+    centroids = [_unit(embeddings[sample][labels == k].mean(axis=0)) if np.any(labels == k)
                  else _unit(embeddings.mean(axis=0)) for k in (0, 1)]
     host = int(np.argmax([c @ enrollment for c in centroids]))
     host_c, guest_c = centroids[host], centroids[1 - host]

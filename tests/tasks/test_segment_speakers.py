@@ -128,6 +128,17 @@ def test_two_voices_cut_in_the_pauses_and_host_found_by_enrollment() -> None:
     assert [t.speaker for t in swapped] == ["guest", "host", "guest", "host"]
 
 
+def test_long_videos_cluster_a_subsample_and_score_every_window() -> None:
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 2.5), ("pause", 0.25),
+                  ("host", 3.0), ("pause", 0.3), ("guest", 2.0)])
+    config = SegmentationConfig(max_cluster_windows=12)  # ~50 windows per scale here
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    turns = segment_audio(wav, enrollment, FAKE, config)
+    full = segment_audio(wav, enrollment, FAKE, SegmentationConfig())
+    assert [(t.speaker, round(t.start_s, 2)) for t in turns] == \
+        [(t.speaker, round(t.start_s, 2)) for t in full]
+
+
 def test_third_voice_becomes_other_and_is_dropped() -> None:
     wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 3.0), ("pause", 0.3),
                   ("other", 2.0), ("pause", 0.3), ("host", 3.0)])
