@@ -417,7 +417,8 @@ def evaluate_model(settings: Settings, trained: TrainResult,
     return result
 
 
-@task(name="report_evaluation", retries=1, retry_delay_seconds=5)
+@task(name="report_evaluation", retries=1, retry_delay_seconds=5,
+      **stage_cache(code=("models.metrics", "tasks.tracking")))
 def report_evaluation(settings: Settings, show: str,
                       results: list[EvaluationResult]) -> ReportResult:
     """The paper's Tables I-IV over the given evaluations (MLflow + Prefect table artifacts)."""
