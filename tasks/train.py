@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib
 import json
 import logging
 import os
@@ -389,7 +390,7 @@ def fit(
 def _code_version() -> str:
     digest = hashlib.sha256()
     for name in CODE_MODULES:
-        digest.update(Path(__import__(name, fromlist=["_"]).__file__).read_bytes())
+        digest.update(Path(importlib.import_module(name).__file__).read_bytes())
     return digest.hexdigest()
 
 
