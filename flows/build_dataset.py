@@ -11,24 +11,35 @@ Synth Show's fast mode. Every task is cached on its inputs' content, config and 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
-from prefect import allow_failure, flow
+from prefect import allow_failure, flow, unmapped
 from prefect.futures import PrefectFuture
 
-from flows.reporting import Outcome, failed, outcomes, publish_summary
+from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
 from flows.runtime import default_task_runner, resolve_settings
+from tasks.audio import DecodedAudio, decode_audio
 from tasks.build_samples import SampleConfig, build_samples_task
+from tasks.download import DownloadConfig, download, list_sources, synth_source, write_videos
 from tasks.embed_words import WordVectorConfig, train_word_vectors_task
-from tasks.errors import GesturebotError
+from tasks.errors import ConfigError, GesturebotError
+from tasks.manifest import ShowManifest, Source
 from tasks.normalize import NormalizeConfig, normalize_poses
+from tasks.pose.stage import PoseStageConfig, estimate_poses
+from tasks.segment_speakers import segment_speakers
 from tasks.settings import Settings
+from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
+from tasks.sources.synth_show.stage import generate_synth_show
+from tasks.transcripts import transcribe
 
 
 @dataclass(frozen=True)
 class ShowConfigs:
-    """Configs of the show-level stages (each stage validates its own)."""
+    """Configs of the stages a manifest does not set (each stage validates its own)."""
 
+    download: DownloadConfig = DownloadConfig()
+    pose: PoseStageConfig = PoseStageConfig()
     normalize: NormalizeConfig = NormalizeConfig()
     word_vectors: WordVectorConfig = WordVectorConfig()
     samples: SampleConfig = SampleConfig()
@@ -51,6 +62,44 @@ class BuildFailed(GesturebotError):
     """Some branches of a build failed; the rest completed and were written."""
 
 
+# The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
+# `episodes` is the manifest's friendlier name for n_episodes.
+_SYNTH_ALIASES = {"episodes": "n_episodes"}
+
+
+def synth_config(show: str, options: dict[str, Any]) -> SynthShowConfig:
+    """The SynthShowConfig a manifest's `synth` source asks for."""
+    known = {f.name for f in fields(SynthShowConfig)} - {"show"}
+    named = {_SYNTH_ALIASES.get(k, k): v for k, v in options.items()}
+    unknown = sorted(set(named) - known)
+    if unknown:
+        raise ConfigError(f"show {show}: unknown synth options {unknown}; use episodes, "
+                          f"{', '.join(sorted(known - {'n_episodes'}))}")
+    return SynthShowConfig(show=show, **named)
+
+
+def synth_sources(episodes: Sequence[EpisodeFiles]) -> list[Source]:
+    return [synth_source(e.video_id, e.video, e.captions) for e in episodes]
+
+
+def enrollment_of(manifest: ShowManifest, video_id: str, audio: dict[str, DecodedAudio],
+                  episodes: dict[str, EpisodeFiles]) -> tuple[str, tuple[float, float] | None]:
+    """(enrollment file, span) for one video: the generator's, the manifest's file, or a span."""
+    spec = manifest.enrollment
+    if spec.generated:
+        if video_id not in episodes:
+            raise ConfigError(f"{manifest.path}: `generated = true` enrollment, but video "
+                              f"{video_id} is not a Synth Show episode")
+        return str(episodes[video_id].enrollment), None
+    if spec.file is not None:
+        return str(manifest.enrollment_file()), None
+    source = audio.get(str(spec.video))
+    if source is None or source.audio_path is None:
+        raise ConfigError(f"{manifest.path} [host_enrollment] video {spec.video!r}: its audio "
+                          "was not decoded in this build; list that video in [[sources]]")
+    return source.audio_path, (float(spec.start_s), float(spec.end_s))
+
+
 def build_show_tables(show: str, settings: Settings, configs: ShowConfigs,
                       after: Sequence[PrefectFuture] = ()) -> list[Outcome]:
     """normalize_poses -> train_word_vectors -> build_samples for one show.
@@ -70,17 +119,58 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs,
 
 
 @flow(name="build-dataset", task_runner=default_task_runner())
-def build_dataset(show: str, data_root: str | None = None,
+def build_dataset(manifest: str, data_root: str | None = None,
                   configs: ShowConfigs = ShowConfigs(),
                   fail_on_branch_error: bool = True) -> BuildSummary:
-    """Build every table of one show; the summary artifact lists each branch's outcome."""
+    """Build every table of one show manifest; the summary artifact lists each branch."""
     settings = resolve_settings(data_root)
-    records = build_show_tables(show, settings, configs)
+    show = ShowManifest.load(manifest)
+    name = show.name
+
+    # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.
+    singles, listing_failures = list_sources(show, configs.download)
+    generated = [generate_synth_show(synth_config(name, s.options), settings)
+                 for s in show.sources if s.kind == "synth"]
+    episodes = {e.video_id: e for batch in generated for e in batch}
+    sources = [*singles, *synth_sources(list(episodes.values()))]
+
+    # Per video: download -> audio -> clips -> words -> poses, each video its own branch.
+    rows = [f.result() for f in download.map(name, sources, unmapped(settings),
+                                             unmapped(configs.download))]
+    ok = [r for r in rows if r["status"] == "ok"]
+    audio_futures = decode_audio.map(name, [r["video_id"] for r in ok],
+                                     [r["media_path"] for r in ok], unmapped(settings))
+    records = [*row_outcomes("download", [*listing_failures, *rows]),
+               *outcomes("decode_audio", [r["video_id"] for r in ok], audio_futures)]
+    audio = {a.video_id: a for a in (f.result() for f in audio_futures if f.state.is_completed())}
+    audio_errors = {v: a.error for v, a in audio.items() if not a.ok}
+    write_videos(name, [*listing_failures, *rows], settings, audio_errors)
+
+    decoded = [r for r in ok if r["video_id"] in audio and audio[r["video_id"]].ok]
+    enrollments = [enrollment_of(show, r["video_id"], audio, episodes) for r in decoded]
+    clips = [segment_speakers.submit(name, r["video_id"], audio[r["video_id"]].audio_path,
+                                     path, span, show.segmentation, settings)
+             for r, (path, span) in zip(decoded, enrollments, strict=True)]
+    words = [transcribe.submit(name, r["video_id"], c, r["captions_path"],
+                               r["captions_format"], settings,
+                               audio_path=audio[r["video_id"]].audio_path)
+             for r, c in zip(decoded, clips, strict=True)]
+    # Poses update the same clips partition as transcribe: one video's writers in sequence.
+    poses = [estimate_poses.submit(name, r["video_id"], settings, configs.pose, show.host_side,
+                                   wait_for=[w])
+             for r, w in zip(decoded, words, strict=True)]
+    video_ids = [r["video_id"] for r in decoded]
+    records += [*outcomes("segment_speakers", video_ids, clips),
+                *outcomes("transcribe", video_ids, words),
+                *outcomes("estimate_poses", video_ids, poses)]
+
+    # Show level: statistics, word vectors and samples over every partition of the show.
+    records += build_show_tables(name, settings, configs, after=poses)
     counts = publish_summary("build-dataset", records, settings)
-    summary = BuildSummary(show, tuple(records), counts)
+    summary = BuildSummary(name, tuple(records), counts)
     if fail_on_branch_error and summary.failed:
         raise BuildFailed(
-            f"build-dataset {show}: {len(summary.failed)} branch(es) failed "
+            f"build-dataset {name}: {len(summary.failed)} branch(es) failed "
             f"({', '.join(f'{r.stage}[{r.item}]' for r in summary.failed)}); the others were "
             "written. See the summary artifact, fix the input, and rerun: completed work is "
             "cached")

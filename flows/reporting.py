@@ -46,6 +46,12 @@ def outcomes(stage: str, items: Iterable[object],
     return records
 
 
+def row_outcomes(stage: str, rows: Iterable[dict]) -> list[Outcome]:
+    """Outcomes of a stage that records failures as rows (`status`/`error`, e.g. download)."""
+    return [Outcome(stage, str(r["video_id"]), "Completed" if r["status"] == "ok" else "Failed",
+                    r["status"] == "ok", (r.get("error") or "")[:300]) for r in rows]
+
+
 def failed(records: Iterable[Outcome]) -> list[Outcome]:
     return [r for r in records if not r.ok]
 
