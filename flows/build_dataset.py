@@ -45,6 +45,9 @@ class ShowConfigs:
     samples: SampleConfig = SampleConfig()
 
 
+DEFAULT_CONFIGS = ShowConfigs()
+
+
 @dataclass(frozen=True)
 class BuildSummary:
     """What a build did: every branch's outcome and the rows per table afterwards."""
@@ -120,7 +123,7 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs,
 
 @flow(name="build-dataset", task_runner=default_task_runner())
 def build_dataset(manifest: str, data_root: str | None = None,
-                  configs: ShowConfigs = ShowConfigs(),
+                  configs: ShowConfigs = DEFAULT_CONFIGS,
                   fail_on_branch_error: bool = True) -> BuildSummary:
     """Build every table of one show manifest; the summary artifact lists each branch."""
     settings = resolve_settings(data_root)

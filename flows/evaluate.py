@@ -1,0 +1,46 @@
+"""Flow `evaluate`: test-split L / S_c of every trained model beside the baselines, then the
+paper's Tables I-IV (MLflow + Prefect table artifacts).
+
+The models come from `train_models`, which is cached: on a show that was trained already it
+returns the existing models without fitting, so `evaluate` can run on its own.
+"""
+
+from __future__ import annotations
+
+from prefect import flow
+
+from flows.reporting import Outcome, outcomes, publish_summary
+from flows.runtime import default_task_runner, resolve_settings
+from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
+from storage_schemas.samples import KINDS
+from tasks.evaluate import EvalConfig, EvaluationResult, evaluate_model, report_evaluation
+from tasks.settings import Settings
+from tasks.train import TrainConfig, TrainResult
+
+DEFAULT_EVAL = EvalConfig()
+
+
+def evaluate_models(settings: Settings, show: str, trained: list[TrainResult],
+                    config: EvalConfig) -> tuple[list[EvaluationResult], list[Outcome]]:
+    """Map `evaluate_model` over the trained models, then report the paper's tables."""
+    futures = [evaluate_model.submit(settings, t, config) for t in trained]
+    records = outcomes("evaluate_model", [f"{t.kind}/{t.method}/{t.learning_target}"
+                                          for t in trained], futures)
+    results = [f.result() for f, r in zip(futures, records, strict=True) if r.ok]
+    if results:
+        report = report_evaluation.submit(settings, show, results)
+        records += outcomes("report_evaluation", [show], [report])
+    return results, records
+
+
+@flow(name="evaluate", task_runner=default_task_runner())
+def evaluate(show: str = "synth", data_root: str | None = None,
+             kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
+             learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,
+             eval_config: EvalConfig = DEFAULT_EVAL) -> list[EvaluationResult]:
+    """Evaluate the show's models (training any that are missing) on the test split."""
+    settings = resolve_settings(data_root)
+    trained, records = train_models(settings, show, kinds, methods, learning_target, config)
+    results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
+    publish_summary("evaluate", [*records, *more], settings)
+    return results

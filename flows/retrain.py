@@ -1,0 +1,44 @@
+"""Flow `retrain` (scheduled): incremental build + train + evaluate + promote when better.
+
+The build is incremental by caching: only new or changed videos are processed. Every trained
+model is registered as a new version; `promote_champion` moves the `champion` alias to it only
+when it beats the current champion on the same test set (tasks/registry.py).
+"""
+
+from __future__ import annotations
+
+from prefect import flow
+
+from flows.build_dataset import DEFAULT_CONFIGS, ShowConfigs, build_dataset
+from flows.evaluate import DEFAULT_EVAL, evaluate_models
+from flows.reporting import outcomes, publish_summary
+from flows.runtime import default_task_runner, resolve_settings
+from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
+from storage_schemas.samples import KINDS
+from tasks.evaluate import EvalConfig
+from tasks.registry import PromotionResult, promote_champion
+from tasks.train import TrainConfig
+
+
+@flow(name="retrain", task_runner=default_task_runner())
+def retrain(manifest: str, data_root: str | None = None,
+            configs: ShowConfigs = DEFAULT_CONFIGS,
+            kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
+            learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,
+            eval_config: EvalConfig = DEFAULT_EVAL) -> list[PromotionResult]:
+    """Build the show incrementally, train, evaluate, and promote only the models that win."""
+    settings = resolve_settings(data_root)
+    # A failed video must not stop the retraining: its branch is in the build's summary.
+    built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
+    trained, records = train_models(settings, built.show, kinds, methods, learning_target,
+                                    config)
+    models = [t for t in trained if t]
+    _, more = evaluate_models(settings, built.show, models, eval_config)
+    # evaluate_models has waited for every evaluation: promotion compares finished scores.
+    promotions = [promote_champion.submit(settings, t.model_name, t.model_version)
+                  for t in models]
+    records += [*more, *outcomes("promote_champion",
+                                 [f"{t.model_name}/v{t.model_version}" for t in models],
+                                 promotions)]
+    publish_summary("retrain", [*built.outcomes, *records], settings)
+    return [f.result() for f in promotions if f.state.is_completed()]

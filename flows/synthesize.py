@@ -1,0 +1,29 @@
+"""Flow `synthesize`: a sentence (or a clip to listen to) -> keypoint motion from the champion
+model -> avatar video + Pepper timeline + deviation report (tasks/synthesize.py).
+
+Output: ``<data root>/synthesis/<name>/`` (avatar.mp4, pepper_timeline.json, report.json).
+"""
+
+from __future__ import annotations
+
+from prefect import flow
+
+from flows.runtime import resolve_settings
+from storage_schemas.layout import validate_id
+from tasks.synthesize import SynthesisConfig, SynthesisResult, build_scene, synthesize_task
+
+DEFAULT_TEXT = "so tell me about the big show you did last week"
+SYNTHESIS_DIR = "synthesis"
+
+
+@flow(name="synthesize")
+def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
+               name: str = "text", model: str = "champion", data_root: str | None = None,
+               config: SynthesisConfig | None = None) -> SynthesisResult:
+    """Speak `text` (speaking model) or reply to clip `listen_to` (listening model)."""
+    settings = resolve_settings(data_root)
+    # build_scene loads the registered model and reads the tables it needs (one scene).
+    scene = build_scene(settings, text=None if listen_to else text, listen_to=listen_to,
+                        model=model)
+    out_dir = settings.local_path(SYNTHESIS_DIR, validate_id(name, "synthesis name"))
+    return synthesize_task(scene, str(out_dir), config)
