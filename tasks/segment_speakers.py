@@ -52,6 +52,11 @@ class SegmentationConfig:
     switch_penalty: float = 0.2
     # A cut is moved to the quietest point within this distance of the label change.
     pause_search_s: float = 0.3
+    # A voice (refined cluster centroid) at least this similar to the enrollment is the host's.
+    # When both voices pass (a monologue) or neither does (host absent) the video has one voice.
+    # Measured on the real sample and the Synth Show: the host's own voice 0.91-0.97, the other
+    # speaker's 0.57-0.82; 0.86 sits in the middle of the gap.
+    host_match: float = 0.86
     # Speech whose similarity to both voices is below this is a third voice ("other").
     other_threshold: float = 0.5
     # Clips shorter than this are kept in the table but dropped (too short to learn a gesture).
@@ -79,6 +84,8 @@ class SegmentationConfig:
             problems.append(f"switch_penalty={self.switch_penalty} must be >= 0")
         if self.pause_search_s < 0:
             problems.append(f"pause_search_s={self.pause_search_s} must be >= 0")
+        if not -1 <= self.host_match <= 1:
+            problems.append(f"host_match={self.host_match} must lie in [-1, 1]")
         if not -1 <= self.other_threshold <= 1:
             problems.append(f"other_threshold={self.other_threshold} must lie in [-1, 1]")
         if self.min_clip_s < 0 or self.max_clip_s <= self.min_clip_s:
@@ -380,6 +387,12 @@ def score_windows(embeddings: np.ndarray, spans_s: np.ndarray, enrollment: np.nd
             break
         host_c = _unit(embeddings[path == 0].mean(axis=0))
         guest_c = _unit(embeddings[path == 1].mean(axis=0))
+    if (host_c @ enrollment >= config.host_match) == (guest_c @ enrollment >= config.host_match):
+        # Both voices sound like the host (a monologue) or neither does (the host is silent):
+        # two-way clustering has split one voice in two. Score the video as one voice.
+        voice = _unit(embeddings.mean(axis=0))
+        margin = np.full(len(embeddings), float(voice @ enrollment) - config.host_match)
+        return WindowScores(spans_s, margin, embeddings @ voice)
     host_sim, guest_sim = embeddings @ host_c, embeddings @ guest_c
     return WindowScores(spans_s, host_sim - guest_sim, np.maximum(host_sim, guest_sim))
 

@@ -128,6 +128,15 @@ def test_two_voices_cut_in_the_pauses_and_host_found_by_enrollment() -> None:
     assert [t.speaker for t in swapped] == ["guest", "host", "guest", "host"]
 
 
+@pytest.mark.parametrize(("who", "expected"), [("host", "host"), ("guest", "guest")])
+def test_one_voice_is_not_split_in_two(who: str, expected: str) -> None:
+    """A monologue (or a video without the host) stays one speaker, not two clusters."""
+    wav = voices([(who, 4.0), ("pause", 0.4), (who, 3.0), ("pause", 0.3), (who, 4.0)])
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, SegmentationConfig())
+    turns = segment_audio(wav, enrollment, FAKE, SegmentationConfig())
+    assert {t.speaker for t in turns} == {expected}
+
+
 def test_long_videos_cluster_a_subsample_and_score_every_window() -> None:
     wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 2.5), ("pause", 0.25),
                   ("host", 3.0), ("pause", 0.3), ("guest", 2.0)])
@@ -204,6 +213,11 @@ def test_real_models_on_the_real_sample() -> None:
     at = {t.speaker: t for t in turns if t.start_s <= 12.0 < t.end_s or t.start_s <= 25 < t.end_s}
     assert at["host"].start_s <= 12.0 < at["host"].end_s
     assert at["guest"].start_s <= 25.0 < at["guest"].end_s
+    # one speaker alone is one voice: Sheila's long turn is all guest, Diane's all host
+    sheila = segment_audio(audio.slice(21.8, 28.4), enrollment, models, config)
+    diane = segment_audio(audio.slice(10.6, 14.4), enrollment, models, config)
+    assert {t.speaker for t in sheila} == {"guest"}
+    assert {t.speaker for t in diane} == {"host"}
 
 
 @pytest.mark.slow
