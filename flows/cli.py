@@ -157,6 +157,12 @@ def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:
     )
 
 
+# build / train / demo: flows/commands.py (they import Prefect only when run).
+from flows.commands import register  # noqa: E402
+
+register(app)
+
+
 def main() -> None:
     try:
         app()

@@ -13,8 +13,6 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from flows.runtime import RunnerConfig
-
 console = Console()
 
 
@@ -30,7 +28,9 @@ ADDRESS_OPTION = typer.Option(None, "--dask-address",
 WORKERS_OPTION = typer.Option(2, "--workers", help="threads, or LocalCluster worker processes")
 
 
-def _runner(kind: TaskRunnerKind, address: str | None, workers: int) -> RunnerConfig:
+def _runner(kind: TaskRunnerKind, address: str | None, workers: int):  # noqa: ANN202
+    from flows.runtime import RunnerConfig  # imports Prefect: only for pipeline commands
+
     return RunnerConfig(kind=kind.value, address=address, workers=workers)
 
 

@@ -1,0 +1,195 @@
+"""`make demo`: the whole system on a generated Synth Show, end to end, on this machine.
+
+1. A small Synth Show manifest is written under the data root (a few rendered episodes).
+2. `write_synth_ground_truth`: more episodes in the fast ground-truth mode (clips, words and
+   poses straight from the generator, no rendering) for training volume.
+3. `retrain`: `build-dataset` through the real pipeline on the rendered episodes (render ->
+   download -> audio -> speakers -> captions -> MediaPipe poses -> normalisation -> word
+   vectors -> samples), then train, evaluate and promote the champion models.
+4. `synthesize`: a sentence through the champion speaking model -> avatar video + Pepper
+   timeline.
+5. A summary: tables and row counts, where the video is, how to open the MLflow UI.
+
+Everything is cached: a rerun regenerates nothing and trains nothing unless a setting changed.
+Small defaults keep it well under 30 minutes on 2 cores; bigger runs through the environment:
+GESTUREBOT_DEMO_EPISODES (rendered, default 2), GESTUREBOT_DEMO_EPISODE_S (20),
+GESTUREBOT_DEMO_FAST_EPISODES (24), GESTUREBOT_DEMO_EPOCHS (40), GESTUREBOT_DEMO_TEXT,
+GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from tasks.settings import apply_offline_env
+
+# Before Prefect or MLflow is imported: no telemetry, no analytics (DESIGN.md).
+apply_offline_env()
+
+from prefect import flow  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from flows.reporting import table_counts  # noqa: E402
+from flows.retrain import retrain  # noqa: E402
+from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
+from flows.synthesize import DEFAULT_TEXT, synthesize  # noqa: E402
+from storage_schemas.layout import synth_dir  # noqa: E402
+from tasks.errors import ConfigError  # noqa: E402
+from tasks.registry import PromotionResult  # noqa: E402
+from tasks.settings import Settings  # noqa: E402
+from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
+from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
+from tasks.synthesize import SynthesisResult  # noqa: E402
+from tasks.train import TrainConfig  # noqa: E402
+
+log = logging.getLogger(__name__)
+SHOW = "synth"
+# The fast-mode episodes draw from another seed, so their video ids never collide with the
+# rendered ones (ids are <show>-<seed>-e<index>).
+FAST_SEED_OFFSET = 1000
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """How big the demo is (defaults: well under 30 minutes on 2 cores, setup included)."""
+
+    rendered_episodes: int = 2
+    episode_s: float = 20.0
+    fast_episodes: int = 24
+    max_epochs: int = 40
+    seed: int = 0
+    text: str = DEFAULT_TEXT
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.rendered_episodes < 1:
+            problems.append(f"rendered episodes must be >= 1, got {self.rendered_episodes}")
+        if self.fast_episodes < 0:
+            problems.append(f"fast episodes must be >= 0, got {self.fast_episodes}")
+        if self.episode_s < 10.0:
+            problems.append(f"episode length must be >= 10 s, got {self.episode_s}")
+        if self.max_epochs < 1:
+            problems.append(f"epochs must be >= 1, got {self.max_epochs}")
+        if problems:
+            raise ConfigError("demo: " + "; ".join(problems))
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None) -> DemoConfig:
+        env = os.environ if environ is None else environ
+        try:
+            return cls(
+                rendered_episodes=int(env.get("GESTUREBOT_DEMO_EPISODES", cls.rendered_episodes)),
+                episode_s=float(env.get("GESTUREBOT_DEMO_EPISODE_S", cls.episode_s)),
+                fast_episodes=int(env.get("GESTUREBOT_DEMO_FAST_EPISODES", cls.fast_episodes)),
+                max_epochs=int(env.get("GESTUREBOT_DEMO_EPOCHS", cls.max_epochs)),
+                text=env.get("GESTUREBOT_DEMO_TEXT", cls.text),
+            )
+        except ValueError as exc:
+            raise ConfigError(f"demo settings: {exc} (GESTUREBOT_DEMO_* take numbers)") from None
+
+    @property
+    def durations(self) -> tuple[float, float]:
+        return self.episode_s, self.episode_s * 1.5
+
+    def fast_show(self) -> SynthShowConfig:
+        low, high = self.durations
+        return SynthShowConfig(show=SHOW, n_episodes=max(self.fast_episodes, 1),
+                               seed=self.seed + FAST_SEED_OFFSET, min_duration_s=low,
+                               max_duration_s=high)
+
+    def manifest_text(self) -> str:
+        low, high = self.durations
+        return f"""# Written by `make demo` (flows/demo.py); the full show: infra/shows/synth.toml
+[show]
+name = "{SHOW}"
+title = "The Synth Show (demo)"
+host = "Synth Host"
+host_side = "left"
+
+[host_enrollment]
+generated = true
+
+[segmentation]
+min_clip_s = 1.0
+max_clip_s = 20.0
+
+[[sources]]
+synth = {{ episodes = {self.rendered_episodes}, seed = {self.seed}, min_duration_s = {low}, \
+max_duration_s = {high} }}
+"""
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    promotions: tuple[PromotionResult, ...]
+    synthesis: SynthesisResult
+
+
+@flow(name="demo")
+def demo(manifest: str, fast_show: SynthShowConfig | None, text: str,
+         train: TrainConfig, data_root: str | None = None) -> DemoResult:
+    """Fast-mode ground truth, then retrain (build + train + evaluate + promote), synthesize."""
+    settings = resolve_settings(data_root)
+    if fast_show is not None:
+        write_synth_ground_truth(fast_show, settings)
+    promotions = retrain(manifest, data_root, config=train)
+    synthesis = synthesize(text=text, name="demo", data_root=data_root)
+    return DemoResult(tuple(promotions), synthesis)
+
+
+def write_manifest(config: DemoConfig, settings: Settings) -> Path:
+    """The demo's show manifest, beside the generated episodes (rewritten only on change)."""
+    path = Path(synth_dir(settings, SHOW)).with_name(f"{SHOW}-demo.toml")
+    text = config.manifest_text()
+    if not path.exists() or path.read_text() != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return path
+
+
+def print_summary(settings: Settings, result: DemoResult, seconds: float) -> None:
+    console = Console()
+    rows = Table(title=f"tables under {settings.data_root}")
+    rows.add_column("table")
+    rows.add_column("rows", justify="right")
+    for name, count in table_counts(settings).items():
+        rows.add_row(name, str(count))
+    console.print(rows)
+    for promotion in result.promotions:
+        verdict = "promoted to champion" if promotion.promoted else "not promoted"
+        console.print(f"{promotion.name} v{promotion.version}: {verdict} "
+                      f"(test L {promotion.candidate_L:.4f}; {promotion.reason})")
+    console.print(f"rendered episodes:   {synth_dir(settings, SHOW)}")
+    console.print(f"synthesized avatar:  {result.synthesis.video}")
+    console.print(f"Pepper timeline:     {result.synthesis.timeline}")
+    console.print("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
+                  "as n from clips group by speaker\"")
+    console.print(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "
+                  ".venv/bin/python -m flows.services mlflow   # http://127.0.0.1:5000")
+    console.print(f"[bold green]demo finished in {seconds / 60:.1f} min[/]")
+
+
+def main() -> None:
+    started = time.monotonic()
+    config = DemoConfig.from_env()
+    settings = resolve_settings()
+    manifest = write_manifest(config, settings)
+    train = TrainConfig(max_epochs=config.max_epochs, progress=False)
+    state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
+                     fast_show=config.fast_show() if config.fast_episodes else None,
+                     text=config.text, train=train)
+    if not state.is_completed():
+        Console(stderr=True).print(f"[bold red]demo failed:[/] {state.message}")
+        sys.exit(1)
+    print_summary(settings, state.result(), time.monotonic() - started)
+
+
+if __name__ == "__main__":
+    main()

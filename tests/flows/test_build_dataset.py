@@ -1,0 +1,122 @@
+"""build-dataset through the real pipeline on a tiny Synth Show (Prefect test harness):
+tables written, a rerun all cache hits, a new video computes only its own branch (on a Dask
+LocalCluster of 2 workers), and a changed setting recomputes only what depends on it.
+
+The tests share one data root and run in order (each builds on the previous one's caches).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from flows.build_dataset import BuildSummary, ShowConfigs, build_dataset, synth_config
+from flows.runtime import RunnerConfig, run_flow
+from storage_schemas import TABLES, io
+from tasks.errors import ConfigError
+from tasks.settings import Settings
+
+pytestmark = pytest.mark.slow
+
+PER_VIDEO = ("decode_audio", "segment_speakers", "transcribe", "estimate_poses")
+SHOW_LEVEL = ("normalize_poses", "train_word_vectors", "build_samples")
+
+
+def tiny_manifest(path: Path, episodes: int) -> Path:
+    """A Synth Show of `episodes` 6-second episodes (short turns keep every episode valid)."""
+    path.write_text(f"""
+[show]
+name = "tiny"
+title = "The Tiny Synth Show"
+host = "Synth Host"
+host_side = "left"
+
+[host_enrollment]
+generated = true
+
+[segmentation]
+min_clip_s = 1.0
+max_clip_s = 20.0
+
+[[sources]]
+synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 6.0, max_duration_s = 6.0, \
+turn_min_s = 1.0, turn_max_s = 3.0 }}
+""")
+    return path
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("build")
+
+
+@pytest.fixture(scope="module")
+def shared(root: Path) -> Settings:
+    return Settings(data_root=str(root / "data"))
+
+
+def build(settings: Settings, manifest: Path, runner: RunnerConfig | None = None,
+          configs: ShowConfigs | None = None) -> BuildSummary:
+    params = {"configs": configs} if configs else {}
+    state = run_flow(build_dataset, settings, runner, manifest=str(manifest), **params)
+    assert state.is_completed(), state.message
+    return state.result()
+
+
+def states(summary: BuildSummary) -> dict[tuple[str, str], str]:
+    return {(o.stage, o.item): o.state for o in summary.outcomes}
+
+
+def test_synth_options_map_to_the_generator_config() -> None:
+    config = synth_config("tiny", {"episodes": 3, "seed": 5})
+    assert (config.show, config.n_episodes, config.seed) == ("tiny", 3, 5)
+    with pytest.raises(ConfigError, match="unknown synth options"):
+        synth_config("tiny", {"episodez": 3})
+
+
+def test_build_writes_every_table_and_a_rerun_is_all_cache_hits(
+        prefect_harness, shared: Settings, root: Path) -> None:
+    manifest = tiny_manifest(root / "tiny.toml", episodes=1)
+    first = build(shared, manifest)
+    assert first.failed == []
+    for name in TABLES:
+        assert first.table_rows[name] > 0, (name, first.table_rows)
+    video = "tiny-7-e000"
+    assert io.read("videos", shared, show="tiny").get_column("video_id").to_list() == [video]
+
+    again = build(shared, manifest)
+    cached = states(again)
+    for stage in PER_VIDEO:
+        assert cached[(stage, video)] == "Cached", (stage, cached)
+    for stage in SHOW_LEVEL:
+        assert cached[(stage, "tiny")] == "Cached", (stage, cached)
+    assert again.table_rows == first.table_rows
+
+
+def test_a_new_video_on_a_dask_cluster_computes_only_its_branch(
+        prefect_harness, shared: Settings, root: Path) -> None:
+    manifest = tiny_manifest(root / "tiny2.toml", episodes=2)
+    summary = build(shared, manifest, RunnerConfig(kind="dask", workers=2))
+    seen = states(summary)
+    assert summary.failed == []
+    for stage in PER_VIDEO:
+        assert seen[(stage, "tiny-7-e000")] == "Cached", (stage, seen)
+        assert seen[(stage, "tiny-7-e001")] == "Completed", (stage, seen)
+    for stage in SHOW_LEVEL:  # new partitions: the show-level stages recompute
+        assert seen[(stage, "tiny")] == "Completed", (stage, seen)
+    videos = io.read("poses", shared, show="tiny").get_column("video_id").unique().sort()
+    assert videos.to_list() == ["tiny-7-e000", "tiny-7-e001"]
+
+
+def test_a_changed_setting_recomputes_only_what_depends_on_it(
+        prefect_harness, shared: Settings, root: Path) -> None:
+    manifest = root / "tiny2.toml"
+    configs = ShowConfigs()
+    changed = replace(configs, samples=replace(configs.samples, stride_frames=35))
+    summary = build(shared, manifest, configs=changed)
+    seen = states(summary)
+    assert {s for (stage, _), s in seen.items() if stage in (*PER_VIDEO, "normalize_poses",
+                                                             "train_word_vectors")} == {"Cached"}
+    assert seen[("build_samples", "tiny")] == "Completed"
