@@ -59,6 +59,9 @@ class DownloadConfig:
     max_backoff_s: float = 60.0  # ... up to this
     socket_timeout_s: float = 30.0
     verify_hash: bool = True  # rerun: re-hash an existing file before trusting it
+    # yt-dlp >= 2025.11 needs a JavaScript runtime (and the yt-dlp-ejs scripts) for full
+    # YouTube support (yt-dlp issue #15012); enable whichever of these is installed.
+    js_runtimes: tuple[str, ...] = ("deno", "node")
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -240,6 +243,7 @@ def ydl_options(config: DownloadConfig, out_dir: Path | None,
         "progress_hooks": list(hooks),
         "overwrites": False,
         "restrictfilenames": True,
+        "js_runtimes": {name: {} for name in config.js_runtimes},
     }
     if out_dir is not None:
         options["outtmpl"] = {"default": str(out_dir / f"{MEDIA_STEM}.%(ext)s")}
