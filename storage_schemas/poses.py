@@ -23,8 +23,12 @@ TABLE = TableSpec(
         Column("role", pa.string(), choices=ROLES),
         Column("track_id", pa.int32(), doc="tracker identity within the clip"),
         Column("speaking", pa.bool_(), doc="this person is the clip's speaker"),
-        Column("keypoints_2d", keypoints(2 * N_KEYPOINTS), doc="(12, 2) row-major, in [0, 1]"),
-        Column("keypoints_3d", keypoints(3 * N_KEYPOINTS), doc="(12, 3) row-major, metres"),
+        Column("keypoints_2d", keypoints(2 * N_KEYPOINTS),
+               doc="(12, 2) row-major, x / width and y / height (a joint off screen falls "
+                   "slightly outside [0, 1]; its visibility is low)"),
+        Column("keypoints_3d", keypoints(3 * N_KEYPOINTS),
+               doc="(12, 3) row-major, metres, the paper's frame (z up); source mediapipe: "
+                   "hip-centred world landmarks (x, z, -y)"),
         Column("visibility", keypoints(N_KEYPOINTS), bounds=(0, 1)),
         Column("swap_repaired", pa.bool_(), doc="tracker swapped identities back in this frame"),
         Column("source", pa.string(), choices=SOURCES),

@@ -8,12 +8,15 @@ so spawned workers start quickly.
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
+from multiprocessing.context import BaseContext
 from typing import TypeVar
 
 import numpy as np
@@ -46,6 +49,8 @@ class RangeResult:
     frames: np.ndarray  # (n,) int64, 25 fps frame indices (frames past the video's end absent)
     detections: list[Detections]
     thumbnails: np.ndarray  # (n, h, w) uint8 grey
+    cpu_s: float  # CPU time the job took in its process (all threads: decode + inference)
+    pid: int  # the process that ran it
 
 
 def prefetch(items: Iterable[T], depth: int = PREFETCH_FRAMES) -> Iterator[T]:
@@ -99,6 +104,7 @@ def timestamp_ms(frame: int) -> int:
 
 def estimate_range(job: RangeJob) -> RangeResult:
     """Decode the job's frames (in a thread) and find the people in each."""
+    cpu_start = time.process_time()
     indices: list[int] = []
     detections: list[Detections] = []
     thumbnails: list[np.ndarray] = []
@@ -109,14 +115,20 @@ def estimate_range(job: RangeJob) -> RangeResult:
             detections.append(estimator.estimate(rgb, timestamp_ms(frame)))
             thumbnails.append(thumbnail(rgb))
     stacked = np.stack(thumbnails) if thumbnails else np.zeros((0, 1, THUMBNAIL_WIDTH), np.uint8)
-    return RangeResult(job, np.asarray(indices, dtype=np.int64), detections, stacked)
+    return RangeResult(job, np.asarray(indices, dtype=np.int64), detections, stacked,
+                       time.process_time() - cpu_start, os.getpid())
 
 
-def _quiet_worker() -> None:
-    # MediaPipe/TFLite log through absl/glog to stderr on every landmarker: keep workers quiet.
-    import os
+def worker_context() -> BaseContext:
+    """Processes forked from a server that has this module and MediaPipe imported, nothing run.
 
-    os.environ.setdefault("GLOG_minloglevel", "2")
+    Not plain fork: the caller may run threads (Prefect, PyAV, a landmarker) that do not survive
+    a fork. Not spawn: every worker would import numpy, polars and MediaPipe again (~1 s of CPU
+    each); the forkserver pays that once per parent process, for every video it processes.
+    """
+    context = get_context("forkserver")
+    context.set_forkserver_preload([__name__, "mediapipe.tasks.python.vision"])
+    return context
 
 
 def run_jobs(
@@ -136,12 +148,12 @@ def run_jobs(
             if on_done is not None:
                 on_done(results[-1])
         return results
-    # spawn, not fork: MediaPipe's and PyAV's threads do not survive a fork safely.
-    context = get_context("spawn")
+    context = worker_context()
     done: dict[int, RangeResult] = {}
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context,
-                             initializer=_quiet_worker) as pool:
-        futures = {pool.submit(estimate, job): i for i, job in enumerate(jobs)}
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+        # longest first: the last job to finish is a short one, so neither core idles long
+        order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i].frames))
+        futures = {pool.submit(estimate, jobs[i]): i for i in order}
         for future in as_completed(futures):
             done[futures[future]] = future.result()
             if on_done is not None:

@@ -17,6 +17,7 @@ side, judge each clip (filters.py), and write
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -57,9 +58,8 @@ SOURCE = "mediapipe"
 
 
 def _default_workers() -> int:
-    import os
-
-    return max(1, min(2, os.cpu_count() or 1))
+    # one landmarker per core; past 8 the per-worker memory (~0.5 GB) buys little on one video
+    return max(1, min(8, os.cpu_count() or 1))
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,8 @@ class PoseStageResult:
     frames_decoded: int
     frames_written: int  # frames with both people in kept clips (rows = 2 x this)
     swaps_repaired: int
-    seconds: float
+    seconds: float  # wall clock of the whole stage for this video
+    cpu_s: float  # CPU time: this process plus the workers' jobs (load-independent cost)
 
 
 @dataclass(frozen=True)
@@ -241,7 +242,7 @@ def estimate_video_poses(
     """
     if host_side not in HOST_SIDES:
         raise ConfigError(f"host_side must be one of {list(HOST_SIDES)}, got {host_side!r}")
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     media_path, _ = video_media(settings, show, video_id)
     clips = read_clips(settings, show, video_id)
     frame_size = probe_size(media_path)
@@ -284,6 +285,8 @@ def estimate_video_poses(
         frames_decoded=sum(len(r.frames) for r in results),
         frames_written=sum(c.n_frames for c in judged), swaps_repaired=swaps,
         seconds=time.perf_counter() - started,
+        cpu_s=time.process_time() - cpu_started
+        + sum(r.cpu_s for r in results if r.pid != os.getpid()),
     )
 
 
@@ -365,9 +368,10 @@ def estimate_poses(
     result = estimate_video_poses(show, video_id, settings, config, host_side, progress=progress)
     get_run_logger().info(
         "%s/%s: %d/%d clips kept (dropped: %s), %d frames decoded, %d frames written, "
-        "%d swaps repaired, %.1f s (%.1f frames/s)", show, video_id, result.clips_kept,
-        result.clips_judged, result.drop_reasons or "none", result.frames_decoded,
-        result.frames_written, result.swaps_repaired, result.seconds,
+        "%d swaps repaired, %.1f s (%.1f frames/s, %.0f ms CPU per frame)", show, video_id,
+        result.clips_kept, result.clips_judged, result.drop_reasons or "none",
+        result.frames_decoded, result.frames_written, result.swaps_repaired, result.seconds,
         result.frames_decoded / max(result.seconds, 1e-9),
+        1000 * result.cpu_s / max(result.frames_decoded, 1),
     )
     return result

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from tasks.keypoints import N_LANDMARKS, landmark_index
@@ -49,4 +51,4 @@ def fake_estimate(job: RangeJob) -> RangeResult:
             found.append(frame(host, guest) if k % 2 else frame(guest, host))
     rng = np.random.default_rng(int(job.frames.first))
     thumbnails = rng.integers(0, 255, (len(frames), 9, 16), dtype=np.uint8)
-    return RangeResult(job, frames, found, thumbnails)
+    return RangeResult(job, frames, found, thumbnails, 0.0, os.getpid())

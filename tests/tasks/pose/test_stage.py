@@ -104,3 +104,13 @@ def test_rerun_rejudges_own_drops_and_keeps_upstream_ones(settings: Settings, vi
 def test_missing_inputs_say_what_to_do(settings: Settings) -> None:
     with pytest.raises(InputError, match="ingest it first"):
         run(settings)
+
+
+def test_only_decode_errors_are_retried() -> None:
+    from prefect.states import Failed
+
+    from tasks.pose.decode import VideoDecodeError
+    from tasks.pose.stage import _retry_on_decode_error
+
+    assert _retry_on_decode_error(None, None, Failed(data=VideoDecodeError("truncated")))
+    assert not _retry_on_decode_error(None, None, Failed(data=InputError("no clips")))

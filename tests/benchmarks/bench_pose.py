@@ -1,0 +1,109 @@
+"""Benchmark: the whole pose stage (decode + inference + tracking + filters + write) in frames/s.
+
+Two-person input: a Synth Show episode (the real generator, cached under the model cache so it
+is rendered once per machine, never committed) at 1280x720 and at 640x360, its speaker turns as
+clips. With --baseline it also times the plain PoseLandmarker loop the issue quotes (12.8 fps at
+640x360, 8.6 fps at 1280x720 on 2 cores) on the same file, so the two compare under the same
+load. CPU time per frame (the stage's process and its workers) is printed too: it hardly
+depends on how busy the machine is, wall-clock frames/s does (2 cores shared with others).
+
+    .venv/bin/python tests/benchmarks/bench_pose.py [--seconds 20] [--workers 2] [--baseline]
+
+Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from storage_schemas import io  # noqa: E402
+from tasks.pose.bundle import cache_dir, ensure_pose_bundle  # noqa: E402
+from tasks.pose.stage import PoseStageConfig, estimate_video_poses  # noqa: E402
+from tasks.settings import Settings  # noqa: E402
+from tests.tasks.pose.media import register_video  # noqa: E402
+
+RESOLUTIONS = ((1280, 720, 1200.0), (640, 360, 600.0))  # width, height, focal length (px)
+
+
+def episode(width: int, height: int, focal: float, seconds: float):
+    from tasks.sources.synth_show import SynthShowConfig, generate_episode
+
+    config = SynthShowConfig(show="bench", n_episodes=1, min_duration_s=seconds,
+                             max_duration_s=seconds, width=width, height=height,
+                             focal_px=focal)
+    return generate_episode(config, 0, cache_dir() / "bench-media" / f"{width}x{height}",
+                            workers=2)
+
+
+def baseline_fps(media: Path, limit: int) -> float:
+    """The plain loop: decode every frame, PoseLandmarker VIDEO mode, one process."""
+    import av
+    import mediapipe as mp
+    from mediapipe.tasks.python import BaseOptions, vision
+
+    options = vision.PoseLandmarkerOptions(
+        base_options=BaseOptions(model_asset_path=str(ensure_pose_bundle())),
+        running_mode=vision.RunningMode.VIDEO, num_poses=2)
+    started = time.perf_counter()
+    n = 0
+    with vision.PoseLandmarker.create_from_options(options) as landmarker, \
+            av.open(str(media)) as container:
+        for frame in container.decode(video=0):
+            rgb = frame.to_ndarray(format="rgb24")
+            landmarker.detect_for_video(mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb),
+                                        round(frame.time * 1000))
+            n += 1
+            if n >= limit:
+                break
+    return n / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="episode length")
+    parser.add_argument("--workers", type=int, default=PoseStageConfig().workers)
+    parser.add_argument("--baseline", action="store_true", help="also time the plain loop")
+    args = parser.parse_args()
+
+    from tasks.sources.synth_show import read_truth
+    from tasks.sources.synth_show.tables import clip_rows
+
+    ensure_pose_bundle()
+    config = PoseStageConfig(workers=args.workers)
+    print(f"# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; "
+          f"workers={config.workers}")
+    results = {}
+    for width, height, focal in RESOLUTIONS:
+        files = episode(width, height, focal, args.seconds)
+        truth = read_truth(files.folder)
+        with tempfile.TemporaryDirectory() as root:
+            settings = Settings(data_root=root)
+            register_video(settings, "bench", files.video_id, files.video)
+            io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
+                               video_id=files.video_id)
+            result = estimate_video_poses("bench", files.video_id, settings, config)
+        fps = result.frames_decoded / result.seconds
+        name = f"{width}x{height}"
+        print(f"# {name}: {result.frames_decoded} frames in {result.seconds:.1f} s, "
+              f"{result.clips_kept}/{result.clips_judged} clips kept, "
+              f"{result.frames_written} two-person frames, load average "
+              f"{os.getloadavg()[0]:.1f}")
+        print(f"RESULT cpu_ms_per_frame_{name}="
+              f"{1000 * result.cpu_s / result.frames_decoded:.1f} ms", flush=True)
+        if args.baseline:
+            print(f"RESULT baseline_fps_{name}="
+                  f"{baseline_fps(files.video, result.frames_decoded):.1f} fps", flush=True)
+        results[name] = fps
+    print(f"RESULT fps_1280x720={results['1280x720']:.1f} fps")
+    print(f"RESULT fps_640x360={results['640x360']:.1f} fps")
+
+
+if __name__ == "__main__":
+    main()
