@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from storage_schemas.layout import validate_id
 from tasks.errors import ConfigError
@@ -167,7 +168,8 @@ def generate_show(config: SynthShowConfig, out_dir: Path, workers: int = 2
     pool = ProcessPoolExecutor(workers, mp_context=fresh_process_context()) if todo and \
         workers > 0 else None
     try:
-        for i in range(config.n_episodes):
+        for i in tqdm(range(config.n_episodes), desc=f"synth show {config.show}", unit="episode",
+                      disable=None):
             out.append(generate_episode(config, i, out_dir, workers, _pool=pool))
     finally:
         if pool is not None:

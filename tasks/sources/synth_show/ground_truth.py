@@ -26,7 +26,7 @@ import hashlib
 import io
 import json
 import zipfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -55,10 +55,9 @@ from tasks.sources.synth_show.config import (
     SynthShowConfig,
 )
 from tasks.sources.synth_show.speech import (
-    SpeechRequest,
     Utterance,
     fresh_process_context,
-    speak_isolated,
+    speaker,
     trim_silence,
 )
 
@@ -131,40 +130,43 @@ def _normalise(token: str) -> str:
     return "".join(ch for ch in token.lower() if ch.isalnum())
 
 
-def _assemble(config, plans, utterances, n_frames, rng):
-    """Lay turns on the time line. Returns turns, words, per-role audio tracks."""
-    sr = utterances[0].sample_rate
+def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
+              speak: Callable[[str, str], Utterance], n_frames: int, rng: np.random.Generator):
+    """Lay turns on the time line, speaking sentences as needed. Returns turns, words, tracks.
+
+    speak(text, role) -> the role's utterance of text, trimmed to its words.
+    """
     duration = n_frames / config.fps
-    tracks = {role: np.zeros(int(np.ceil(duration * sr)) + 1, np.float32) for role in ROLES}
+    tracks: dict[str, np.ndarray] = {}
     turns: list[grammar.Turn] = []
     words: list[grammar.Word] = []
     t = float(rng.uniform(*LEAD_S))
     sentence_index = 0
-    k = 0
+    sr = 0
     for plan in plans:
-        # Each sentence's audio runs from its first word's onset to its last word's end.
-        sentences = [trim_silence(u) for u in utterances[k:k + len(plan.sentences)]]
-        k += len(plan.sentences)
         target = float(rng.uniform(config.turn_min_s, config.turn_max_s))
-        gaps = rng.uniform(*SENTENCE_GAP_S, size=len(sentences))
+        gaps = rng.uniform(*SENTENCE_GAP_S, size=len(plan.sentences))
         # The last turn is cut to what still fits before the episode's tail.
         limit = min(config.turn_max_s, duration - TAIL_S - t)
-        chosen: list[int] = []
+        chosen: list[tuple[str, Utterance]] = []
         length = 0.0
-        for j, utt in enumerate(sentences):
+        for j, text in enumerate(plan.sentences):
+            utt = speak(text, plan.speaker)
             extra = utt.duration_s + (gaps[j] if chosen else 0.0)
             if length + extra > limit:
                 continue
-            chosen.append(j)
+            chosen.append((text, utt))
             length += extra
             if length >= target:
                 break
         if length < config.turn_min_s:
             break
-        for n_in_turn, j in enumerate(chosen):
+        for n_in_turn, (text, utt) in enumerate(chosen):
             if n_in_turn:
-                t += float(gaps[j])
-            utt, text = sentences[j], plan.sentences[j]
+                t += float(gaps[n_in_turn])
+            sr = utt.sample_rate
+            for role in ROLES:
+                tracks.setdefault(role, np.zeros(int(np.ceil(duration * sr)) + 1, np.float32))
             first = int(round(t * sr))
             tracks[plan.speaker][first:first + len(utt.samples)] += utt.samples
             for w_i, w in enumerate(utt.words):
@@ -213,13 +215,21 @@ def _landmarks(scene: SceneStyle, role: str, channels: np.ndarray):
     return in_camera - hips[:, None, :], image
 
 
-def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = True
-                   ) -> EpisodeTruth:
+def generate_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     """The ground truth of episode `index` of `config`'s show, without rendering.
 
-    isolate_speech: speak in a fresh process (see `speech.speak_isolated`); False only where the
-    caller already runs each episode in a fresh process (`generate_truths`).
+    Runs in a fresh process: espeak-ng carries state from one utterance to the next (measured:
+    the same sentence spoken twice in one process differs by ~10 ms and in its samples, even
+    after espeak_Terminate; a fixed espeak_ng_SetRandSeed only removes the noise part), while
+    the same sequence of calls in a fresh process is identical run after run. The same seed
+    must give the same episode, so every episode speaks its script in a process of its own.
     """
+    with ProcessPoolExecutor(1, mp_context=fresh_process_context()) as pool:
+        return pool.submit(build_truth, config, index).result()
+
+
+def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
+    """`generate_truth` in this process: reproducible only as a process's first episode."""
     rng_dialogue = config.rng(index, STREAM_DIALOGUE)
     rng_style = config.rng(index, STREAM_STYLE)
     rng_gesture = config.rng(index, STREAM_GESTURE)
@@ -228,15 +238,18 @@ def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = T
     n_frames = int(round(duration * config.fps))
     n_plans = int(np.ceil(n_frames / config.fps / 2.0)) + 2  # turns are >= 1 s plus gaps
     plans = dialogue.plan_turns(n_plans, rng_dialogue)
-    requests = [SpeechRequest(text, str(voices[p.speaker]["voice"]),
-                              int(voices[p.speaker]["rate_wpm"]), int(voices[p.speaker]["pitch"]))
-                for p in plans for text in p.sentences]
+    engine = speaker()
+
+    def speak(text: str, role: str) -> Utterance:
+        v = voices[role]
+        # Each sentence's audio runs from its first word's onset to its last word's end.
+        return trim_silence(engine.say(text, str(v["voice"]), int(v["rate_wpm"]),
+                                       int(v["pitch"])))
+
+    turns, words, tracks = _assemble(config, plans, speak, n_frames, rng_dialogue)
     host = voices["host"]
-    requests.append(SpeechRequest(dialogue.ENROLLMENT_TEXT, str(host["voice"]),
-                                  int(host["rate_wpm"]), int(host["pitch"])))
-    utterances: list[Utterance] = speak_isolated(requests, isolate=isolate_speech)
-    enrollment = utterances.pop()
-    turns, words, tracks = _assemble(config, plans, utterances, n_frames, rng_dialogue)
+    enrollment = engine.say(dialogue.ENROLLMENT_TEXT, str(host["voice"]), int(host["rate_wpm"]),
+                            int(host["pitch"]))
     sr = enrollment.sample_rate
 
     scene = draw_scene(rng_style, config.width, config.height, config.focal_px)
@@ -269,23 +282,19 @@ def generate_truth(config: SynthShowConfig, index: int, isolate_speech: bool = T
     )
 
 
-def _truth_in_fresh_process(config: SynthShowConfig, index: int) -> EpisodeTruth:
-    return generate_truth(config, index, isolate_speech=False)
-
-
 def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = None,
                     workers: int = 2) -> Iterator[EpisodeTruth]:
     """Truth of many episodes (default: all of the show), in order, `workers` at a time.
 
-    Each episode runs in a process of its own (max_tasks_per_child=1), which is what makes its
-    speech reproducible without a second process per episode.
+    Each episode runs in a fresh process of its own (max_tasks_per_child=1; see
+    `generate_truth` for why).
     """
     todo = list(range(config.n_episodes) if indices is None else indices)
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     with ProcessPoolExecutor(workers, mp_context=fresh_process_context(),
                              max_tasks_per_child=1) as pool:
-        futures = [pool.submit(_truth_in_fresh_process, config, i) for i in todo]
+        futures = [pool.submit(build_truth, config, i) for i in todo]
         for future in futures:
             yield future.result()
 

@@ -6,8 +6,9 @@ events; WORD events carry the word's character position and its first sample. A 
 the last loud sample before the next word (or clause end) starts, so pauses between words are
 real silences in the time line, which the gesture grammar uses for listener nods.
 
-espeak-ng keeps global state: one `Speaker` per process, calls serialised by a lock, and a
-whole episode's script spoken in a fresh process (`speak_isolated`, see there why).
+espeak-ng keeps global state: one `Speaker` per process (`speaker()`; a second
+espeak_Initialize in one process hangs espeak-ng), calls serialised by a lock, and one
+episode's script per fresh process (`fresh_process_context`; why: `ground_truth.generate_truth`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from __future__ import annotations
 import ctypes
 import multiprocessing
 import threading
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import espeakng_loader
@@ -177,40 +177,23 @@ def _words(
     return tuple(words)
 
 
-@dataclass(frozen=True)
-class SpeechRequest:
-    """One sentence to speak: text, espeak-ng voice, rate (words/min) and pitch (0-99)."""
-
-    text: str
-    voice: str
-    rate_wpm: int
-    pitch: int
+_SPEAKER: Speaker | None = None
 
 
-def _speak_all(requests: tuple[SpeechRequest, ...]) -> list[Utterance]:
-    engine = Speaker()
-    return [engine.say(r.text, r.voice, r.rate_wpm, r.pitch) for r in requests]
-
-
-def speak_isolated(requests: list[SpeechRequest], isolate: bool = True) -> list[Utterance]:
-    """Speak `requests` in order in a fresh process, so the samples depend only on the requests.
-
-    espeak-ng carries state from one utterance to the next (measured: the same sentence spoken
-    twice in one process differs by ~10 ms and in its samples, even after espeak_Terminate; a
-    fixed espeak_ng_SetRandSeed only removes the noise part), while the same sequence of calls
-    in a fresh process is identical run after run. The same seed must give the same episode, so
-    each episode speaks its whole script in a process of its own ("forkserver": a clean child,
-    safe from threaded parents such as Prefect workers). `isolate=False` is for callers that
-    already run one episode per fresh process.
-    """
-    if not isolate:
-        return _speak_all(tuple(requests))
-    with ProcessPoolExecutor(max_workers=1, mp_context=fresh_process_context()) as pool:
-        return pool.submit(_speak_all, tuple(requests)).result()
+def speaker() -> Speaker:
+    """The process's espeak-ng engine, created on first use."""
+    global _SPEAKER
+    if _SPEAKER is None:
+        _SPEAKER = Speaker()
+    return _SPEAKER
 
 
 def fresh_process_context() -> multiprocessing.context.BaseContext:
-    """A forkserver context whose server has this module imported but espeak not started."""
+    """Fresh worker processes: a forkserver whose server imported this module, no espeak yet.
+
+    ("forkserver": clean children, also safe under threaded parents such as Prefect workers.)
+    Reproducible speech needs a fresh process per episode: see `ground_truth.generate_truth`.
+    """
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload([__name__])
     return context

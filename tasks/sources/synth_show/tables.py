@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+from tqdm import tqdm
 
 from storage_schemas import io
 from storage_schemas.io import WriteResult
@@ -159,7 +160,8 @@ def write_show_ground_truth(config: SynthShowConfig, settings: Settings, workers
     Nothing is rendered; returns the video ids written.
     """
     written = []
-    for truth in generate_truths(config, workers=workers):
+    for truth in tqdm(generate_truths(config, workers=workers), total=config.n_episodes,
+                      desc=f"ground truth {config.show}", unit="episode", disable=None):
         write_ground_truth_tables([truth], settings, config.show)
         written.append(truth.video_id)
     return written

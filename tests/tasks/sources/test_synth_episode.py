@@ -81,13 +81,9 @@ def test_enrollment_is_the_host_voice(rendered_episode) -> None:
         assert sample.getnframes() / sample.getframerate() > 5.0
 
 
-def test_ground_truth_joints_land_on_the_rendered_person(rendered_episode) -> None:
+def test_ground_truth_joints_land_on_the_rendered_person(rendered_episode, short_truth) -> None:
     loaded = read_truth(rendered_episode.folder)
-    from tasks.sources.synth_show import SynthShowConfig, generate_truth
-    from tests.tasks.sources.conftest import SHORT
-
-    assert isinstance(SHORT, SynthShowConfig)
-    truth = generate_truth(SHORT, 0)
+    truth = short_truth  # the fast path's truth of the same episode: the renderer's input
     np.testing.assert_array_equal(truth.keypoints_2d, loaded.arrays["keypoints_2d"])
     picks = np.arange(0, truth.n_frames, 10)
     frames, masks = render_frames(truth.scene, truth.channels[picks])

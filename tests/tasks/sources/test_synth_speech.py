@@ -2,18 +2,30 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
+
 import numpy as np
 import pytest
 
 from tasks.errors import ConfigError, InputError
-from tasks.sources.synth_show.speech import SpeechRequest, speak_isolated, trim_silence
+from tasks.sources.synth_show.speech import Utterance, fresh_process_context, speaker, trim_silence
 
 TEXT = "so tell me, how many dogs did you have?"
+Request = tuple[str, str, int, int]  # text, voice, rate (words/min), pitch
 
 
-def _requests() -> list[SpeechRequest]:
-    return [SpeechRequest(TEXT, "en-us+m3", 165, 45), SpeechRequest("yes, exactly.", "en+f3",
-                                                                    175, 60)]
+def _requests() -> list[Request]:
+    return [(TEXT, "en-us+m3", 165, 45), ("yes, exactly.", "en+f3", 175, 60)]
+
+
+def _say_all(requests: list[Request]) -> list[Utterance]:
+    return [speaker().say(*r) for r in requests]
+
+
+def speak_isolated(requests: list[Request]) -> list[Utterance]:
+    """Speak in a fresh process, as generate_truth does for an episode."""
+    with ProcessPoolExecutor(1, mp_context=fresh_process_context()) as pool:
+        return pool.submit(_say_all, requests).result()
 
 
 def test_words_carry_ordered_times_inside_the_audio() -> None:
@@ -31,8 +43,7 @@ def test_words_carry_ordered_times_inside_the_audio() -> None:
 
 
 def test_voices_differ_in_pitch() -> None:
-    host, guest = speak_isolated([SpeechRequest(TEXT, "en-us+m3", 165, 45),
-                                  SpeechRequest(TEXT, "en+f3", 165, 60)])
+    host, guest = speak_isolated([(TEXT, "en-us+m3", 165, 45), (TEXT, "en+f3", 165, 60)])
 
     def zero_crossings_per_s(x: np.ndarray) -> float:
         return float(np.sum(np.diff(np.sign(x)) != 0)) / (len(x) / 22050)
@@ -56,6 +67,6 @@ def test_trim_silence_starts_at_the_first_word() -> None:
 
 def test_unknown_voice_and_non_ascii_text_are_refused() -> None:
     with pytest.raises(ConfigError, match="voice"):
-        speak_isolated([SpeechRequest("hello", "no-such-voice", 160, 50)], isolate=False)
+        speak_isolated([("hello", "no-such-voice", 160, 50)])
     with pytest.raises(InputError, match="ASCII"):
-        speak_isolated([SpeechRequest("caf\u00e9", "en-us+m3", 160, 50)], isolate=False)
+        speaker().say("caf\u00e9", "en-us+m3")

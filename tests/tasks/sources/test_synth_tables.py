@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import polars as pl
+import pytest
 
 from storage_schemas import io
 from storage_schemas.skeleton import N_KEYPOINTS
@@ -65,6 +66,7 @@ def test_rewriting_replaces_the_partition(short_truth, settings) -> None:
         assert io.read(table, settings).height == first[table][0].rows  # not duplicated
 
 
+@pytest.mark.slow
 def test_rendered_and_fast_paths_write_the_same_rows(rendered_episode, short_truth,
                                                      tmp_path) -> None:
     from tasks.settings import Settings

@@ -1,0 +1,48 @@
+"""The Synth Show's Prefect tasks: real Prefect runs, cache hits, files and tables written."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from prefect import flow
+
+from storage_schemas import io
+from tasks.sources.synth_show.stage import (
+    generate_synth_show,
+    show_folder,
+    write_synth_ground_truth,
+)
+
+pytestmark = pytest.mark.slow
+
+
+def test_ground_truth_task_writes_tables_and_hits_its_cache(prefect_harness, short_config,
+                                                            settings) -> None:
+    config = dataclasses.replace(short_config, show="stage-show", n_episodes=2)
+
+    @flow
+    def twice():
+        first = write_synth_ground_truth(config, settings, workers=2, return_state=True)
+        second = write_synth_ground_truth(config, settings, workers=2, return_state=True)
+        return first, second
+
+    first, second = twice()
+    assert first.result() == [config.video_id(0), config.video_id(1)]
+    assert second.is_completed() and second.name == "Cached"
+    clips = io.read("clips", settings, show="stage-show")
+    assert sorted(set(clips["video_id"])) == first.result()
+
+
+def test_show_task_renders_into_the_data_root(prefect_harness, short_config, settings) -> None:
+    config = dataclasses.replace(short_config, show="stage-render", min_duration_s=5.0,
+                                 max_duration_s=5.0, turn_max_s=3.0, width=320, height=180,
+                                 focal_px=300.0)
+
+    @flow
+    def render():
+        return generate_synth_show(config, settings, workers=2)
+
+    (episode,) = render()
+    assert episode.folder.parent == show_folder(config, settings)
+    assert episode.is_complete() and episode.video.stat().st_size > 10_000
