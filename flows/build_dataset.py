@@ -111,7 +111,9 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs,
     stages (allow_failure), they use whatever partitions were written.
     """
     upstream = [allow_failure(f) for f in after]
-    normalized = normalize_poses.submit(show, settings, configs.normalize, wait_for=upstream)
+    # One split for the statistics and the samples: global min/max come from training videos.
+    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.samples.split,
+                                        wait_for=upstream)
     vectors = train_word_vectors_task.submit(settings, show, configs.word_vectors,
                                              wait_for=upstream)
     samples = build_samples_task.submit(settings, show, vectors, configs.samples,

@@ -13,7 +13,7 @@
 Everything is cached: a rerun regenerates nothing and trains nothing unless a setting changed.
 Small defaults keep it well under 30 minutes on 2 cores; bigger runs through the environment:
 GESTUREBOT_DEMO_EPISODES (rendered, default 2), GESTUREBOT_DEMO_EPISODE_S (20),
-GESTUREBOT_DEMO_FAST_EPISODES (24), GESTUREBOT_DEMO_EPOCHS (40), GESTUREBOT_DEMO_TEXT,
+GESTUREBOT_DEMO_FAST_EPISODES (20), GESTUREBOT_DEMO_EPOCHS (40), GESTUREBOT_DEMO_TEXT,
 GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
 """
 
@@ -52,8 +52,10 @@ from tasks.train import TrainConfig  # noqa: E402
 log = logging.getLogger(__name__)
 SHOW = "synth"
 # The fast-mode episodes draw from another seed, so their video ids never collide with the
-# rendered ones (ids are <show>-<seed>-e<index>).
-FAST_SEED_OFFSET = 1000
+# rendered ones (ids are <show>-<seed>-e<index>). Splits are drawn by hashing video ids, so a
+# small show can miss a split by chance: with this seed the default 20 + 2 episodes give
+# 14 train / 5 val / 3 test videos (seed 1000 gave no test video at all).
+FAST_SEED_OFFSET = 2
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,7 @@ class DemoConfig:
 
     rendered_episodes: int = 2
     episode_s: float = 20.0
-    fast_episodes: int = 24
+    fast_episodes: int = 20
     max_epochs: int = 40
     seed: int = 0
     text: str = DEFAULT_TEXT

@@ -33,12 +33,12 @@ def retrain(manifest: str, data_root: str | None = None,
     trained, records = train_models(settings, built.show, kinds, methods, learning_target,
                                     config)
     models = [t for t in trained if t]
-    _, more = evaluate_models(settings, built.show, models, eval_config)
-    # evaluate_models has waited for every evaluation: promotion compares finished scores.
-    promotions = [promote_champion.submit(settings, t.model_name, t.model_version)
-                  for t in models]
+    evaluated, more = evaluate_models(settings, built.show, models, eval_config)
+    # Only evaluated models have a test score to compare with the champion.
+    promotions = [promote_champion.submit(settings, e.model_name, e.model_version)
+                  for e in evaluated]
     records += [*more, *outcomes("promote_champion",
-                                 [f"{t.model_name}/v{t.model_version}" for t in models],
+                                 [f"{e.model_name}/v{e.model_version}" for e in evaluated],
                                  promotions)]
     publish_summary("retrain", [*built.outcomes, *records], settings)
     return [f.result() for f in promotions if f.state.is_completed()]

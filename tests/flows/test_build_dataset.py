@@ -25,7 +25,7 @@ SHOW_LEVEL = ("normalize_poses", "train_word_vectors", "build_samples")
 
 
 def tiny_manifest(path: Path, episodes: int) -> Path:
-    """A Synth Show of `episodes` 6-second episodes (short turns keep every episode valid)."""
+    """A Synth Show of `episodes` 10-second episodes."""
     path.write_text(f"""
 [show]
 name = "tiny"
@@ -41,8 +41,7 @@ min_clip_s = 1.0
 max_clip_s = 20.0
 
 [[sources]]
-synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 6.0, max_duration_s = 6.0, \
-turn_min_s = 1.0, turn_max_s = 3.0 }}
+synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }}
 """)
     return path
 

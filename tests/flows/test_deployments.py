@@ -42,8 +42,7 @@ min_clip_s = 1.0
 max_clip_s = 20.0
 
 [[sources]]
-synth = { episodes = 1, seed = 11, min_duration_s = 6.0, max_duration_s = 6.0, turn_min_s = 1.0, \
-turn_max_s = 3.0 }
+synth = { episodes = 1, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }
 """
 
 
