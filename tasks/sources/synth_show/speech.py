@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing
+import multiprocessing.forkserver
 import threading
 from dataclasses import dataclass
 
@@ -195,7 +196,10 @@ def fresh_process_context() -> multiprocessing.context.BaseContext:
     Reproducible speech needs a fresh process per episode: see `ground_truth.generate_truth`.
     """
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([__name__])
+    # The preload list is process-wide and other stages set theirs (tasks/pose/batch.py): add
+    # to it instead of replacing it, so whichever stage starts the server first serves both.
+    current = getattr(multiprocessing.forkserver._forkserver, "_preload_modules", None) or []
+    context.set_forkserver_preload(list(dict.fromkeys([*current, __name__])))
     return context
 
 
