@@ -26,8 +26,9 @@ import hashlib
 import io
 import json
 import zipfile
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -294,9 +295,15 @@ def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = Non
         raise ConfigError(f"workers must be >= 1, got {workers}")
     with ProcessPoolExecutor(workers, mp_context=fresh_process_context(),
                              max_tasks_per_child=1) as pool:
-        futures = [pool.submit(build_truth, config, i) for i in todo]
-        for future in futures:
-            yield future.result()
+        # A window of 2 episodes per worker in flight: hundreds of episodes never pile up in
+        # memory (each holds its audio) while the caller writes them out.
+        pending: deque[Future[EpisodeTruth]] = deque()
+        for i in todo:
+            pending.append(pool.submit(build_truth, config, i))
+            if len(pending) >= 2 * workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 # --- files --------------------------------------------------------------------------------
