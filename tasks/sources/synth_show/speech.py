@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import multiprocessing
 import multiprocessing.forkserver
+import os
 import threading
 from dataclasses import dataclass
 
@@ -84,7 +85,14 @@ class Utterance:
 class Speaker:
     """The process-wide espeak-ng engine (use `speaker()`)."""
 
+    _started_in: int | None = None  # pid of the process that initialised espeak-ng
+
     def __init__(self) -> None:
+        if Speaker._started_in == os.getpid():
+            # A second espeak_Initialize in one process hangs espeak-ng (measured:
+            # espeak_SetVoiceByName never returns), so refuse instead of hanging.
+            raise InputError("espeak-ng is already running in this process: use speaker()")
+        Speaker._started_in = os.getpid()
         self._lib = ctypes.CDLL(espeakng_loader.get_library_path())
         self._lib.espeak_Initialize.restype = ctypes.c_int
         rate = self._lib.espeak_Initialize(

@@ -70,3 +70,12 @@ def test_unknown_voice_and_non_ascii_text_are_refused() -> None:
         speak_isolated([("hello", "no-such-voice", 160, 50)])
     with pytest.raises(InputError, match="ASCII"):
         speaker().say("caf\u00e9", "en-us+m3")
+
+
+def test_a_second_engine_in_one_process_is_refused_not_hung() -> None:
+    from tasks.sources.synth_show.speech import Speaker
+
+    speaker()  # this process's engine
+    with pytest.raises(InputError, match="use speaker"):
+        Speaker()
+    assert speaker().say("still here", "en-us+m3").words[0].text == "still"
