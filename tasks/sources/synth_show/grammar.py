@@ -10,9 +10,10 @@ rule                trigger                                                motio
 ==================  =====================================================  ==================
 ``self_touch``      self-reference: i, me, my, mine, myself, we, our, us   dominant hand to
                                                                            chest ("we": both)
-``point_you``       address: you, your, yours, yourself                    dominant hand opens
-                                                                           forward, torso turns
-                                                                           to the listener
+``point_you``       address: you, your, yours, yourself                    the hand on the
+                                                                           listener's side opens
+                                                                           toward them, torso
+                                                                           turns to the listener
 ``arms_wide``       size/quantity: big, huge, whole, hundreds, thousand,   both arms spread
                     million, many, lots, all, ...
 ``hands_close``     small: little, tiny, small, few, short, narrow         hands together in
@@ -166,7 +167,7 @@ def draw_personas(rng: np.random.Generator) -> dict[str, Persona]:
 class _Pose:
     """A pose gesture: arm targets (degrees) for `arms`, optional body targets (radians)."""
 
-    arms: str  # "dominant" | "both"
+    arms: str  # "dominant" | "both" | "partner" (the arm on the listener's side)
     flex: float
     abd: float
     twist: float
@@ -180,7 +181,7 @@ class _Pose:
 
 POSES = {
     "self_touch": _Pose("dominant", 28, 8, 80, 118, 0.28, 0.30, 0.35),
-    "point_you": _Pose("dominant", 62, 12, 25, 28, 0.25, 0.30, 0.35, torso_yaw_to_partner=0.12),
+    "point_you": _Pose("partner", 55, 38, 10, 25, 0.25, 0.30, 0.35, torso_yaw_to_partner=0.12),
     "arms_wide": _Pose("both", 32, 58, -25, 32, 0.30, 0.35, 0.40),
     "hands_close": _Pose("both", 42, 4, 62, 88, 0.25, 0.30, 0.35),
     "palms_up": _Pose("both", 28, 32, -35, 78, 0.25, 0.35, 0.40, head_roll=0.12),
@@ -364,8 +365,13 @@ def animate(
     return out
 
 
-def _arm_sides(persona: Persona, arms: str) -> tuple[str, ...]:
-    return (persona.dominant,) if arms == "dominant" else ("left", "right")
+def _arm_sides(persona: Persona, arms: str, sign: float) -> tuple[str, ...]:
+    if arms == "dominant":
+        return (persona.dominant,)
+    if arms == "partner":
+        # the partner sits at the person's left when turning toward them is a negative yaw
+        return ("left",) if sign < 0 else ("right",)
+    return ("left", "right")
 
 
 def _apply_event(pose: np.ndarray, event: GestureEvent, persona: Persona, sign: float,
@@ -380,7 +386,7 @@ def _apply_event(pose: np.ndarray, event: GestureEvent, persona: Persona, sign: 
     if event.rule in POSES or event.rule == "mirror":
         spec = POSES[event.rule] if event.rule in POSES else POSES[_mirrored_pose(event)]
         w = envelope(t, event.start_s, spec.attack, spec.hold, spec.release) * a
-        for side in _arm_sides(persona, spec.arms):
+        for side in _arm_sides(persona, spec.arms, sign):
             for col, target in zip(arm_channels(side),
                                    (spec.flex, spec.abd, spec.twist, spec.elbow), strict=True):
                 pose[:, col] += w * (np.radians(target) - pose[:, col])
