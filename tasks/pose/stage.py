@@ -36,11 +36,11 @@ from storage_schemas import get_table, io
 from storage_schemas.skeleton import FPS, N_KEYPOINTS
 from tasks.caching import stage_cache_policy
 from tasks.errors import ConfigError, InputError
-from tasks.keypoints import landmarks_to_keypoints, mediapipe_world_to_paper
+from tasks.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
 from tasks.pose.decode import FrameRange, VideoDecodeError, probe_size
-from tasks.pose.estimator import EstimatorConfig
+from tasks.pose.estimator import Detections, EstimatorConfig
 from tasks.pose.filters import POSE_DROP_REASONS, ClipFilterConfig, ClipVerdict, judge_clip
 from tasks.pose.tracking import (
     HOST_SIDES,
@@ -155,7 +155,7 @@ def read_clips(settings: Settings, show: str, video_id: str) -> pl.DataFrame:
     return clips
 
 
-def _stack(results: list[RangeResult]) -> tuple[np.ndarray, list[Any], np.ndarray]:
+def _stack(results: list[RangeResult]) -> tuple[np.ndarray, list[Detections], np.ndarray]:
     frames = np.concatenate([r.frames for r in results]) if results else np.zeros(0, np.int64)
     detections = [d for r in results for d in r.detections]
     thumbnails = [r.thumbnails for r in results if len(r.frames)]
@@ -163,7 +163,7 @@ def _stack(results: list[RangeResult]) -> tuple[np.ndarray, list[Any], np.ndarra
                                 else np.zeros((0, 1, 1), np.uint8))
 
 
-def _person(detections: list[Any], chosen: np.ndarray, which: np.ndarray
+def _person(detections: list[Detections], chosen: np.ndarray, which: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Landmarks (F, 33, 2), world (F, 33, 3), visibility (F, 33) of one role in frames `which`."""
     picks = [(detections[t], int(chosen[t])) for t in np.flatnonzero(which)]
@@ -177,7 +177,7 @@ def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(flat, width)
 
 
-def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Any],
+def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detections],
               roles: RoleTracks) -> pa.Table:
     """The `poses` rows of one clip: host block then guest block, frames increasing."""
     which = roles.both
@@ -214,14 +214,17 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
     width, height = frame_size
     roles = assign_roles(detections, height / width, host_side, config.tracking)
     both = roles.both
-    host_lm = np.zeros((0, 2, 33, 2), np.float32)
-    host_vis = np.zeros((0, 2, 33), np.float32)
+    pair_landmarks = np.zeros((0, 2, N_LANDMARKS, 2), np.float32)  # (F, host|guest, 33, 2)
+    pair_visibility = np.zeros((0, 2, N_LANDMARKS), np.float32)
     if both.any():
-        h_lm, _, h_vis = _person(detections, roles.host, both)
-        g_lm, _, g_vis = _person(detections, roles.guest, both)
-        host_lm, host_vis = np.stack([h_lm, g_lm], axis=1), np.stack([h_vis, g_vis], axis=1)
+        host_lm, _, host_vis = _person(detections, roles.host, both)
+        guest_lm, _, guest_vis = _person(detections, roles.guest, both)
+        pair_landmarks = np.stack([host_lm, guest_lm], axis=1)
+        pair_visibility = np.stack([host_vis, guest_vis], axis=1)
+    # the clip's frames, decoded or not: frames missing from the file count against the clip
     expected = sum(len(r.job.frames) for r in results)
-    verdict = judge_clip(expected, host_lm, host_vis, thumbnails, frame_size, config.filters)
+    verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails, frame_size,
+                         config.filters)
     rows = pose_rows(clip, frames, detections, roles) if verdict.kept else None
     return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0,
                      rows), roles

@@ -7,9 +7,11 @@ clips. With --baseline it also times the plain PoseLandmarker loop the issue quo
 load. CPU time per frame (the stage's process and its workers) is printed too: it hardly
 depends on how busy the machine is, wall-clock frames/s does (2 cores shared with others).
 
-    .venv/bin/python tests/benchmarks/bench_pose.py [--seconds 20] [--workers 2] [--baseline]
+    .venv/bin/python tests/benchmarks/bench_pose.py [--seconds 20] [--workers 2] [--repeat 3]
+        [--baseline]
 
-Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`.
+Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`:
+the best of --repeat runs (the first run of a process also starts the worker server, ~1-2 s).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="episode length")
     parser.add_argument("--workers", type=int, default=PoseStageConfig().workers)
     parser.add_argument("--baseline", action="store_true", help="also time the plain loop")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per resolution (best kept)")
     args = parser.parse_args()
 
     from tasks.sources.synth_show import read_truth
@@ -83,24 +86,33 @@ def main() -> None:
     for width, height, focal in RESOLUTIONS:
         files = episode(width, height, focal, args.seconds)
         truth = read_truth(files.folder)
-        with tempfile.TemporaryDirectory() as root:
-            settings = Settings(data_root=root)
-            register_video(settings, "bench", files.video_id, files.video)
-            io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
-                               video_id=files.video_id)
-            result = estimate_video_poses("bench", files.video_id, settings, config)
-        fps = result.frames_decoded / result.seconds
         name = f"{width}x{height}"
-        print(f"# {name}: {result.frames_decoded} frames in {result.seconds:.1f} s, "
-              f"{result.clips_kept}/{result.clips_judged} clips kept, "
-              f"{result.frames_written} two-person frames, load average "
-              f"{os.getloadavg()[0]:.1f}")
+        runs, baselines = [], []
+        # Repeats interleaved with the baseline, best of each reported: the 2 cores are shared,
+        # so a single run mostly measures the neighbours' load.
+        for _ in range(args.repeat):
+            with tempfile.TemporaryDirectory() as root:
+                settings = Settings(data_root=root)
+                register_video(settings, "bench", files.video_id, files.video)
+                io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
+                                   video_id=files.video_id)
+                result = estimate_video_poses("bench", files.video_id, settings, config)
+            runs.append(result)
+            print(f"# {name}: {result.frames_decoded} frames in {result.seconds:.1f} s "
+                  f"({result.frames_decoded / result.seconds:.1f} fps, "
+                  f"{1000 * result.cpu_s / result.frames_decoded:.1f} ms CPU/frame), "
+                  f"{result.clips_kept}/{result.clips_judged} clips kept, "
+                  f"{result.frames_written} two-person frames, load average "
+                  f"{os.getloadavg()[0]:.1f}", flush=True)
+            if args.baseline:
+                baselines.append(baseline_fps(files.video, result.frames_decoded))
+                print(f"# {name} baseline: {baselines[-1]:.1f} fps", flush=True)
+        best = min(runs, key=lambda r: r.seconds)
         print(f"RESULT cpu_ms_per_frame_{name}="
-              f"{1000 * result.cpu_s / result.frames_decoded:.1f} ms", flush=True)
+              f"{1000 * min(r.cpu_s / r.frames_decoded for r in runs):.1f} ms")
         if args.baseline:
-            print(f"RESULT baseline_fps_{name}="
-                  f"{baseline_fps(files.video, result.frames_decoded):.1f} fps", flush=True)
-        results[name] = fps
+            print(f"RESULT baseline_fps_{name}={max(baselines):.1f} fps")
+        results[name] = best.frames_decoded / best.seconds
     print(f"RESULT fps_1280x720={results['1280x720']:.1f} fps")
     print(f"RESULT fps_640x360={results['640x360']:.1f} fps")
 
