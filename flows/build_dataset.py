@@ -14,8 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
-from prefect import allow_failure, flow, unmapped
-from prefect.futures import PrefectFuture
+from prefect import flow, unmapped
 
 from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
 from flows.runtime import default_task_runner, resolve_settings
@@ -103,19 +102,15 @@ def enrollment_of(manifest: ShowManifest, video_id: str, audio: dict[str, Decode
     return source.audio_path, (float(spec.start_s), float(spec.end_s))
 
 
-def build_show_tables(show: str, settings: Settings, configs: ShowConfigs,
-                      after: Sequence[PrefectFuture] = ()) -> list[Outcome]:
+def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
     """normalize_poses -> train_word_vectors -> build_samples for one show.
 
-    `after`: the per-video branches to wait for; a failed branch does not block the show-level
-    stages (allow_failure), they use whatever partitions were written.
+    Called after every per-video branch has finished (`outcomes` waits for them), so a failed
+    video does not block the show: these stages use whatever partitions were written.
     """
-    upstream = [allow_failure(f) for f in after]
     # One split for the statistics and the samples: global min/max come from training videos.
-    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.samples.split,
-                                        wait_for=upstream)
-    vectors = train_word_vectors_task.submit(settings, show, configs.word_vectors,
-                                             wait_for=upstream)
+    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.samples.split)
+    vectors = train_word_vectors_task.submit(settings, show, configs.word_vectors)
     samples = build_samples_task.submit(settings, show, vectors, configs.samples,
                                         wait_for=[normalized])
     return [*outcomes("normalize_poses", [show], [normalized]),
@@ -170,7 +165,7 @@ def build_dataset(manifest: str, data_root: str | None = None,
                 *outcomes("estimate_poses", video_ids, poses)]
 
     # Show level: statistics, word vectors and samples over every partition of the show.
-    records += build_show_tables(name, settings, configs, after=poses)
+    records += build_show_tables(name, settings, configs)
     counts = publish_summary("build-dataset", records, settings)
     summary = BuildSummary(name, tuple(records), counts)
     if fail_on_branch_error and summary.failed:

@@ -73,8 +73,14 @@ def make_task_runner(config: RunnerConfig) -> TaskRunner:
     """The Prefect task runner for `config`."""
     if config.kind == "threads":
         return ThreadPoolTaskRunner(max_workers=config.workers)
+    import dask
     from prefect_dask import DaskTaskRunner  # imports distributed: only when asked for
 
+    # Stages run process pools of their own (pose estimation, rendering); Dask's worker
+    # processes are daemonic by default and daemonic processes may not have children. A
+    # scheduler started elsewhere needs the same on its workers:
+    # DASK_DISTRIBUTED__WORKER__DAEMON=False (infra/compose.yaml sets it).
+    dask.config.set({"distributed.worker.daemon": False})
     if config.address:
         return DaskTaskRunner(address=config.address)
     return DaskTaskRunner(

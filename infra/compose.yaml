@@ -91,6 +91,8 @@ services:
     image: ${DASK_IMAGE:-ghcr.io/dask/dask:latest}
     command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1"]
     environment:
+      # stages run process pools of their own: worker processes must not be daemonic
+      DASK_DISTRIBUTED__WORKER__DAEMON: "False"
       GESTUREBOT_DATA: s3://gesturebot/data
       GESTUREBOT_S3_ENDPOINT_URL: http://minio:9000
       AWS_ACCESS_KEY_ID: gesturebot
