@@ -137,9 +137,9 @@ def run_jobs(
     on_done: Callable[[RangeResult], None] | None = None,
     estimate: Callable[[RangeJob], RangeResult] = estimate_range,
 ) -> list[RangeResult]:
-    """Run every job (in `workers` spawned processes when > 1); results in job order.
+    """Run every job (in `workers` worker processes when > 1); results in job order.
 
-    estimate: what runs one job (a module-level function, so spawned workers can import it).
+    estimate: what runs one job (a module-level function, so the workers can import it).
     """
     if workers <= 1 or len(jobs) <= 1:
         results = []

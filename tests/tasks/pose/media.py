@@ -8,6 +8,7 @@ real motion (no "still picture") and the tracker sees two independently moving p
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,10 +24,15 @@ CROP_ROWS = (20, 380)
 SPLIT_X = 320  # between the two people
 
 
+@functools.cache
+def _basketball() -> np.ndarray:
+    grey = cv2.imread(str(shared_fixture("images/basketball2.png")), cv2.IMREAD_GRAYSCALE)
+    return cv2.cvtColor(grey[CROP_ROWS[0]:CROP_ROWS[1]], cv2.COLOR_GRAY2RGB)
+
+
 def basketball_frame(index: int, width: int, height: int) -> np.ndarray:
     """Frame `index` (RGB, height x width): both halves shifted on their own small sinusoids."""
-    grey = cv2.imread(str(shared_fixture("images/basketball2.png")), cv2.IMREAD_GRAYSCALE)
-    base = cv2.cvtColor(grey[CROP_ROWS[0]:CROP_ROWS[1]], cv2.COLOR_GRAY2RGB)
+    base = _basketball()
     out = base.copy()
     for lo, hi, phase in ((0, SPLIT_X, 0.0), (SPLIT_X, base.shape[1], 1.7)):
         dx = 4.0 * math.sin(2 * math.pi * index / 50 + phase)

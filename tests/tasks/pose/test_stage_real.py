@@ -11,6 +11,7 @@ import pytest
 
 from storage_schemas import io
 from storage_schemas.skeleton import SKELETON
+from tasks.pose.bundle import cache_dir
 from tasks.pose.filters import ClipFilterConfig
 from tasks.pose.stage import PoseStageConfig, estimate_poses, estimate_video_poses
 from tasks.settings import Settings
@@ -86,14 +87,15 @@ def bone_angles(ours: np.ndarray, truth: np.ndarray, parent: str, child: str) ->
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def test_synth_show_episode_against_ground_truth(settings: Settings, tmp_path: Path) -> None:
+def test_synth_show_episode_against_ground_truth(settings: Settings) -> None:
     from tasks.normalize import rotate
     from tasks.sources.synth_show import SynthShowConfig, generate_episode, read_truth
     from tasks.sources.synth_show.tables import clip_rows
 
     config = SynthShowConfig(show="synth", n_episodes=1, min_duration_s=6.0,
                              max_duration_s=6.0, turn_min_s=1.5, turn_max_s=3.0)
-    episode = generate_episode(config, 0, tmp_path / "synth", workers=2)
+    # rendered once per machine into the shared cache (generate_episode reuses a complete one)
+    episode = generate_episode(config, 0, cache_dir() / "test-media", workers=2)
     truth = read_truth(episode.folder)
     register_video(settings, "synth", episode.video_id, episode.video)
     io.write_partition("clips", clip_rows(truth, "synth"), settings, show="synth",
