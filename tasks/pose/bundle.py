@@ -282,3 +282,9 @@ def ensure_pose_bundle(settings: Settings | None = None, model_path: str | None 
             "lock (constraints.txt); detections may still match", bundle, digest, BUNDLE_SHA256,
         )
     return bundle
+
+
+if __name__ == "__main__":  # `python -m tasks.pose.bundle`: build (or find) it, print path + hash
+    logging.basicConfig(level=logging.INFO)
+    built = ensure_pose_bundle()
+    print(built, sha256_of(built))
