@@ -1,0 +1,75 @@
+"""Fast checks of the orchestration definitions: deployments file, demo settings, services."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import pytest
+import yaml
+
+from flows.demo import DemoConfig, write_manifest
+from flows.services import PREFECT_FILE, service_env
+from tasks.errors import ConfigError
+from tasks.manifest import ShowManifest
+from tasks.settings import Settings
+from tasks.splits import split_of
+from tests.flows.conftest import REPO_ROOT
+
+DEPLOYMENTS = yaml.safe_load(PREFECT_FILE.read_text())["deployments"]
+
+
+def _flow(entrypoint: str):
+    path, name = entrypoint.split(":")
+    module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
+    return getattr(module, name)
+
+
+def test_every_example_show_has_a_build_deployment_with_its_manifest() -> None:
+    shows = {p.stem for p in (REPO_ROOT / "infra" / "shows").glob("*.toml")}
+    builds = {d["name"]: d for d in DEPLOYMENTS
+              if d["entrypoint"] == "flows/build_dataset.py:build_dataset"}
+    assert set(builds) == shows >= {"ellen", "fallon", "synth"}
+    for name, deployment in builds.items():
+        manifest = REPO_ROOT / deployment["parameters"]["manifest"]
+        assert ShowManifest.load(manifest).name  # the manifest parses
+        assert deployment["work_pool"]["name"] == "gesturebot", name
+
+
+def test_every_entrypoint_is_a_flow_and_retrain_is_scheduled() -> None:
+    names = {_flow(d["entrypoint"]).name for d in DEPLOYMENTS}
+    assert names == {"build-dataset", "train", "evaluate", "synthesize", "retrain"}
+    (retrain,) = [d for d in DEPLOYMENTS if d["entrypoint"].endswith(":retrain")]
+    assert retrain["schedules"][0]["cron"] == "0 3 * * 0"
+
+
+def test_demo_config_from_env_and_its_manifest(tmp_path: Path) -> None:
+    config = DemoConfig.from_env({"GESTUREBOT_DEMO_EPISODES": "3",
+                                  "GESTUREBOT_DEMO_EPISODE_S": "12"})
+    assert (config.rendered_episodes, config.episode_s) == (3, 12.0)
+    manifest = ShowManifest.load(write_manifest(config, Settings(data_root=str(tmp_path))))
+    (source,) = manifest.sources
+    assert source.options == {"episodes": 3, "seed": 0, "min_duration_s": 12.0,
+                              "max_duration_s": 18.0}
+    with pytest.raises(ConfigError, match="take numbers"):
+        DemoConfig.from_env({"GESTUREBOT_DEMO_EPOCHS": "many"})
+    with pytest.raises(ConfigError, match="episodes must be >= 1"):
+        DemoConfig(rendered_episodes=0)
+
+
+def test_default_demo_has_videos_in_every_split() -> None:
+    config = DemoConfig()
+    fast = config.fast_show()
+    ids = [fast.video_id(i) for i in range(fast.n_episodes)]
+    ids += [f"synth-{config.seed}-e{i:03d}" for i in range(config.rendered_episodes)]
+    assert {"train", "val", "test"} == {split_of(v) for v in ids}
+
+
+def test_service_env_is_offline_and_local(monkeypatch: pytest.MonkeyPatch,
+                                          tmp_path: Path) -> None:
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    monkeypatch.setenv("GESTUREBOT_DATA", str(tmp_path))
+    env = service_env()
+    assert env["PREFECT_API_URL"] == "http://127.0.0.1:4200/api"
+    assert env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] == f"{tmp_path}/prefect-results"
+    assert env["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] == "false"
