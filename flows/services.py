@@ -1,9 +1,9 @@
 """Local services, one command each, bound to 127.0.0.1 with the offline settings (DESIGN.md).
 
     python -m flows.services prefect-server   # Prefect API + UI on 127.0.0.1:4200 (SQLite)
-    python -m flows.services worker  # a `process` worker polling the `gesturebot` pool
-    python -m flows.services deploy  # every deployment in infra/prefect.yaml
-    python -m flows.services mlflow  # MLflow UI on 127.0.0.1:5000 (the data root's store)
+    python -m flows.services worker           # a `process` worker on the `gesturebot` pool
+    python -m flows.services deploy           # every deployment in infra/prefect.yaml
+    python -m flows.services mlflow           # MLflow UI on 127.0.0.1:5000
     eval "$(python -m flows.services env)"    # the same environment in your shell
 
 Each command replaces this process with the service (`os.execvpe`, argument lists, no shell), so
