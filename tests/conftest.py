@@ -13,6 +13,14 @@ apply_offline_env()
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # Small models on 2 shared cores: one torch thread per process avoids oversubscription
+    # (measured: 2 threads made the model tests ~10x slower on a loaded machine).
+    import torch
+
+    torch.set_num_threads(1)
+
+
 @pytest.fixture
 def settings(tmp_path: Path) -> Settings:
     """A fresh, empty data root for one test."""
