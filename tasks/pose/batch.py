@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from multiprocessing.context import BaseContext
@@ -123,12 +124,36 @@ def worker_context() -> BaseContext:
     """Processes forked from a server that has this module and MediaPipe imported, nothing run.
 
     Not plain fork: the caller may run threads (Prefect, PyAV, a landmarker) that do not survive
-    a fork. Not spawn: every worker would import numpy, polars and MediaPipe again (~1 s of CPU
-    each); the forkserver pays that once per parent process, for every video it processes.
+    a fork. Not spawn: every worker would import numpy, polars and MediaPipe again.
     """
     context = get_context("forkserver")
-    context.set_forkserver_preload([__name__, "mediapipe.tasks.python.vision"])
+    context.set_forkserver_preload([__name__, "av", "cv2", "mediapipe.tasks.python.vision"])
     return context
+
+
+# Worker pools live as long as this process, one per size. A fresh pool per video costs ~4 s
+# before the first frame (multiprocessing re-imports the caller's __main__ module, e.g. a flow
+# with Prefect, in every new worker): more than a short clip's inference. Concurrent stage
+# calls (Prefect runs videos in threads) share the pool, so the cores are never oversubscribed.
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """The process-wide pool of `workers` pose workers (created on first use)."""
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=worker_context())
+            _POOLS[workers] = pool
+        return pool
+
+
+def _discard_pool(workers: int, pool: ProcessPoolExecutor) -> None:
+    with _POOLS_LOCK:
+        if _POOLS.get(workers) is pool:
+            del _POOLS[workers]
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_jobs(
@@ -137,7 +162,7 @@ def run_jobs(
     on_done: Callable[[RangeResult], None] | None = None,
     estimate: Callable[[RangeJob], RangeResult] = estimate_range,
 ) -> list[RangeResult]:
-    """Run every job (in `workers` worker processes when > 1); results in job order.
+    """Run every job (in the pool of `workers` processes when > 1); results in job order.
 
     estimate: what runs one job (a module-level function, so the workers can import it).
     """
@@ -148,14 +173,22 @@ def run_jobs(
             if on_done is not None:
                 on_done(results[-1])
         return results
-    context = worker_context()
+    pool = worker_pool(workers)
     done: dict[int, RangeResult] = {}
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
-        # longest first: the last job to finish is a short one, so neither core idles long
-        order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i].frames))
-        futures = {pool.submit(estimate, jobs[i]): i for i in order}
+    # longest first: the last job to finish is a short one, so no core idles long
+    order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i].frames))
+    futures = {pool.submit(estimate, jobs[i]): i for i in order}
+    try:
         for future in as_completed(futures):
             done[futures[future]] = future.result()
             if on_done is not None:
                 on_done(done[futures[future]])
+    except BrokenProcessPool:
+        # a worker died (killed, out of memory): the next call starts a new pool
+        _discard_pool(workers, pool)
+        raise
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        raise
     return [done[i] for i in range(len(jobs))]

@@ -7,7 +7,7 @@ clips. With --baseline it also times the plain PoseLandmarker loop the issue quo
 load. CPU time per frame (the stage's process and its workers) is printed too: it hardly
 depends on how busy the machine is, wall-clock frames/s does (2 cores shared with others).
 
-    .venv/bin/python tests/benchmarks/bench_pose.py [--seconds 20] [--workers 2] [--repeat 3]
+    .venv/bin/python tests/benchmarks/bench_pose.py [--seconds 40] [--workers 2] [--repeat 3]
         [--baseline]
 
 Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`:
@@ -69,7 +69,7 @@ def baseline_fps(media: Path, limit: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="episode length")
+    parser.add_argument("--seconds", type=float, default=40.0, help="episode length")
     parser.add_argument("--workers", type=int, default=PoseStageConfig().workers)
     parser.add_argument("--baseline", action="store_true", help="also time the plain loop")
     parser.add_argument("--repeat", type=int, default=3, help="runs per resolution (best kept)")
