@@ -52,3 +52,8 @@ def fake_estimate(job: RangeJob) -> RangeResult:
     rng = np.random.default_rng(int(job.frames.first))
     thumbnails = rng.integers(0, 255, (len(frames), 9, 16), dtype=np.uint8)
     return RangeResult(job, frames, found, thumbnails, 0.0, os.getpid())
+
+
+def dying_estimate(job: RangeJob) -> RangeResult:
+    """A worker that dies mid-job (killed, out of memory)."""
+    os._exit(3)
