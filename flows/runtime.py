@@ -129,8 +129,9 @@ def worker_env(settings: Settings, environ: Mapping[str, str] | None = None) -> 
     for key, value in OFFLINE_ENV.items():
         env.setdefault(key, value)
     env.setdefault("PREFECT_API_URL", DEFAULT_API_URL)
+    # MLFLOW_TRACKING_URI is left to the user: by default each flow run derives it from its
+    # data root (sqlite:///<data root>/mlflow.db), also when a run is given another data_root.
     env["GESTUREBOT_DATA"] = settings.data_root
-    env.setdefault("MLFLOW_TRACKING_URI", settings.mlflow_tracking_uri or "")
     env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] = layout.prefect_results_dir(settings)
     return env
 
