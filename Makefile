@@ -7,7 +7,7 @@ STAMP := $(VENV)/.gesturebot-installed
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: setup demo test test-fast lint format bench lock clean \
-        prefect-server prefect-worker mlflow-server services-env
+        prefect-server prefect-worker deploy mlflow-server services-env
 
 setup: $(STAMP)
 
@@ -18,7 +18,8 @@ $(STAMP): pyproject.toml constraints.txt requirements-nodeps.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	# mediapipe / resemblyzer declare broken or shadowing dependencies: see requirements-nodeps.txt
 	$(BIN)/python -m pip install -q --no-deps -c constraints.txt -r requirements-nodeps.txt
-	$(BIN)/python -m pip check || true
+	# the offline PoseLandmarker bundle (from the mediapipe 0.10.21 wheel; cached, reproducible)
+	$(BIN)/python -m tasks.pose.bundle
 	touch $(STAMP)
 
 demo: setup
@@ -39,6 +40,22 @@ format: setup
 
 bench: setup
 	@for f in tests/benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
+
+# Local services, all on 127.0.0.1 with the offline settings (README "Services").
+prefect-server: setup
+	$(BIN)/python -m flows.services prefect-server
+
+prefect-worker: setup
+	$(BIN)/python -m flows.services worker
+
+deploy: setup
+	$(BIN)/python -m flows.services deploy
+
+mlflow-server: setup
+	$(BIN)/python -m flows.services mlflow
+
+services-env: setup
+	@$(BIN)/python -m flows.services env
 
 # Refresh the lock from the current venv (after changing pyproject.toml ranges).
 lock:

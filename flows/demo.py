@@ -41,7 +41,9 @@ from flows.retrain import retrain  # noqa: E402
 from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
 from flows.synthesize import DEFAULT_TEXT, synthesize  # noqa: E402
 from storage_schemas.layout import synth_dir  # noqa: E402
+from tasks import tracking  # noqa: E402
 from tasks.errors import ConfigError  # noqa: E402
+from tasks.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
 from tasks.registry import PromotionResult  # noqa: E402
 from tasks.settings import Settings  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
@@ -56,6 +58,12 @@ SHOW = "synth"
 # small show can miss a split by chance: with this seed the default 20 + 2 episodes give
 # 14 train / 5 val / 3 test videos (seed 1000 gave no test video at all).
 FAST_SEED_OFFSET = 2
+# Test-split L of the baselines logged by tasks/evaluate.py, printed beside each model's L.
+BASELINE_METRICS = {f"test_L_{name}": PREDICTOR_LABELS[name]
+                    for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
+# The paper's lr 0.01 with the demo's few epochs left the speaking model at the mean-pose
+# baseline (test L 2.07 vs 2.05); 0.001 beat it clearly in the models study (1.85 vs 2.18).
+DEMO_LEARNING_RATE = 0.001
 
 
 @dataclass(frozen=True)
@@ -164,10 +172,17 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
     for name, count in table_counts(settings).items():
         rows.add_row(name, str(count))
     console.print(rows)
+    registry = tracking.client(settings)
     for promotion in result.promotions:
         verdict = "promoted to champion" if promotion.promoted else "not promoted"
-        console.print(f"{promotion.name} v{promotion.version}: {verdict} "
-                      f"(test L {promotion.candidate_L:.4f}; {promotion.reason})")
+        run_id = registry.get_model_version(promotion.name, promotion.version).run_id
+        metrics = registry.get_run(run_id).data.metrics
+        baselines = ", ".join(
+            f"{label} {metrics[key]:.4f}" for key, label in BASELINE_METRICS.items()
+            if key in metrics)
+        console.print(f"{promotion.name} v{promotion.version}: test L "
+                      f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
+                      f"({promotion.reason})", highlight=False)
     console.print(f"rendered episodes:   {synth_dir(settings, SHOW)}")
     console.print(f"synthesized avatar:  {result.synthesis.video}")
     console.print(f"Pepper timeline:     {result.synthesis.timeline}")
@@ -183,7 +198,8 @@ def main() -> None:
     config = DemoConfig.from_env()
     settings = resolve_settings()
     manifest = write_manifest(config, settings)
-    train = TrainConfig(max_epochs=config.max_epochs, progress=False)
+    train = TrainConfig(max_epochs=config.max_epochs, learning_rate=DEMO_LEARNING_RATE,
+                        progress=False)
     state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
                      fast_show=config.fast_show() if config.fast_episodes else None,
                      text=config.text, train=train)
