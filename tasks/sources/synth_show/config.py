@@ -14,7 +14,7 @@ from tasks.errors import ConfigError
 
 # Bump when a change to the generator changes its output for the same config: every cached
 # episode is then regenerated (its stored config hash no longer matches).
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"
 
 # Random streams: one per concern, so that e.g. a change to the dialogue grammar does not move
 # the camera of every episode.

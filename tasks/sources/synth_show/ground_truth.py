@@ -119,10 +119,13 @@ class EpisodeTruth:
 
 
 def _voices(rng: np.random.Generator, config: SynthShowConfig) -> dict[str, dict[str, object]]:
+    # Rates chosen so speech averages ~0.4 s per word, the paper's measured rate (V) that
+    # makes one 10-frame step ~ one word; at 150-185 wpm it was 0.29 s and the 7-word cap
+    # dropped words in half of all windows.
     return {
-        "host": {"voice": config.host_voice, "rate_wpm": int(rng.integers(150, 176)),
+        "host": {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
                  "pitch": int(rng.integers(38, 56))},
-        "guest": {"voice": config.guest_voice, "rate_wpm": int(rng.integers(155, 186)),
+        "guest": {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
                   "pitch": int(rng.integers(48, 66))},
     }
 
@@ -147,8 +150,10 @@ def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
     for plan in plans:
         target = float(rng.uniform(config.turn_min_s, config.turn_max_s))
         gaps = rng.uniform(*SENTENCE_GAP_S, size=len(plan.sentences))
-        # The last turn is cut to what still fits before the episode's tail.
-        limit = min(config.turn_max_s, duration - TAIL_S - t)
+        # The last turn is cut to what still fits before the episode's tail; the first turn
+        # leaves at least half of the episode so that even a short one holds a reply.
+        room = duration - TAIL_S - t
+        limit = min(config.turn_max_s, room / 2 if not turns else room)
         chosen: list[tuple[str, Utterance]] = []
         length = 0.0
         for j, text in enumerate(plan.sentences):

@@ -115,8 +115,8 @@ def test_same_seed_same_episode_and_the_cache(rendered_episode, short_config, tm
 def test_a_changed_config_regenerates_and_a_show_reuses_its_episodes(short_config,
                                                                     tmp_path) -> None:
     # small and short: this test is about the cache, not the pictures
-    config = dataclasses.replace(short_config, n_episodes=1, min_duration_s=5.0,
-                                 max_duration_s=5.0, turn_max_s=3.0, width=320, height=180,
+    config = dataclasses.replace(short_config, n_episodes=1, min_duration_s=8.0,
+                                 max_duration_s=8.0, turn_max_s=4.0, width=320, height=180,
                                  focal_px=300.0)
     (first,) = generate_show(config, tmp_path, workers=0)
     stamp = first.video.stat().st_mtime_ns

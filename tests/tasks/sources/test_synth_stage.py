@@ -35,8 +35,8 @@ def test_ground_truth_task_writes_tables_and_hits_its_cache(prefect_harness, sho
 
 
 def test_show_task_renders_into_the_data_root(prefect_harness, short_config, settings) -> None:
-    config = dataclasses.replace(short_config, show="stage-render", min_duration_s=5.0,
-                                 max_duration_s=5.0, turn_max_s=3.0, width=320, height=180,
+    config = dataclasses.replace(short_config, show="stage-render", min_duration_s=8.0,
+                                 max_duration_s=8.0, turn_max_s=4.0, width=320, height=180,
                                  focal_px=300.0)
 
     @flow
