@@ -61,9 +61,10 @@ class ClipFilterConfig:
     max_back_facing_fraction: float = 0.3  # youtube-gesture-dataset: 0.3
     arm_visibility: float = 0.5
     max_arms_missing_fraction: float = 0.5  # youtube-gesture-dataset: 0.5
-    # Mean absolute grey-level change (0-255) between thumbnails spread over the clip; a still
-    # picture through H.264 measures ~0.1, a talk show with people moving several.
-    min_motion: float = 0.5
+    # Mean absolute grey-level change (0-255) between thumbnails spread over the clip. Measured:
+    # a still picture through H.264 0.001; a quiet Synth Show two-shot (people move in a small
+    # part of the frame) 0.5-0.7. The threshold sits far from both.
+    min_motion: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("min_two_person_fraction", "max_small_fraction",
