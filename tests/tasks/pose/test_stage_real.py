@@ -79,6 +79,15 @@ def test_prefect_task_is_cached(settings: Settings, tmp_path: Path, prefect_harn
     assert estimate_poses("show", "short", settings, other, return_state=True).name != "Cached"
 
 
+def synth_episode():
+    """A 6 s Synth Show episode, rendered once per machine into the shared cache."""
+    from tasks.sources.synth_show import SynthShowConfig, generate_episode
+
+    config = SynthShowConfig(show="synth", n_episodes=1, min_duration_s=6.0,
+                             max_duration_s=6.0, turn_min_s=1.5, turn_max_s=3.0)
+    return generate_episode(config, 0, cache_dir() / "test-media", workers=2)
+
+
 def bone_angles(ours: np.ndarray, truth: np.ndarray, parent: str, child: str) -> np.ndarray:
     """Angle (degrees) between a bone's direction in two (F, 12, 3) keypoint sets, per frame."""
     i, j = SKELETON.index(parent), SKELETON.index(child)
@@ -89,13 +98,10 @@ def bone_angles(ours: np.ndarray, truth: np.ndarray, parent: str, child: str) ->
 
 def test_synth_show_episode_against_ground_truth(settings: Settings) -> None:
     from tasks.normalize import rotate
-    from tasks.sources.synth_show import SynthShowConfig, generate_episode, read_truth
+    from tasks.sources.synth_show import read_truth
     from tasks.sources.synth_show.tables import clip_rows
 
-    config = SynthShowConfig(show="synth", n_episodes=1, min_duration_s=6.0,
-                             max_duration_s=6.0, turn_min_s=1.5, turn_max_s=3.0)
-    # rendered once per machine into the shared cache (generate_episode reuses a complete one)
-    episode = generate_episode(config, 0, cache_dir() / "test-media", workers=2)
+    episode = synth_episode()
     truth = read_truth(episode.folder)
     register_video(settings, "synth", episode.video_id, episode.video)
     io.write_partition("clips", clip_rows(truth, "synth"), settings, show="synth",
@@ -132,3 +138,15 @@ def clip_frames(clips: pl.DataFrame) -> list[int]:
 
     return [len(FrameRange.of_span(s, e)) for s, e in
             zip(clips["start_s"].to_list(), clips["end_s"].to_list(), strict=True)]
+
+
+def test_a_still_picture_is_dropped(settings: Settings, tmp_path: Path) -> None:
+    from tasks.pose.decode import FrameRange, sample_frames
+    from tests.tasks.pose.media import write_video
+
+    # one frame of the Synth Show two-shot, held for 2 s (a freeze frame)
+    _, frame = next(sample_frames(str(synth_episode().video), FrameRange(10, 11)))
+    still = write_video(tmp_path / "still.mp4", (frame for _ in range(50)), 25)
+    register_video(settings, "show", "still", still, [(0.0, 2.0, "host")])
+    result = estimate_video_poses("show", "still", settings, PoseStageConfig())
+    assert result.drop_reasons == {"still picture": 1}
