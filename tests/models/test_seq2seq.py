@@ -18,15 +18,6 @@ from models import (
 SMALL = Seq2SeqConfig(hidden_size=16)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny products: on shared, busy cores 2 OpenMP threads spin-wait (10x slower here)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def _mask(lengths: list[int], steps: int = 7) -> torch.Tensor:
     return torch.arange(steps).unsqueeze(0) < torch.tensor(lengths).unsqueeze(1)
 

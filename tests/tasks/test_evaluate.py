@@ -33,14 +33,6 @@ FAST = TrainConfig(model=Seq2SeqConfig(hidden_size=32), max_epochs=25, patience=
                    batch_size=16, progress=False)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def test_mean_pose_is_the_mean_valid_training_frame_held_still(settings):
     write_samples(settings, kinds=("speaking",), per_video=4)
     train_set = load_samples(settings, "tiny", "speaking", "vector", "both")["train"]

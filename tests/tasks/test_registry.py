@@ -21,14 +21,6 @@ TINY = TrainConfig(model=Seq2SeqConfig(hidden_size=8), max_epochs=3, patience=50
 NAME = "gesturebot-speaking"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 @pytest.fixture
 def evaluated(settings):
     """One trained + evaluated speaking model (version 1) on the factory data."""

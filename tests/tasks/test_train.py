@@ -37,14 +37,6 @@ SMALL = TrainConfig(model=Seq2SeqConfig(hidden_size=16), max_epochs=4, patience=
                     batch_size=16, progress=False)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def test_load_samples_splits_by_video_and_filters_the_learning_target(settings):
     write_samples(settings, kinds=("speaking",))
     both = load_samples(settings, "tiny", "speaking", "vector", "both")
