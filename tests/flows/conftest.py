@@ -137,3 +137,25 @@ def moto_s3(monkeypatch_module: pytest.MonkeyPatch) -> Iterator[S3Server]:
 def monkeypatch_module() -> Iterator[pytest.MonkeyPatch]:
     with pytest.MonkeyPatch.context() as patch:
         yield patch
+
+
+def tiny_manifest(path: Path, episodes: int) -> Path:
+    """A Synth Show of `episodes` 10-second episodes."""
+    path.write_text(f"""
+[show]
+name = "tiny"
+title = "The Tiny Synth Show"
+host = "Synth Host"
+host_side = "left"
+
+[host_enrollment]
+generated = true
+
+[segmentation]
+min_clip_s = 1.0
+max_clip_s = 20.0
+
+[[sources]]
+synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }}
+""")
+    return path

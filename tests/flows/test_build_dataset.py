@@ -17,6 +17,7 @@ from flows.runtime import RunnerConfig, run_flow
 from storage_schemas import TABLES, io
 from tasks.errors import ConfigError
 from tasks.settings import Settings
+from tests.flows.conftest import tiny_manifest
 
 pytestmark = pytest.mark.slow
 
@@ -24,26 +25,6 @@ PER_VIDEO = ("decode_audio", "segment_speakers", "transcribe", "estimate_poses")
 SHOW_LEVEL = ("normalize_poses", "train_word_vectors", "build_samples")
 
 
-def tiny_manifest(path: Path, episodes: int) -> Path:
-    """A Synth Show of `episodes` 10-second episodes."""
-    path.write_text(f"""
-[show]
-name = "tiny"
-title = "The Tiny Synth Show"
-host = "Synth Host"
-host_side = "left"
-
-[host_enrollment]
-generated = true
-
-[segmentation]
-min_clip_s = 1.0
-max_clip_s = 20.0
-
-[[sources]]
-synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }}
-""")
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -20,30 +20,13 @@ import pytest
 
 from storage_schemas import TABLES, io
 from tasks.settings import Settings
-from tests.flows.conftest import REPO_ROOT, PrefectServer, stop
+from tests.flows.conftest import REPO_ROOT, PrefectServer, stop, tiny_manifest
 
 pytestmark = pytest.mark.slow
 
 POOL = "gesturebot"
 CACHED_STAGES = ("decode_audio", "segment_speakers", "transcribe", "estimate_poses",
                  "normalize_poses", "train_word_vectors", "build_samples")
-TINY_SHOW = """
-[show]
-name = "tiny"
-title = "The Tiny Synth Show"
-host = "Synth Host"
-host_side = "left"
-
-[host_enrollment]
-generated = true
-
-[segmentation]
-min_clip_s = 1.0
-max_clip_s = 20.0
-
-[[sources]]
-synth = { episodes = 1, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }
-"""
 
 
 def _python(code: str, env: dict[str, str]) -> str:
@@ -73,8 +56,7 @@ def deployed(prefect_server: PrefectServer, tmp_path_factory: pytest.TempPathFac
     """Work pool + deployments registered; a worker environment on a fresh data root."""
     root = tmp_path_factory.mktemp("deployed")
     settings = Settings(data_root=str(root / "data"))
-    manifest = root / "tiny.toml"
-    manifest.write_text(TINY_SHOW)
+    manifest = tiny_manifest(root / "tiny.toml", episodes=1)
     env = {**prefect_server.env, "GESTUREBOT_DATA": settings.data_root,
            "PREFECT_RESULTS_LOCAL_STORAGE_PATH": f"{settings.data_root}/prefect-results"}
     prefect_server.cli("work-pool", "create", POOL, "--type", "process", "--overwrite", env=env)
