@@ -13,7 +13,7 @@
 Everything is cached: a rerun regenerates nothing and trains nothing unless a setting changed.
 Small defaults keep it well under 30 minutes on 2 cores; bigger runs through the environment:
 GESTUREBOT_DEMO_EPISODES (rendered, default 2), GESTUREBOT_DEMO_EPISODE_S (20),
-GESTUREBOT_DEMO_FAST_EPISODES (20), GESTUREBOT_DEMO_EPOCHS (40), GESTUREBOT_DEMO_TEXT,
+GESTUREBOT_DEMO_FAST_EPISODES (60), GESTUREBOT_DEMO_EPOCHS (150), GESTUREBOT_DEMO_TEXT,
 GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
 """
 
@@ -55,8 +55,8 @@ log = logging.getLogger(__name__)
 SHOW = "synth"
 # The fast-mode episodes draw from another seed, so their video ids never collide with the
 # rendered ones (ids are <show>-<seed>-e<index>). Splits are drawn by hashing video ids, so a
-# small show can miss a split by chance: with this seed the default 20 + 2 episodes give
-# 14 train / 5 val / 3 test videos (seed 1000 gave no test video at all).
+# small show can miss a split by chance: with this seed the default 60 + 2 episodes give
+# 46 train / 7 val / 9 test videos (seed 1000 gave no test video among 26 at all).
 FAST_SEED_OFFSET = 2
 # Test-split L of the baselines logged by tasks/evaluate.py, printed beside each model's L.
 BASELINE_METRICS = {f"test_L_{name}": PREDICTOR_LABELS[name]
@@ -72,8 +72,8 @@ class DemoConfig:
 
     rendered_episodes: int = 2
     episode_s: float = 20.0
-    fast_episodes: int = 20
-    max_epochs: int = 40
+    fast_episodes: int = 60
+    max_epochs: int = 150
     seed: int = 0
     text: str = DEFAULT_TEXT
 
