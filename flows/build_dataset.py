@@ -18,7 +18,7 @@ from prefect import flow, unmapped
 
 from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
 from flows.runtime import default_task_runner, resolve_settings
-from tasks.audio import DecodedAudio, decode_audio
+from tasks.audio import decode_audio
 from tasks.build_samples import SampleConfig, build_samples_task
 from tasks.download import DownloadConfig, download, list_sources, synth_source, write_videos
 from tasks.embed_words import WordVectorConfig, train_word_vectors_task
@@ -26,7 +26,7 @@ from tasks.errors import ConfigError, GesturebotError
 from tasks.manifest import ShowManifest, Source
 from tasks.normalize import NormalizeConfig, normalize_poses
 from tasks.pose.stage import PoseStageConfig, estimate_poses
-from tasks.segment_speakers import segment_speakers
+from tasks.segment_speakers import enrollment_input, segment_speakers
 from tasks.settings import Settings
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.synth_show.stage import generate_synth_show
@@ -84,24 +84,6 @@ def synth_sources(episodes: Sequence[EpisodeFiles]) -> list[Source]:
     return [synth_source(e.video_id, e.video, e.captions) for e in episodes]
 
 
-def enrollment_of(manifest: ShowManifest, video_id: str, audio: dict[str, DecodedAudio],
-                  episodes: dict[str, EpisodeFiles]) -> tuple[str, tuple[float, float] | None]:
-    """(enrollment file, span) for one video: the generator's, the manifest's file, or a span."""
-    spec = manifest.enrollment
-    if spec.generated:
-        if video_id not in episodes:
-            raise ConfigError(f"{manifest.path}: `generated = true` enrollment, but video "
-                              f"{video_id} is not a Synth Show episode")
-        return str(episodes[video_id].enrollment), None
-    if spec.file is not None:
-        return str(manifest.enrollment_file()), None
-    source = audio.get(str(spec.video))
-    if source is None or source.audio_path is None:
-        raise ConfigError(f"{manifest.path} [host_enrollment] video {spec.video!r}: its audio "
-                          "was not decoded in this build; list that video in [[sources]]")
-    return source.audio_path, (float(spec.start_s), float(spec.end_s))
-
-
 def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
     """normalize_poses -> train_word_vectors -> build_samples for one show.
 
@@ -147,7 +129,10 @@ def build_dataset(manifest: str, data_root: str | None = None,
     write_videos(name, [*listing_failures, *rows], settings, audio_errors)
 
     decoded = [r for r in ok if r["video_id"] in audio and audio[r["video_id"]].ok]
-    enrollments = [enrollment_of(show, r["video_id"], audio, episodes) for r in decoded]
+    # A Synth Show episode brings its own host sample; other shows name one in the manifest.
+    enrollments = [enrollment_input(show, ok, generated=str(episodes[r["video_id"]].enrollment)
+                                    if r["video_id"] in episodes else None)
+                   for r in decoded]
     clips = [segment_speakers.submit(name, r["video_id"], audio[r["video_id"]].audio_path,
                                      path, span, show.segmentation, settings)
              for r, (path, span) in zip(decoded, enrollments, strict=True)]
