@@ -51,6 +51,7 @@ from storage_schemas import io, layout
 from storage_schemas.samples import KINDS
 from storage_schemas.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
 from tasks import registry, tracking
+from tasks.build_samples import LEARNING_TARGETS, select_learning_target
 from tasks.caching import canonical, stage_cache
 from tasks.errors import ConfigError, InputError
 from tasks.settings import Settings
@@ -58,7 +59,6 @@ from tasks.settings import Settings
 log = logging.getLogger(__name__)
 
 METHODS = ("individual", "global", "vector")
-LEARNING_TARGETS = ("host", "guest", "both")  # paper Table III: fixed persona or both
 CHECKPOINT_FILE = "last.pt"
 # The code whose change must not resume an old checkpoint (nor hit an old cache entry).
 CODE_MODULES = ("tasks.train", "models.seq2seq", "models.losses", "models.metrics")
@@ -231,9 +231,7 @@ def load_samples(
     frame = io.scan("samples", settings).filter(
         (pl.col("show") == show) & (pl.col("kind") == kind) & (pl.col("method") == method)
     )
-    if learning_target != "both":
-        frame = frame.filter(pl.col("target_role") == learning_target)
-    rows = frame.sort("sample_id").collect()
+    rows = select_learning_target(frame, learning_target).sort("sample_id").collect()
     splits = {split: to_sample_set(rows.filter(pl.col("split") == split), kind)
               for split in ("train", "val", "test")}
     if not len(splits["train"]):
