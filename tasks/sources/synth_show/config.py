@@ -10,7 +10,7 @@ import numpy as np
 
 from storage_schemas.layout import validate_id
 from storage_schemas.skeleton import FPS
-from tasks.errors import ConfigError
+from tasks.errors import ConfigError, InvalidIdError
 
 # Bump when a change to the generator changes its output for the same config: every cached
 # episode is then regenerated (its stored config hash no longer matches).
@@ -61,7 +61,7 @@ class SynthShowConfig:
     def __post_init__(self) -> None:
         try:
             validate_id(self.show, "show")
-        except Exception as exc:
+        except InvalidIdError as exc:
             raise ConfigError(f"SynthShowConfig.show: {exc}") from None
         problems = []
         if not 1 <= self.n_episodes <= 100_000:
