@@ -39,6 +39,7 @@ from models.metrics import Scores, keypoint_view, score
 from storage_schemas import io
 from storage_schemas.skeleton import MAX_STEPS, SKELETON
 from tasks import registry, tracking
+from tasks.build_samples import LEARNING_TARGETS
 from tasks.caching import stage_cache
 from tasks.errors import ConfigError, InputError
 from tasks.settings import Settings
@@ -298,11 +299,18 @@ def table_methods(results: Sequence[EvaluationResult], metric: str) -> list[dict
             for predictor in _predictors(runs):
                 row: dict[str, Any] = {"dataset": show, "model": kind,
                                        "predictor": PREDICTOR_LABELS[predictor]}
-                for method, run in by_method.items():
-                    scores = run.scores.get(predictor) if run else None
-                    row[method] = getattr(scores, metric) if scores else float("nan")
-                rows.append(row)
+                rows.append(row | _score_columns(by_method, predictor, metric))
     return rows
+
+
+def _score_columns(runs: dict[str, EvaluationResult | None], predictor: str,
+                   metric: str) -> dict[str, float]:
+    """One table row's cells: `metric` of `predictor` in each column's run (NaN when absent)."""
+    cells = {}
+    for column, run in runs.items():
+        scores = run.scores.get(predictor) if run else None
+        cells[column] = getattr(scores, metric) if scores else float("nan")
+    return cells
 
 
 def table_learning_targets(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
@@ -315,15 +323,11 @@ def table_learning_targets(results: Sequence[EvaluationResult]) -> list[dict[str
                 if not runs:
                     continue
                 by_target = {t: _pick([r for r in runs if r.learning_target == t],
-                                      METHOD_PREFERENCE, "method") for t in ("host", "guest",
-                                                                             "both")}
+                                      METHOD_PREFERENCE, "method") for t in LEARNING_TARGETS}
                 for predictor in _predictors(runs):
                     row: dict[str, Any] = {"dataset": show, "metric": metric, "model": kind,
                                            "predictor": PREDICTOR_LABELS[predictor]}
-                    for target, run in by_target.items():
-                        scores = run.scores.get(predictor) if run else None
-                        row[target] = getattr(scores, metric) if scores else float("nan")
-                    rows.append(row)
+                    rows.append(row | _score_columns(by_target, predictor, metric))
     return rows
 
 
