@@ -1,8 +1,10 @@
 """Speaker-change segmentation: cut a video's audio at every change of speaker (paper IV-A).
 
-silero-vad finds speech, resemblyzer embeds sliding windows of it, spectral clustering splits
-the windows into two voices, a two-state Viterbi pass smooths the labels in time, and each change
-of speaker is cut in the deepest pause near it. The host is the cluster closest to the host's
+silero-vad finds speech, resemblyzer embeds sliding windows of it at two lengths, spectral
+clustering splits each length's windows into two voices, the scales' votes are averaged (a long
+window that straddles a change of speaker, by the short windows' verdict, keeps no vote), a
+two-state Viterbi pass smooths the labels in time, and each change of speaker is cut in the
+deepest pause near it. The host is the cluster closest to the host's
 enrollment embedding; windows close to neither voice are a third voice ("other") and their clips
 are dropped with a reason. DESIGN.md "Speaker change" has the measured study behind the choices.
 """
@@ -42,7 +44,8 @@ class SegmentationConfig:
     # Embedding window lengths, scored together: a 1.6 s window (resemblyzer's training length)
     # tells voices apart best, a 1.0 s one places changes more precisely and still separates
     # sub-second turns ("Hello?"). On the real sample, two scales beat either alone
-    # (tests/benchmarks/bench_speakers.py).
+    # (tests/benchmarks/bench_speakers.py). The shortest length votes everywhere; a longer
+    # window only where the shorter ones inside it agree on the voice (`pure_windows`).
     windows_s: tuple[float, ...] = (1.0, 1.6)
     # Window step.
     hop_s: float = 0.2
@@ -397,19 +400,44 @@ def score_windows(embeddings: np.ndarray, spans_s: np.ndarray, enrollment: np.nd
     return WindowScores(spans_s, host_sim - guest_sim, np.maximum(host_sim, guest_sim))
 
 
-def overlap_add(scores: WindowScores, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(T,) margin and best similarity at `times`, a triangle-weighted mean of covering windows."""
+def overlap_add(scores: WindowScores, times: np.ndarray,
+                voting: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T,) margin, best similarity and coverage at `times`, triangle-weighted over windows.
+
+    Only `voting` windows (a boolean mask; all by default) contribute to the margin; every window
+    contributes to the best similarity. Coverage is True where a voting window lies.
+    """
+    voting = np.ones(len(scores.margin), dtype=bool) if voting is None else voting
     num = np.zeros((2, len(times)))
-    den = np.zeros(len(times))
-    for (a, b), margin, best in zip(scores.spans_s, scores.margin, scores.best, strict=True):
+    den = np.zeros((2, len(times)))
+    for (a, b), margin, best, votes in zip(scores.spans_s, scores.margin, scores.best, voting,
+                                           strict=True):
         lo, hi = np.searchsorted(times, [a, b])
         # A window says most about its middle: weight by a triangle, never quite zero.
         weight = np.maximum(1 - np.abs((times[lo:hi] - (a + b) / 2) / ((b - a) / 2)), 0.05)
-        num[0, lo:hi] += weight * margin
+        if votes:
+            num[0, lo:hi] += weight * margin
+            den[0, lo:hi] += weight
         num[1, lo:hi] += weight * best
-        den[lo:hi] += weight
+        den[1, lo:hi] += weight
     safe = np.maximum(den, 1e-9)
-    return num[0] / safe, np.where(den > 0, num[1] / safe, 1.0)
+    return num[0] / safe[0], np.where(den[1] > 0, num[1] / safe[1], 1.0), den[0] > 0
+
+
+def pure_windows(spans_s: np.ndarray, fine: WindowScores) -> np.ndarray:
+    """(N,) True for each window of `spans_s` that holds one voice by the finer scale's verdict.
+
+    A window longer than a turn straddles the change and speaks for the longer side: a 1.6 s
+    window over a 0.5 s "Hello?" and the other voice's reply says "the other voice". It is
+    impure when the finer windows lying inside it disagree on who speaks (margins of both
+    signs); it then keeps no vote, and the finer scale decides there.
+    """
+    pure = np.ones(len(spans_s), dtype=bool)
+    starts, ends = fine.spans_s[:, 0], fine.spans_s[:, 1]
+    for i, (a, b) in enumerate(spans_s):
+        inside = fine.margin[(starts >= a - 1e-6) & (ends <= b + 1e-6)]
+        pure[i] = not (len(inside) and inside.max() > 0 > inside.min())
+    return pure
 
 
 def frame_labels(times: np.ndarray, margin: np.ndarray, best: np.ndarray,
@@ -529,13 +557,18 @@ def segment_audio(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels
     for a, b in regions:
         in_speech |= (times >= a) & (times < b)
     times = times[in_speech]
-    margins, bests = [], []
-    for spans, embeddings in _embed_scales(wav, regions, models, config):
-        margin, best = overlap_add(score_windows(embeddings, spans, _unit(enrollment), config),
-                                   times)
-        margins.append(margin)
+    scales = [score_windows(embeddings, spans, _unit(enrollment), config)
+              for spans, embeddings in _embed_scales(wav, regions, models, config)]
+    # The finest scale votes everywhere; a longer one only through windows that hold one voice.
+    fine = scales[int(np.argmin(config.windows_s))]
+    total, votes, bests = np.zeros(len(times)), np.zeros(len(times)), []
+    for scores in scales:
+        voting = None if scores is fine else pure_windows(scores.spans_s, fine)
+        margin, best, covered = overlap_add(scores, times, voting)
+        total += np.where(covered, margin, 0.0)
+        votes += covered
         bests.append(best)
-    margin, best = np.mean(margins, axis=0), np.mean(bests, axis=0)
+    margin, best = total / np.maximum(votes, 1), np.mean(bests, axis=0)
     names = frame_labels(times, margin, best, config)
     return turns_from_frames(times, names, margin, prob, models.vad.frame_s, config)
 

@@ -13,8 +13,10 @@ from tasks.segment_speakers import (
     SegmentationConfig,
     SpeakerModels,
     Turn,
+    WindowScores,
     clip_rows,
     embed_enrollment,
+    pure_windows,
     quietest_point,
     read_rttm,
     reference_changes,
@@ -128,6 +130,15 @@ def test_two_voices_cut_in_the_pauses_and_host_found_by_enrollment() -> None:
     assert [t.speaker for t in swapped] == ["guest", "host", "guest", "host"]
 
 
+def test_a_long_window_over_a_change_loses_its_vote() -> None:
+    """Long windows whose finer windows disagree on the voice straddle a change: impure."""
+    fine = WindowScores(spans_s=np.array([[0.0, 1.0], [0.5, 1.5], [1.0, 2.0], [2.0, 3.0]]),
+                        margin=np.array([-0.1, 0.05, 0.12, 0.1]), best=np.ones(4))
+    long = np.array([[0.0, 1.6], [1.0, 2.6], [1.4, 3.0], [2.5, 3.5]])
+    # [0, 1.6] holds a guest window and a host one; [2.5, 3.5] holds no finer window at all
+    assert pure_windows(long, fine).tolist() == [False, True, True, True]
+
+
 @pytest.mark.parametrize(("who", "expected"), [("host", "host"), ("guest", "guest")])
 def test_one_voice_is_not_split_in_two(who: str, expected: str) -> None:
     """A monologue (or a video without the host) stays one speaker, not two clusters."""
@@ -207,8 +218,11 @@ def test_real_models_on_the_real_sample() -> None:
     enrollment = embed_enrollment(audio.slice(10.57, 14.49), models, config)
     turns = segment_audio(audio.samples, enrollment, models, config)
     score = score_segmentation(turns, reference, {"speaker90": "host", "speaker91": "guest"})
-    assert score.label_accuracy >= 0.9
+    assert score.label_accuracy >= 0.95
     assert score.boundary_f1 >= 0.8
+    # Sheila's "Hello?" (7.63-8.16 s) runs into Diane's reply with no silence between: the 1.6 s
+    # windows starting there straddle the change, and the 1.0 s ones decide it (guest)
+    assert {t.speaker for t in turns if t.start_s <= 7.9 < t.end_s} == {"guest"}
     # the host's longest turn is labelled host, the guest's longest guest
     at = {t.speaker: t for t in turns if t.start_s <= 12.0 < t.end_s or t.start_s <= 25 < t.end_s}
     assert at["host"].start_s <= 12.0 < at["host"].end_s
