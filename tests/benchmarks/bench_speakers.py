@@ -5,6 +5,9 @@ and scores it against sample.rttm: frame label accuracy over single-speaker spee
 precision/recall/F1 at ±0.5 s, and speed as multiples of real time by wall clock and by CPU
 time (models loaded beforehand, torch on one thread). Then the same on Synth Show episodes
 (speech and turns from the generator's fast path, no rendering), scored against its truth.
+The sample holds only ~20 s of scored speech (one 0.5 s "Hello?" is 2.5 points of accuracy), so
+it is also scored on crops of itself (start 0-14 s, end 22-30 s) to show how much the number
+moves with the context: crop_label_accuracy_mean / _min.
 Run: .venv/bin/python tests/benchmarks/bench_speakers.py
 """
 
@@ -18,6 +21,8 @@ FIXTURES = Path(__file__).resolve().parents[2].parent / "shared" / "fixtures" / 
 ENROLL_TURN = (10.57, 14.49)  # speaker90's longest turn before speaker91 overlaps it
 REPEATS = 5
 SYNTH_EPISODES = 3
+CROP_STARTS = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0)
+CROP_ENDS = (22.0, 26.0, None)  # None: to the end
 
 
 def synth_scores(models, config) -> list:
@@ -46,6 +51,23 @@ def synth_scores(models, config) -> list:
         turns = segment_audio(to_16k(truth.audio), enrollment, models, config)
         reference = [ReferenceTurn(t.start_s, t.end_s, t.speaker) for t in truth.turns]
         scores.append(score_segmentation(turns, reference, {"host": "host", "guest": "guest"}))
+    return scores
+
+
+def crop_scores(audio, reference, enrollment, models, config) -> list[float]:
+    """Label accuracy on crops of the sample, each scored against the reference inside it."""
+    from tasks.segment_speakers import ReferenceTurn, Turn, score_segmentation, segment_audio
+
+    names = {"speaker90": "host", "speaker91": "guest"}
+    scores = []
+    for start in CROP_STARTS:
+        for end in CROP_ENDS:
+            end = audio.duration_s if end is None else end
+            turns = [Turn(t.start_s + start, t.end_s + start, t.speaker, t.confidence)
+                     for t in segment_audio(audio.slice(start, end), enrollment, models, config)]
+            inside = [ReferenceTurn(max(t.start_s, start), min(t.end_s, end), t.speaker)
+                      for t in reference if t.end_s > start and t.start_s < end]
+            scores.append(score_segmentation(turns, inside, names).label_accuracy)
     return scores
 
 
@@ -79,8 +101,9 @@ def main() -> int:
         turns = segment_audio(audio.samples, enrollment, models, config)
     elapsed = (time.perf_counter() - started) / REPEATS
     cpu = (time.process_time() - cpu_started) / REPEATS
-    score = score_segmentation(turns, read_rttm(rttm_path),
-                               {"speaker90": "host", "speaker91": "guest"})
+    reference = read_rttm(rttm_path)
+    score = score_segmentation(turns, reference, {"speaker90": "host", "speaker91": "guest"})
+    crops = crop_scores(audio, reference, enrollment, models, config)
     for t in turns:
         print(f"# {t.start_s:6.2f} {t.end_s:6.2f} {t.speaker:5s} {t.confidence:.2f}")
     if synth:
@@ -92,6 +115,9 @@ def main() -> int:
     print(f"RESULT boundary_precision={score.boundary_precision:.3f} fraction")
     print(f"RESULT boundary_recall={score.boundary_recall:.3f} fraction")
     print(f"RESULT boundary_f1={score.boundary_f1:.3f} fraction")
+    print(f"RESULT crop_label_accuracy_mean={sum(crops) / len(crops):.3f} fraction "
+          f"({len(crops)} crops)")
+    print(f"RESULT crop_label_accuracy_min={min(crops):.3f} fraction")
     # CPU time is what the method costs; wall time is what a user sees (noisy on a busy host).
     print(f"RESULT cpu_x_realtime={audio.duration_s / cpu:.1f} x")
     print(f"RESULT x_realtime={audio.duration_s / elapsed:.1f} x")
