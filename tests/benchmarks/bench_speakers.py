@@ -18,7 +18,9 @@ import time
 from pathlib import Path
 
 FIXTURES = Path(__file__).resolve().parents[2].parent / "shared" / "fixtures" / "audio"
-ENROLL_TURN = (10.57, 14.49)  # speaker90's longest turn before speaker91 overlaps it
+# speaker90's longest turn as the RTTM marks it, up to where speaker91 starts again; its first
+# 0.46 s overlap the end of speaker91's "Neither did I" (from 11.03 s: the same labels).
+ENROLL_TURN = (10.57, 14.49)
 REPEATS = 5
 SYNTH_EPISODES = 3
 CROP_STARTS = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0)
