@@ -1,7 +1,7 @@
 """Speaker-change segmentation: cut a video's audio at every change of speaker (paper IV-A).
 
-silero-vad finds speech, resemblyzer embeds sliding windows of it at two lengths, spectral
-clustering splits each length's windows into two voices, the scales' votes are averaged (a long
+silero-vad finds speech, resemblyzer embeds sliding windows of it at each window length (two by
+default), spectral clustering splits each length's windows into two voices, the scales' votes are averaged (a long
 window that straddles a change of speaker, by the short windows' verdict, keeps no vote), a
 two-state Viterbi pass smooths the labels in time, and each change of speaker is cut in the
 deepest pause near it. The host is the cluster closest to the host's
@@ -433,9 +433,11 @@ def pure_windows(spans_s: np.ndarray, fine: WindowScores) -> np.ndarray:
     signs); it then keeps no vote, and the finer scale decides there.
     """
     pure = np.ones(len(spans_s), dtype=bool)
-    starts, ends = fine.spans_s[:, 0], fine.spans_s[:, 1]
+    order = np.argsort(fine.spans_s[:, 0], kind="stable")
+    starts, ends, margins = fine.spans_s[order, 0], fine.spans_s[order, 1], fine.margin[order]
     for i, (a, b) in enumerate(spans_s):
-        inside = fine.margin[(starts >= a - 1e-6) & (ends <= b + 1e-6)]
+        lo, hi = np.searchsorted(starts, [a - 1e-6, b + 1e-6])  # finer windows starting inside
+        inside = margins[lo:hi][ends[lo:hi] <= b + 1e-6]
         pure[i] = not (len(inside) and inside.max() > 0 > inside.min())
     return pure
 
