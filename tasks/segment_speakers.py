@@ -1,10 +1,10 @@
 """Speaker-change segmentation: cut a video's audio at every change of speaker (paper IV-A).
 
 silero-vad finds speech, resemblyzer embeds sliding windows of it at each window length (two by
-default), spectral clustering splits each length's windows into two voices, the scales' votes are averaged (a long
-window that straddles a change of speaker, by the short windows' verdict, keeps no vote), a
-two-state Viterbi pass smooths the labels in time, and each change of speaker is cut in the
-deepest pause near it. The host is the cluster closest to the host's
+default), spectral clustering splits each length's windows into two voices, the lengths' votes
+are averaged (a long window that straddles a change of speaker, by the short windows' verdict,
+keeps no vote), a two-state Viterbi pass smooths the labels in time, and each change of speaker
+is cut in the deepest pause near it. The host is the cluster closest to the host's
 enrollment embedding; windows close to neither voice are a third voice ("other") and their clips
 are dropped with a reason. DESIGN.md "Speaker change" has the measured study behind the choices.
 """
