@@ -1,1 +1,1 @@
-"""gesturebot flows: composition of tasks only (STYLE.md rule 1)."""
+"""gesturebot flows: composition of tasks only (docs/architecture.md, rule 1)."""

@@ -1,11 +1,11 @@
-"""Flow `build-dataset`: one show -> every table, as in DESIGN.md's pipeline diagram.
+"""Flow `build-dataset`: one show -> every table, as in docs/design.md's pipeline diagram.
 
 Per-video stages are mapped, so a video that fails fails only its own branch (recorded in the
 summary artifact; the other videos go on). The show-level stages (normalisation statistics,
 word vectors, samples) run over every partition of the show that exists when they start,
 including branches that completed in earlier runs and ground-truth episodes written by the
 Synth Show's fast mode. Every task is cached on its inputs' content, config and code
-(tasks/caching.py): a rerun of an unchanged build is all cache hits.
+(tasks/core/caching.py): a rerun of an unchanged build is all cache hits.
 """
 
 from __future__ import annotations
@@ -18,19 +18,25 @@ from prefect import flow, unmapped
 
 from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
 from flows.runtime import default_task_runner, resolve_settings
-from tasks.audio import decode_audio
-from tasks.build_samples import SampleConfig, build_samples_task
-from tasks.download import DownloadConfig, download, list_sources, synth_source, write_videos
-from tasks.embed_words import WordVectorConfig, train_word_vectors_task
-from tasks.errors import ConfigError, GesturebotError
-from tasks.manifest import ShowManifest, Source
-from tasks.normalize import NormalizeConfig, normalize_poses
+from storage_schemas.core.errors import ConfigError, GesturebotError
+from storage_schemas.core.settings import Settings
+from tasks.audio.decode import decode_audio
+from tasks.audio.speakers import segment_speakers
+from tasks.audio.transcripts import transcribe
+from tasks.gesture.normalize import NormalizeConfig, normalize_poses
+from tasks.learning.samples import SampleConfig, build_samples_task
+from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
 from tasks.pose.stage import PoseStageConfig, estimate_poses
-from tasks.segment_speakers import enrollment_input, segment_speakers
-from tasks.settings import Settings
+from tasks.sources.download import (
+    DownloadConfig,
+    download,
+    list_sources,
+    synth_source,
+    write_videos,
+)
+from tasks.sources.manifest import ShowManifest, Source, enrollment_input
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.synth_show.stage import generate_synth_show
-from tasks.transcripts import transcribe
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,8 @@ from rich.console import Console
 from rich.table import Table
 
 from storage_schemas import TABLES, io
-from tasks.errors import GesturebotError
-from tasks.settings import Settings, apply_offline_env
+from storage_schemas.core.errors import GesturebotError
+from storage_schemas.core.settings import Settings, apply_offline_env
 
 app = typer.Typer(
     help="gesturebot: conversational body gestures for avatars and robots.",
@@ -127,8 +127,8 @@ def synthesize(
         None, "--robot", help="play on Pepper: tcp://host:9559 (needs gesturebot[robot])"),
 ) -> None:
     """Avatar video + Pepper timeline from a registered model (or ground truth from the tables)."""
-    from tasks import synthesize as synthesis
-    from tasks.pepper import NaoqiRobot, TimelineConfig
+    from tasks.motion import synthesize as synthesis
+    from tasks.motion.pepper import NaoqiRobot, TimelineConfig
 
     settings = settings_from_env()
     scene = synthesis.build_scene(settings, text=text, listen_to=listen_to, sample=sample,

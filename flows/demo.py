@@ -27,9 +27,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from tasks.settings import apply_offline_env
+from storage_schemas.core.settings import apply_offline_env
 
-# Before Prefect or MLflow is imported: no telemetry, no analytics (DESIGN.md).
+# Before Prefect or MLflow is imported: no telemetry, no analytics (docs/design.md).
 apply_offline_env()
 
 from prefect import flow  # noqa: E402
@@ -40,16 +40,16 @@ from flows.reporting import table_counts  # noqa: E402
 from flows.retrain import retrain  # noqa: E402
 from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
 from flows.synthesize import DEFAULT_TEXT, synthesize  # noqa: E402
+from storage_schemas.core.errors import ConfigError  # noqa: E402
+from storage_schemas.core.settings import Settings  # noqa: E402
 from storage_schemas.layout import synth_dir  # noqa: E402
-from tasks import tracking  # noqa: E402
-from tasks.errors import ConfigError  # noqa: E402
-from tasks.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
-from tasks.registry import PromotionResult  # noqa: E402
-from tasks.settings import Settings  # noqa: E402
+from tasks.core import mlflow_store  # noqa: E402
+from tasks.learning.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
+from tasks.learning.registry import PromotionResult  # noqa: E402
+from tasks.learning.train import TrainConfig  # noqa: E402
+from tasks.motion.synthesize import SynthesisResult  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
 from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
-from tasks.synthesize import SynthesisResult  # noqa: E402
-from tasks.train import TrainConfig  # noqa: E402
 
 log = logging.getLogger(__name__)
 SHOW = "synth"
@@ -58,7 +58,7 @@ SHOW = "synth"
 # small show can miss a split by chance: with this seed the default 60 + 2 episodes give
 # 46 train / 7 val / 9 test videos (seed 1000 gave no test video among 26 at all).
 FAST_SEED_OFFSET = 2
-# Test-split L of the baselines logged by tasks/evaluate.py, printed beside each model's L.
+# Test-split L of the baselines logged by tasks/learning/evaluate.py, printed beside each model's L.
 BASELINE_METRICS = {f"test_L_{name}": PREDICTOR_LABELS[name]
                     for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
 # The paper's lr 0.01 with the demo's few epochs left the speaking model at the mean-pose
@@ -172,7 +172,7 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
     for name, count in table_counts(settings).items():
         rows.add_row(name, str(count))
     console.print(rows)
-    registry = tracking.client(settings)
+    registry = mlflow_store.client(settings)
     for promotion in result.promotions:
         verdict = "promoted to champion" if promotion.promoted else "not promoted"
         run_id = registry.get_model_version(promotion.name, promotion.version).run_id

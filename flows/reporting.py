@@ -16,7 +16,7 @@ from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from prefect.futures import PrefectFuture, wait
 
 from storage_schemas import TABLES, io
-from tasks.settings import Settings
+from storage_schemas.core.settings import Settings
 
 OK_STATES = ("Completed", "Cached")
 

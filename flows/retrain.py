@@ -2,7 +2,7 @@
 
 The build is incremental by caching: only new or changed videos are processed. Every trained
 model is registered as a new version; `promote_champion` moves the `champion` alias to it only
-when it beats the current champion on the same test set (tasks/registry.py).
+when it beats the current champion on the same test set (tasks/learning/registry.py).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from flows.reporting import outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.samples import KINDS
-from tasks.evaluate import EvalConfig
-from tasks.registry import PromotionResult, promote_champion
-from tasks.train import TrainConfig
+from tasks.learning.evaluate import EvalConfig
+from tasks.learning.registry import PromotionResult, promote_champion
+from tasks.learning.train import TrainConfig
 
 
 @flow(name="retrain", task_runner=default_task_runner())

@@ -1,6 +1,7 @@
 """Where a flow run meets its environment: settings, Prefect result storage, the task runner.
 
-This is the one place that maps the environment to concrete orchestration settings (STYLE.md
+This is the one place that maps the environment to concrete orchestration settings
+(docs/architecture.md,
 rule 4). The same flows run three ways, and all three go through here:
 
 - `gesturebot build ...` / `python -m flows.demo`: `run_flow` sets the result storage under the
@@ -27,8 +28,8 @@ from prefect.flows import Flow
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
 from storage_schemas import layout
-from tasks.errors import ConfigError
-from tasks.settings import OFFLINE_ENV, Settings, apply_offline_env
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.settings import OFFLINE_ENV, Settings, apply_offline_env
 
 TASK_RUNNERS = ("threads", "dask")
 DEFAULT_API_URL = "http://127.0.0.1:4200/api"
@@ -85,7 +86,7 @@ def make_task_runner(config: RunnerConfig) -> TaskRunner:
         return DaskTaskRunner(address=config.address)
     return DaskTaskRunner(
         cluster_class="distributed.LocalCluster",
-        # Loopback only, no dashboard port: the offline rule (DESIGN.md) holds for Dask too.
+        # Loopback only, no dashboard port: the offline rule (docs/design.md) holds for Dask too.
         cluster_kwargs={
             "n_workers": config.workers,
             "threads_per_worker": config.threads_per_worker,

@@ -1,4 +1,4 @@
-"""Local services, one command each, bound to 127.0.0.1 with the offline settings (DESIGN.md).
+"""Local services, one command each, bound to 127.0.0.1 with the offline settings (docs/design.md).
 
     python -m flows.services prefect-server   # Prefect API + UI on 127.0.0.1:4200 (SQLite)
     python -m flows.services worker           # a `process` worker on the `gesturebot` pool
@@ -8,9 +8,10 @@
 
 Each command replaces this process with the service (`os.execvpe`, argument lists, no shell), so
 Ctrl-C and SIGTERM reach the service itself: a worker started with `&` from a non-interactive
-shell ignores SIGINT (DESIGN.md), start it in the foreground or under a process manager.
+shell ignores SIGINT (docs/design.md), start it in the foreground or under a process manager.
 The data root, MLflow store and S3 endpoint come from `GESTUREBOT_DATA`, `MLFLOW_TRACKING_URI`,
-`GESTUREBOT_MLFLOW_ARTIFACTS` and `GESTUREBOT_S3_ENDPOINT_URL` (tasks.settings.Settings.from_env).
+`GESTUREBOT_MLFLOW_ARTIFACTS` and `GESTUREBOT_S3_ENDPOINT_URL`
+(storage_schemas.core.settings.Settings.from_env).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 import typer
 
 from flows.runtime import resolve_settings, worker_env
-from tasks.errors import ConfigError
+from storage_schemas.core.errors import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PREFECT_FILE = REPO_ROOT / "infra" / "prefect.yaml"

@@ -1,5 +1,5 @@
 """Flow `synthesize`: a sentence (or a clip to listen to) -> keypoint motion from the champion
-model -> avatar video + Pepper timeline + deviation report (tasks/synthesize.py).
+model -> avatar video + Pepper timeline + deviation report (tasks/motion/synthesize.py).
 
 Output: ``<data root>/synthesis/<name>/`` (avatar.mp4, pepper_timeline.json, report.json).
 """
@@ -10,7 +10,7 @@ from prefect import flow
 
 from flows.runtime import resolve_settings
 from storage_schemas.layout import validate_id
-from tasks.synthesize import SynthesisConfig, SynthesisResult, build_scene, synthesize_task
+from tasks.motion.synthesize import SynthesisConfig, SynthesisResult, build_scene, synthesize_task
 
 DEFAULT_TEXT = "so tell me about the big show you did last week"
 SYNTHESIS_DIR = "synthesis"

@@ -2,7 +2,7 @@
 
 Each model is its own mapped branch (a failed fit fails only that model); `train_model` is
 cached on the samples partitions it reads, its config and its code, and resumes from its last
-checkpoint when retried (tasks/train.py).
+checkpoint when retried (tasks/learning/train.py).
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from prefect import flow
 
 from flows.reporting import Outcome, outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
+from storage_schemas.core.settings import Settings
 from storage_schemas.samples import KINDS
-from tasks.settings import Settings
-from tasks.train import TrainConfig, TrainResult, train_model
+from tasks.learning.train import TrainConfig, TrainResult, train_model
 
 DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare
 DEFAULT_CONFIG = TrainConfig()

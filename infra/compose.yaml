@@ -1,4 +1,4 @@
-# Scale-out services for gesturebot (DESIGN.md "Scale-out"): the same flows, other settings.
+# Scale-out services for gesturebot (docs/design.md "Scale-out"): the same flows, other settings.
 #
 #   docker compose -f infra/compose.yaml up -d
 #   export PREFECT_API_URL=http://127.0.0.1:4200/api

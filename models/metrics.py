@@ -30,14 +30,20 @@ import torch
 from torch import Tensor
 
 from models.losses import per_sample_loss
-from storage_schemas.skeleton import FRAMES_PER_STEP, N_KEYPOINTS
 
-COORDS = 3
+COORDS = 3  # x, y, z
 
 
-def keypoint_view(steps: Tensor) -> Tensor:
-    """(B, T, 360) steps -> (B, T, 10, 12, 3): frames, keypoints in SKELETON order, xyz."""
-    return steps.reshape(*steps.shape[:-1], FRAMES_PER_STEP, N_KEYPOINTS, COORDS)
+def keypoint_view(steps: Tensor, n_keypoints: int) -> Tensor:
+    """(B, T, S) steps -> (B, T, F, K, 3): frames, keypoints in skeleton order, xyz.
+
+    S = F x K x 3; the paper's step is F = 10 frames of K = 12 keypoints (S = 360).
+    """
+    per_frame = n_keypoints * COORDS
+    if steps.shape[-1] % per_frame:
+        raise ValueError(f"a step of {steps.shape[-1]} values is not whole frames of "
+                         f"{n_keypoints} keypoints x {COORDS} coordinates")
+    return steps.reshape(*steps.shape[:-1], steps.shape[-1] // per_frame, n_keypoints, COORDS)
 
 
 def cosine_per_sample(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
@@ -54,19 +60,19 @@ def cosine_per_sample(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
                        torch.full_like(norms, float("nan")))
 
 
-def per_keypoint_losses(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+def per_keypoint_losses(pred: Tensor, target: Tensor, mask: Tensor, n_keypoints: int) -> Tensor:
     """l_j per sample and keypoint: (B, T, 360) x2, (B, T) -> (B, 12)."""
-    p = keypoint_view(pred).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
-    t = keypoint_view(target).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
-    per_keypoint = [per_sample_loss(p[:, :, j], t[:, :, j], mask) for j in range(N_KEYPOINTS)]
+    p = keypoint_view(pred, n_keypoints).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
+    t = keypoint_view(target, n_keypoints).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
+    per_keypoint = [per_sample_loss(p[:, :, j], t[:, :, j], mask) for j in range(n_keypoints)]
     return torch.stack(per_keypoint, dim=1)  # (B, 12)
 
 
-def per_keypoint_cosines(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+def per_keypoint_cosines(pred: Tensor, target: Tensor, mask: Tensor, n_keypoints: int) -> Tensor:
     """cos_j per sample and keypoint: (B, T, 360) x2, (B, T) -> (B, 12), NaN if undefined."""
-    p = keypoint_view(pred).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
-    t = keypoint_view(target).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
-    per_keypoint = [cosine_per_sample(p[:, :, j], t[:, :, j], mask) for j in range(N_KEYPOINTS)]
+    p = keypoint_view(pred, n_keypoints).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
+    t = keypoint_view(target, n_keypoints).transpose(2, 3).flatten(3)  # (B, T, 12, 30)
+    per_keypoint = [cosine_per_sample(p[:, :, j], t[:, :, j], mask) for j in range(n_keypoints)]
     return torch.stack(per_keypoint, dim=1)  # (B, 12)
 
 
@@ -82,8 +88,11 @@ class Scores:
     keypoint_S_c: tuple[float, ...]  # (12,) NaN where undefined for every sample
 
 
-def score(pred: Tensor, target: Tensor, mask: Tensor) -> Scores:
-    """All metrics for predictions (B, T, 360) against targets (B, T, 360) with mask (B, T)."""
+def score(pred: Tensor, target: Tensor, mask: Tensor, n_keypoints: int) -> Scores:
+    """All metrics for predictions (B, T, 360) against targets (B, T, 360) with mask (B, T).
+
+    `n_keypoints` (12 in the paper) splits each frame into keypoints for the per-vector scores.
+    """
     if pred.shape != target.shape or pred.shape[:2] != mask.shape:
         raise ValueError(f"shapes differ: pred {tuple(pred.shape)}, target "
                          f"{tuple(target.shape)}, mask {tuple(mask.shape)}")
@@ -96,6 +105,8 @@ def score(pred: Tensor, target: Tensor, mask: Tensor) -> Scores:
         S_c=float(torch.nanmean(cosines)),
         samples=int(pred.shape[0]),
         undefined_cosines=int(torch.isnan(cosines).sum()),
-        keypoint_L=tuple(per_keypoint_losses(pred, target, mask).mean(dim=0).tolist()),
-        keypoint_S_c=tuple(torch.nanmean(per_keypoint_cosines(pred, target, mask), dim=0).tolist()),
+        keypoint_L=tuple(per_keypoint_losses(pred, target, mask, n_keypoints).mean(dim=0)
+                         .tolist()),
+        keypoint_S_c=tuple(torch.nanmean(per_keypoint_cosines(pred, target, mask, n_keypoints),
+                                         dim=0).tolist()),
     )

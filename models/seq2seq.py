@@ -1,6 +1,6 @@
 """The paper's seq2seq listening and speaking models (Hua et al., V; Fig. "architecture").
 
-Shapes: B batch, T steps (MAX_STEPS = 7 LSTM units, paper VI-A), W word dimension (360),
+Shapes: B batch, T steps (max_steps = 7 LSTM units in the paper, VI-A), W word dimension (360),
 S step dimension (360 = 10 frames x 36), H hidden size, N LSTM layers.
 
 - TextEncoder: LSTM over the word vectors of a sentence (zero-padded at the tail).
@@ -11,7 +11,7 @@ S step dimension (360 = 10 frames x 36), H hidden size, N LSTM layers.
   The same autoregressive path is used in training and generation (no teacher forcing, as in
   the paper), so what is trained is exactly what runs on the robot.
 
-Pure torch: no file I/O, no MLflow, no Prefect (STYLE.md rule 8).
+Pure torch: no file I/O, no MLflow, no Prefect (docs/architecture.md, rule 8).
 """
 
 from __future__ import annotations
@@ -23,21 +23,23 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from storage_schemas.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
-
 State = tuple[Tensor, Tensor]  # (h, c), each (N, B, H)
 
 
 @dataclass(frozen=True)
 class Seq2SeqConfig:
-    """Sizes of the listening/speaking models."""
+    """Sizes of the listening/speaking models.
 
-    # 360-D Word2Vec vectors, equal to the step size by design (paper V).
-    word_dim: int = WORD_DIM
-    # one step = 10 frames x 36 coordinates (paper V).
-    step_dim: int = STEP_DIM
-    # 7 LSTM units in encoder and decoder: 7 words / 70 frames (paper VI-A).
-    max_steps: int = MAX_STEPS
+    The data sizes have no defaults: the caller takes them from the data it trains on (the
+    paper's are 360 / 360 / 7, declared with the skeleton in `storage_schemas.core.skeleton`).
+    """
+
+    # Word vector size (360-D Word2Vec in the paper, equal to the step size by design, V).
+    word_dim: int
+    # One step = 10 frames x 36 coordinates (paper V): 360.
+    step_dim: int
+    # LSTM units in encoder and decoder: 7 words / 70 frames (paper VI-A).
+    max_steps: int
     # The paper does not state the LSTM width; 360 matches its 360-D features (its decoder fed
     # each output straight back as the next input). A linear output layer maps H -> S, so any
     # width works; the benchmark's "paper size" is this default.
@@ -169,7 +171,7 @@ class SpeakingModel(nn.Module):
 
     KIND: ClassVar[str] = "speaking"
 
-    def __init__(self, config: Seq2SeqConfig = Seq2SeqConfig()) -> None:
+    def __init__(self, config: Seq2SeqConfig) -> None:
         super().__init__()
         self.config = config
         self.text_encoder = TextEncoder(config)
@@ -191,7 +193,7 @@ class ListeningModel(nn.Module):
 
     KIND: ClassVar[str] = "listening"
 
-    def __init__(self, config: Seq2SeqConfig = Seq2SeqConfig()) -> None:
+    def __init__(self, config: Seq2SeqConfig) -> None:
         super().__init__()
         self.config = config
         self.text_encoder = TextEncoder(config)
@@ -223,7 +225,7 @@ MODEL_CLASSES: dict[str, type[SpeakingModel] | type[ListeningModel]] = {
 }
 
 
-def build_model(kind: str, config: Seq2SeqConfig = Seq2SeqConfig()) -> nn.Module:
+def build_model(kind: str, config: Seq2SeqConfig) -> nn.Module:
     """A fresh `ListeningModel` or `SpeakingModel` for `kind` ('listening' | 'speaking')."""
     try:
         return MODEL_CLASSES[kind](config)

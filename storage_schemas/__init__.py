@@ -1,4 +1,4 @@
-"""Every table gesturebot writes, declared once (STYLE.md rule 5).
+"""Every table gesturebot writes, declared once (docs/architecture.md, rule 5).
 
 ``TABLES[name]`` is the `TableSpec`; `storage_schemas.io` is the one writer and reader.
 """
@@ -12,8 +12,8 @@ from storage_schemas import (
     videos,
     words,
 )
+from storage_schemas.core.errors import UnknownTableError
 from storage_schemas.table import TableSpec
-from tasks.errors import UnknownTableError
 
 TABLES: dict[str, TableSpec] = {
     module.TABLE.name: module.TABLE

@@ -7,7 +7,7 @@ exception or a kill mid-write leaves the previous partition intact and no tempor
 A partition is one file: writing it again replaces it, never duplicates rows.
 
 `scan` returns a polars LazyFrame with an explicit hive schema, so filters on partition columns
-prune folders (polars infers `video_id=0012` as an integer otherwise; DESIGN.md).
+prune folders (polars infers `video_id=0012` as an integer otherwise; docs/design.md).
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ import pyarrow.parquet as pq
 from pyarrow import fs as pafs
 
 from storage_schemas import get_table, layout
+from storage_schemas.core.errors import InvariantError, SchemaError
+from storage_schemas.core.settings import Settings
 from storage_schemas.table import SAMPLE_ROWS, TableSpec
-from tasks.errors import InvariantError, SchemaError
-from tasks.settings import Settings
 
 Rows = pa.Table | pl.DataFrame | list[dict[str, Any]]
 

@@ -19,8 +19,8 @@ from collections.abc import Mapping
 
 from pyarrow import fs as pafs
 
-from tasks.errors import InvalidIdError
-from tasks.settings import Settings
+from storage_schemas.core.errors import InvalidIdError
+from storage_schemas.core.settings import Settings
 
 TABLES_DIR = "tables"
 MEDIA_DIR = "media"

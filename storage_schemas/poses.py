@@ -2,7 +2,7 @@
 
 import pyarrow as pa
 
-from storage_schemas.skeleton import N_KEYPOINTS
+from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.table import Column, TableSpec, increasing, keypoints
 
 ROLES = ("host", "guest")

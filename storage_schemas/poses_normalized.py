@@ -2,7 +2,7 @@
 
 import pyarrow as pa
 
-from storage_schemas.skeleton import FRAME_DIM
+from storage_schemas.core.skeleton import FRAME_DIM
 from storage_schemas.table import Column, TableSpec, increasing, keypoints
 
 METHODS = ("individual", "global", "vector")
@@ -22,7 +22,8 @@ TABLE = TableSpec(
         Column("features", keypoints(FRAME_DIM), doc="(12, 3) row-major, flattened"),
         Column("theta", pa.float32(), doc="rotation angle about z (rad), paper eq. 1"),
         Column("valid", pa.bool_(), doc="false when the frame is degenerate (see flags)"),
-        Column("flags", pa.int32(), doc="bit mask of degeneracy reasons (tasks.normalize.Flag)"),
+        Column("flags", pa.int32(),
+               doc="bit mask of degeneracy reasons (tasks.gesture.normalize.Flag)"),
         Column("stats_id", pa.string(), nullable=True, doc="normalization_stats row (global)"),
     ),
     primary_key=("method", "clip_id", "role", "frame"),

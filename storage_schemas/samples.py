@@ -1,13 +1,13 @@
 """samples: listening/speaking training windows (paper V), with provenance and split.
 
-Built by tasks/build_samples.py (window, word and mask rules are documented there). A sample
+Built by tasks/learning/samples.py (window, word and mask rules are documented there). A sample
 is traced back to its video by (show, video_id, clip_id, start_frame) or (start_s, end_s).
 """
 
 import polars as pl
 import pyarrow as pa
 
-from storage_schemas.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
+from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
 from storage_schemas.table import Column, TableSpec, keypoints, rule
 
 KINDS = ("listening", "speaking")

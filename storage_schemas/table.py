@@ -1,7 +1,7 @@
 """How a table is declared: columns (the single source of truth), key, partitions, invariants.
 
 The Arrow schema, the polars hive schema and the column names are all *derived* from the
-declared columns (STYLE.md rule 5); nothing else in the project retypes a column list.
+declared columns (docs/architecture.md, rule 5); nothing else in the project retypes a column list.
 """
 
 from __future__ import annotations

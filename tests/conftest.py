@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tasks.settings import Settings, apply_offline_env
+from storage_schemas.core.settings import Settings, apply_offline_env
 
 apply_offline_env()
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
@@ -29,7 +29,7 @@ def settings(tmp_path: Path) -> Settings:
 
 @pytest.fixture(scope="session")
 def prefect_harness(tmp_path_factory: pytest.TempPathFactory):
-    """One temporary Prefect server for the whole session (~15 s to start; DESIGN.md).
+    """One temporary Prefect server for the whole session (~15 s to start; docs/design.md).
 
     Cache records live in result storage, not in the harness database, so each session gets
     its own result storage path.

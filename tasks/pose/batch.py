@@ -22,7 +22,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from storage_schemas.skeleton import FPS
+from storage_schemas.core.skeleton import FPS
 from tasks.pose.decode import FrameRange, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
 

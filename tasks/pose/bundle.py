@@ -7,7 +7,7 @@ landmark model has a float32 image input without metadata, which the Tasks runti
 ("it requires specifying NormalizationOptions metadata"). So we add the image-input metadata
 (RGB, mean 0, std 255: the model takes pixels in [0, 1]) the way the 0.10.21 metadata writer
 would, using the TFLite and metadata flatbuffer schemas that mediapipe 1.2.3 ships, and zip with
-fixed timestamps so the bundle's sha256 is the same on every machine (DESIGN.md, "Pose").
+fixed timestamps so the bundle's sha256 is the same on every machine (docs/design.md, "Pose").
 
 The wheel is fetched with `pip download --no-deps` (never installed) into a cache folder outside
 any data root (env GESTUREBOT_CACHE, default ~/.cache/gesturebot), so every data root and every
@@ -30,8 +30,8 @@ from types import ModuleType
 
 import numpy as np
 
-from tasks.errors import ConfigError, InputError
-from tasks.settings import Settings
+from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.settings import Settings
 
 log = logging.getLogger(__name__)
 

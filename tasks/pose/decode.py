@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage_schemas.skeleton import FPS
-from tasks.errors import InputError
+from storage_schemas.core.errors import InputError
+from storage_schemas.core.skeleton import FPS
 
 
 class VideoDecodeError(InputError):

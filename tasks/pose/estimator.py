@@ -2,7 +2,7 @@
 
 An estimator takes one RGB frame and its timestamp and returns every person found, as MediaPipe's
 33 landmarks: 2D in normalised image coordinates, 3D world landmarks in metres (hip-centred,
-MediaPipe axes; `tasks.keypoints` converts both to the paper's 12 keypoints) and visibility.
+MediaPipe axes; `tasks.gesture.keypoints` converts both to the paper's 12 keypoints) and visibility.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from typing import Protocol, Self
 
 import numpy as np
 
-from tasks.errors import ConfigError, GesturebotError, InputError
-from tasks.keypoints import N_LANDMARKS, landmark_index
+from storage_schemas.core.errors import ConfigError, GesturebotError, InputError
+from tasks.gesture.keypoints import N_LANDMARKS, landmark_index
 
 # Landmarks that locate a person's body for de-duplication (head and torso, never the hands:
 # two real people can hold their hands close, one person found twice has the same torso).
@@ -168,7 +168,7 @@ class MediaPipePoseEstimator:
             raise GesturebotError("this pose estimator is closed: open a new one per clip")
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"frame must be RGB uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
-        # VIDEO mode rejects a timestamp that does not increase (DESIGN.md pitfall); say which.
+        # VIDEO mode rejects a timestamp that does not increase (docs/design.md pitfall); say which.
         if self._last_ms is not None and timestamp_ms <= self._last_ms:
             raise InputError(
                 f"timestamps must strictly increase: {timestamp_ms} ms after {self._last_ms} ms; "

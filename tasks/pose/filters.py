@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.errors import ConfigError
-from tasks.keypoints import landmark_index
+from storage_schemas.core.errors import ConfigError
+from tasks.gesture.keypoints import landmark_index
 
 NOT_TWO_PEOPLE = "not two people"
 TOO_SMALL = "person too small"

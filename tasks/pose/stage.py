@@ -33,23 +33,23 @@ from prefect.cache_policies import CachePolicy
 from prefect.context import TaskRunContext
 
 from storage_schemas import get_table, io
-from storage_schemas.skeleton import FPS, N_KEYPOINTS
-from tasks.caching import stage_cache_policy
-from tasks.errors import ConfigError, InputError
-from tasks.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
+from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import FPS, N_KEYPOINTS
+from tasks.core.caching import stage_cache_policy
+from tasks.gesture.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
 from tasks.pose.decode import FrameRange, VideoDecodeError, probe_size
 from tasks.pose.estimator import Detections, EstimatorConfig
 from tasks.pose.filters import POSE_DROP_REASONS, ClipFilterConfig, ClipVerdict, judge_clip
-from tasks.pose.tracking import (
+from tasks.pose.person_tracks import (
     HOST_SIDES,
     HostSide,
     RoleTracks,
     TrackingConfig,
     assign_roles,
 )
-from tasks.settings import Settings
 
 POSES = get_table("poses")
 CLIPS = get_table("clips")
@@ -334,7 +334,7 @@ def _run_with_progress(jobs: list[RangeJob], workers: int,
 # --- the Prefect task -------------------------------------------------------------------------
 
 _CODE = ("tasks.pose.batch", "tasks.pose.bundle", "tasks.pose.decode", "tasks.pose.estimator",
-         "tasks.pose.filters", "tasks.pose.tracking", "tasks.keypoints")
+         "tasks.pose.filters", "tasks.pose.person_tracks", "tasks.gesture.keypoints")
 
 
 @dataclass

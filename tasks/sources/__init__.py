@@ -1,1 +1,1 @@
-"""Video sources that are not downloads: the generated Synth Show (`tasks.sources.synth_show`)."""
+"""Where videos come from: show manifests, downloads (yt-dlp) and the generated Synth Show."""

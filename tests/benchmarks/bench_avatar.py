@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tasks.avatar import Panel, RenderConfig, Word, render_frames, render_video
-from tasks.normalize import normalize_vector, rotate, vectors_to_coordinates
+from tasks.gesture.normalize import normalize_vector, rotate, vectors_to_coordinates
+from tasks.motion.avatar import Panel, RenderConfig, Word, render_frames, render_video
 from tasks.sources.synth_show import SynthShowConfig, generate_truth
 
 

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from storage_schemas.skeleton import N_KEYPOINTS
-from tasks.normalize import compute_global_stats, normalize_frames, rotate
+from storage_schemas.core.skeleton import N_KEYPOINTS
+from tasks.gesture.normalize import compute_global_stats, normalize_frames, rotate
 
 
 def realistic_poses(n_frames: int, seed: int = 0) -> np.ndarray:

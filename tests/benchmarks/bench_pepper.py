@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from storage_schemas.skeleton import SKELETON
-from tasks.normalize import normalize_vector, rotate
-from tasks.pepper import INTERPOLATIONS, key_rate_error, retarget
+from storage_schemas.core.skeleton import SKELETON
+from tasks.gesture.normalize import normalize_vector, rotate
+from tasks.motion.pepper import INTERPOLATIONS, key_rate_error, retarget
 from tasks.sources.synth_show import SynthShowConfig, generate_truth
 
 

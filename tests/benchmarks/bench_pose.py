@@ -2,8 +2,9 @@
 
 Two-person input: a Synth Show episode (the real generator, cached under the model cache so it
 is rendered once per machine, never committed) at 1280x720 and at 640x360, its speaker turns as
-clips. With --baseline it also times the plain PoseLandmarker loop the issue quotes (12.8 fps at
-640x360, 8.6 fps at 1280x720 on 2 cores) on the same file, so the two compare under the same
+clips. With --baseline it also times the plain PoseLandmarker loop (12.8 fps at 640x360,
+8.6 fps at 1280x720 on 2 cores when first measured) on the same file, so the two compare under the
+same
 load. CPU time per frame (the stage's process and its workers) is printed too: it hardly
 depends on how busy the machine is, wall-clock frames/s does (2 cores shared with others).
 
@@ -26,9 +27,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from storage_schemas import io  # noqa: E402
+from storage_schemas.core.settings import Settings  # noqa: E402
 from tasks.pose.bundle import cache_dir, ensure_pose_bundle  # noqa: E402
 from tasks.pose.stage import PoseStageConfig, estimate_video_poses  # noqa: E402
-from tasks.settings import Settings  # noqa: E402
 from tests.tasks.pose.media import register_video  # noqa: E402
 
 RESOLUTIONS = ((1280, 720, 1200.0), (640, 360, 600.0))  # width, height, focal length (px)

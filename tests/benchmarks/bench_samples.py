@@ -14,10 +14,10 @@ import time
 import numpy as np
 
 from storage_schemas import io
-from storage_schemas.skeleton import FPS, FRAME_DIM
-from tasks.build_samples import SampleConfig, build_samples
-from tasks.embed_words import WordVectorConfig, train_word_vectors
-from tasks.settings import Settings
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import FPS, FRAME_DIM
+from tasks.learning.samples import SampleConfig, build_samples
+from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors
 
 SHOW = "bench"
 TURN_S = 20.0

@@ -33,7 +33,7 @@ def synth_scores(models, config) -> list:
 
     from scipy.signal import resample_poly
 
-    from tasks.segment_speakers import (
+    from tasks.audio.speakers import (
         ReferenceTurn,
         embed_enrollment,
         score_segmentation,
@@ -58,7 +58,7 @@ def synth_scores(models, config) -> list:
 
 def crop_scores(audio, reference, enrollment, models, config) -> list[float]:
     """Label accuracy on crops of the sample, each scored against the reference inside it."""
-    from tasks.segment_speakers import ReferenceTurn, Turn, score_segmentation, segment_audio
+    from tasks.audio.speakers import ReferenceTurn, Turn, score_segmentation, segment_audio
 
     names = {"speaker90": "host", "speaker91": "guest"}
     scores = []
@@ -74,8 +74,8 @@ def crop_scores(audio, reference, enrollment, models, config) -> list[float]:
 
 
 def main() -> int:
-    from tasks.audio import decode_audio_file
-    from tasks.segment_speakers import (
+    from tasks.audio.decode import decode_audio_file
+    from tasks.audio.speakers import (
         SegmentationConfig,
         SpeakerModels,
         embed_enrollment,

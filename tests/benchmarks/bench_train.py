@@ -18,8 +18,8 @@ import time
 
 import torch
 
-from models import Seq2SeqConfig
-from tasks.train import SampleSet, TrainConfig, fit, seeded_model
+from tasks.learning.sample_sets import SampleSet
+from tasks.learning.train import TrainConfig, fit, model_config, seeded_model
 
 
 def random_samples(count: int, seed: int = 0) -> SampleSet:
@@ -54,7 +54,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=300)
     args = parser.parse_args()
-    config = TrainConfig(model=Seq2SeqConfig(), max_epochs=args.epochs, patience=args.epochs,
+    config = TrainConfig(model=model_config(), max_epochs=args.epochs, patience=args.epochs,
                          num_threads=args.threads, progress=False)
     samples = random_samples(args.samples)
     results = {}

@@ -1,7 +1,7 @@
 """Real services for the orchestration tests: a Prefect server, a worker, a moto S3 server.
 
 Everything binds to 127.0.0.1 on a free port and is started with `subprocess.Popen` and
-argument lists (DESIGN.md: a worker started with `&` ignores SIGINT), and stopped by its pid.
+argument lists (docs/design.md: a worker started with `&` ignores SIGINT), and stopped by its pid.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tasks.settings import OFFLINE_ENV
+from storage_schemas.core.settings import OFFLINE_ENV
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -32,7 +32,7 @@ def free_port() -> int:
 
 
 def stop(process: subprocess.Popen, grace_s: float = 10.0) -> None:
-    """SIGTERM, then SIGKILL: a Prefect worker may need more than one signal (DESIGN.md)."""
+    """SIGTERM, then SIGKILL: a Prefect worker may need more than one signal (docs/design.md)."""
     if process.poll() is not None:
         return
     process.terminate()

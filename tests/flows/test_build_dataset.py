@@ -15,8 +15,8 @@ import pytest
 from flows.build_dataset import BuildSummary, ShowConfigs, build_dataset, synth_config
 from flows.runtime import RunnerConfig, run_flow
 from storage_schemas import TABLES, io
-from tasks.errors import ConfigError
-from tasks.settings import Settings
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.settings import Settings
 from tests.flows.conftest import tiny_manifest
 
 pytestmark = pytest.mark.slow

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from flows.cli import app
 from storage_schemas import TABLES, io
-from tasks.settings import Settings
+from storage_schemas.core.settings import Settings
 from tests.storage_schemas.factories import partition_of, valid_rows
 
 runner = CliRunner()

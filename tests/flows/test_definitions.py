@@ -10,10 +10,10 @@ import yaml
 
 from flows.demo import DemoConfig, write_manifest
 from flows.services import PREFECT_FILE, service_env
-from tasks.errors import ConfigError
-from tasks.manifest import ShowManifest
-from tasks.settings import Settings
-from tasks.splits import split_of
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.settings import Settings
+from tasks.core.splits import split_of
+from tasks.sources.manifest import ShowManifest
 from tests.flows.conftest import REPO_ROOT
 
 DEPLOYMENTS = yaml.safe_load(PREFECT_FILE.read_text())["deployments"]

@@ -19,7 +19,7 @@ import polars as pl
 import pytest
 
 from storage_schemas import TABLES, io
-from tasks.settings import Settings
+from storage_schemas.core.settings import Settings
 from tests.flows.conftest import REPO_ROOT, PrefectServer, stop, tiny_manifest
 
 pytestmark = pytest.mark.slow

@@ -10,9 +10,9 @@ from prefect.artifacts import Artifact
 
 from flows import reporting
 from flows.runtime import RunnerConfig, make_task_runner, run_flow, worker_env
-from tasks.caching import stage_cache
-from tasks.errors import ConfigError, InputError
-from tasks.settings import Settings
+from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.settings import Settings
+from tasks.core.caching import stage_cache
 
 
 def test_runner_config_from_env_and_validation() -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from storage_schemas import TABLES, io
-from tasks.settings import Settings
+from storage_schemas.core.settings import Settings
 from tests.flows.conftest import S3Server
 from tests.storage_schemas.factories import partition_of, valid_rows
 

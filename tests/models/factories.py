@@ -5,7 +5,7 @@ The rule is fixed and simple so a small model learns it in a few hundred steps:
 - the speaker holds the pose of the sentence's LAST word over all valid steps, plus a small
   ramp that differs per step (speaking: that is the target);
 - listening: the speaker's steps are the input; the listener's target is their exact mirror
-  image in the method's representation (tasks.evaluate.mirror_steps), so the mimicry
+  image in the method's representation (tasks.learning.evaluate.mirror_steps), so the mimicry
   baseline is perfect there and the model can learn the same mapping.
 Videos v0-v3 are train, v4 val, v5 test.
 """
@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from models.seq2seq import Seq2SeqConfig
 from storage_schemas import io
-from storage_schemas.skeleton import (
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import (
     FPS,
     FRAMES_PER_STEP,
     MAX_STEPS,
@@ -23,11 +25,16 @@ from storage_schemas.skeleton import (
     SKELETON,
     WORD_DIM,
 )
-from tasks.settings import Settings
 
 VOCAB = ("hello", "you", "big", "me", "what", "yes")
 SPLIT_OF_VIDEO = {"v0": "train", "v1": "train", "v2": "train", "v3": "train", "v4": "val",
                   "v5": "test"}
+
+
+def paper_sized(hidden_size: int = 360, num_layers: int = 1) -> Seq2SeqConfig:
+    """A model config with the samples' sizes (360-D words and steps, 7 steps)."""
+    return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=FRAMES_PER_STEP * N_KEYPOINTS * 3,
+                         max_steps=MAX_STEPS, hidden_size=hidden_size, num_layers=num_layers)
 
 
 def _word_tables(seed: int = 7) -> tuple[np.ndarray, np.ndarray]:

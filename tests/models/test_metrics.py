@@ -10,8 +10,8 @@ import torch
 
 from models.losses import per_sample_loss, seq2seq_loss
 from models.metrics import cosine_per_sample, keypoint_view, per_keypoint_losses, score
-from storage_schemas.skeleton import SKELETON
-from tasks.packing import pack_steps
+from storage_schemas.core.skeleton import N_KEYPOINTS, SKELETON
+from tasks.gesture.packing import pack_steps
 
 
 def _mask(lengths, steps=7):
@@ -62,7 +62,7 @@ def test_cosine_is_undefined_for_a_zero_vector_and_left_out_of_S_c():
     pred = torch.ones(2, 7, 360)
     target = torch.ones(2, 7, 360)
     target[1] = 0.0
-    scores = score(pred, target, _mask([7, 7]))
+    scores = score(pred, target, _mask([7, 7]), N_KEYPOINTS)
     assert scores.S_c == pytest.approx(1.0) and scores.undefined_cosines == 1
     assert math.isnan(cosine_per_sample(pred, target, _mask([7, 7]))[1].item())
 
@@ -70,7 +70,7 @@ def test_cosine_is_undefined_for_a_zero_vector_and_left_out_of_S_c():
 def test_keypoint_view_matches_the_packing_layout():
     frames = np.arange(15 * 36, dtype=np.float32).reshape(15, 36)
     steps, mask = pack_steps(frames)
-    view = keypoint_view(torch.from_numpy(steps)[None])  # (1, 7, 10, 12, 3)
+    view = keypoint_view(torch.from_numpy(steps)[None], N_KEYPOINTS)  # (1, 7, 10, 12, 3)
     wrist = SKELETON.index("left_wrist")
     frame = 12  # step 1, frame 2 within it
     np.testing.assert_array_equal(view[0, 1, 2, wrist].numpy(),
@@ -81,17 +81,17 @@ def test_keypoint_view_matches_the_packing_layout():
 def test_per_keypoint_metrics_isolate_the_keypoint_that_is_wrong():
     target = torch.rand(2, 7, 360, generator=torch.Generator().manual_seed(3))
     pred = target.clone()
-    view = keypoint_view(pred)
+    view = keypoint_view(pred, N_KEYPOINTS)
     wrist = SKELETON.index("right_wrist")
     view[..., wrist, 1] += 0.5  # every frame's right wrist y is off by 0.5
     mask = _mask([7, 4])
-    per_keypoint = per_keypoint_losses(pred, target, mask)  # (2, 12)
+    per_keypoint = per_keypoint_losses(pred, target, mask, N_KEYPOINTS)  # (2, 12)
     expected = math.sqrt(10 * 0.25)  # 10 frames x 0.5 error in one coordinate per step
     torch.testing.assert_close(per_keypoint[:, wrist], torch.full((2,), expected),
                                rtol=1e-5, atol=1e-5)
     others = [j for j in range(12) if j != wrist]
     assert torch.count_nonzero(per_keypoint[:, others]) == 0
-    scores = score(pred, target, mask)
+    scores = score(pred, target, mask, N_KEYPOINTS)
     assert scores.keypoint_S_c[wrist] < 1.0
     assert scores.keypoint_S_c[SKELETON.index("head_top")] == pytest.approx(1.0)
     # the whole-step error is the norm over the 12 keypoint errors
@@ -101,6 +101,7 @@ def test_per_keypoint_metrics_isolate_the_keypoint_that_is_wrong():
 
 def test_score_rejects_mismatched_shapes_and_empty_sets():
     with pytest.raises(ValueError, match="shapes differ"):
-        score(torch.zeros(1, 7, 360), torch.zeros(2, 7, 360), _mask([1]))
+        score(torch.zeros(1, 7, 360), torch.zeros(2, 7, 360), _mask([1]), N_KEYPOINTS)
     with pytest.raises(ValueError, match="no samples"):
-        score(torch.zeros(0, 7, 360), torch.zeros(0, 7, 360), torch.zeros(0, 7, dtype=bool))
+        score(torch.zeros(0, 7, 360), torch.zeros(0, 7, 360), torch.zeros(0, 7, dtype=bool),
+              N_KEYPOINTS)

@@ -8,14 +8,14 @@ import torch
 from models import (
     KeypointDecoder,
     ListeningModel,
-    Seq2SeqConfig,
     SpeakingModel,
     TextEncoder,
     build_model,
     seq2seq_loss,
 )
+from tests.models.factories import paper_sized
 
-SMALL = Seq2SeqConfig(hidden_size=16)
+SMALL = paper_sized(hidden_size=16)
 
 
 def _mask(lengths: list[int], steps: int = 7) -> torch.Tensor:
@@ -107,15 +107,15 @@ def test_generate_is_forward_in_eval_mode_without_autograd():
 
 def test_config_rejects_non_positive_sizes_and_unknown_kinds():
     with pytest.raises(ValueError, match="hidden_size"):
-        Seq2SeqConfig(hidden_size=0)
+        paper_sized(hidden_size=0)
     with pytest.raises(ValueError, match="unknown model kind"):
-        build_model("dancing")
+        build_model("dancing", SMALL)
     assert isinstance(build_model("listening", SMALL), ListeningModel)
 
 
 def test_two_layer_models_work():
     torch.manual_seed(0)
-    model = ListeningModel(Seq2SeqConfig(hidden_size=8, num_layers=2))
+    model = ListeningModel(paper_sized(hidden_size=8, num_layers=2))
     words, steps = _inputs(2)
     mask = _mask([7, 2])
     assert model(words, mask, steps, mask).shape == (2, 7, 360)
@@ -125,7 +125,7 @@ def test_two_layer_models_work():
 def test_a_tiny_dataset_is_overfit_to_near_zero_loss(kind):
     """The wiring can learn: 4 fixed samples are memorised."""
     torch.manual_seed(0)
-    model = build_model(kind, Seq2SeqConfig(hidden_size=32))
+    model = build_model(kind, paper_sized(hidden_size=32))
     words, steps = _inputs(4, seed=1)
     target = torch.rand(4, 7, 360, generator=torch.Generator().manual_seed(2)) * 0.5
     mask = _mask([7, 5, 3, 1])

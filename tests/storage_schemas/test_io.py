@@ -14,9 +14,9 @@ import pyarrow as pa
 import pytest
 
 from storage_schemas import TABLES, io, layout
-from storage_schemas.skeleton import SKELETON
-from tasks.errors import InvalidIdError, InvariantError, SchemaError
-from tasks.settings import Settings
+from storage_schemas.core.errors import InvalidIdError, InvariantError, SchemaError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import SKELETON
 from tests.helpers import REPO_ROOT
 from tests.storage_schemas.factories import partition_of, valid_rows
 
@@ -37,7 +37,7 @@ def test_every_schema_round_trips(settings: Settings, name: str) -> None:
     assert back.columns == spec.column_names
     expected = pl.from_arrow(pa.Table.from_pylist(rows, schema=spec.schema))
     assert back.sort(list(spec.primary_key)).equals(expected.sort(list(spec.primary_key)))
-    # fixed-size keypoint lists come back as polars Arrays (DESIGN.md)
+    # fixed-size keypoint lists come back as polars Arrays (docs/design.md)
     for column in spec.columns:
         if pa.types.is_fixed_size_list(column.type):
             assert isinstance(back.schema[column.name], pl.Array)
@@ -202,7 +202,7 @@ def test_killed_writer_leaves_old_partition_and_rerun_cleans_up(settings: Settin
         import os, sys, time
         from pyarrow import fs as pafs
         from storage_schemas import io, layout
-        from tasks.settings import Settings
+        from storage_schemas.core.settings import Settings
         from tests.storage_schemas.factories import valid_rows
 
         class Hang:

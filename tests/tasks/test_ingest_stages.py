@@ -12,12 +12,12 @@ from prefect import flow
 
 from flows.runtime import flow_environment
 from storage_schemas import io
-from tasks.audio import decode_audio, decode_audio_file
-from tasks.download import download, write_videos
-from tasks.manifest import ShowManifest
-from tasks.segment_speakers import SegmentationConfig, enrollment_input, segment_speakers
-from tasks.settings import Settings
-from tasks.transcripts import transcribe
+from storage_schemas.core.settings import Settings
+from tasks.audio.decode import decode_audio, decode_audio_file
+from tasks.audio.speakers import SegmentationConfig, segment_speakers
+from tasks.audio.transcripts import transcribe
+from tasks.sources.download import download, write_videos
+from tasks.sources.manifest import ShowManifest, enrollment_input
 from tests.helpers import shared_fixture
 from tests.tasks.media_factory import make_mp4
 

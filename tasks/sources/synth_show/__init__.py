@@ -1,4 +1,4 @@
-"""The Synth Show: a generated talk show with known ground truth (DESIGN.md "The Synth Show").
+"""The Synth Show: a generated talk show with known ground truth (docs/design.md "The Synth Show").
 
 Public API (stable; flows/demo.py and the tests build on it):
 

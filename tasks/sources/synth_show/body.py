@@ -4,7 +4,7 @@ Frames
 ------
 * Person-local (metres): origin at the hip midpoint, x to the person's LEFT, y DOWN, z BACKWARD
   (the person faces -z). For a person facing the camera this is MediaPipe's world frame
-  (x image-right, y down, z away from the camera; tasks/keypoints.py).
+  (x image-right, y down, z away from the camera; tasks/gesture/keypoints.py).
 * Camera: x image-right, y down, z forward (depth). The scene is built in world coordinates with
   the same axes and seen by a camera with a small pitch/yaw/roll; `project` uses a pinhole with
   rays (x/z, y/z, 1), so a ray parameter IS the depth.
@@ -35,7 +35,7 @@ N_CHANNELS = len(CHANNELS)
 
 
 def channel(name: str) -> int:
-    """Column of a pose channel, by name (STYLE.md rule 6)."""
+    """Column of a pose channel, by name (docs/architecture.md, rule 6)."""
     return CHANNELS.index(name)
 
 

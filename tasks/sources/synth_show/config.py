@@ -1,4 +1,5 @@
-"""SynthShowConfig: what one generated show is, validated at construction (STYLE.md rule 4)."""
+"""SynthShowConfig: what one generated show is, validated at construction (docs/architecture.md,
+rule 4)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from storage_schemas.core.errors import ConfigError, InvalidIdError
+from storage_schemas.core.skeleton import FPS
 from storage_schemas.layout import validate_id
-from storage_schemas.skeleton import FPS
-from tasks.errors import ConfigError, InvalidIdError
 
 # Bump when a change to the generator changes its output for the same config: every cached
 # episode is then regenerated (its stored config hash no longer matches).
@@ -33,12 +34,12 @@ class SynthShowConfig:
         (config minus n_episodes, i), so growing a show keeps existing episodes cached).
     seed: master seed; episode i draws from SeedSequence([seed, i, stream]).
     min_duration_s / max_duration_s: each episode's length is drawn uniformly from this range
-        (the issue asks for 20-120 s talk-show segments; short episodes of >= 5 s are allowed
-        for tests).
-    width / height / fps: the video format (the study in DESIGN.md measured MediaPipe at
+        (20-120 s, the length of a talk-show segment, by default; short episodes of >= 5 s are
+        allowed for tests).
+    width / height / fps: the video format (the study in docs/design.md measured MediaPipe at
         640x360, 25 fps; the paper's models assume 25 fps).
     focal_px: the camera's focal length at this resolution (~600 px: a 55 degree field).
-    host_voice / guest_voice: espeak-ng voices (DESIGN.md: these two worked through ctypes).
+    host_voice / guest_voice: espeak-ng voices (docs/design.md: these two worked through ctypes).
     turn_min_s / turn_max_s: spoken length of one turn (issue: 1-8 s).
     crf: H.264 quality (lower = better; 20 keeps MediaPipe's accuracy on the mannequin).
     """

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from storage_schemas.core.errors import ConfigError
 from storage_schemas.layout import validate_id
-from tasks.errors import ConfigError
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.ground_truth import (
     TRUTH_ARRAYS,

@@ -1,6 +1,6 @@
 """The Synth Show's gesture grammar: what each person does, and why, frame by frame.
 
-The grammar gives the listening and speaking models real structure to learn (DESIGN.md "The
+The grammar gives the listening and speaking models real structure to learn (docs/design.md "The
 Synth Show") and records every rule that fired in the ground truth (`GestureEvent`).
 
 Speaker rules (triggered by the words being spoken; the stroke peaks near the word's onset):

@@ -9,13 +9,15 @@ Joint representation (identical to what the real pose path produces from MediaPi
   the hip midpoint, camera-aligned axes (x image-right, y down, z away from the camera).
   Landmarks the mannequin has (eyes, mouth corners, ears, nose, shoulders, elbows, wrists, hips,
   knees, ankles) are its own points; hand landmarks sit at the hand, feet at the ankle.
-* ``keypoints_3d`` (frames, 2, 12, 3): `tasks.keypoints.landmarks_to_keypoints` of those, in the
+* ``keypoints_3d`` (frames, 2, 12, 3): `tasks.gesture.keypoints.landmarks_to_keypoints` of
+  those, in the
   paper's frame (`mediapipe_world_to_paper`: (x, z, -y), z up). head_top/neck/chest/belly thus
-  follow DESIGN.md's formulas from the mannequin's own eye/mouth/shoulder/hip points.
+  follow docs/design.md's formulas from the mannequin's own eye/mouth/shoulder/hip points.
 * ``keypoints_2d`` (frames, 2, 12, 2): the same conversion on the landmarks' projections, in
   normalised image coordinates (x / width, y / height).
 * Shoulders and elbows are the kinematic joint centres. MediaPipe marks the shoulder/elbow
-  surface ~5-15 px above the centre (DESIGN.md); the pose-model test reports errors raw and after
+  surface ~5-15 px above the centre (docs/design.md); the pose-model test reports errors raw and
+  after
   removing that constant offset.
 Role axis order is `ROLES` = (host, guest); host sits on the image's left.
 """
@@ -34,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tasks.errors import ConfigError, InputError
-from tasks.keypoints import (
+from storage_schemas.core.errors import ConfigError, InputError
+from tasks.gesture.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
     mediapipe_world_to_paper,

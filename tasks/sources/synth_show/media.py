@@ -79,7 +79,7 @@ def vtt_text(words: Iterable[Word]) -> str:
 
     Each word is `<start><c>word</c><end>`: the end stamp before the next word's start lets a
     reader take a word's true end (not the next word's start), so the words parsed back from
-    the captions equal the ground truth's (tasks/transcripts.py reads them so).
+    the captions equal the ground truth's (tasks/audio/transcripts.py reads them so).
     """
     by_sentence: dict[int, list[Word]] = {}
     for word in words:

@@ -96,7 +96,7 @@ def person_ellipsoids(builder: _Builder, person: PersonStyle, points: dict, k: i
     builder.bone(p["shoulder_mid"], p["head_pivot"], 0.05 * s, skin, 0.1, owner, extend=0.02)
     # Head, hair and face features.
     builder.add(p["head_centre"], rh, np.array([0.078, 0.108, 0.092]) * s, skin, 0.2, owner)
-    # Hair adds ~3 cm on top of the skull: DESIGN.md's head_top (E + 1.5 (E - M)) then lies
+    # Hair adds ~3 cm on top of the skull: docs/design.md's head_top (E + 1.5 (E - M)) then lies
     # inside the silhouette, as it does on a real head, instead of on its very edge.
     hair_centre = p["head_centre"] + rh @ np.array([0.0, -0.042, 0.016]) * s
     builder.add(hair_centre, rh, np.array([0.085, 0.095, 0.090]) * s, hair, 0.25, owner)

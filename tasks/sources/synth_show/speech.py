@@ -1,6 +1,6 @@
 """Speech for the Synth Show: espeak-ng through ctypes, with each word's start and end time.
 
-`espeakng-loader` ships libespeak-ng 1.52 and its voice data (DESIGN.md). In retrieval mode
+`espeakng-loader` ships libespeak-ng 1.52 and its voice data (docs/design.md). In retrieval mode
 (`AUDIO_OUTPUT_RETRIEVAL`) espeak calls our callback synchronously with 16-bit samples and
 events; WORD events carry the word's character position and its first sample. A word's end is
 the last loud sample before the next word (or clause end) starts, so pauses between words are
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import espeakng_loader
 import numpy as np
 
-from tasks.errors import ConfigError, InputError
+from storage_schemas.core.errors import ConfigError, InputError
 
 _AUDIO_OUTPUT_RETRIEVAL = 1
 _INITIALIZE_DONT_EXIT = 0x8000
@@ -130,7 +130,7 @@ class Speaker:
             if self._lib.espeak_SetVoiceByName(voice.encode()) != 0:
                 raise ConfigError(
                     f"espeak-ng voice {voice!r} is not available; try 'en-us+m3' or 'en+f3' "
-                    "(DESIGN.md: 'en-gb' fails through this call)"
+                    "(docs/design.md: 'en-gb' fails through this call)"
                 )
             self._lib.espeak_SetParameter(_PARAM_RATE, int(rate_wpm), 0)
             self._lib.espeak_SetParameter(_PARAM_PITCH, int(pitch), 0)

@@ -3,7 +3,7 @@
 `generate_synth_show` is not cached by Prefect: `generate_show` keeps its own cache on disk
 (episode.json + config hash per episode), which also notices deleted or partial episodes that a
 Prefect cache record would not. `write_synth_ground_truth` is cached on config + code
-(tasks/caching.py); its WriteResults carry the partitions' content hashes downstream.
+(tasks/core/caching.py); its WriteResults carry the partitions' content hashes downstream.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from pathlib import Path
 from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
+from storage_schemas.core.settings import Settings
 from storage_schemas.layout import synth_dir
-from tasks.caching import stage_cache
-from tasks.settings import Settings
+from tasks.core.caching import stage_cache
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.episode import EpisodeFiles, generate_show
 from tasks.sources.synth_show.tables import write_show_ground_truth

@@ -20,11 +20,11 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from storage_schemas import io
+from storage_schemas.core.errors import InputError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.io import WriteResult
-from storage_schemas.skeleton import N_KEYPOINTS
-from tasks.errors import InputError
 from tasks.pose.decode import FrameRange
-from tasks.settings import Settings
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.episode import EpisodeFiles
 from tasks.sources.synth_show.ground_truth import (

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from tasks.keypoints import N_LANDMARKS, landmark_index
+from tasks.gesture.keypoints import N_LANDMARKS, landmark_index
 from tasks.pose.batch import RangeJob, RangeResult
 from tasks.pose.estimator import Detections
 

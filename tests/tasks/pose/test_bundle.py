@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tasks.errors import InputError
+from storage_schemas.core.errors import InputError
 from tasks.pose import bundle
 from tasks.pose.bundle import (
     BUNDLE_SHA256,

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tasks.errors import InputError
+from storage_schemas.core.errors import InputError
 from tasks.pose.decode import FrameRange, VideoDecodeError, probe_size, sample_frames
 from tests.tasks.pose.media import write_video
 

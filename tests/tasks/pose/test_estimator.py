@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tasks.errors import ConfigError, GesturebotError, InputError
+from storage_schemas.core.errors import ConfigError, GesturebotError, InputError
 from tasks.pose.estimator import (
     Detections,
     EstimatorConfig,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tasks.errors import ConfigError
+from storage_schemas.core.errors import ConfigError
 from tasks.pose import filters
 from tasks.pose.filters import ClipFilterConfig, clip_motion, judge_clip
 from tests.tasks.pose.fakes import person

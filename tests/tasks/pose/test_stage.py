@@ -9,8 +9,9 @@ import polars as pl
 import pytest
 
 from storage_schemas import io
-from storage_schemas.skeleton import FPS, SKELETON
-from tasks.errors import InputError
+from storage_schemas.core.errors import InputError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import FPS, SKELETON
 from tasks.pose.filters import ClipFilterConfig
 from tasks.pose.stage import (
     PoseStageConfig,
@@ -18,7 +19,6 @@ from tasks.pose.stage import (
     estimate_video_poses,
     read_clips,
 )
-from tasks.settings import Settings
 from tests.tasks.pose.fakes import fake_estimate
 from tests.tasks.pose.media import register_video, write_video
 

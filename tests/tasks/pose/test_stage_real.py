@@ -10,11 +10,11 @@ import polars as pl
 import pytest
 
 from storage_schemas import io
-from storage_schemas.skeleton import SKELETON
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import SKELETON
 from tasks.pose.bundle import cache_dir
 from tasks.pose.filters import ClipFilterConfig
 from tasks.pose.stage import PoseStageConfig, estimate_poses, estimate_video_poses
-from tasks.settings import Settings
 from tests.tasks.pose.media import register_video, two_person_video
 
 pytestmark = pytest.mark.slow
@@ -97,7 +97,7 @@ def bone_angles(ours: np.ndarray, truth: np.ndarray, parent: str, child: str) ->
 
 
 def test_synth_show_episode_against_ground_truth(settings: Settings) -> None:
-    from tasks.normalize import rotate
+    from tasks.gesture.normalize import rotate
     from tasks.sources.synth_show import read_truth
     from tasks.sources.synth_show.tables import clip_rows
 

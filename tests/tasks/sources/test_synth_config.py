@@ -6,8 +6,8 @@ import dataclasses
 
 import pytest
 
+from storage_schemas.core.errors import ConfigError
 from storage_schemas.layout import validate_id
-from tasks.errors import ConfigError
 from tasks.sources.synth_show import SynthShowConfig
 
 

@@ -1,4 +1,4 @@
-"""A rendered 10 s episode: the issue's acceptance checks on the real files."""
+"""A rendered 10 s episode: the acceptance checks on the real files."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import av
 import numpy as np
 import pytest
 
+from tasks.audio.captions import parse_captions
 from tasks.sources.synth_show import generate_episode, generate_show, read_truth
 from tasks.sources.synth_show.render import MASK_IDS, render_frames
-from tasks.transcripts import parse_captions
 
 pytestmark = pytest.mark.slow
 

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from storage_schemas.skeleton import SKELETON
-from tasks.keypoints import MEDIAPIPE_LANDMARKS, mediapipe_world_to_paper
+from storage_schemas.core.skeleton import SKELETON
+from tasks.gesture.keypoints import MEDIAPIPE_LANDMARKS, mediapipe_world_to_paper
 from tasks.sources.synth_show import EpisodeTruth, generate_truth, grammar
 from tasks.sources.synth_show.body import channel
 from tasks.sources.synth_show.ground_truth import ROLES, read_truth, write_truth

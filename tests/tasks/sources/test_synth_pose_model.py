@@ -2,7 +2,7 @@
 
 Issue acceptance: exactly two people in >= 95% of frames and median wrist/elbow/shoulder 2D
 error <= 0.2 shoulder widths. MediaPipe marks the shoulder/elbow surface a few pixels above the
-joint centre the truth uses (DESIGN.md); the error is checked raw, and the offset is reported.
+joint centre the truth uses (docs/design.md); the error is checked raw, and the offset is reported.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import av
 import numpy as np
 import pytest
 
-from storage_schemas.skeleton import SKELETON
-from tasks.keypoints import landmarks_to_keypoints
+from storage_schemas.core.skeleton import SKELETON
+from tasks.gesture.keypoints import landmarks_to_keypoints
 from tasks.pose.estimator import EstimatorConfig, open_estimator
 from tasks.sources.synth_show import read_truth
 

@@ -7,7 +7,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from tasks.errors import ConfigError, InputError
+from storage_schemas.core.errors import ConfigError, InputError
 from tasks.sources.synth_show.speech import Utterance, fresh_process_context, speaker, trim_silence
 
 TEXT = "so tell me, how many dogs did you have?"

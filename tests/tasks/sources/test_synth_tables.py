@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 
 from storage_schemas import io
-from storage_schemas.skeleton import N_KEYPOINTS
+from storage_schemas.core.skeleton import N_KEYPOINTS
 from tasks.pose.decode import FrameRange
 from tasks.sources.synth_show import (
     generate_truth,
@@ -69,7 +69,7 @@ def test_rewriting_replaces_the_partition(short_truth, settings) -> None:
 @pytest.mark.slow
 def test_rendered_and_fast_paths_write_the_same_rows(rendered_episode, short_truth,
                                                      tmp_path) -> None:
-    from tasks.settings import Settings
+    from storage_schemas.core.settings import Settings
 
     fast, rendered = Settings(str(tmp_path / "fast")), Settings(str(tmp_path / "rendered"))
     a = write_ground_truth_tables([short_truth], fast)

@@ -1,0 +1,94 @@
+"""Speech recognition for videos without captions: an interface and an optional backend.
+
+No usable offline ASR ships in a registry package (docs/design.md "Words: captions first"), so ASR
+is
+opt-in: install `faster-whisper` and give a local CTranslate2 Whisper model folder (for example
+one converted with `ct2-transformers-converter`, or copied from a machine with internet). With
+no backend a clip without captions is kept for pose and marked as having no words.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from storage_schemas.core.errors import ConfigError
+from tasks.audio.captions import CaptionWord, normalize_token
+
+
+class AsrBackend(Protocol):
+    """Anything that turns 16 kHz mono audio into words with times."""
+
+    name: str
+
+    def transcribe(self, samples: np.ndarray, sample_rate: int) -> list[CaptionWord]:
+        """Words with start/end seconds relative to the start of `samples`."""
+        ...
+
+
+@dataclass(frozen=True)
+class AsrConfig:
+    """Which ASR backend to use, if any (None: captions only)."""
+
+    backend: str | None = None  # None | "faster-whisper"
+    model_dir: str | None = None  # local model folder; never downloaded
+    language: str = "en"
+    device: str = "cpu"
+    compute_type: str = "int8"  # CPU-friendly quantisation in CTranslate2
+
+    def __post_init__(self) -> None:
+        if self.backend not in (None, "faster-whisper"):
+            raise ConfigError(f"asr backend {self.backend!r} is unknown: use 'faster-whisper' "
+                              "or leave it unset")
+        if self.backend is not None and not self.model_dir:
+            raise ConfigError(f"asr backend {self.backend!r} needs model_dir, a local model "
+                              "folder (models are never downloaded)")
+
+
+class FasterWhisperBackend:
+    """faster-whisper with word timestamps, from a local model folder only."""
+
+    name = "faster-whisper"
+
+    def __init__(self, model_dir: str | Path, language: str = "en", device: str = "cpu",
+                 compute_type: str = "int8") -> None:
+        try:
+            from faster_whisper import WhisperModel
+        except ImportError:
+            raise ConfigError(
+                "asr backend 'faster-whisper' is not installed: `pip install faster-whisper` "
+                "into the venv, or leave [asr] unset to use captions only"
+            ) from None
+        folder = Path(model_dir)
+        if not (folder / "model.bin").is_file():
+            raise ConfigError(f"asr model_dir {folder} holds no CTranslate2 model (model.bin); "
+                              "point it at a converted Whisper model folder")
+        self._model = WhisperModel(str(folder), device=device, compute_type=compute_type,
+                                   local_files_only=True)
+        self._language = language
+
+    def transcribe(self, samples: np.ndarray, sample_rate: int) -> list[CaptionWord]:
+        if sample_rate != 16_000:
+            raise ConfigError(f"faster-whisper expects 16 kHz audio, got {sample_rate} Hz")
+        segments, _ = self._model.transcribe(samples.astype(np.float32),
+                                             language=self._language, word_timestamps=True,
+                                             vad_filter=False)
+        words = []
+        for segment in segments:
+            for w in segment.words or []:
+                token = w.word.strip()
+                if normalize_token(token):
+                    words.append(CaptionWord(float(w.start), float(w.end), token,
+                                             normalize_token(token)))
+        return words
+
+
+def load_backend(config: AsrConfig) -> AsrBackend | None:
+    """The configured backend, or None when ASR is off."""
+    if config.backend is None:
+        return None
+    return FasterWhisperBackend(config.model_dir or "", config.language, config.device,
+                                config.compute_type)

@@ -1,0 +1,1 @@
+"""Machinery every stage shares: the cache contract, the MLflow store, the train/val/test split."""

@@ -1,0 +1,1 @@
+"""Learning (paper V-VI): word vectors, samples, training, evaluation, the model registry."""

@@ -1,0 +1,440 @@
+"""Stage `evaluate_model`: the paper's L and S_c on the test split, beside baselines (paper VI-B).
+
+Every model number is reported next to baselines computed on the SAME test samples:
+
+- `mean_pose`: the training-set mean pose of the target (the mean 36-D frame over every valid,
+  non-empty training target frame), held still for all steps;
+- `nearest_neighbour`: the target steps of the training sample whose input words are closest
+  (Euclidean distance between the zero-padded 7 x 360 word-vector matrices; ties -> first
+  sample in sample_id order);
+- `mimicry` (listening only): the speaker's own steps, mirrored. Both people are in their own
+  rotated body frame (paper IV-D: shoulders level, x_l > x_r), so a mirror image swaps every
+  left_*/right_* keypoint (SKELETON.mirror_indices) AND reflects x: x -> -x for vector
+  normalisation (unit bone vectors), x -> 1 - x for individual/global normalisation (coordinates
+  in [0, 1]; for global this reflects about the middle of the training x range). y and z are
+  kept. All-zero frames (padding) stay zero.
+
+Metric definitions (which vectors the cosine is over) are in models/metrics.py.
+
+`report` builds the paper's tables across runs: Table I (L) and II (S_c) by normalisation
+method x model x show, III by learning target, IV per keypoint vector; each is logged to MLflow
+as Markdown + CSV and, in the task, as a Prefect table artifact.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import mlflow
+import mlflow.pytorch
+import torch
+from prefect import task
+from torch import Tensor
+
+from models.metrics import Scores, keypoint_view, score
+from storage_schemas import io
+from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON
+from tasks.core import mlflow_store
+from tasks.core.caching import stage_cache
+from tasks.learning import registry
+from tasks.learning.sample_sets import METHODS, SampleSet, load_samples, predict_all
+from tasks.learning.samples import LEARNING_TARGETS
+from tasks.learning.train import TrainResult
+
+log = logging.getLogger(__name__)
+
+MODEL = "seq2seq"
+MEAN_POSE = "mean_pose"
+NEAREST_NEIGHBOUR = "nearest_neighbour"
+MIMICRY = "mimicry"
+PREDICTOR_LABELS = {MODEL: "seq2seq (ours)", MEAN_POSE: "mean pose",
+                    NEAREST_NEIGHBOUR: "nearest neighbour", MIMICRY: "mimicry (mirrored)"}
+# Which run fills a table cell when several could: the paper's main setting first.
+TARGET_PREFERENCE = ("host", "both", "guest")
+METHOD_PREFERENCE = ("vector", "global", "individual")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation options."""
+
+    examples: int = 3  # test samples drawn in the predicted-vs-true plot
+    batch_size: int = 1024
+    neighbour_chunk: int = 512  # test rows per distance matrix (bounds memory)
+
+    def __post_init__(self) -> None:
+        if self.examples < 0 or self.batch_size < 1 or self.neighbour_chunk < 1:
+            raise ConfigError("EvalConfig: examples >= 0, batch_size >= 1 and "
+                              f"neighbour_chunk >= 1 needed, got {self}")
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Scores of the model and of each baseline on one test set."""
+
+    run_id: str
+    show: str
+    kind: str
+    method: str
+    learning_target: str
+    model_name: str
+    model_version: str
+    test_fingerprint: str
+    test_samples: int
+    scores: dict[str, Scores] = field(default_factory=dict)  # predictor -> scores
+
+    @property
+    def beats_mean_pose(self) -> bool:
+        return self.scores[MODEL].L < self.scores[MEAN_POSE].L
+
+
+def mean_pose_baseline(train_set: SampleSet, count: int) -> Tensor:
+    """The training mean target frame, repeated: (count, T, S)."""
+    frames = keypoint_view(train_set.target_steps, N_KEYPOINTS).flatten(3)  # (N, T, 10, 36)
+    valid = train_set.step_mask.unsqueeze(-1) & (frames.abs().sum(-1) > 0)  # (N, T, 10)
+    mean = frames[valid].double().mean(dim=0).float()  # (36,)
+    steps = mean.repeat(train_set.target_steps.shape[-1] // mean.numel())  # (S,)
+    return steps.expand(count, MAX_STEPS, -1).clone()
+
+
+def nearest_neighbour_baseline(train_set: SampleSet, test_set: SampleSet,
+                               chunk: int = 512) -> Tensor:
+    """Target steps of the training sample with the closest word vectors: (N_test, T, S)."""
+    reference = train_set.word_vectors.flatten(1).double()  # (N_train, T*W)
+    picks = []
+    for start in range(0, len(test_set), chunk):
+        query = test_set.word_vectors[start:start + chunk].flatten(1).double()  # (n, T*W)
+        picks.append(torch.cdist(query, reference).argmin(dim=1))  # (n,)
+    return train_set.target_steps[torch.cat(picks)]
+
+
+def mirror_steps(steps: Tensor, method: str) -> Tensor:
+    """Mirror image of (N, T, S) steps in the normalised representation `method`."""
+    if method not in METHODS:
+        raise ConfigError(f"method {method!r} is unknown: use one of {list(METHODS)}")
+    keypoints = keypoint_view(steps, N_KEYPOINTS)  # (N, T, 10, 12, 3)
+    keypoints = keypoints[..., SKELETON.mirror_indices, :].clone()
+    present = keypoints.flatten(-2).abs().sum(-1, keepdim=True) > 0  # (N, T, 10, 1)
+    x = keypoints[..., 0]
+    x_mirrored = -x if method == "vector" else 1.0 - x
+    keypoints[..., 0] = torch.where(present, x_mirrored, x)
+    return keypoints.reshape(steps.shape)
+
+
+def mimicry_baseline(test_set: SampleSet, method: str) -> Tensor:
+    """The speaker's own steps mirrored (listening only): (N, T, S)."""
+    if test_set.input_steps is None:
+        raise InputError("mimicry needs the speaker's input_steps (listening samples)")
+    return mirror_steps(test_set.input_steps, method)
+
+
+def score_predictors(model: torch.nn.Module, train_set: SampleSet, test_set: SampleSet,
+                     method: str, config: EvalConfig = EvalConfig()) -> dict[str, Tensor]:
+    """Predictions (N_test, T, S) of the model and every applicable baseline, by predictor."""
+    predictions = {
+        MODEL: predict_all(model, test_set, config.batch_size),
+        MEAN_POSE: mean_pose_baseline(train_set, len(test_set)),
+        NEAREST_NEIGHBOUR: nearest_neighbour_baseline(train_set, test_set,
+                                                      config.neighbour_chunk),
+    }
+    if test_set.input_steps is not None:
+        predictions[MIMICRY] = mimicry_baseline(test_set, method)
+    return predictions
+
+
+def summary_rows(result: EvaluationResult) -> list[dict[str, Any]]:
+    return [{"predictor": PREDICTOR_LABELS[name], "L": s.L, "S_c": s.S_c,
+             "samples": s.samples, "undefined_S_c": s.undefined_cosines}
+            for name, s in result.scores.items()]
+
+
+def keypoint_rows(result: EvaluationResult) -> list[dict[str, Any]]:
+    """Table IV for one run: per keypoint vector, L and S_c of every predictor."""
+    rows = []
+    for j, name in enumerate(SKELETON.names):
+        row: dict[str, Any] = {"keypoint vector": SKELETON.vector_label(name)}
+        for predictor, s in result.scores.items():
+            row[f"L {PREDICTOR_LABELS[predictor]}"] = s.keypoint_L[j]
+        for predictor, s in result.scores.items():
+            row[f"S_c {PREDICTOR_LABELS[predictor]}"] = s.keypoint_S_c[j]
+        rows.append(row)
+    return rows
+
+
+def _plot_keypoint_bars(result: EvaluationResult):
+    from matplotlib import pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    labels = [SKELETON.vector_label(n) for n in SKELETON.names]
+    width = 0.8 / len(result.scores)
+    for k, (predictor, s) in enumerate(result.scores.items()):
+        ax.bar([i + k * width for i in range(len(labels))], s.keypoint_L, width,
+               label=PREDICTOR_LABELS[predictor])
+    ax.set_xticks([i + 0.4 - width / 2 for i in range(len(labels))], labels, rotation=60,
+                  ha="right", fontsize=7)
+    ax.set_ylabel("L per keypoint vector")
+    ax.set_title(f"{result.show} {result.kind} ({result.method}): test L per keypoint vector")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_examples(pred: Tensor, test_set: SampleSet, result: EvaluationResult, count: int):
+    """Predicted vs true x/y/z of both wrists over the valid frames of a few test samples."""
+    from matplotlib import pyplot as plt
+
+    count = min(count, len(test_set))
+    joints = ("left_wrist", "right_wrist")
+    fig, axes = plt.subplots(count, len(joints), figsize=(9, 2.4 * count), squeeze=False)
+    for row in range(count):
+        n_frames = int(test_set.step_mask[row].sum()) * keypoint_view(pred, N_KEYPOINTS).shape[2]
+        truth = keypoint_view(test_set.target_steps[row:row + 1],
+                              N_KEYPOINTS).flatten(1, 2)[0]  # (70, 12, 3)
+        guess = keypoint_view(pred[row:row + 1], N_KEYPOINTS).flatten(1, 2)[0]  # (70, 12, 3)
+        for col, joint in enumerate(joints):
+            ax = axes[row][col]
+            j = SKELETON.index(joint)
+            for axis, colour in zip("xyz", ("tab:red", "tab:green", "tab:blue"), strict=True):
+                c = "xyz".index(axis)
+                ax.plot(truth[:n_frames, j, c], color=colour, label=f"{axis} true")
+                ax.plot(guess[:n_frames, j, c], color=colour, linestyle="--",
+                        label=f"{axis} predicted")
+            ax.set_title(f"{test_set.sample_ids[row]}: {joint}", fontsize=8)
+            ax.set_xlabel("frame")
+    axes[0][0].legend(fontsize=6, ncol=2)
+    fig.suptitle(f"{result.show} {result.kind} ({result.method}): predicted vs true")
+    fig.tight_layout()
+    return fig
+
+
+def _log_figure(figure, path: str) -> None:
+    mlflow.log_figure(figure, path)
+    from matplotlib import pyplot as plt
+
+    plt.close(figure)
+
+
+def evaluate(settings: Settings, trained: TrainResult,
+             config: EvalConfig = EvalConfig()) -> EvaluationResult:
+    """Score a trained model and the baselines on its test split; log all to its MLflow run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    splits = load_samples(settings, trained.show, trained.kind, trained.method,
+                          trained.learning_target)
+    current = io.fingerprint("samples", settings, method=trained.method, kind=trained.kind,
+                             show=trained.show)
+    if current != trained.dataset_fingerprint:
+        raise InputError(
+            f"samples for {trained.show}/{trained.kind}/{trained.method} changed since run "
+            f"{trained.run_id} was trained: retrain before evaluating (train_model)")
+    test_set = splits["test"]
+    if not len(test_set):
+        raise InputError(f"samples: no test samples for {trained.show}/{trained.kind}/"
+                         f"{trained.method}/{trained.learning_target}: the split has too few "
+                         "videos; add videos or change SplitConfig")
+    mlflow_store.configure(settings)
+    model = mlflow.pytorch.load_model(trained.model_uri)
+    predictions = score_predictors(model, splits["train"], test_set, trained.method, config)
+    result = EvaluationResult(
+        run_id=trained.run_id, show=trained.show, kind=trained.kind, method=trained.method,
+        learning_target=trained.learning_target, model_name=trained.model_name,
+        model_version=trained.model_version, test_fingerprint=test_set.fingerprint(),
+        test_samples=len(test_set),
+        scores={name: score(p, test_set.target_steps, test_set.step_mask, N_KEYPOINTS)
+                for name, p in predictions.items()},
+    )
+    with mlflow_store.start_run(settings, trained.show, run_id=trained.run_id):
+        metrics = {}
+        for name, s in result.scores.items():
+            suffix = "" if name == MODEL else f"_{name}"
+            metrics[f"test_L{suffix}"] = s.L
+            metrics[f"test_S_c{suffix}"] = s.S_c
+        mlflow.log_metrics(metrics)
+        mlflow.log_param("test_fingerprint", result.test_fingerprint)
+        mlflow_store.log_table(summary_rows(result), "test_summary",
+                           f"Test L and S_c beside baselines ({result.test_samples} samples)")
+        mlflow_store.log_table(keypoint_rows(result), "table_iv_per_keypoint_vector",
+                           "Table IV: evaluation per keypoint vector")
+        _log_figure(_plot_keypoint_bars(result), "plots/keypoint_vectors.png")
+        if config.examples:
+            _log_figure(_plot_examples(predictions[MODEL], test_set, result, config.examples),
+                        "plots/predicted_vs_true.png")
+    registry.record_test_scores(settings, trained.model_name, trained.model_version,
+                                result.test_fingerprint, result.scores[MODEL].L,
+                                result.scores[MEAN_POSE].L)
+    return result
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's tables across runs
+
+
+def _pick(results: Sequence[EvaluationResult], preference: Sequence[str],
+          attribute: str) -> EvaluationResult | None:
+    for wanted in preference:
+        for result in results:
+            if getattr(result, attribute) == wanted:
+                return result
+    return None
+
+
+def _predictors(results: Sequence[EvaluationResult]) -> list[str]:
+    names = dict.fromkeys(name for r in results for name in r.scores)
+    return [n for n in PREDICTOR_LABELS if n in names]
+
+
+def table_methods(results: Sequence[EvaluationResult], metric: str) -> list[dict[str, Any]]:
+    """Table I (metric "L") / II ("S_c"): show x model x predictor rows, method columns."""
+    rows = []
+    for show in dict.fromkeys(r.show for r in results):
+        for kind in ("listening", "speaking"):
+            runs = [r for r in results if r.show == show and r.kind == kind]
+            if not runs:
+                continue
+            by_method = {m: _pick([r for r in runs if r.method == m], TARGET_PREFERENCE,
+                                  "learning_target") for m in METHODS}
+            for predictor in _predictors(runs):
+                row: dict[str, Any] = {"dataset": show, "model": kind,
+                                       "predictor": PREDICTOR_LABELS[predictor]}
+                rows.append(row | _score_columns(by_method, predictor, metric))
+    return rows
+
+
+def _score_columns(runs: dict[str, EvaluationResult | None], predictor: str,
+                   metric: str) -> dict[str, float]:
+    """One table row's cells: `metric` of `predictor` in each column's run (NaN when absent)."""
+    cells = {}
+    for column, run in runs.items():
+        scores = run.scores.get(predictor) if run else None
+        cells[column] = getattr(scores, metric) if scores else float("nan")
+    return cells
+
+
+def table_learning_targets(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
+    """Table III: metric x model x predictor rows, learning-target columns (per show)."""
+    rows = []
+    for show in dict.fromkeys(r.show for r in results):
+        for metric in ("L", "S_c"):
+            for kind in ("listening", "speaking"):
+                runs = [r for r in results if r.show == show and r.kind == kind]
+                if not runs:
+                    continue
+                by_target = {t: _pick([r for r in runs if r.learning_target == t],
+                                      METHOD_PREFERENCE, "method") for t in LEARNING_TARGETS}
+                for predictor in _predictors(runs):
+                    row: dict[str, Any] = {"dataset": show, "metric": metric, "model": kind,
+                                           "predictor": PREDICTOR_LABELS[predictor]}
+                    rows.append(row | _score_columns(by_target, predictor, metric))
+    return rows
+
+
+def table_keypoint_vectors(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
+    """Table IV: per keypoint vector L and S_c of each model (paper's setting preferred)."""
+    rows = []
+    for show in dict.fromkeys(r.show for r in results):
+        for kind in ("listening", "speaking"):
+            runs = [r for r in results if r.show == show and r.kind == kind]
+            by_target = _pick(runs, TARGET_PREFERENCE, "learning_target")
+            if by_target is None:
+                continue
+            run = _pick([r for r in runs if r.learning_target == by_target.learning_target],
+                        METHOD_PREFERENCE, "method")
+            for row in keypoint_rows(run):
+                rows.append({"dataset": show, "model": kind, "method": run.method,
+                             "learning target": run.learning_target, **row})
+    return rows
+
+
+def build_tables(results: Sequence[EvaluationResult]) -> dict[str, tuple[str, list[dict]]]:
+    """The paper's four tables: name -> (title, rows)."""
+    return {
+        "table_i_L_by_method": ("Table I: normalisation methods by L (lower is better)",
+                                table_methods(results, "L")),
+        "table_ii_S_c_by_method": ("Table II: normalisation methods by S_c (higher is better)",
+                                   table_methods(results, "S_c")),
+        "table_iii_learning_target": ("Table III: fixed and flexible learning targets",
+                                      table_learning_targets(results)),
+        "table_iv_per_keypoint_vector": ("Table IV: evaluation per keypoint vector",
+                                         table_keypoint_vectors(results)),
+    }
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    run_id: str
+    markdown: str
+    tables: dict[str, list[dict]]  # name -> rows
+    titles: dict[str, str]  # name -> title
+
+
+def report(settings: Settings, show: str,
+           results: Sequence[EvaluationResult]) -> ReportResult:
+    """Log Tables I-IV for `results` to an `evaluation-report` run in the show's experiment."""
+    if not results:
+        raise InputError("report: no evaluation results given: evaluate at least one model")
+    tables = build_tables(results)
+    markdown = "\n".join(mlflow_store.markdown_table(rows, title)
+                         for title, rows in tables.values())
+    with mlflow_store.start_run(settings, show, run_name="evaluation-report",
+                            tags={"gesturebot.report": "tables"}) as run:
+        for name, (title, rows) in tables.items():
+            mlflow_store.log_table(rows, name, title)
+        mlflow.log_text(markdown, "tables/report.md")
+        mlflow.log_dict({"runs": [r.run_id for r in results]}, "tables/runs.json")
+    return ReportResult(run.info.run_id, markdown, {k: v for k, (_, v) in tables.items()},
+                        {k: title for k, (title, _) in tables.items()})
+
+
+# --------------------------------------------------------------------------------------------
+# Prefect tasks
+
+
+def artifact_key(*parts: str) -> str:
+    """A Prefect artifact key (lowercase letters, digits and dashes)."""
+    return re.sub(r"[^a-z0-9-]+", "-", "-".join(parts).lower()).strip("-")
+
+
+def _prefect_rows(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    return [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}
+            for row in rows]
+
+
+@task(name="evaluate_model", retries=1, retry_delay_seconds=5,
+      **stage_cache(code=("models.metrics", "tasks.learning.train")))
+def evaluate_model(settings: Settings, trained: TrainResult,
+                   config: EvalConfig = EvalConfig()) -> EvaluationResult:
+    """Test-split L / S_c of one trained model beside the baselines (MLflow + Prefect tables)."""
+    from prefect import get_run_logger
+    from prefect.artifacts import create_table_artifact
+
+    result = evaluate(settings, trained, config)
+    key = artifact_key(trained.show, trained.kind, trained.method, trained.learning_target)
+    create_table_artifact(key=f"{key}-test", table=_prefect_rows(summary_rows(result)),
+                          description=f"{trained.model_uri}: test L and S_c beside baselines")
+    create_table_artifact(key=f"{key}-table-iv", table=_prefect_rows(keypoint_rows(result)),
+                          description=f"{trained.model_uri}: Table IV per keypoint vector")
+    model, mean = result.scores[MODEL], result.scores[MEAN_POSE]
+    get_run_logger().info("%s: test L %.4f (mean pose %.4f), S_c %.4f (mean pose %.4f)",
+                          trained.model_uri, model.L, mean.L, model.S_c, mean.S_c)
+    return result
+
+
+@task(name="report_evaluation", retries=1, retry_delay_seconds=5,
+      **stage_cache(code=("models.metrics", "tasks.core.mlflow_store")))
+def report_evaluation(settings: Settings, show: str,
+                      results: list[EvaluationResult]) -> ReportResult:
+    """The paper's Tables I-IV over the given evaluations (MLflow + Prefect table artifacts)."""
+    from prefect.artifacts import create_table_artifact
+
+    outcome = report(settings, show, results)
+    for name, rows in outcome.tables.items():
+        create_table_artifact(key=artifact_key(show, name), table=_prefect_rows(rows),
+                              description=outcome.titles[name])
+    return outcome

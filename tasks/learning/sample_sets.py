@@ -1,0 +1,134 @@
+"""Samples as tensors: one show's train/val/test windows for a kind, method and target.
+
+Shared by training, evaluation and the registry's re-scoring of a champion (one reader).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+import torch
+from torch import Tensor, nn
+
+from storage_schemas import io
+from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
+from storage_schemas.samples import KINDS
+from tasks.learning.samples import LEARNING_TARGETS, select_learning_target
+
+METHODS = ("individual", "global", "vector")
+
+
+@dataclass(frozen=True)
+class SampleSet:
+    """Samples as tensors: N samples, T = 7 steps, W = 360 word dims, S = 360 step dims."""
+
+    sample_ids: tuple[str, ...]
+    word_vectors: Tensor  # (N, T, W) float32
+    word_mask: Tensor  # (N, T) bool
+    input_steps: Tensor | None  # (N, T, S) float32, the speaker's steps (listening only)
+    step_mask: Tensor  # (N, T) bool
+    target_steps: Tensor  # (N, T, S) float32
+
+    def __len__(self) -> int:
+        return len(self.sample_ids)
+
+    def take(self, index: Tensor) -> SampleSet:
+        """The samples at `index` (1-D int64), in that order."""
+        ids = tuple(self.sample_ids[i] for i in index.tolist())
+        return SampleSet(ids, self.word_vectors[index], self.word_mask[index],
+                         None if self.input_steps is None else self.input_steps[index],
+                         self.step_mask[index], self.target_steps[index])
+
+    def batches(self, size: int) -> Iterator[SampleSet]:
+        for start in range(0, len(self), size):
+            yield self.take(torch.arange(start, min(start + size, len(self))))
+
+    def fingerprint(self) -> str:
+        """Content hash of ids, inputs and targets: "the same test set" means equal prints."""
+        digest = hashlib.sha256("\n".join(self.sample_ids).encode())
+        for tensor in (self.word_vectors, self.word_mask, self.input_steps, self.step_mask,
+                       self.target_steps):
+            if tensor is not None:
+                digest.update(tensor.contiguous().numpy().tobytes())
+        return digest.hexdigest()
+
+
+
+def check_choices(kind: str, method: str, learning_target: str) -> None:
+    """Raise ConfigError unless kind/method/learning_target are known values."""
+    for what, value, allowed in (("kind", kind, KINDS), ("method", method, METHODS),
+                                 ("learning_target", learning_target, LEARNING_TARGETS)):
+        if value not in allowed:
+            raise ConfigError(f"{what} {value!r} is unknown: use one of {list(allowed)}")
+
+
+def _steps(frame: pl.DataFrame, column: str, dim: int) -> Tensor:
+    values = np.asarray(frame.get_column(column).to_numpy(), dtype=np.float32)
+    return torch.from_numpy(values.reshape(len(frame), MAX_STEPS, dim).copy())
+
+
+def _mask(frame: pl.DataFrame, column: str) -> Tensor:
+    values = np.asarray(frame.get_column(column).to_numpy(), dtype=bool).reshape(len(frame),
+                                                                                 MAX_STEPS)
+    mask = torch.from_numpy(values.copy())
+    # The encoders treat padding as a tail (paper VI-A: "zero-paddings ... to their tails").
+    gaps = (mask[:, 1:] & ~mask[:, :-1]).any(dim=1)
+    if gaps.any():
+        bad = frame.get_column("sample_id").filter(pl.Series(gaps.numpy())).head(3).to_list()
+        raise InputError(f"samples: {column} must be valid steps first, then padding; samples "
+                         f"{bad} have a gap: rebuild them with build_samples")
+    return mask
+
+
+def to_sample_set(frame: pl.DataFrame, kind: str) -> SampleSet:
+    """`samples` rows (one kind) as tensors, in the frame's row order."""
+    return SampleSet(
+        sample_ids=tuple(frame.get_column("sample_id").to_list()),
+        word_vectors=_steps(frame, "word_vectors", WORD_DIM),
+        word_mask=_mask(frame, "word_mask"),
+        input_steps=_steps(frame, "input_steps", STEP_DIM) if kind == "listening" else None,
+        step_mask=_mask(frame, "step_mask"),
+        target_steps=_steps(frame, "target_steps", STEP_DIM),
+    )
+
+
+def load_samples(
+    settings: Settings, show: str, kind: str, method: str, learning_target: str
+) -> dict[str, SampleSet]:
+    """The train/val/test samples of one show, kind, method and learning target, by split."""
+    check_choices(kind, method, learning_target)
+    frame = io.scan("samples", settings).filter(
+        (pl.col("show") == show) & (pl.col("kind") == kind) & (pl.col("method") == method)
+    )
+    rows = select_learning_target(frame, learning_target).sort("sample_id").collect()
+    splits = {split: to_sample_set(rows.filter(pl.col("split") == split), kind)
+              for split in ("train", "val", "test")}
+    if not len(splits["train"]):
+        raise InputError(
+            f"samples: no training samples for show={show!r}, kind={kind!r}, method={method!r}, "
+            f"learning_target={learning_target!r} ({rows.height} rows in other splits): run "
+            "build_samples for this show first"
+        )
+    return splits
+
+
+def predict(model: nn.Module, batch: SampleSet) -> Tensor:
+    """The model's steps (B, T, S) for a batch, with the inputs its kind takes."""
+    if model.KIND == "listening":
+        if batch.input_steps is None:
+            raise InputError("a listening model needs the speaker's input_steps")
+        return model(batch.word_vectors, batch.word_mask, batch.input_steps, batch.step_mask)
+    return model(batch.word_vectors, batch.word_mask)
+
+
+@torch.inference_mode()
+def predict_all(model: nn.Module, samples: SampleSet, batch_size: int = 1024) -> Tensor:
+    """Predictions (N, T, S) for every sample, in eval mode."""
+    model.eval()
+    return torch.cat([predict(model, batch) for batch in samples.batches(batch_size)])

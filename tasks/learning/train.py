@@ -1,0 +1,423 @@
+"""Stage `train_model`: fit a listening or speaking model on the `samples` table (paper VI-A).
+
+Paper values as defaults: Adam, learning rate 0.01, batch size 64, the eq. (3) loss. Instead
+of the paper's fixed 40000 epochs, training stops early when the validation L (eq. 4) has not
+improved by `min_delta` for `patience` epochs, and the best epoch's weights are kept.
+
+Reproducible: the model is initialised from `seed`, batches are shuffled by a generator seeded
+from it, and deterministic algorithms are switched on for the duration of the fit (CPU).
+
+Crash-safe: after every epoch the whole training state (weights, optimizer, shuffling
+generator, early-stopping counters, history, the MLflow run id) is written atomically to
+``<data root>/checkpoints/<run key>/last.pt``. Calling `train` again with the same inputs
+finds it and continues from the next epoch in the same MLflow run; the run key is a hash of the
+data fingerprint, the config and the code, so changed inputs never resume a stale state. The
+resumed fit is bit-identical to an uninterrupted one.
+
+Tracked in MLflow (tasks/core/mlflow_store.py): every config field as a param, the samples
+fingerprint,
+per-epoch train loss / validation L and S_c, the loss curve, and the best model logged with
+`mlflow.pytorch` in the pickle format (loads back as `ListeningModel`/`SpeakingModel`; the
+default pt2 export would load as a GraphModule) and registered (tasks/learning/registry.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mlflow
+import mlflow.pytorch
+import numpy as np
+import torch
+from prefect import task
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from models.losses import seq2seq_loss
+from models.metrics import score
+from models.seq2seq import Seq2SeqConfig, build_model
+from storage_schemas import io, layout
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.settings import Settings
+from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD_DIM
+from tasks.core import mlflow_store
+from tasks.core.caching import canonical, stage_cache
+from tasks.learning import registry
+from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FILE = "last.pt"
+# The code whose change must not resume an old checkpoint (nor hit an old cache entry).
+CODE_MODULES = ("tasks.learning.train", "models.seq2seq", "models.losses", "models.metrics")
+
+
+def model_config(hidden_size: int = 360, num_layers: int = 1) -> Seq2SeqConfig:
+    """The seq2seq sizes for gesturebot's samples (paper V: 360-D words and steps, 7 steps)."""
+    return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=STEP_DIM, max_steps=MAX_STEPS,
+                         hidden_size=hidden_size, num_layers=num_layers)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How a model is trained; every field is logged as an MLflow param."""
+
+    model: Seq2SeqConfig = field(default_factory=lambda: model_config())
+    learning_rate: float = 0.01  # paper VI-A
+    batch_size: int = 64  # paper VI-A
+    # Early stopping replaces the paper's 40000 epochs: stop after `patience` epochs without a
+    # validation-L improvement larger than `min_delta`.
+    max_epochs: int = 300
+    patience: int = 20
+    min_delta: float = 1e-4
+    # Not in the paper: clips the gradient norm, which keeps Adam at lr 0.01 from the LSTM
+    # gradient spikes seen in early epochs. None disables it.
+    grad_clip_norm: float | None = 5.0
+    seed: int = 0
+    # Intra-op threads while fitting. 1 by default: these small LSTM products gain little
+    # from more, and on busy cores OpenMP threads spin-wait for each other (measured here:
+    # 20 tiny epochs took 12-28 s with 2 threads on 2 loaded cores, 1.6-3.8 s with 1).
+    num_threads: int = 1
+    eval_batch_size: int = 1024
+    progress: bool = True  # tqdm bar over epochs
+    resume: bool = True  # continue from a checkpoint with the same run key
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not self.learning_rate > 0:
+            problems.append(f"learning_rate must be > 0, got {self.learning_rate}")
+        for name in ("batch_size", "max_epochs", "patience", "eval_batch_size", "num_threads"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.min_delta < 0:
+            problems.append(f"min_delta must be >= 0, got {self.min_delta}")
+        if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
+            problems.append(f"grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
+        if problems:
+            raise ConfigError("TrainConfig: " + "; ".join(problems))
+
+    def run_key_fields(self) -> dict[str, Any]:
+        """The fields that change the trained model (progress/resume do not)."""
+        fields = canonical(self)
+        fields.pop("progress")
+        fields.pop("resume")
+        return fields
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What `train` produced: the MLflow run, the registered model version and its metrics."""
+
+    run_id: str
+    experiment_id: str
+    model_uri: str  # models:/<name>/<version>
+    model_name: str
+    model_version: str
+    show: str
+    kind: str
+    method: str
+    learning_target: str
+    dataset_fingerprint: str
+    metrics: dict[str, float]
+    checkpoint_dir: str
+    config: TrainConfig
+
+
+@dataclass(frozen=True)
+class EpochRecord:
+    epoch: int  # 1-based
+    train_loss: float
+    val_L: float
+    val_S_c: float
+    monitored: float  # the value early stopping watches (val_L, or train_loss without val)
+    improved: bool
+    seconds: float
+    samples_per_s: float
+
+
+@dataclass
+class FitResult:
+    history: list[EpochRecord]
+    best_epoch: int
+    best_state: dict[str, Tensor]
+    stopped_early: bool
+    resumed_from: int  # epochs already done when this call started (0: fresh)
+
+
+@contextmanager
+def deterministic(num_threads: int) -> Iterator[None]:
+    """Deterministic torch algorithms and `num_threads` threads inside the block (restored)."""
+    previous = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous[0])
+        torch.set_num_threads(previous[1])
+
+
+def seeded_model(kind: str, config: TrainConfig) -> nn.Module:
+    """A fresh model initialised from `config.seed` without touching the global RNG."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        return build_model(kind, config.model)
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write `state` atomically: a kill mid-write leaves the previous checkpoint intact."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = path.with_name(f"{layout.TEMP_PREFIX}{path.name}")
+    torch.save(state, temp)
+    os.replace(temp, path)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    return torch.load(path, weights_only=True)
+
+
+def fit(
+    model: nn.Module,
+    train_set: SampleSet,
+    val_set: SampleSet | None,
+    config: TrainConfig,
+    checkpoint_path: Path | None = None,
+    *,
+    on_epoch: Callable[[EpochRecord], None] | None = None,
+    meta: dict[str, Any] | None = None,
+) -> FitResult:
+    """Train `model` in place with Adam and early stopping; checkpoint after every epoch.
+
+    A checkpoint at `checkpoint_path` whose `meta` equals `meta` is resumed. `on_epoch` runs
+    after each epoch, before that epoch's checkpoint is written (an exception there leaves
+    the previous epoch's checkpoint as the resume point).
+    """
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(config.seed)
+    monitor_val = val_set is not None and len(val_set) > 0
+    if not monitor_val:
+        log.warning("no validation samples: early stopping watches the training loss instead")
+    history: list[EpochRecord] = []
+    best_value, best_epoch, bad_epochs = float("inf"), 0, 0
+    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    saved = load_checkpoint(checkpoint_path) if checkpoint_path and config.resume else None
+    if saved is not None and saved["meta"] == (meta or {}):
+        model.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        generator.set_state(saved["generator"])
+        history = [EpochRecord(**r) for r in saved["history"]]
+        best_value, best_epoch = saved["best_value"], saved["best_epoch"]
+        bad_epochs, best_state = saved["bad_epochs"], saved["best_state"]
+        log.info("resuming %s after epoch %d", checkpoint_path, len(history))
+    resumed_from = len(history)
+    stopped = bool(history) and bad_epochs >= config.patience
+
+    bar = tqdm(total=config.max_epochs, initial=resumed_from, desc=f"train {model.KIND}",
+               unit="epoch", disable=not config.progress, leave=False)
+    with deterministic(config.num_threads):
+        for epoch in range(resumed_from + 1, config.max_epochs + 1):
+            if stopped:
+                break
+            started = time.perf_counter()
+            model.train()
+            total = 0.0
+            for index in torch.randperm(len(train_set), generator=generator).split(
+                    config.batch_size):
+                batch = train_set.take(index)
+                loss = seq2seq_loss(predict(model, batch), batch.target_steps, batch.step_mask)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                loss = loss.detach()
+                if config.grad_clip_norm is not None:
+                    nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
+                optimizer.step()
+                total += loss.item() * len(index)
+            train_loss = total / len(train_set)
+            seconds = time.perf_counter() - started
+            if monitor_val:
+                val_scores = score(predict_all(model, val_set, config.eval_batch_size),
+                                   val_set.target_steps, val_set.step_mask, N_KEYPOINTS)
+                val_L, val_S_c = val_scores.L, val_scores.S_c
+            else:
+                val_L = val_S_c = float("nan")
+            monitored = val_L if monitor_val else train_loss
+            improved = monitored < best_value - config.min_delta
+            if improved:
+                best_value, best_epoch, bad_epochs = monitored, epoch, 0
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            else:
+                bad_epochs += 1
+            record = EpochRecord(epoch, train_loss, val_L, val_S_c, monitored, improved,
+                                 seconds, len(train_set) / seconds)
+            history.append(record)
+            stopped = bad_epochs >= config.patience
+            if on_epoch is not None:
+                on_epoch(record)
+            if checkpoint_path is not None:
+                save_checkpoint(checkpoint_path, {
+                    "meta": meta or {}, "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
+                    "history": [dataclasses.asdict(r) for r in history], "best_value": best_value,
+                    "best_epoch": best_epoch, "bad_epochs": bad_epochs,
+                    "best_state": best_state,
+                })
+            bar.update(1)
+            bar.set_postfix(loss=f"{train_loss:.4f}", val_L=f"{val_L:.4f}")
+    bar.close()
+    return FitResult(history, best_epoch, best_state, stopped, resumed_from)
+
+
+def _code_version() -> str:
+    digest = hashlib.sha256()
+    for name in CODE_MODULES:
+        digest.update(Path(importlib.import_module(name).__file__).read_bytes())
+    return digest.hexdigest()
+
+
+def run_key(show: str, kind: str, method: str, learning_target: str, config: TrainConfig,
+            dataset_fingerprint: str) -> str:
+    """12 hex digits naming one training (inputs + config + code): its checkpoint folder."""
+    payload = {"show": show, "kind": kind, "method": method, "target": learning_target,
+               "config": config.run_key_fields(), "data": dataset_fingerprint,
+               "code": _code_version()}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def pip_requirements() -> list[str]:
+    """What a logged model needs besides gesturebot itself (explicit: inference costs ~17 s)."""
+    return [f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}"]
+
+
+def _plot_loss_curve(history: list[EpochRecord], title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    epochs = [r.epoch for r in history]
+    ax.plot(epochs, [r.train_loss for r in history], label="train loss (eq. 3)")
+    ax.plot(epochs, [r.val_L for r in history], label="validation L (eq. 4)")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("mean step error norm")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def train(
+    settings: Settings,
+    show: str,
+    kind: str,
+    method: str,
+    learning_target: str,
+    config: TrainConfig = TrainConfig(),
+) -> TrainResult:
+    """Train, track and register one model; resumes a crashed run with the same inputs."""
+    check_choices(kind, method, learning_target)
+    splits = load_samples(settings, show, kind, method, learning_target)
+    fingerprint = io.fingerprint("samples", settings, method=method, kind=kind, show=show)
+    key = run_key(show, kind, method, learning_target, config, fingerprint)
+    folder = Path(layout.checkpoints_dir(settings, f"{show}-{kind}-{method}-{learning_target}"
+                                                   f"-{key}"))
+    checkpoint = folder / CHECKPOINT_FILE
+    saved = load_checkpoint(checkpoint) if config.resume else None
+    if saved is not None and saved["meta"].get("result"):
+        log.info("training %s already finished: returning its result", folder)
+        return _result_from_json(saved["meta"]["result"], config)
+    run_id = saved["meta"]["run_id"] if saved is not None else None
+
+    tags = {"gesturebot.kind": kind, "gesturebot.method": method, "gesturebot.show": show,
+            "gesturebot.learning_target": learning_target, "gesturebot.run_key": key}
+    with mlflow_store.start_run(settings, show, run_name=f"{kind}-{method}-{learning_target}",
+                            run_id=run_id, tags=tags) as run:
+        run_id = run.info.run_id
+        if saved is None:
+            mlflow.log_params(mlflow_store.flatten_params(config))
+            mlflow.log_params({"show": show, "kind": kind, "method": method,
+                               "learning_target": learning_target,
+                               "dataset_fingerprint": fingerprint,
+                               "train_samples": len(splits["train"]),
+                               "val_samples": len(splits["val"]),
+                               "test_samples": len(splits["test"])})
+
+        def log_epoch(record: EpochRecord) -> None:
+            values = {"train_loss": record.train_loss, "epoch_seconds": record.seconds,
+                      "train_samples_per_s": record.samples_per_s}
+            if not np.isnan(record.val_L):
+                values |= {"val_L": record.val_L, "val_S_c": record.val_S_c}
+            mlflow.log_metrics(values, step=record.epoch)
+
+        model = seeded_model(kind, config)
+        meta = {"key": key, "run_id": run_id}
+        fitted = fit(model, splits["train"], splits["val"], config, checkpoint,
+                     on_epoch=log_epoch, meta=meta)
+        model.load_state_dict(fitted.best_state)
+        best = fitted.history[fitted.best_epoch - 1]
+        metrics = {"best_epoch": float(fitted.best_epoch), "epochs": float(len(fitted.history)),
+                   "best_train_loss": best.train_loss, "best_val_L": best.val_L,
+                   "best_val_S_c": best.val_S_c}
+        mlflow.log_metrics({k: v for k, v in metrics.items() if not np.isnan(v)})
+        figure = _plot_loss_curve(fitted.history, f"{show} {kind} ({method})")
+        mlflow.log_figure(figure, "plots/loss_curve.png")
+        figure.clear()
+        info = mlflow.pytorch.log_model(model.eval(), name="model", serialization_format="pickle",
+                                        pip_requirements=pip_requirements())
+        version = registry.register_model(settings, info.model_uri, kind, tags={
+            **tags, "gesturebot.dataset_fingerprint": fingerprint})
+    result = TrainResult(
+        run_id=run_id, experiment_id=run.info.experiment_id,
+        model_uri=f"models:/{version.name}/{version.version}", model_name=version.name,
+        model_version=str(version.version), show=show, kind=kind, method=method,
+        learning_target=learning_target, dataset_fingerprint=fingerprint, metrics=metrics,
+        checkpoint_dir=str(folder), config=config,
+    )
+    saved = load_checkpoint(checkpoint)
+    saved["meta"] = {**saved["meta"], "result": _result_to_json(result)}
+    save_checkpoint(checkpoint, saved)
+    return result
+
+
+def _result_to_json(result: TrainResult) -> str:
+    fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+    fields.pop("config")
+    return json.dumps(fields, sort_keys=True)
+
+
+def _result_from_json(text: str, config: TrainConfig) -> TrainResult:
+    return TrainResult(**json.loads(text), config=config)
+
+
+@task(name="train_model", retries=1, retry_delay_seconds=5,
+      **stage_cache(tables={"samples": ("method", "kind", "show")}, code=CODE_MODULES))
+def train_model(
+    settings: Settings,
+    show: str,
+    kind: str,
+    method: str,
+    learning_target: str,
+    config: TrainConfig = TrainConfig(),
+) -> TrainResult:
+    """Train one listening/speaking model (a retry resumes from the last epoch's checkpoint)."""
+    from prefect import get_run_logger
+
+    result = train(settings, show, kind, method, learning_target, config)
+    get_run_logger().info("%s %s/%s: best val L %.4f at epoch %d -> %s", show, kind, method,
+                          result.metrics["best_val_L"], result.metrics["best_epoch"],
+                          result.model_uri)
+    return result

@@ -1,0 +1,1 @@
+"""Motion synthesis (paper VI-A): generated keypoints -> avatar video and Pepper joint timeline."""

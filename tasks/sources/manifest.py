@@ -1,0 +1,423 @@
+"""Show manifests (`infra/shows/<show>.toml`): which videos make a show, and who its host is.
+
+A manifest is validated when loaded; every error names the file and the field and says what to
+write instead. Paths in a manifest are relative to the manifest file. Example:
+
+    [show]
+    name = "ellen"                      # path-safe id: tables are partitioned by it
+    title = "The Ellen DeGeneres Show"
+    host = "Ellen DeGeneres"
+    host_side = "left"                  # where the host sits on screen: left | right
+
+    [host_enrollment]                   # a sample of the host's voice, either
+    file = "enrollment/ellen.wav"       #   an audio file, or
+    # video = "dQw4w9WgXcQ"             #   a span of one of the show's videos
+    # start_s = 12.0
+    # end_s = 24.0
+
+    [segmentation]                      # tasks.audio.speakers.SegmentationConfig fields
+    min_clip_s = 1.0
+
+    [filters]
+    max_videos = 200
+    date_after = "2015-01-01"
+
+    [[sources]]
+    channel = "https://www.youtube.com/@TheEllenShow"
+
+Source entries hold exactly one of: `youtube` (video ids), `url` (video/page urls), `playlist`,
+`channel`, `files` (local paths or globs; captions beside them with the same stem are used) or
+`synth` (options for the generated Synth Show). `youtube`, `url` and `files` take a string or a
+list of strings.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import glob
+import hashlib
+import re
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, unquote, urlparse
+
+from storage_schemas import layout
+from storage_schemas.core.errors import ConfigError, InvalidIdError
+from tasks.audio.speakers import SegmentationConfig
+
+HOST_SIDES = ("left", "right")
+SOURCE_KEYS = ("youtube", "url", "playlist", "channel", "files", "synth")
+CAPTION_SUFFIXES = (".json3", ".vtt", ".srt")  # sidecar captions, in order of preference
+MEDIA_SUFFIXES = (".mp4", ".mkv", ".webm", ".mov", ".avi", ".m4v")
+_YOUTUBE_ID = re.compile(r"[A-Za-z0-9_-]{11}")
+_YOUTUBE_HOSTS = ("youtube.com", "www.youtube.com", "m.youtube.com", "youtu.be",
+                  "music.youtube.com")
+_SLUG_BAD = re.compile(r"[^A-Za-z0-9._-]+")
+_LANGUAGE_TAG = re.compile(r"[a-z]{2,3}(?:-[A-Za-z0-9]+)*")  # en, en-US, en-orig
+
+
+@dataclass(frozen=True)
+class HostEnrollment:
+    """A sample of the host's voice: an audio file, a span of a show video, or the generator's."""
+
+    file: Path | None = None
+    video: str | None = None
+    start_s: float | None = None
+    end_s: float | None = None
+    generated: bool = False  # the Synth Show generator writes the host's enrollment audio
+
+    def __post_init__(self) -> None:
+        forms = sum([self.file is not None, self.video is not None, self.generated])
+        if forms != 1:
+            raise ConfigError("give exactly one of `file`, `video` (with start_s/end_s) or "
+                              "`generated = true`")
+        if self.video is not None:
+            if self.start_s is None or self.end_s is None:
+                raise ConfigError("a `video` enrollment needs start_s and end_s (seconds)")
+            if not 0 <= self.start_s < self.end_s:
+                raise ConfigError(f"start_s={self.start_s}, end_s={self.end_s}: need "
+                                  "0 <= start_s < end_s")
+        elif self.start_s is not None or self.end_s is not None:
+            raise ConfigError("start_s/end_s only go with `video`")
+
+
+@dataclass(frozen=True)
+class Filters:
+    """Which videos of a channel/playlist/folder to take (newest first for channels)."""
+
+    max_videos: int | None = None
+    date_after: dt.date | None = None  # upload date, inclusive
+    date_before: dt.date | None = None  # upload date, inclusive
+    min_duration_s: float | None = None
+    max_duration_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_videos is not None and self.max_videos < 1:
+            raise ConfigError(f"max_videos={self.max_videos} must be >= 1")
+        if self.date_after and self.date_before and self.date_after > self.date_before:
+            raise ConfigError(f"date_after={self.date_after} is after "
+                              f"date_before={self.date_before}")
+        if (self.min_duration_s is not None and self.max_duration_s is not None
+                and self.min_duration_s > self.max_duration_s):
+            raise ConfigError("min_duration_s must not exceed max_duration_s")
+
+
+@dataclass(frozen=True)
+class Source:
+    """One video to fetch or ingest, or a collection (playlist/channel/synth) that expands."""
+
+    kind: str  # youtube | url | playlist | channel | local | synth
+    location: str  # id, url, absolute file path, or "synth"
+    video_id: str | None = None  # known before any network call for youtube/url/local
+    captions: Path | None = None  # sidecar captions of a local file
+    options: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+
+    @property
+    def is_collection(self) -> bool:
+        return self.kind in ("playlist", "channel", "synth")
+
+
+@dataclass(frozen=True)
+class ShowManifest:
+    """A validated show manifest; `sources` are expanded (globs resolved, ids derived)."""
+
+    path: Path
+    name: str
+    title: str
+    host: str
+    host_side: str
+    enrollment: HostEnrollment
+    segmentation: SegmentationConfig
+    filters: Filters
+    sources: tuple[Source, ...]
+
+    @classmethod
+    def load(cls, path: str | Path) -> ShowManifest:
+        path = Path(path).resolve()
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"show manifest {path} does not exist; manifests live in "
+                              "infra/shows/<show>.toml") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"show manifest {path}: not valid TOML ({exc})") from None
+        return cls.from_dict(data, path)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], path: Path) -> ShowManifest:
+        where = str(path)
+        _only_keys(data, ("show", "host_enrollment", "segmentation", "filters", "sources"), where)
+        show = _table(data, "show", where, required=True)
+        _only_keys(show, ("name", "title", "host", "host_side"), f"{where} [show]")
+        name = _string(show, "name", f"{where} [show]")
+        try:
+            layout.validate_id(name, "show name")
+        except InvalidIdError as exc:
+            raise ConfigError(f"{where} [show] name: {exc}") from None
+        host_side = _string(show, "host_side", f"{where} [show]")
+        if host_side not in HOST_SIDES:
+            raise ConfigError(f"{where} [show] host_side={host_side!r}: write one of "
+                              f"{list(HOST_SIDES)} (the side of the screen the host sits on)")
+        enrollment = _enrollment(_table(data, "host_enrollment", where, required=True),
+                                 path.parent, f"{where} [host_enrollment]")
+        segmentation = SegmentationConfig.from_mapping(
+            _table(data, "segmentation", where), f"{where} [segmentation]")
+        filters = _filters(_table(data, "filters", where), f"{where} [filters]")
+        raw_sources = data.get("sources")
+        if not isinstance(raw_sources, list) or not raw_sources:
+            raise ConfigError(f"{where}: no [[sources]]; add at least one, e.g. "
+                              '[[sources]] channel = "https://www.youtube.com/@..." or '
+                              'files = "videos/*.mp4"')
+        sources: list[Source] = []
+        for i, entry in enumerate(raw_sources):
+            sources.extend(_sources(entry, path.parent, f"{where} [[sources]] #{i + 1}"))
+        _check_unique_ids(sources, where)
+        return cls(path=path, name=name, title=str(show.get("title", name)),
+                   host=_string(show, "host", f"{where} [show]"), host_side=host_side,
+                   enrollment=enrollment, segmentation=segmentation, filters=filters,
+                   sources=tuple(sources))
+
+    def enrollment_file(self) -> Path:
+        """The enrollment audio file, checked to exist (file form only)."""
+        if self.enrollment.file is None:
+            raise ConfigError(f"{self.path} [host_enrollment]: not a `file` enrollment")
+        if not self.enrollment.file.is_file():
+            raise ConfigError(
+                f"{self.path} [host_enrollment] file: {self.enrollment.file} does not exist; "
+                "record or cut ~10 s of the host talking alone and put it there"
+            )
+        return self.enrollment.file
+
+
+def _only_keys(table: dict[str, Any], allowed: tuple[str, ...], where: str) -> None:
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown}; allowed: {list(allowed)}")
+
+
+def _table(data: dict[str, Any], key: str, where: str, required: bool = False) -> dict[str, Any]:
+    value = data.get(key)
+    if value is None:
+        if required:
+            raise ConfigError(f"{where}: missing table [{key}]")
+        return {}
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: `{key}` must be a table ([{key}]), not {type(value).__name__}")
+    return value
+
+
+def _string(table: dict[str, Any], key: str, where: str) -> str:
+    value = table.get(key)
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{where} {key}: required, a non-empty string")
+    return value.strip()
+
+
+def _strings(value: Any, where: str) -> list[str]:
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not items or not all(
+            isinstance(v, str) and v.strip() for v in items):
+        raise ConfigError(f"{where}: a non-empty string or list of strings")
+    return [v.strip() for v in items]
+
+
+def _number(table: dict[str, Any], key: str, where: str) -> float | None:
+    value = table.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{where} {key}={value!r}: must be a number (seconds)")
+    return float(value)
+
+
+def _enrollment(table: dict[str, Any], base: Path, where: str) -> HostEnrollment:
+    _only_keys(table, ("file", "video", "start_s", "end_s", "generated"), where)
+    file = table.get("file")
+    if file is not None and not isinstance(file, str):
+        raise ConfigError(f"{where} file: must be a path string relative to the manifest")
+    video = table.get("video")
+    if video is not None:
+        if not isinstance(video, str):
+            raise ConfigError(f"{where} video: must be a YouTube id/url or a local video's id")
+        video = video_id_of(video) or video
+        try:
+            layout.validate_id(video, "video")
+        except InvalidIdError as exc:
+            raise ConfigError(f"{where} video: {exc}; write a YouTube id/url or the stem of "
+                              "a local file") from None
+    generated = table.get("generated", False)
+    if not isinstance(generated, bool):
+        raise ConfigError(f"{where} generated: must be true or false")
+    try:
+        return HostEnrollment(
+            file=(base / file).resolve() if file is not None else None, video=video,
+            start_s=_number(table, "start_s", where), end_s=_number(table, "end_s", where),
+            generated=generated)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _date(table: dict[str, Any], key: str, where: str) -> dt.date | None:
+    value = table.get(key)
+    if value is None:
+        return None
+    if isinstance(value, dt.datetime):
+        return value.date()
+    if isinstance(value, dt.date):
+        return value
+    if isinstance(value, str):
+        try:
+            return dt.date.fromisoformat(value)
+        except ValueError:
+            pass
+    raise ConfigError(f"{where} {key}={value!r}: write a date as YYYY-MM-DD")
+
+
+def _filters(table: dict[str, Any], where: str) -> Filters:
+    _only_keys(table, ("max_videos", "date_after", "date_before", "min_duration_s",
+                       "max_duration_s"), where)
+    max_videos = table.get("max_videos")
+    if max_videos is not None and (isinstance(max_videos, bool) or not isinstance(max_videos,
+                                                                                  int)):
+        raise ConfigError(f"{where} max_videos={max_videos!r}: must be a whole number")
+    try:
+        return Filters(max_videos=max_videos, date_after=_date(table, "date_after", where),
+                       date_before=_date(table, "date_before", where),
+                       min_duration_s=_number(table, "min_duration_s", where),
+                       max_duration_s=_number(table, "max_duration_s", where))
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def slug(text: str) -> str:
+    """A path-safe id from free text (file stems, url paths)."""
+    cleaned = _SLUG_BAD.sub("-", text).strip("-.")[:100]
+    return cleaned or "video"
+
+
+def video_id_of(value: str) -> str | None:
+    """The YouTube id in an id or a watch/shorts/youtu.be url, else None."""
+    if _YOUTUBE_ID.fullmatch(value):
+        return value
+    parsed = urlparse(value)
+    if parsed.hostname not in _YOUTUBE_HOSTS:
+        return None
+    if parsed.hostname == "youtu.be":
+        candidate = parsed.path.strip("/")
+    elif parsed.path.startswith(("/shorts/", "/live/", "/embed/")):
+        candidate = parsed.path.split("/")[2]
+    else:
+        candidate = (parse_qs(parsed.query).get("v") or [""])[0]
+    return candidate if _YOUTUBE_ID.fullmatch(candidate) else None
+
+
+def url_video_id(url: str) -> str:
+    """A stable id for a non-YouTube url: its file stem plus a short hash of the whole url."""
+    stem = Path(unquote(urlparse(url).path)).stem or urlparse(url).hostname or "video"
+    return f"{slug(stem)[:80]}-{hashlib.sha1(url.encode()).hexdigest()[:8]}"
+
+
+def sidecar_captions(media: Path) -> Path | None:
+    """Captions beside a local video with the same stem, json3 first, then vtt, then srt.
+
+    `show.vtt` or, as yt-dlp names them, with a language tag: `show.en.vtt`, `show.en-US.vtt`.
+    """
+    for suffix in CAPTION_SUFFIXES:
+        exact = media.with_suffix(suffix)
+        if exact.is_file():
+            return exact
+        tagged = sorted(p for p in media.parent.glob(f"{glob.escape(media.stem)}.*{suffix}")
+                        if _LANGUAGE_TAG.fullmatch(p.name[len(media.stem) + 1:-len(suffix)]))
+        if tagged:
+            return tagged[0]
+    return None
+
+
+def _sources(entry: Any, base: Path, where: str) -> list[Source]:
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: each [[sources]] entry must be a table")
+    kinds = [k for k in SOURCE_KEYS if k in entry]
+    if len(kinds) != 1 or set(entry) - set(SOURCE_KEYS):
+        raise ConfigError(f"{where}: give exactly one of {list(SOURCE_KEYS)} per entry "
+                          f"(found keys {sorted(entry)})")
+    kind = kinds[0]
+    value = entry[kind]
+    if kind == "youtube":
+        out = []
+        for item in _strings(value, f"{where} youtube"):
+            vid = video_id_of(item)
+            if vid is None:
+                raise ConfigError(f"{where} youtube: {item!r} is not a YouTube video id (11 "
+                                  "characters) or watch url; playlists and channels have their "
+                                  "own keys")
+            out.append(Source("youtube", f"https://www.youtube.com/watch?v={vid}", vid))
+        return out
+    if kind == "url":
+        out = []
+        for item in _strings(value, f"{where} url"):
+            if urlparse(item).scheme not in ("http", "https"):
+                raise ConfigError(f"{where} url: {item!r} is not an http(s) url")
+            vid = video_id_of(item)
+            out.append(Source("youtube", item, vid) if vid else
+                       Source("url", item, url_video_id(item)))
+        return out
+    if kind in ("playlist", "channel"):
+        (item,) = _strings(value, f"{where} {kind}")[:1]
+        if urlparse(item).scheme not in ("http", "https"):
+            raise ConfigError(f"{where} {kind}: {item!r} must be an http(s) url, e.g. "
+                              "https://www.youtube.com/@TheEllenShow")
+        return [Source(kind, item)]
+    if kind == "synth":
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} synth: a table of Synth Show options, e.g. "
+                              "synth = { n_episodes = 4, seed = 0 }")
+        return [Source("synth", "synth", options=dict(value))]
+    out = []
+    for pattern in _strings(value, f"{where} files"):
+        full = pattern if Path(pattern).is_absolute() else str(base / pattern)
+        matches = sorted(Path(p).resolve() for p in glob.glob(full, recursive=True))
+        media = [p for p in matches if p.is_file() and p.suffix.lower() in MEDIA_SUFFIXES]
+        if not media:
+            raise ConfigError(f"{where} files: {pattern!r} matches no video file "
+                              f"({', '.join(MEDIA_SUFFIXES)}) under {base}")
+        out.extend(Source("local", str(p), slug(p.stem), captions=sidecar_captions(p))
+                   for p in media)
+    return out
+
+
+def _check_unique_ids(sources: list[Source], where: str) -> None:
+    seen: dict[str, str] = {}
+    for source in sources:
+        if source.video_id is None:
+            continue
+        if source.video_id in seen and seen[source.video_id] != source.location:
+            raise ConfigError(f"{where}: two sources give video id {source.video_id!r} "
+                              f"({seen[source.video_id]} and {source.location}); rename one file")
+        seen[source.video_id] = source.location
+
+
+def enrollment_input(manifest: ShowManifest, videos: Sequence[dict[str, object]],
+                     generated: str | None = None) -> tuple[str, tuple[float, float] | None]:
+    """(path, span) of the host's enrollment audio for `segment_speakers`.
+
+    A `file` enrollment is that file; a `video` one is a span of that video's media (it must be
+    one of the show's downloaded videos); a `generated` one is the generator's wav, `generated`.
+    """
+    enrollment = manifest.enrollment
+    if enrollment.file is not None:
+        return str(manifest.enrollment_file()), None
+    if enrollment.video is not None:
+        for row in videos:
+            if row["video_id"] == enrollment.video and row["status"] == "ok":
+                return str(row["media_path"]), (float(enrollment.start_s or 0),
+                                                float(enrollment.end_s or 0))
+        raise ConfigError(
+            f"{manifest.path} [host_enrollment] video: {enrollment.video!r} is not among the "
+            "show's downloaded videos (check its id, or the videos table for its failure)")
+    if generated is None:
+        raise ConfigError(f"{manifest.path} [host_enrollment] generated: the Synth Show "
+                          "generator must run first and hand over its enrollment wav")
+    return generated, None

@@ -1,0 +1,258 @@
+"""Speaker segmentation: pure steps on synthetic voices (fake VAD/embedder), the real models on
+the real two-speaker sample, and clip rows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from storage_schemas.core.errors import ConfigError, InputError
+from tasks.audio.speakers import (
+    DROP_OTHER,
+    ReferenceTurn,
+    SegmentationConfig,
+    SpeakerModels,
+    Turn,
+    WindowScores,
+    clip_rows,
+    embed_enrollment,
+    pure_windows,
+    quietest_point,
+    read_rttm,
+    reference_changes,
+    score_segmentation,
+    segment_audio,
+    speech_regions,
+    viterbi_two_states,
+    window_spans,
+)
+from tests.helpers import shared_fixture
+
+SR = 16_000
+TONES = {"host": 200.0, "guest": 600.0, "other": 1500.0}
+
+
+class EnergyVAD:
+    """Speech = loud 32 ms frames (the synthetic voices are tones over silence)."""
+
+    frame_s = 512 / SR
+
+    def speech_probability(self, wav: np.ndarray) -> np.ndarray:
+        n = len(wav) // 512
+        rms = np.sqrt(np.mean(wav[: n * 512].reshape(n, 512) ** 2, axis=1))
+        return np.clip(rms / 0.05, 0, 1).astype(np.float32)
+
+
+class BandEmbedder:
+    """A 'voice embedding' = normalised power in three frequency bands around the tones."""
+
+    def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
+        out = []
+        for start, end in spans:
+            spec = np.abs(np.fft.rfft(wav[start:end])) ** 2
+            freqs = np.fft.rfftfreq(end - start, 1 / SR)
+            bands = [spec[(freqs > lo) & (freqs < hi)].sum()
+                     for lo, hi in ((100, 400), (400, 1000), (1000, 2500))]
+            v = np.asarray(bands) + 1e-3 * sum(bands)
+            out.append(v / np.linalg.norm(v))
+        return np.asarray(out, dtype=np.float32)
+
+
+FAKE = SpeakerModels(vad=EnergyVAD(), embedder=BandEmbedder())
+
+
+def voices(script: list[tuple[str, float]], seed: int = 0) -> np.ndarray:
+    """Concatenated tone 'turns' (speaker, seconds), 'pause' = near-silence."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for who, seconds in script:
+        t = np.arange(int(seconds * SR)) / SR
+        if who == "pause":
+            parts.append(0.001 * rng.standard_normal(len(t)))
+        else:
+            parts.append(0.3 * np.sin(2 * np.pi * TONES[who] * t)
+                         + 0.002 * rng.standard_normal(len(t)))
+    return np.concatenate(parts).astype(np.float32)
+
+
+def test_config_validation_names_the_field() -> None:
+    with pytest.raises(ConfigError, match="hop_s"):
+        SegmentationConfig(hop_s=0)
+    with pytest.raises(ConfigError, match="min_clip_s"):
+        SegmentationConfig(min_clip_s=5, max_clip_s=2)
+    with pytest.raises(ConfigError, match="windows_s"):
+        SegmentationConfig(windows_s=(10.0,))
+    with pytest.raises(ConfigError, match=r"show.toml \[segmentation\].*unknown.*bogus"):
+        SegmentationConfig.from_mapping({"bogus": 1}, "show.toml [segmentation]")
+    assert SegmentationConfig.from_mapping({"windows_s": [1.2]}, "x").windows_s == (1.2,)
+
+
+def test_speech_regions_hysteresis_and_min_lengths() -> None:
+    prob = np.array([0, 0.9, 0.9, 0.4, 0.9, 0, 0, 0, 0.9, 0, 0, 0.8, 0.8, 0.8, 0.1])
+    regions = speech_regions(prob, 0.1, threshold=0.5, min_speech_s=0.15, min_silence_s=0.15)
+    # 0.4 stays above the low threshold (0.35); the lone 0.9 at frame 8 is too short.
+    assert regions.ravel().tolist() == pytest.approx([0.1, 0.5, 1.1, 1.4])
+
+
+def test_window_spans_cover_each_region() -> None:
+    spans = window_spans(np.array([[0.0, 0.5], [1.0, 3.0]]), window_s=1.0, hop_s=0.4)
+    assert spans[0].tolist() == [0.0, 0.5]  # a short region is one window
+    assert spans[1].tolist() == [1.0, 2.0]
+    assert 3.0 - 0.2 <= spans[-1][1] <= 3.0  # the tail is covered to within half a hop
+    assert all(b - a == pytest.approx(1.0) for a, b in spans[1:])
+
+
+def test_viterbi_penalty_removes_blips() -> None:
+    score = np.array([1, 1, 1, -0.2, 1, 1, -1, -1, -1, -1])
+    assert viterbi_two_states(score, 0.0).tolist() == [0, 0, 0, 1, 0, 0, 1, 1, 1, 1]
+    assert viterbi_two_states(score, 0.5).tolist() == [0, 0, 0, 0, 0, 0, 1, 1, 1, 1]
+
+
+def test_quietest_point_is_the_middle_of_the_pause() -> None:
+    prob = np.ones(100)
+    prob[40:50] = 0.0
+    assert quietest_point(prob, 0.01, 0.2, 0.8) == pytest.approx(0.45)
+
+
+def test_two_voices_cut_in_the_pauses_and_host_found_by_enrollment() -> None:
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 2.5), ("pause", 0.25),
+                  ("host", 3.0), ("pause", 0.3), ("guest", 2.0)])
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, SegmentationConfig())
+    turns = segment_audio(wav, enrollment, FAKE, SegmentationConfig())
+    assert [t.speaker for t in turns] == ["host", "guest", "host", "guest"]
+    cuts = [t.start_s for t in turns[1:]]
+    assert cuts == pytest.approx([3.15, 5.925, 9.2], abs=0.1)  # inside the pauses
+    assert all(t.confidence > 0.8 for t in turns)
+
+    # the same audio with the guest's voice enrolled swaps the names
+    guest = embed_enrollment(voices([("guest", 2.0)], seed=2), FAKE, SegmentationConfig())
+    swapped = segment_audio(wav, guest, FAKE, SegmentationConfig())
+    assert [t.speaker for t in swapped] == ["guest", "host", "guest", "host"]
+
+
+def test_a_long_window_over_a_change_loses_its_vote() -> None:
+    """Long windows whose finer windows disagree on the voice straddle a change: impure."""
+    fine = WindowScores(spans_s=np.array([[0.0, 1.0], [0.5, 1.5], [1.0, 2.0], [2.0, 3.0]]),
+                        margin=np.array([-0.1, 0.05, 0.12, 0.1]), best=np.ones(4))
+    long = np.array([[0.0, 1.6], [1.0, 2.6], [1.4, 3.0], [2.5, 3.5]])
+    # [0, 1.6] holds a guest window and a host one; [2.5, 3.5] holds no finer window at all
+    assert pure_windows(long, fine).tolist() == [False, True, True, True]
+
+
+@pytest.mark.parametrize(("who", "expected"), [("host", "host"), ("guest", "guest")])
+def test_one_voice_is_not_split_in_two(who: str, expected: str) -> None:
+    """A monologue (or a video without the host) stays one speaker, not two clusters."""
+    wav = voices([(who, 4.0), ("pause", 0.4), (who, 3.0), ("pause", 0.3), (who, 4.0)])
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, SegmentationConfig())
+    turns = segment_audio(wav, enrollment, FAKE, SegmentationConfig())
+    assert {t.speaker for t in turns} == {expected}
+
+
+def test_long_videos_cluster_a_subsample_and_score_every_window() -> None:
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 2.5), ("pause", 0.25),
+                  ("host", 3.0), ("pause", 0.3), ("guest", 2.0)])
+    config = SegmentationConfig(max_cluster_windows=12)  # ~50 windows per scale here
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    turns = segment_audio(wav, enrollment, FAKE, config)
+    full = segment_audio(wav, enrollment, FAKE, SegmentationConfig())
+    assert [(t.speaker, round(t.start_s, 2)) for t in turns] == \
+        [(t.speaker, round(t.start_s, 2)) for t in full]
+
+
+def test_third_voice_becomes_other_and_is_dropped() -> None:
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 3.0), ("pause", 0.3),
+                  ("other", 2.0), ("pause", 0.3), ("host", 3.0)])
+    config = SegmentationConfig()
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    turns = segment_audio(wav, enrollment, FAKE, config)
+    assert [t.speaker for t in turns] == ["host", "guest", "other", "host"]
+    rows = clip_rows("show", "vid", turns, config)
+    other = rows[2]
+    assert other["kept"] is False and other["drop_reason"] == DROP_OTHER
+    assert other["confidence"] == 0.0
+    assert [r["clip_id"] for r in rows] == ["vid-c0000", "vid-c0001", "vid-c0002", "vid-c0003"]
+
+
+def test_min_and_max_clip_lengths() -> None:
+    wav = voices([("host", 9.0), ("pause", 0.4), ("host", 9.0), ("pause", 0.3),
+                  ("guest", 0.6), ("pause", 0.3), ("host", 2.0)])
+    config = SegmentationConfig(max_clip_s=12.0, min_clip_s=1.0)
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    turns = segment_audio(wav, enrollment, FAKE, config)
+    assert all(t.duration_s <= 12.0 for t in turns)
+    # the 18 s host turn is split at its pause (9.0-9.4 s), not in the middle of speech
+    assert turns[0].speaker == turns[1].speaker == "host"
+    assert turns[0].end_s == pytest.approx(9.2, abs=0.1)
+    rows = clip_rows("s", "v", turns, config)
+    short = [r for r in rows if r["speaker"] == "guest"]
+    assert len(short) == 1 and short[0]["kept"] is False
+    assert "shorter than min_clip_s" in short[0]["drop_reason"]
+
+
+def test_enrollment_without_speech_is_an_input_error() -> None:
+    with pytest.raises(InputError, match="no speech"):
+        embed_enrollment(voices([("pause", 2.0)]), FAKE, SegmentationConfig())
+
+
+def test_scoring_matches_boundaries_one_to_one() -> None:
+    reference = [ReferenceTurn(0, 2, "a"), ReferenceTurn(2.2, 4, "b"), ReferenceTurn(3, 3.5, "a"),
+                 ReferenceTurn(4.1, 6, "a")]
+    # the turn inside b's turn is an interjection: changes are at 2.1 and 4.05 only
+    assert reference_changes(reference) == pytest.approx([2.1, 4.05])
+    turns = [Turn(0, 2.0, "host", 1), Turn(2.0, 2.5, "guest", 1), Turn(2.5, 4.0, "guest", 1),
+             Turn(4.0, 6, "guest", 1)]
+    score = score_segmentation(turns, reference, {"a": "host", "b": "guest"})
+    assert score.boundary_precision == 1.0 and score.boundary_recall == 0.5
+    assert score.label_accuracy == pytest.approx((2.0 + 1.3 + 0) / (2.0 + 1.3 + 1.9), abs=0.01)
+
+
+@pytest.mark.slow
+def test_real_models_on_the_real_sample() -> None:
+    """silero-vad + resemblyzer on the real conversation: near the benchmark's numbers."""
+    from tasks.audio.decode import decode_audio_file
+
+    audio = decode_audio_file(shared_fixture("audio/sample.wav"))
+    reference = read_rttm(shared_fixture("audio/sample.rttm"))
+    config = SegmentationConfig()
+    models = SpeakerModels.load()
+    enrollment = embed_enrollment(audio.slice(10.57, 14.49), models, config)
+    turns = segment_audio(audio.samples, enrollment, models, config)
+    score = score_segmentation(turns, reference, {"speaker90": "host", "speaker91": "guest"})
+    assert score.label_accuracy >= 0.95
+    assert score.boundary_f1 >= 0.8
+    # Sheila's "Hello?" (7.63-8.16 s) runs into Diane's reply with no silence between: the 1.6 s
+    # windows starting there straddle the change, and the 1.0 s ones decide it (guest)
+    assert {t.speaker for t in turns if t.start_s <= 7.9 < t.end_s} == {"guest"}
+    # the host's longest turn is labelled host, the guest's longest guest
+    at = {t.speaker: t for t in turns if t.start_s <= 12.0 < t.end_s or t.start_s <= 25 < t.end_s}
+    assert at["host"].start_s <= 12.0 < at["host"].end_s
+    assert at["guest"].start_s <= 25.0 < at["guest"].end_s
+    # one speaker alone is one voice: Sheila's long turn is all guest, Diane's all host
+    sheila = segment_audio(audio.slice(21.8, 28.4), enrollment, models, config)
+    diane = segment_audio(audio.slice(10.6, 14.4), enrollment, models, config)
+    assert {t.speaker for t in sheila} == {"guest"}
+    assert {t.speaker for t in diane} == {"host"}
+
+
+@pytest.mark.slow
+def test_real_models_on_a_synth_show_episode() -> None:
+    """The generator's two espeak voices: accuracy >= 0.97 against its turn truth."""
+    from math import gcd
+
+    from scipy.signal import resample_poly
+
+    synth = pytest.importorskip("tasks.sources.synth_show")
+    truth = synth.generate_truth(synth.SynthShowConfig(n_episodes=1, min_duration_s=25,
+                                                       max_duration_s=35), 0)
+    g = gcd(SR, truth.sample_rate)
+
+    def to_16k(x: np.ndarray) -> np.ndarray:
+        return resample_poly(x, SR // g, truth.sample_rate // g).astype(np.float32)
+
+    models, config = SpeakerModels.load(), SegmentationConfig()
+    turns = segment_audio(to_16k(truth.audio), embed_enrollment(to_16k(truth.enrollment),
+                                                                models, config), models, config)
+    reference = [ReferenceTurn(t.start_s, t.end_s, t.speaker) for t in truth.turns]
+    score = score_segmentation(turns, reference, {"host": "host", "guest": "guest"})
+    assert score.label_accuracy >= 0.97
+    assert score.boundary_f1 >= 0.9

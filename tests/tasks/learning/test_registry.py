@@ -1,0 +1,131 @@
+"""Registry: versions per kind, `champion` moves only on a win on the same test set."""
+
+from __future__ import annotations
+
+import mlflow
+import mlflow.pytorch
+import pytest
+import torch
+
+from models import SpeakingModel
+from models.metrics import score
+from storage_schemas.core.errors import InputError
+from storage_schemas.core.skeleton import N_KEYPOINTS
+from tasks.core import mlflow_store
+from tasks.learning import registry
+from tasks.learning.evaluate import evaluate, evaluate_model
+from tasks.learning.registry import CHAMPION, promote, promote_champion, record_test_scores
+from tasks.learning.sample_sets import load_samples, predict_all
+from tasks.learning.train import TrainConfig, model_config, pip_requirements, train, train_model
+from tests.models.factories import write_samples
+
+TINY = TrainConfig(model=model_config(hidden_size=8), max_epochs=3, patience=50,
+                   batch_size=32, progress=False)
+NAME = "gesturebot-speaking"
+
+
+@pytest.fixture
+def evaluated(settings):
+    """One trained + evaluated speaking model (version 1) on the factory data."""
+    write_samples(settings, kinds=("speaking",), per_video=8)
+    trained = train(settings, "tiny", "speaking", "vector", "both", TINY)
+    return trained, evaluate(settings, trained)
+
+
+def _new_version(settings, method: str = "vector", seed: int = 1) -> str:
+    """Log and register an untrained model (a stand-in candidate) and return its version."""
+    torch.manual_seed(seed)
+    with mlflow_store.start_run(settings, "tiny", run_name="candidate"):
+        info = mlflow.pytorch.log_model(SpeakingModel(model_config(hidden_size=8)).eval(),
+                                        name="model", serialization_format="pickle",
+                                        pip_requirements=pip_requirements())
+    tags = {"gesturebot.show": "tiny", "gesturebot.kind": "speaking",
+            "gesturebot.method": method, "gesturebot.learning_target": "both"}
+    return str(registry.register_model(settings, info.model_uri, "speaking", tags).version)
+
+
+def test_champion_moves_only_when_the_candidate_wins_and_loads_by_alias(settings, evaluated):
+    trained, result = evaluated
+    first = promote(settings, NAME, trained.model_version)
+    assert first.promoted and first.reason == "no champion yet"
+
+    fingerprint, best_L = result.test_fingerprint, result.scores["seq2seq"].L
+    worse = _new_version(settings)
+    record_test_scores(settings, NAME, worse, fingerprint, best_L + 1.0, 9.0)
+    kept = promote(settings, NAME, worse)
+    assert not kept.promoted and kept.champion_version == trained.model_version
+    assert kept.champion_L == pytest.approx(best_L) and "not better" in kept.reason
+    client = mlflow_store.client(settings)
+    assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == trained.model_version
+    assert "not better" in client.get_model_version(NAME, worse).tags["gesturebot.promotion"]
+
+    better = _new_version(settings, seed=2)
+    record_test_scores(settings, NAME, better, fingerprint, best_L / 2, 9.0)
+    assert promote(settings, NAME, better).promoted
+    assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == better
+
+    mlflow_store.configure(settings)
+    model = mlflow.pytorch.load_model(f"models:/{NAME}@{CHAMPION}")
+    assert isinstance(model, SpeakingModel)
+    test_set = load_samples(settings, "tiny", "speaking", "vector", "both")["test"]
+    out = model.generate(test_set.word_vectors[:1], test_set.word_mask[:1])
+    assert out.shape == (1, 7, 360) and torch.isfinite(out).all()
+
+
+def test_a_champion_measured_on_another_test_set_is_rescored_on_the_candidates(
+        settings, evaluated):
+    trained, result = evaluated
+    assert promote(settings, NAME, trained.model_version).promoted
+    record_test_scores(settings, NAME, trained.model_version, "an older test set", 0.0, 9.0)
+    candidate = _new_version(settings)
+    record_test_scores(settings, NAME, candidate, result.test_fingerprint, 1e9, 9.0)
+    outcome = promote(settings, NAME, candidate)
+    # the champion's recorded 0.0 is from another test set: it must not be compared
+    test_set = load_samples(settings, "tiny", "speaking", "vector", "both")["test"]
+    mlflow_store.configure(settings)
+    champion = mlflow.pytorch.load_model(trained.model_uri)
+    expected = score(predict_all(champion, test_set), test_set.target_steps,
+                     test_set.step_mask, N_KEYPOINTS).L
+    assert outcome.champion_L == pytest.approx(expected) and not outcome.promoted
+    assert "re-scored" in outcome.reason
+
+
+def test_a_champion_of_another_method_is_kept_unless_forced(settings, evaluated):
+    trained, result = evaluated
+    assert promote(settings, NAME, trained.model_version).promoted
+    candidate = _new_version(settings, method="global")
+    record_test_scores(settings, NAME, candidate, "global test set", 0.001, 9.0)
+    outcome = promote(settings, NAME, candidate)
+    assert not outcome.promoted and "not comparable" in outcome.reason
+    assert promote(settings, NAME, candidate, force=True).promoted
+
+
+def test_an_unevaluated_version_cannot_be_promoted(settings):
+    write_samples(settings, kinds=("speaking",), per_video=2)
+    version = _new_version(settings)
+    with pytest.raises(InputError, match="evaluate it first"):
+        promote(settings, NAME, version)
+
+
+def test_prefect_tasks_train_evaluate_promote_and_publish_tables(settings, prefect_harness):
+    from prefect import flow
+    from prefect.artifacts import Artifact
+
+    write_samples(settings, kinds=("speaking",), per_video=8)
+
+    @flow
+    def pipeline():
+        trained = train_model(settings, "tiny", "speaking", "vector", "both", TINY)
+        result = evaluate_model(settings, trained)
+        return trained, result, promote_champion(settings, trained.model_name,
+                                                 trained.model_version)
+
+    trained, result, promotion = pipeline()
+    assert promotion.promoted and result.beats_mean_pose in (True, False)
+    artifact = Artifact.get("tiny-speaking-vector-both-test")
+    assert artifact is not None and "mean pose" in str(artifact.data)
+    assert Artifact.get("tiny-speaking-vector-both-table-iv") is not None
+
+    again, _, _ = pipeline()  # same inputs, config and code: a cache hit, no new run
+    assert again.run_id == trained.run_id
+    assert len(mlflow_store.client(settings).search_model_versions(f"name='{NAME}'")) == 1

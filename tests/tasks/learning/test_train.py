@@ -1,0 +1,200 @@
+"""Training stage: samples -> tensors, Adam + early stopping, checkpoints and resume, MLflow."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import mlflow.pytorch
+import polars as pl
+import pytest
+import torch
+
+from models import SpeakingModel
+from storage_schemas import io
+from storage_schemas.core.errors import ConfigError, InputError
+from tasks.core import mlflow_store
+from tasks.learning.sample_sets import load_samples, predict_all, to_sample_set
+from tasks.learning.train import (
+    CHECKPOINT_FILE,
+    TrainConfig,
+    fit,
+    load_checkpoint,
+    model_config,
+    seeded_model,
+    train,
+)
+from tests.helpers import REPO_ROOT
+from tests.models.factories import make_rows, write_samples
+
+SMALL = TrainConfig(model=model_config(hidden_size=16), max_epochs=4, patience=50,
+                    batch_size=16, progress=False)
+
+
+def test_load_samples_splits_by_video_and_filters_the_learning_target(settings):
+    write_samples(settings, kinds=("speaking",))
+    both = load_samples(settings, "tiny", "speaking", "vector", "both")
+    assert {k: len(v) for k, v in both.items()} == {"train": 64, "val": 16, "test": 16}
+    assert both["train"].word_vectors.shape == (64, 7, 360)
+    assert both["train"].input_steps is None
+    assert list(both["train"].sample_ids) == sorted(both["train"].sample_ids)
+    hosts = load_samples(settings, "tiny", "speaking", "vector", "host")
+    expected = io.read("samples", settings, kind="speaking", split="train", target_role="host")
+    assert set(hosts["train"].sample_ids) == set(expected.get_column("sample_id"))
+    assert len(hosts["train"]) == 32
+
+
+def test_load_samples_explains_missing_data_and_bad_masks(settings):
+    with pytest.raises(InputError, match="run build_samples"):
+        load_samples(settings, "tiny", "speaking", "vector", "both")
+    with pytest.raises(ConfigError, match="learning_target"):
+        load_samples(settings, "tiny", "speaking", "vector", "jimmy")
+    rows = make_rows("speaking", "vector", "tiny", "v0", 2, seed=0)
+    io.write_partition("samples", rows, settings, method="vector", kind="speaking",
+                       show="tiny", video_id="v0")
+    frame = io.read("samples", settings)
+    gap = [True, False, True] + [False] * 4  # padding must be a tail (paper VI-A)
+    masks = [gap] + frame.get_column("word_mask").to_list()[1:]
+    frame = frame.with_columns(pl.Series("word_mask", masks, dtype=pl.Array(pl.Boolean, 7)))
+    with pytest.raises(InputError, match="gap"):
+        to_sample_set(frame, "speaking")
+
+
+def test_train_config_is_validated():
+    with pytest.raises(ConfigError, match="learning_rate"):
+        TrainConfig(learning_rate=0)
+    with pytest.raises(ConfigError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    assert TrainConfig().learning_rate == 0.01 and TrainConfig().batch_size == 64  # paper
+
+
+def test_fit_overfits_a_tiny_dataset_to_near_zero_loss(settings):
+    write_samples(settings, kinds=("listening",), per_video=4)
+    data = load_samples(settings, "tiny", "listening", "vector", "both")
+    config = TrainConfig(model=model_config(hidden_size=32), max_epochs=150, patience=150,
+                         batch_size=16, progress=False)
+    model = seeded_model("listening", config)
+    result = fit(model, data["train"], None, config)
+    first, last = result.history[0].train_loss, result.history[-1].train_loss
+    assert last < 0.05 * first, (first, last)
+
+
+def test_early_stopping_keeps_the_best_epoch(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")
+    config = TrainConfig(model=model_config(hidden_size=16), max_epochs=200, patience=2,
+                         min_delta=10.0, batch_size=16, progress=False)
+    result = fit(seeded_model("speaking", config), data["train"], data["val"], config)
+    # min_delta 10 is never met after epoch 1: stop after `patience` more epochs
+    assert result.stopped_early and len(result.history) == 3 and result.best_epoch == 1
+
+
+def test_fit_resumes_after_a_crash_bit_identical_to_an_uninterrupted_run(settings, tmp_path):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")
+    reference = seeded_model("speaking", SMALL)
+    expected = fit(reference, data["train"], data["val"], SMALL)
+
+    def crash(record):
+        if record.epoch == 3:
+            raise RuntimeError("power cut")
+
+    checkpoint = tmp_path / "run" / CHECKPOINT_FILE
+    with pytest.raises(RuntimeError, match="power cut"):
+        fit(seeded_model("speaking", SMALL), data["train"], data["val"], SMALL, checkpoint,
+            on_epoch=crash, meta={"key": "k"})
+    assert len(load_checkpoint(checkpoint)["history"]) == 2  # epoch 3 never checkpointed
+
+    resumed_model = seeded_model("speaking", SMALL)
+    resumed = fit(resumed_model, data["train"], data["val"], SMALL, checkpoint,
+                  meta={"key": "k"})
+    assert resumed.resumed_from == 2
+    assert [r.epoch for r in resumed.history] == [1, 2, 3, 4]
+    assert [r.train_loss for r in resumed.history] == [r.train_loss for r in expected.history]
+    for name, value in reference.state_dict().items():
+        assert torch.equal(value, resumed_model.state_dict()[name]), name
+
+    other = fit(seeded_model("speaking", SMALL), data["train"], data["val"], SMALL, checkpoint,
+                meta={"key": "another run"})
+    assert other.resumed_from == 0  # a checkpoint of other inputs is never resumed
+
+
+def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(settings):
+    write_samples(settings, kinds=("speaking",))
+    result = train(settings, "tiny", "speaking", "vector", "both", SMALL)
+    client = mlflow_store.client(settings)
+    run = client.get_run(result.run_id)
+    assert run.info.status == "FINISHED"
+    assert client.get_experiment(run.info.experiment_id).name == "gesturebot/tiny"
+    params = run.data.params
+    assert params["learning_rate"] == "0.01" and params["model.hidden_size"] == "16"
+    assert params["dataset_fingerprint"] == io.fingerprint(
+        "samples", settings, method="vector", kind="speaking", show="tiny")
+    assert [m.step for m in client.get_metric_history(result.run_id, "val_L")] == [1, 2, 3, 4]
+    artifacts = {a.path for a in client.list_artifacts(result.run_id, "plots")}
+    assert "plots/loss_curve.png" in artifacts
+    assert str(settings.data_root) in run.info.artifact_uri  # artifacts under the data root
+
+    assert result.model_uri == "models:/gesturebot-speaking/1"
+    version = client.get_model_version("gesturebot-speaking", "1")
+    assert version.tags["gesturebot.method"] == "vector" and version.run_id == result.run_id
+    mlflow_store.configure(settings)
+    model = mlflow.pytorch.load_model(result.model_uri)
+    assert isinstance(model, SpeakingModel) and model.config.hidden_size == 16
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")
+    assert predict_all(model, data["test"]).shape == (16, 7, 360)
+
+    again = train(settings, "tiny", "speaking", "vector", "both", SMALL)
+    assert again.run_id == result.run_id and again.model_version == "1"  # idempotent
+    assert len(client.search_model_versions("name='gesturebot-speaking'")) == 1
+
+
+_TRAIN_SCRIPT = """
+import sys
+import torch
+torch.set_num_threads(1)
+from storage_schemas.core.settings import Settings
+from tests.tasks.learning.test_train import KILL_CONFIG
+from tasks.learning.train import train
+train(Settings(data_root=sys.argv[1]), "tiny", "speaking", "vector", "both", KILL_CONFIG)
+"""
+KILL_CONFIG = TrainConfig(model=model_config(hidden_size=16), max_epochs=120, patience=500,
+                          batch_size=16, progress=False)
+
+
+@pytest.mark.slow
+def test_a_killed_training_resumes_from_its_last_epoch_in_the_same_run(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
+    process = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, settings.data_root],
+                               cwd=REPO_ROOT, env=env)
+    checkpoints = Path(settings.data_root) / "checkpoints"
+    deadline = time.monotonic() + 120
+    saved = None
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            found = list(checkpoints.glob(f"*/{CHECKPOINT_FILE}"))
+            saved = load_checkpoint(found[0]) if found else None
+            if saved is not None and len(saved["history"]) >= 2:
+                process.send_signal(signal.SIGKILL)
+                break
+            time.sleep(0.05)
+    finally:
+        process.kill()
+        process.wait()
+    assert saved is not None and process.returncode == -signal.SIGKILL, "not killed mid-run"
+    done_before = len(saved["history"])
+    assert 2 <= done_before < KILL_CONFIG.max_epochs
+
+    result = train(settings, "tiny", "speaking", "vector", "both", KILL_CONFIG)
+    assert result.run_id == saved["meta"]["run_id"]  # the same MLflow run continues
+    assert result.metrics["epochs"] == KILL_CONFIG.max_epochs
+    client = mlflow_store.client(settings)
+    steps = {m.step for m in client.get_metric_history(result.run_id, "train_loss")}
+    assert steps == set(range(1, KILL_CONFIG.max_epochs + 1))
+    assert client.get_run(result.run_id).info.status == "FINISHED"

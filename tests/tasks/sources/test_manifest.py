@@ -1,0 +1,158 @@
+"""Show manifests: the shipped examples load; every mistake names the file and the field."""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+import pytest
+
+from storage_schemas.core.errors import ConfigError
+from tasks.sources.manifest import ShowManifest, sidecar_captions, url_video_id, video_id_of
+from tests.helpers import REPO_ROOT
+
+SHOWS = REPO_ROOT / "infra" / "shows"
+
+BASE = """
+[show]
+name = "demo"
+host = "Host Name"
+host_side = "left"
+
+[host_enrollment]
+file = "host.wav"
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "demo.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("show", "channel"), [
+    ("ellen", "https://www.youtube.com/@TheEllenShow"),
+    ("fallon", "https://www.youtube.com/@fallontonight"),
+])
+def test_real_show_manifests_use_the_channel_and_a_filter(show: str, channel: str) -> None:
+    manifest = ShowManifest.load(SHOWS / f"{show}.toml")
+    assert manifest.name == show
+    assert [(s.kind, s.location) for s in manifest.sources] == [("channel", channel)]
+    assert manifest.filters.max_videos and manifest.filters.date_after
+    assert manifest.host_side in ("left", "right")
+    assert manifest.enrollment.file is not None
+
+
+def test_synth_manifest() -> None:
+    manifest = ShowManifest.load(SHOWS / "synth.toml")
+    assert manifest.enrollment.generated
+    assert manifest.sources[0].kind == "synth" and manifest.sources[0].options["n_episodes"] >= 1
+
+
+def test_all_source_kinds_and_settings(tmp_path: Path) -> None:
+    (tmp_path / "videos").mkdir()
+    for name in ("a.mp4", "b.mp4", "b.en.vtt", "notes.txt"):
+        (tmp_path / "videos" / name).write_text("x")
+    path = write(tmp_path, BASE + """
+[segmentation]
+min_clip_s = 0.5
+windows_s = [1.2]
+
+[filters]
+max_videos = 3
+date_after = 2019-01-01
+date_before = "2019-12-31"
+
+[[sources]]
+youtube = ["dQw4w9WgXcQ", "https://youtu.be/9bZkp7q19f0"]
+
+[[sources]]
+url = "https://example.org/media/Episode%201.mp4"
+
+[[sources]]
+playlist = "https://www.youtube.com/playlist?list=PL123"
+
+[[sources]]
+files = "videos/*.mp4"
+""")
+    m = ShowManifest.load(path)
+    assert m.segmentation.min_clip_s == 0.5 and m.segmentation.windows_s == (1.2,)
+    assert m.filters.date_after == dt.date(2019, 1, 1)
+    assert m.filters.date_before == dt.date(2019, 12, 31)
+    kinds = [(s.kind, s.video_id) for s in m.sources]
+    assert kinds[:2] == [("youtube", "dQw4w9WgXcQ"), ("youtube", "9bZkp7q19f0")]
+    assert kinds[2][0] == "url" and kinds[2][1].startswith("Episode-1-")
+    assert kinds[3] == ("playlist", None)
+    assert kinds[4:] == [("local", "a"), ("local", "b")]
+    assert m.sources[4].captions is None
+    assert m.sources[5].captions == (tmp_path / "videos" / "b.en.vtt").resolve()
+    assert m.enrollment.file == (tmp_path / "host.wav").resolve()
+    with pytest.raises(ConfigError, match=r"demo.toml \[host_enrollment\] file.*does not exist"):
+        m.enrollment_file()
+
+
+@pytest.mark.parametrize(("snippet", "message"), [
+    ('[show]\nname = "bad/name"\nhost = "H"\nhost_side = "left"\n[host_enrollment]\n'
+     'file = "h.wav"\n[[sources]]\nyoutube = "dQw4w9WgXcQ"', r"\[show\] name.*path component"),
+    (BASE.replace('"left"', '"center"') + '[[sources]]\nyoutube = "dQw4w9WgXcQ"',
+     r"host_side='center'.*left"),
+    (BASE, r"no \[\[sources\]\]"),
+    (BASE + '[[sources]]\nyoutube = "short"', r"\[\[sources\]\] #1 youtube.*not a YouTube"),
+    (BASE + '[[sources]]\nyoutube = "dQw4w9WgXcQ"\nurl = "https://x.org/a.mp4"',
+     "exactly one of"),
+    (BASE + '[[sources]]\nfiles = "nothing/*.mp4"', "matches no video file"),
+    (BASE + '[[sources]]\nchannel = "TheEllenShow"', "must be an http"),
+    (BASE + '[filters]\nmax_videos = 0\n[[sources]]\nyoutube = "dQw4w9WgXcQ"',
+     r"\[filters\].*max_videos=0"),
+    (BASE + '[filters]\ndate_after = "2020-13-01"\n[[sources]]\nyoutube = "dQw4w9WgXcQ"',
+     "YYYY-MM-DD"),
+    (BASE + '[filters]\ndate_after = 2021-01-01\ndate_before = 2020-01-01\n'
+            '[[sources]]\nyoutube = "dQw4w9WgXcQ"', "is after"),
+    (BASE + '[segmentation]\nhop = 1\n[[sources]]\nyoutube = "dQw4w9WgXcQ"',
+     r"\[segmentation\].*unknown.*hop"),
+    (BASE + '[segmentation]\nmin_clip_s = 30\n[[sources]]\nyoutube = "dQw4w9WgXcQ"',
+     r"\[segmentation\].*min_clip_s"),
+    (BASE.replace('file = "host.wav"', 'video = "dQw4w9WgXcQ"')
+     + '[[sources]]\nyoutube = "dQw4w9WgXcQ"', "start_s and end_s"),
+    (BASE.replace('file = "host.wav"', 'file = "h.wav"\ngenerated = true')
+     + '[[sources]]\nyoutube = "dQw4w9WgXcQ"', "exactly one of `file`"),
+    (BASE + '[extra]\n[[sources]]\nyoutube = "dQw4w9WgXcQ"', r"unknown keys \['extra'\]"),
+    ("not toml = = =", "not valid TOML"),
+])
+def test_errors_name_file_and_field(tmp_path: Path, snippet: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as caught:
+        ShowManifest.load(write(tmp_path, snippet))
+    assert "demo.toml" in str(caught.value)
+
+
+def test_missing_manifest(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="does not exist"):
+        ShowManifest.load(tmp_path / "nope.toml")
+
+
+def test_duplicate_local_ids_are_refused(tmp_path: Path) -> None:
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "ep1.mp4").write_text("x")
+    path = write(tmp_path, BASE + '[[sources]]\nfiles = ["a/*.mp4", "b/*.mp4"]')
+    with pytest.raises(ConfigError, match="two sources give video id 'ep1'"):
+        ShowManifest.load(path)
+
+
+def test_ids() -> None:
+    assert video_id_of("https://www.youtube.com/watch?v=dQw4w9WgXcQ&t=42") == "dQw4w9WgXcQ"
+    assert video_id_of("https://www.youtube.com/shorts/dQw4w9WgXcQ") == "dQw4w9WgXcQ"
+    assert video_id_of("https://example.org/watch?v=dQw4w9WgXcQ") is None
+    a, b = url_video_id("http://h/x/clip.mp4"), url_video_id("http://h/y/clip.mp4")
+    assert a != b and a.startswith("clip-") and url_video_id("http://h/x/clip.mp4") == a
+
+
+def test_sidecar_prefers_json3_then_exact_stem(tmp_path: Path) -> None:
+    media = tmp_path / "show.mp4"
+    media.write_text("x")
+    assert sidecar_captions(media) is None
+    (tmp_path / "show.srt").write_text("x")
+    (tmp_path / "show.extra.vtt").write_text("x")  # another video's stem, not a language
+    assert sidecar_captions(media) == tmp_path / "show.srt"
+    (tmp_path / "show.en.json3").write_text("x")
+    assert sidecar_captions(media) == tmp_path / "show.en.json3"

@@ -1,0 +1,76 @@
+"""The layer rules hold, and `lint-imports` (run by `make lint`) fails when one is broken."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.helpers import REPO_ROOT
+
+PACKAGES = ("flows", "tasks", "storage_schemas", "models")
+LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
+
+
+def _copy_project(tmp_path: Path) -> Path:
+    for package in PACKAGES:
+        shutil.copytree(REPO_ROOT / package, tmp_path / package,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO_ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    return tmp_path
+
+
+def _lint(root: Path) -> subprocess.CompletedProcess[str]:
+    # PYTHONPATH first: the copy shadows the editable install (its finder comes after sys.path).
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    return subprocess.run([str(LINT_IMPORTS), "--no-cache"], cwd=root, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def _add_import(path: Path, statement: str) -> None:
+    text = path.read_text()
+    marker = "from __future__ import annotations\n"
+    assert marker in text, f"{path} has no __future__ import to insert after"
+    path.write_text(text.replace(marker, marker + statement + "\n", 1))
+
+
+def test_the_project_keeps_every_contract(tmp_path: Path) -> None:
+    result = _lint(_copy_project(tmp_path))
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "0 broken" in result.stdout
+
+
+@pytest.mark.parametrize(("module", "statement", "contract"), [
+    ("models/losses.py", "import storage_schemas.core.skeleton  # noqa",
+     "models is pure torch"),
+    ("storage_schemas/io.py", "import tasks.core.caching  # noqa",
+     "storage_schemas imports no tasks or flows"),
+    ("storage_schemas/core/errors.py", "import storage_schemas.table  # noqa",
+     "storage_schemas.core is the leaf"),
+    ("tasks/gesture/normalize.py", "import tasks.learning.samples  # noqa",
+     "tasks/ is layered as the pipeline"),
+    ("tasks/audio/speakers.py", "import flows.runtime  # noqa", "tasks imports no flows"),
+])
+def test_a_forbidden_import_breaks_its_contract(tmp_path: Path, module: str, statement: str,
+                                                contract: str) -> None:
+    root = _copy_project(tmp_path)
+    _add_import(root / module, statement)
+    result = _lint(root)
+    assert result.returncode != 0, result.stdout
+    broken = [line for line in result.stdout.splitlines() if "BROKEN" in line]
+    assert any(contract in line for line in broken), result.stdout
+
+
+def test_a_cycle_inside_tasks_breaks_the_acyclic_contract(tmp_path: Path) -> None:
+    root = _copy_project(tmp_path)
+    # audio and pose sit side by side; each importing the other is a cycle between siblings
+    _add_import(root / "tasks/audio/decode.py", "import tasks.pose.decode  # noqa")
+    _add_import(root / "tasks/pose/filters.py", "import tasks.audio.decode  # noqa")
+    result = _lint(root)
+    assert result.returncode != 0
+    assert "no import cycles" in "\n".join(
+        line for line in result.stdout.splitlines() if "BROKEN" in line), result.stdout
