@@ -146,10 +146,10 @@ def build_dataset(manifest: str, data_root: str | None = None,
                                r["captions_format"], settings,
                                audio_path=audio[r["video_id"]].audio_path)
              for r, c in zip(decoded, clips, strict=True)]
-    # Poses update the same clips partition as transcribe: one video's writers in sequence.
+    # Poses read the video's clips (segment_speakers' output) and write their own tables.
     poses = [estimate_poses.submit(name, r["video_id"], settings, configs.pose, show.host_side,
-                                   wait_for=[w])
-             for r, w in zip(decoded, words, strict=True)]
+                                   wait_for=[c])
+             for r, c in zip(decoded, clips, strict=True)]
     video_ids = [r["video_id"] for r in decoded]
     records += [*outcomes("segment_speakers", video_ids, clips),
                 *outcomes("transcribe", video_ids, words),

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from storage_schemas import TABLES, io
+from storage_schemas import TABLES, io, views
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings, apply_offline_env
 
@@ -46,13 +46,15 @@ def tables(
     view.add_column("table", no_wrap=True)
     view.add_column("rows", justify="right")
     view.add_column("partitions", justify="right")
+    view.add_column("version", justify="right")
     view.add_column("partitioned by")
     view.add_column("key")
     for name, spec in TABLES.items():
-        files = io.partition_files(spec, settings)
-        rows = io.scan(spec, settings).select(pl.len()).collect().item() if files else 0
-        view.add_row(name, str(rows), str(len(files)), "/".join(spec.partition_by) or "-",
-                     ", ".join(spec.primary_key))
+        version = io.table_version(spec, settings)
+        rows = io.scan(spec, settings).select(pl.len()).collect().item()
+        view.add_row(name, str(rows), str(len(io.partitions(spec, settings))),
+                     "-" if version is None else str(version),
+                     "/".join(spec.partition_by) or "-", ", ".join(spec.primary_key))
     console.print(view)
     if not schema:
         return
@@ -72,19 +74,24 @@ class OutputFormat(StrEnum):
 
 @app.command()
 def query(
-    sql: str = typer.Argument(..., help="polars SQL; every table is available by its name"),
+    sql: str = typer.Argument(..., help="polars SQL; every table and view by its name"),
     format: OutputFormat = typer.Option(OutputFormat.table, "--format", "-f"),
     output: Path | None = typer.Option(None, "--output", "-o", help="write to FILE"),
     limit: int = typer.Option(50, help="rows shown in table format (files get all rows)"),
 ) -> None:
     """Run SQL over all tables, e.g. `gesturebot query "select count(*) as n from poses"`."""
     settings = settings_from_env()
-    context = pl.SQLContext({name: io.scan(spec, settings) for name, spec in TABLES.items()})
+    # Each table is read at its current committed version: a build committing meanwhile is
+    # not seen half-way. Views (clip_status) are derived from the same snapshots.
+    frames = {name: io.scan(spec, settings) for name, spec in TABLES.items()}
+    context = pl.SQLContext({**frames, **{name: view(settings)
+                                          for name, view in views.VIEWS.items()}})
     try:
         result = context.execute(sql, eager=True)
     except Exception as exc:  # polars raises several types for bad SQL; all become one line
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        fail(f"query failed: {first} (tables: {', '.join(TABLES)})")
+        fail(f"query failed: {first} (tables: {', '.join(TABLES)}; views: "
+             f"{', '.join(views.VIEWS)})")
         return
     if format is OutputFormat.parquet and output is None:
         fail("--format parquet needs --output FILE")

@@ -60,8 +60,7 @@ def table_counts(settings: Settings) -> dict[str, int]:
     """Rows per table under the data root (0 for tables not written yet)."""
     counts = {}
     for name, spec in TABLES.items():
-        files = io.partition_files(spec, settings)
-        counts[name] = io.scan(spec, settings).select(pl.len()).collect().item() if files else 0
+        counts[name] = io.scan(spec, settings).select(pl.len()).collect().item()
     return counts
 
 

@@ -4,6 +4,7 @@
 """
 
 from storage_schemas import (
+    clip_poses,
     clips,
     normalization_stats,
     poses,
@@ -17,7 +18,8 @@ from storage_schemas.table import TableSpec
 
 TABLES: dict[str, TableSpec] = {
     module.TABLE.name: module.TABLE
-    for module in (videos, clips, words, poses, poses_normalized, normalization_stats, samples)
+    for module in (videos, clips, words, clip_poses, poses, poses_normalized,
+                   normalization_stats, samples)
 }
 
 

@@ -10,7 +10,9 @@ SOURCES = ("estimated", "ground_truth")
 
 TABLE = TableSpec(
     name="clips",
-    doc="Speaker turns: who speaks from start_s to end_s; `kept` after speaker and pose filters.",
+    doc=("Speaker turns: who speaks from start_s to end_s, kept or dropped by the speaker stage. "
+         "Written only by segment_speakers; `clip_status` (storage_schemas/views.py) joins the "
+         "pose verdict and has_words."),
     columns=(
         Column("show", pa.string()),
         Column("video_id", pa.string()),
@@ -21,11 +23,10 @@ TABLE = TableSpec(
         Column("speaker", pa.string(), choices=SPEAKERS, doc="who speaks in this clip"),
         Column("confidence", pa.float32(), bounds=(0, 1), doc="speaker-label confidence"),
         Column("source", pa.string(), choices=SOURCES),
-        Column("has_words", pa.bool_(), doc="captions or ASR gave words for this clip"),
-        Column("kept", pa.bool_()),
-        Column("drop_reason", pa.string(), nullable=True, doc="why a clip was dropped"),
-        Column("n_frames", pa.int32(), nullable=True, doc="pose frames written for the clip"),
-        Column("two_person_fraction", pa.float32(), nullable=True, bounds=(0, 1)),
+        Column("kept", pa.bool_(), doc="kept by the speaker stage (a host or guest turn, "
+               "long enough); the pose verdict is in `clip_poses`"),
+        Column("drop_reason", pa.string(), nullable=True,
+               doc="why the speaker stage dropped the clip"),
     ),
     primary_key=("clip_id",),
     partition_by=("show", "video_id"),

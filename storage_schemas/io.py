@@ -1,19 +1,38 @@
-"""The one Parquet writer and reader.
+"""The one writer and reader of every table: Delta Lake tables through `deltalake` (delta-rs).
 
-`write_partition` casts rows to the declared schema (a mismatch names the table, the column and
-sample rows), checks every declared invariant, and replaces the partition atomically: the file is
-written under a temporary name in the partition folder and renamed over `data.parquet`, so an
-exception or a kill mid-write leaves the previous partition intact and no temporary file behind.
-A partition is one file: writing it again replaces it, never duplicates rows.
+Each table is one Delta table, ``<data root>/tables/<table>/``, partitioned by its declared
+`partition_by` columns (hive folders). Why Delta (docs/cache.md, README "Data root"): a write
+is a commit to the table's transaction log, so
 
-`scan` returns a polars LazyFrame with an explicit hive schema, so filters on partition columns
-prune folders (polars infers `video_id=0012` as an integer otherwise; docs/design.md).
+* replacing one video's partition is ONE atomic commit (a predicate overwrite: the old files
+  are removed and the new ones added in the same log entry); a crash or `kill -9` mid-write
+  leaves the previous version, and a rerun never duplicates rows;
+* readers read a committed snapshot (a table version): the files a version names are never
+  modified, so a read during a rewrite sees the version before or after it, never a half;
+* concurrent writers are safe: delta-rs commits with put-if-absent (a local rename that never
+  replaces, S3 conditional put) and resolves or retries conflicting commits;
+* every table has versions: `WriteResult.version` and `table_version` give lineage, and
+  `scan(..., version=n)` reads the table as it was.
+
+`write_partition` casts rows to the declared schema (a mismatch names the table, the column
+and sample rows), checks every declared invariant, and replaces the partition. Rewriting a
+partition with exactly the rows it already holds commits nothing: the partition's fingerprint
+(and every cache key built on it) stays the same.
+
+`fingerprint` hashes the data files of the partitions asked for, as the log names them (paths
+relative to the table, sizes): no data is read, and a copied data root has the same
+fingerprints. A changed partition always gets new files, so a new fingerprint.
+
+`scan` returns a polars LazyFrame of the current (or a given) version with the declared
+column types; filters on partition columns skip the other partitions' files.
 """
 
 from __future__ import annotations
 
 import hashlib
-import uuid
+import logging
+import random
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -21,25 +40,55 @@ from typing import Any
 import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
-from pyarrow import fs as pafs
 
 from storage_schemas import get_table, layout
-from storage_schemas.core.errors import InvariantError, SchemaError
+from storage_schemas.core.errors import InvariantError, SchemaError, StorageError
 from storage_schemas.core.settings import Settings
 from storage_schemas.table import SAMPLE_ROWS, TableSpec
 
+log = logging.getLogger(__name__)
+
 Rows = pa.Table | pl.DataFrame | list[dict[str, Any]]
+
+# Commits that lose a race to another writer are retried (delta-rs retries some conflicts
+# itself; a conflicting replace of the same partition, or two writers creating a table at
+# once, come back here).
+COMMIT_ATTEMPTS = 8
+EMPTY_FINGERPRINT_OF = "no files"
 
 
 @dataclass(frozen=True)
 class WriteResult:
-    """What a write produced: where, how many rows, and the content hash of the file."""
+    """What a write committed: the partition, its rows, the table version and fingerprint.
+
+    `version` is the table version holding this partition's content (the new commit, or the
+    earlier one when the rows were already there). `fingerprint` is `fingerprint(...)` of the
+    partition right after the write: the cache contract compares it with the table later to
+    tell whether the output is still the one this write made (tasks/core/caching.py).
+    """
 
     table: str
-    path: str
+    partition: tuple[tuple[str, str], ...]
     rows: int
-    sha256: str
+    version: int
+    fingerprint: str
+    committed: bool = True  # False: the partition already held exactly these rows
+
+    @property
+    def partition_values(self) -> dict[str, str]:
+        return dict(self.partition)
+
+    def where(self) -> str:
+        """`table[key=value, ...]`, for messages."""
+        inside = ", ".join(f"{k}={v}" for k, v in self.partition)
+        return f"{self.table}[{inside}]"
+
+
+# --------------------------------------------------------------------------- conforming rows
+
+
+def _spec(table: str | TableSpec) -> TableSpec:
+    return get_table(table) if isinstance(table, str) else table
 
 
 def _as_arrow(table: TableSpec, rows: Rows) -> pa.Table:
@@ -132,111 +181,267 @@ def check_invariants(table: TableSpec, data: pa.Table, partition: Mapping[str, s
         raise InvariantError(f"table {table.name}: " + "; ".join(problems))
 
 
-def write_partition(
-    table: str | TableSpec, rows: Rows, settings: Settings, **partition: str
-) -> WriteResult:
-    """Validate `rows` and atomically replace the partition given by `partition`."""
-    spec = get_table(table) if isinstance(table, str) else table
+# --------------------------------------------------------------------------- the Delta tables
+
+
+def storage_options(settings: Settings) -> dict[str, str] | None:
+    """object_store options for delta-rs and polars (None for a local data root)."""
+    if settings.local_root is not None:
+        return None
+    options: dict[str, str] = {}
+    if settings.s3_endpoint_url:
+        options.setdefault("aws_endpoint_url", settings.s3_endpoint_url)
+        if settings.s3_endpoint_url.startswith("http://"):
+            options.setdefault("aws_allow_http", "true")
+    return options or None
+
+
+def _table_uri(settings: Settings, spec: TableSpec) -> str:
+    return layout.table_uri(settings, spec.name)
+
+
+def _open(settings: Settings, spec: TableSpec, version: int | None = None) -> Any:
+    """The table's DeltaTable at `version` (latest when None), or None if it does not exist."""
+    from deltalake import DeltaTable
+    from deltalake.exceptions import TableNotFoundError
+
+    try:
+        return DeltaTable(_table_uri(settings, spec), version=version,
+                          storage_options=storage_options(settings))
+    except TableNotFoundError:
+        if version is not None:
+            raise StorageError(f"table {spec.name} has no version {version} under "
+                               f"{settings.data_root}") from None
+        return None
+
+
+def _predicate(partition: Mapping[str, str]) -> str:
+    # Values passed layout.validate_id: letters, digits, '.', '_', '-' only (no quotes).
+    return " AND ".join(f"{key} = '{value}'" for key, value in partition.items())
+
+
+def _partition_values(spec: TableSpec, partition: Mapping[str, str]) -> dict[str, str]:
     if tuple(partition) != spec.partition_by:
         raise SchemaError(
             f"table {spec.name}: partition {dict(partition)} must give exactly "
             f"{list(spec.partition_by)} in that order"
         )
-    partition = {k: layout.validate_id(v, k) for k, v in partition.items()}
-    data = conform(spec, rows, partition)
-    check_invariants(spec, data, partition)
+    return {k: layout.validate_id(v, k) for k, v in partition.items()}
 
-    buffer = pa.BufferOutputStream()
-    pq.write_table(data, buffer, compression="zstd")
-    payload = buffer.getvalue()
-    digest = hashlib.sha256(payload).hexdigest()
 
-    fs, root = layout.filesystem(settings)
-    folder = layout.partition_path(root, spec.name, partition)
-    final = f"{folder}/{layout.PARTITION_FILE}"
-    temp = f"{folder}/{layout.TEMP_PREFIX}{uuid.uuid4().hex}.parquet"
-    fs.create_dir(folder, recursive=True)
-    _remove_stale_temporaries(fs, folder)
+def _files(delta: Any, equals: Mapping[str, str]) -> list[tuple[str, int, int]]:
+    """(path, size, rows) of the data files whose partition values match `equals`."""
+    if delta is None:
+        return []
+    actions = pa.table(delta.get_add_actions(flatten=True))
+    keep = None
+    for key, value in equals.items():
+        column = f"partition.{key}"
+        if column not in actions.column_names:
+            raise SchemaError(f"{key!r} is not a partition column of this table")
+        match = pc.equal(actions.column(column), value)
+        keep = match if keep is None else pc.and_(keep, match)
+    if keep is not None:
+        actions = actions.filter(keep)
+    rows = actions.column("num_records").to_pylist() if "num_records" in \
+        actions.column_names else [None] * actions.num_rows
+    return sorted(zip(actions.column("path").to_pylist(),
+                      actions.column("size_bytes").to_pylist(),
+                      [r if r is not None else -1 for r in rows], strict=True))
+
+
+def _digest_files(name: str, files: list[tuple[str, int, int]]) -> str:
+    digest = hashlib.sha256(name.encode())
+    digest.update(EMPTY_FINGERPRINT_OF.encode() if not files else b"")
+    for path, size, _ in files:
+        digest.update(f"{path}\0{size}\n".encode())
+    return digest.hexdigest()
+
+
+def _to_declared(data: pa.Table, schema: pa.Schema) -> pa.Table:
+    """Read-back Arrow data -> `schema` (Delta stores fixed-size lists as lists)."""
+    arrays = []
+    for field in schema:
+        column = data.column(field.name)
+        arrays.append(column if column.type == field.type else column.cast(field.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _as_stored(data: pa.Table) -> pa.Table:
+    """Delta has no fixed-size lists: store them as lists (`scan` casts them back)."""
+    fields = [pa.field(f.name, pa.list_(f.type.value_type), f.nullable)
+              if pa.types.is_fixed_size_list(f.type) else f for f in data.schema]
+    return data.cast(pa.schema(fields))
+
+
+def _holds_exactly(delta: Any, spec: TableSpec, partition: Mapping[str, str],
+                   data: pa.Table) -> bool:
+    """True when the partition's current rows equal `data` (the same rows, in any order)."""
+    files = _files(delta, partition)
+    if sum(rows for _, _, rows in files) != data.num_rows or any(r < 0 for *_, r in files):
+        return False
+    if not files:
+        return data.num_rows == 0
+    dataset = delta.to_pyarrow_dataset()
+    expression = None
+    for key, value in partition.items():
+        term = pc.field(key) == value
+        expression = term if expression is None else expression & term
+    current = dataset.to_table(filter=expression, columns=data.column_names)
+    key = [(c, "ascending") for c in spec.primary_key if c in data.column_names]
     try:
-        with fs.open_output_stream(temp) as out:
-            out.write(payload)
-        fs.move(temp, final)
-    finally:
-        if fs.get_file_info(temp).type != pafs.FileType.NotFound:
-            fs.delete_file(temp)
-    return WriteResult(spec.name, final, data.num_rows, digest)
+        current = _to_declared(current, data.schema)
+        if key:  # a table's rows are a set: compare them in key order
+            current, data = current.sort_by(key), data.sort_by(key)
+        return current.equals(data)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return False
 
 
-def _remove_stale_temporaries(fs: pafs.FileSystem, folder: str) -> None:
-    """Delete temporary files a killed writer left in this partition (readers never see them).
+def write_partition(
+    table: str | TableSpec, rows: Rows, settings: Settings, **partition: str
+) -> WriteResult:
+    """Validate `rows` and atomically replace the partition given by `partition`.
 
-    One task owns a partition at a time (its key is the partition), so any temporary file
-    present before this write belongs to a write that died.
+    One commit: the partition's old files are removed and the new one added in the same
+    version. Rows identical to the partition's current rows commit nothing.
     """
-    for info in fs.get_file_info(pafs.FileSelector(folder)):
-        if info.type == pafs.FileType.File and info.base_name.startswith(layout.TEMP_PREFIX):
-            fs.delete_file(info.path)
+    from deltalake import write_deltalake
+
+    spec = _spec(table)
+    values = _partition_values(spec, partition)
+    data = conform(spec, rows, values)
+    check_invariants(spec, data, values)
+    full = _as_stored(data).combine_chunks()  # one batch: the file keeps the row order
+    for key, value in values.items():
+        full = full.append_column(pa.field(key, pa.string(), nullable=False),
+                                  pa.array([value] * data.num_rows, pa.string()))
+    where = tuple(values.items())
+    for attempt in range(1, COMMIT_ATTEMPTS + 1):
+        delta = _open(settings, spec)
+        if delta is not None and _holds_exactly(delta, spec, values, data):
+            return WriteResult(spec.name, where, data.num_rows, delta.version(),
+                               _digest_files(spec.name, _files(delta, values)), committed=False)
+        try:
+            write_deltalake(
+                delta if delta is not None else _table_uri(settings, spec), full,
+                partition_by=list(spec.partition_by) or None, mode="overwrite",
+                predicate=_predicate(values) if values else None,
+                storage_options=None if delta is not None else storage_options(settings),
+            )
+        except Exception as exc:  # delta-rs raises several types for a lost race
+            if attempt == COMMIT_ATTEMPTS or not _is_conflict(exc):
+                if _is_conflict(exc):
+                    raise StorageError(
+                        f"table {spec.name}: could not commit {dict(values)} after "
+                        f"{attempt} attempts, other writers kept winning: {exc}") from exc
+                raise
+            log.info("table %s %s: commit lost a race (%s); retrying", spec.name, values,
+                     type(exc).__name__)
+            time.sleep(random.uniform(0.01, 0.05) * attempt)
+            continue
+        after = _open(settings, spec)
+        return WriteResult(spec.name, where, data.num_rows, after.version(),
+                           _digest_files(spec.name, _files(after, values)))
+    raise AssertionError("unreachable")
+
+
+def _is_conflict(exc: Exception) -> bool:
+    from deltalake.exceptions import CommitFailedError
+
+    if isinstance(exc, CommitFailedError):
+        return True
+    text = str(exc).lower()
+    return any(word in text for word in ("conflict", "concurrent", "already exists",
+                                         "version already", "transaction failed"))
 
 
 def delete_partition(table: str | TableSpec, settings: Settings, **partition: str) -> bool:
-    """Remove one partition (e.g. a video withdrawn from a show). True if it existed."""
-    spec = get_table(table) if isinstance(table, str) else table
-    fs, root = layout.filesystem(settings)
-    partition = {k: layout.validate_id(v, k) for k, v in partition.items()}
-    folder = layout.partition_path(root, spec.name, partition)
-    if fs.get_file_info(folder).type == pafs.FileType.NotFound:
-        return False
-    fs.delete_dir(folder)
-    return True
+    """Remove one partition in one commit (a withdrawn video). True if it had rows."""
+    return delete_where(table, settings, **partition) > 0
 
 
-def partition_files(table: str | TableSpec, settings: Settings) -> list[str]:
-    """Every committed partition file of a table (temporary files excluded)."""
-    spec = get_table(table) if isinstance(table, str) else table
-    fs, root = layout.filesystem(settings)
-    base = layout.table_path(root, spec.name)
-    if fs.get_file_info(base).type == pafs.FileType.NotFound:
+def delete_where(table: str | TableSpec, settings: Settings, **equals: str) -> int:
+    """Remove every row whose partition columns equal `equals`, in one commit; rows removed.
+
+    `equals` names a prefix-free subset of the partition columns (e.g. ``video_id=...`` of a
+    table partitioned by method/show/video_id): all matching partitions go at once.
+    """
+    spec = _spec(table)
+    unknown = [k for k in equals if k not in spec.partition_by]
+    if unknown or not equals:
+        raise SchemaError(f"table {spec.name}: delete by partition columns "
+                          f"{list(spec.partition_by)}, got {sorted(equals)}")
+    values = {k: layout.validate_id(v, k) for k, v in equals.items()}
+    for attempt in range(1, COMMIT_ATTEMPTS + 1):
+        delta = _open(settings, spec)
+        if delta is None:
+            return 0
+        rows = sum(r for _, _, r in _files(delta, values))
+        if not _files(delta, values):
+            return 0
+        try:
+            delta.delete(_predicate(values))
+            return rows
+        except Exception as exc:
+            if attempt == COMMIT_ATTEMPTS or not _is_conflict(exc):
+                raise
+            time.sleep(random.uniform(0.01, 0.05) * attempt)
+    return 0
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def exists(table: str | TableSpec, settings: Settings) -> bool:
+    return _open(settings, _spec(table)) is not None
+
+
+def table_version(table: str | TableSpec, settings: Settings) -> int | None:
+    """The table's current version (None: never written)."""
+    delta = _open(settings, _spec(table))
+    return None if delta is None else delta.version()
+
+
+def partitions(table: str | TableSpec, settings: Settings, **equals: str) -> list[dict[str, str]]:
+    """Partition values of every partition holding data (optionally those matching `equals`)."""
+    spec = _spec(table)
+    delta = _open(settings, spec)
+    if delta is None:
         return []
-    infos = fs.get_file_info(pafs.FileSelector(base, recursive=True))
-    return sorted(
-        i.path for i in infos
-        if i.type == pafs.FileType.File and i.base_name == layout.PARTITION_FILE
-    )
+    actions = pa.table(delta.get_add_actions(flatten=True))
+    if not spec.partition_by:
+        return [{}] if actions.num_rows else []
+    found = {tuple(actions.column(f"partition.{k}")[i].as_py() for k in spec.partition_by)
+             for i in range(actions.num_rows)}
+    out = [dict(zip(spec.partition_by, values, strict=True)) for values in sorted(found)]
+    return [p for p in out if all(p.get(k) == v for k, v in equals.items())]
 
 
-def _storage_options(settings: Settings) -> dict[str, str] | None:
-    if settings.local_root is not None:
-        return None
-    options = {"aws_allow_http": "true"} if (settings.s3_endpoint_url or "").startswith(
-        "http://") else {}
-    if settings.s3_endpoint_url:
-        options["aws_endpoint_url"] = settings.s3_endpoint_url
-    return options or None
+def scan(table: str | TableSpec, settings: Settings, version: int | None = None) -> pl.LazyFrame:
+    """A committed snapshot of the table as a LazyFrame, declared columns and types.
 
-
-def scan(table: str | TableSpec, settings: Settings) -> pl.LazyFrame:
-    """All partitions of a table as a LazyFrame, columns in declared order (empty if none)."""
-    spec = get_table(table) if isinstance(table, str) else table
-    files = partition_files(spec, settings)
-    if not files:
+    The snapshot is fixed when `scan` is called (or `version`, for time travel): later commits
+    are not seen by this frame. A table never written is an empty frame with the schema.
+    """
+    spec = _spec(table)
+    delta = _open(settings, spec, version)
+    if delta is None or not delta.get_add_actions().num_rows:
         return pl.LazyFrame(schema=spec.polars_schema)
-    base = layout.table_uri(settings, spec.name)
-    if spec.partition_by:
-        source = f"{base}/" + "/".join("*" for _ in spec.partition_by) + \
-            f"/{layout.PARTITION_FILE}"
-    else:
-        source = f"{base}/{layout.PARTITION_FILE}"
-    frame = pl.scan_parquet(
-        source,
-        hive_partitioning=bool(spec.partition_by),
-        hive_schema=spec.hive_schema or None,
-        storage_options=_storage_options(settings),
-    )
-    return frame.select(spec.column_names)
+    frame = pl.scan_delta(delta)
+    casts = []
+    declared = spec.polars_schema
+    present = frame.collect_schema()
+    for name, dtype in declared.items():
+        if name not in present:
+            raise SchemaError(f"table {spec.name}: the stored table has no column {name!r}; "
+                              "it was written with an older declaration (rebuild the table)")
+        casts.append(pl.col(name) if present[name] == dtype else pl.col(name).cast(dtype))
+    return frame.select(casts)
 
 
 def read(table: str | TableSpec, settings: Settings, **equals: str) -> pl.DataFrame:
-    """Collect a table, filtered on column equality (partition columns prune folders)."""
+    """Collect a table, filtered on column equality (partition columns skip other files)."""
     frame = scan(table, settings)
     for key, value in equals.items():
         frame = frame.filter(pl.col(key) == value)
@@ -244,15 +449,45 @@ def read(table: str | TableSpec, settings: Settings, **equals: str) -> pl.DataFr
 
 
 def fingerprint(table: str | TableSpec, settings: Settings, **equals: str) -> str:
-    """A content fingerprint of a table's partitions (for cache keys): hash of file hashes."""
-    spec = get_table(table) if isinstance(table, str) else table
-    fs, root = layout.filesystem(settings)
-    segments = [f"/{k}={layout.validate_id(v, k)}/" for k, v in equals.items()]
-    digest = hashlib.sha256(spec.name.encode())
-    for path in partition_files(spec, settings):
-        if not all(segment in path for segment in segments):
-            continue
-        with fs.open_input_stream(path) as stream:
-            digest.update(path.removeprefix(root).encode())
-            digest.update(hashlib.sha256(stream.readall()).digest())
+    """Fingerprint of the partitions matching `equals` (partition columns), from the log.
+
+    Changes whenever their content changes (new files), never when another partition does;
+    identical for a data root copied elsewhere. Reads no data.
+    """
+    spec = _spec(table)
+    unknown = [k for k in equals if k not in spec.partition_by]
+    if unknown:
+        raise SchemaError(f"table {spec.name}: fingerprint by partition columns "
+                          f"{list(spec.partition_by)}, got {unknown}")
+    values = {k: layout.validate_id(v, k) for k, v in equals.items()}
+    return _digest_files(spec.name, _files(_open(settings, spec), values))
+
+
+def rows_fingerprint(table: str | TableSpec, settings: Settings, columns: list[str],
+                     **equals: str) -> str:
+    """Content hash of some columns of the matching rows (any columns; reads the data).
+
+    For a key that must not change when other columns of the same rows do (e.g. only a
+    video's media hash out of its `videos` row).
+    """
+    frame = read(table, settings, **equals).select(columns).sort(columns)
+    digest = hashlib.sha256(_spec(table).name.encode())
+    for row in frame.iter_rows():
+        digest.update(repr(row).encode())
     return digest.hexdigest()
+
+
+def history(table: str | TableSpec, settings: Settings, limit: int | None = None) -> list[dict]:
+    """The table's commits, newest first (version, timestamp, operation, parameters)."""
+    delta = _open(settings, _spec(table))
+    return [] if delta is None else list(delta.history(limit))
+
+
+def vacuum(table: str | TableSpec, settings: Settings, retention_hours: int = 168,
+           dry_run: bool = True) -> list[str]:
+    """Delete data files no version younger than `retention_hours` needs (time travel ends)."""
+    delta = _open(settings, _spec(table))
+    if delta is None:
+        return []
+    return delta.vacuum(retention_hours=retention_hours, dry_run=dry_run,
+                        enforce_retention_duration=False)

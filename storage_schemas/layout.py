@@ -2,7 +2,8 @@
 
 ```
 <data root>/
-  tables/<table>/show=<show>/video_id=<video_id>/data.parquet   (hive partitions)
+  tables/<table>/_delta_log/...                                 (a Delta table's commits)
+  tables/<table>/show=<show>/video_id=<video_id>/part-*.parquet (its data files, hive folders)
   media/<show>/<video_id>/...                                   (downloads, decoded audio)
   synth/<show>/<episode>/...                                    (generated Synth Show)
   models/...                                                    (word vectors, pose bundle)
@@ -15,9 +16,7 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
-
-from pyarrow import fs as pafs
+from pathlib import Path, PurePosixPath
 
 from storage_schemas.core.errors import InvalidIdError
 from storage_schemas.core.settings import Settings
@@ -28,7 +27,6 @@ SYNTH_DIR = "synth"
 MODELS_DIR = "models"
 CHECKPOINTS_DIR = "checkpoints"
 PREFECT_RESULTS_DIR = "prefect-results"
-PARTITION_FILE = "data.parquet"
 TEMP_PREFIX = ".tmp-"
 
 # Safe path component: letters, digits, '.', '_', '-', not starting with '.' ('..', hidden
@@ -47,28 +45,8 @@ def validate_id(value: object, what: str = "id") -> str:
     return text
 
 
-def filesystem(settings: Settings) -> tuple[pafs.FileSystem, str]:
-    """The pyarrow filesystem holding the data root and the root path inside it."""
-    root = settings.data_root
-    if settings.local_root is not None:
-        return pafs.LocalFileSystem(), settings.local_root
-    if root.startswith("s3://"):
-        kwargs = {}
-        if settings.s3_endpoint_url:
-            scheme, _, host = settings.s3_endpoint_url.partition("://")
-            kwargs = {"endpoint_override": host or scheme, "scheme": scheme if host else "https"}
-        return pafs.S3FileSystem(**kwargs), root.removeprefix("s3://").rstrip("/")
-    filesystem_, path = pafs.FileSystem.from_uri(root)
-    return filesystem_, path.rstrip("/")
-
-
 def table_path(root: str, table: str) -> str:
     return f"{root}/{TABLES_DIR}/{validate_id(table, 'table name')}"
-
-
-def partition_path(root: str, table: str, partition: Mapping[str, object]) -> str:
-    parts = [f"{key}={validate_id(value, key)}" for key, value in partition.items()]
-    return "/".join([table_path(root, table), *parts])
 
 
 def table_uri(settings: Settings, table: str) -> str:
@@ -98,3 +76,29 @@ def checkpoints_dir(settings: Settings, run: str) -> str:
 
 def prefect_results_dir(settings: Settings) -> str:
     return str(settings.local_path(PREFECT_RESULTS_DIR))
+
+
+# Paths stored in tables are relative to the data root (a data root copied or moved elsewhere
+# keeps working and stays cached); a file outside the data root keeps its absolute path.
+
+
+def relative_to_root(settings: Settings, path: str | Path | None) -> str | None:
+    """`path` as stored in a table: relative to the data root when it lies inside it."""
+    if path is None:
+        return None
+    if settings.local_root is None:
+        return str(path)
+    resolved = Path(path).expanduser()
+    resolved = resolved if resolved.is_absolute() else resolved.resolve()
+    try:
+        return PurePosixPath(resolved.relative_to(settings.local_root)).as_posix()
+    except ValueError:
+        return str(resolved)
+
+
+def resolve_stored(settings: Settings, stored: str | None) -> str | None:
+    """A path read from a table as a local path (relative ones are under the data root)."""
+    if stored is None:
+        return None
+    path = Path(stored)
+    return str(path if path.is_absolute() or "://" in stored else settings.local_path(stored))

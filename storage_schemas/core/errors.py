@@ -29,3 +29,7 @@ class ConfigError(GesturebotError):
 
 class InputError(GesturebotError):
     """An input file or source cannot be used (missing, truncated, not a video, ...)."""
+
+
+class StorageError(GesturebotError):
+    """A table could not be read or committed (a missing version, commits that kept losing)."""

@@ -599,10 +599,18 @@ def clip_rows(show: str, video_id: str, turns: Sequence[Turn],
             "show": show, "video_id": video_id, "clip_id": clip_id(video_id, index),
             "clip_index": index, "start_s": turn.start_s, "end_s": turn.end_s,
             "speaker": turn.speaker, "confidence": turn.confidence, "source": "estimated",
-            "has_words": False, "kept": reason is None, "drop_reason": reason,
-            "n_frames": None, "two_person_fraction": None,
+            "kept": reason is None, "drop_reason": reason,
         })
     return rows
+
+
+def write_clips(show: str, video_id: str, rows: Sequence[dict[str, object]] | object,
+                settings: Settings) -> io.WriteResult:
+    """The one writer of `clips`: replace one video's speaker turns (this stage owns the table).
+
+    The Synth Show's ground-truth mode writes its known turns through here too.
+    """
+    return io.write_partition("clips", rows, settings, show=show, video_id=video_id)
 
 
 _THREAD = threading.local()
@@ -655,7 +663,7 @@ def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path:
     rows = segment_video(show, video_id, samples, load_enrollment(enrollment_path,
                                                                   enrollment_span),
                          shared_models(), config)
-    result = io.write_partition("clips", rows, settings, show=show, video_id=video_id)
+    result = write_clips(show, video_id, rows, settings)
     kept = [r for r in rows if r["kept"]]
     get_run_logger().info("%s/%s: %d clips (%d host, %d guest kept; %d dropped)", show,
                           video_id, len(rows), sum(r["speaker"] == "host" for r in kept),

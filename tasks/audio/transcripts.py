@@ -8,7 +8,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import polars as pl
 from prefect import get_run_logger, task
 
 from storage_schemas import io
@@ -60,10 +59,13 @@ def assign_words(words: Sequence[CaptionWord], clips: Sequence[ClipSpan], show: 
 
 @dataclass(frozen=True)
 class TranscribeResult:
-    """What `transcribe` wrote for one video: words (and from where) and the updated clips."""
+    """What `transcribe` wrote for one video: its words, and where they came from.
+
+    Which clips have words is not written anywhere else: the view `clip_status` derives
+    `has_words` from `words` (storage_schemas/views.py).
+    """
 
     words: io.WriteResult
-    clips: io.WriteResult
     source: str | None  # json3 | vtt | srt | synth | asr, or None: no words for this video
     clips_with_words: int
 
@@ -89,17 +91,23 @@ def video_words(captions_path: str | None, captions_format: str | None, asr: Asr
 def transcribe_video(show: str, video_id: str, settings: Settings, captions_path: str | None,
                      captions_format: str | None, asr: AsrBackend | None = None,
                      audio: Audio | None = None) -> TranscribeResult:
-    """Write the video's `words` and mark each clip's `has_words` (clips stay kept either way)."""
+    """Write the video's `words` (clips stay as the speaker stage wrote them)."""
     clips = io.read("clips", settings, show=show, video_id=video_id)
     words, source = video_words(captions_path, captions_format, asr, audio)
     spans = [ClipSpan(c["clip_id"], c["start_s"], c["end_s"], c["speaker"])
              for c in clips.iter_rows(named=True)]
     rows = assign_words(words, spans, show, video_id, source or "asr")
-    written = io.write_partition("words", rows, settings, show=show, video_id=video_id)
-    with_words = {r["clip_id"] for r in rows}
-    updated = clips.with_columns(pl.col("clip_id").is_in(list(with_words)).alias("has_words"))
-    clips_written = io.write_partition("clips", updated, settings, show=show, video_id=video_id)
-    return TranscribeResult(written, clips_written, source, len(with_words))
+    written = write_words(show, video_id, rows, settings)
+    return TranscribeResult(written, source, len({r["clip_id"] for r in rows}))
+
+
+def write_words(show: str, video_id: str, rows: Sequence[dict[str, object]] | object,
+                settings: Settings) -> io.WriteResult:
+    """The one writer of `words`: replace one video's words (this stage owns the table).
+
+    The Synth Show's ground-truth mode writes its known words through here too.
+    """
+    return io.write_partition("words", rows, settings, show=show, video_id=video_id)
 
 
 @task(name="transcribe", retries=1, retry_delay_seconds=[5],
@@ -107,7 +115,7 @@ def transcribe_video(show: str, video_id: str, settings: Settings, captions_path
 def transcribe(show: str, video_id: str, clips: io.WriteResult, captions_path: str | None,
                captions_format: str | None, settings: Settings,
                asr: AsrConfig | None = None, audio_path: str | None = None) -> TranscribeResult:
-    """Stage: words with timings for one video's clips -> `words`; `clips.has_words` updated.
+    """Stage: words with timings for one video's clips -> `words`.
 
     `clips` is segment_speakers' result: its sha256 keys the cache, so new clips re-run this.
     `asr` (with `audio_path`) transcribes videos without captions; None: captions only.

@@ -600,9 +600,7 @@ def _drop_stale_videos(settings: Settings, show: str, videos: set[str]) -> None:
         .select("video_id").unique().collect().get_column("video_id").to_list()
     ) - videos
     for video_id in sorted(stale):
-        for method in METHODS:
-            io.delete_partition("poses_normalized", settings, method=method, show=show,
-                                video_id=video_id)
+        io.delete_where("poses_normalized", settings, show=show, video_id=video_id)
         log.info("show %s: removed poses_normalized of withdrawn video %s", show, video_id)
 
 

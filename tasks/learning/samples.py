@@ -1,6 +1,7 @@
 """Listening and speaking samples: 70-frame windows with their words (paper V, VI-A).
 
-Per kept clip (``clips.kept``, speaker host or guest) and per normalisation method:
+Per usable clip (``clip_status.usable``: kept by the speaker stage and by the pose stage,
+speaker host or guest) and per normalisation method:
 
 * **Frames**: `poses_normalized.features` (36-D per frame and person). A frame is usable for a
   person when that person has a row with ``valid=True`` in it. Windows never contain an unusable
@@ -42,7 +43,6 @@ exactly the current inputs.
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -53,7 +53,7 @@ import pyarrow as pa
 from prefect import get_run_logger, task
 from tqdm import tqdm
 
-from storage_schemas import get_table, io
+from storage_schemas import get_table, io, views
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, WORD_DIM
@@ -315,7 +315,7 @@ def video_samples(
 ) -> dict[str, pa.Table]:
     """Samples per kind for one video and method (inputs: that video's rows only)."""
     rows: dict[str, list[dict[str, Any]]] = {kind: [] for kind in config.kinds}
-    kept = clips.filter(pl.col("kept") & pl.col("speaker").is_in(ROLES)).sort("clip_index")
+    kept = clips.filter(pl.col("usable") & pl.col("speaker").is_in(ROLES)).sort("clip_index")
     by_clip = poses.partition_by("clip_id", as_dict=True) if poses.height else {}
     for clip in kept.iter_rows(named=True):
         clip_poses = by_clip.get((clip["clip_id"],))
@@ -329,17 +329,10 @@ def video_samples(
     return {kind: samples_table(kind_rows) for kind, kind_rows in rows.items()}
 
 
-_PARTITION_RE = re.compile(r"/(method|kind|show|video_id)=([^/]+)")
-
-
 def _existing_partitions(settings: Settings, show: str) -> set[tuple[str, str, str]]:
-    """(method, kind, video_id) of the show's samples partitions on disk."""
-    found = set()
-    for path in io.partition_files(SAMPLES, settings):
-        parts = dict(_PARTITION_RE.findall(path))
-        if parts.get("show") == show:
-            found.add((parts["method"], parts["kind"], parts["video_id"]))
-    return found
+    """(method, kind, video_id) of the show's samples partitions in the table."""
+    return {(p["method"], p["kind"], p["video_id"])
+            for p in io.partitions(SAMPLES, settings, show=show)}
 
 
 def check_word_model(word_model: WordModel, config: SampleConfig) -> None:
@@ -358,7 +351,7 @@ def build_samples(
     """Write the show's samples for every configured method and kind; return the counts."""
     check_word_model(word_model, config)
     lookup = load_word_lookup(word_model)
-    clips_all = io.read("clips", settings, show=show)
+    clips_all = views.clip_status(settings).filter(pl.col("show") == show).collect()
     if clips_all.is_empty():
         raise InputError(f"show {show!r} has no clips: run the segmentation stage first")
     videos = sorted(clips_all.get_column("video_id").unique().to_list())
@@ -402,7 +395,7 @@ def build_samples(
 
 
 @task(name="build_samples", retries=2, retry_delay_seconds=[1, 10],
-      **stage_cache(tables={"clips": ("show",), "words": ("show",),
+      **stage_cache(tables={"clips": ("show",), "clip_poses": ("show",), "words": ("show",),
                             "poses_normalized": ("show",)},
                     code=("tasks.learning.word_vectors", "tasks.gesture.packing",
                           "storage_schemas.samples")))

@@ -8,10 +8,9 @@ side, judge each clip (filters.py), and write
 * `poses` (partition show/video_id): both people in every frame of every kept clip where both
   were tracked: 12 keypoints 2D (normalised image coordinates) and 3D (metres, the paper's
   frame), visibility, role, speaking (= the clip's speaker), track id, swap flag;
-* `clips` (same partition, rewritten): kept / drop_reason / n_frames / two_person_fraction of
-  every candidate clip. Candidates are the clips kept upstream plus those this stage dropped
-  before (so a rerun with another config judges them again); clips dropped upstream stay as
-  they are.
+* `clip_poses` (same partition): the verdict on every candidate clip (kept / drop_reason /
+  n_frames / two_person_fraction). Candidates are the clips the speaker stage kept; `clips`
+  itself is never rewritten (one writer per table), the view `clip_status` joins the two.
 """
 
 from __future__ import annotations
@@ -42,7 +41,7 @@ from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
 from tasks.pose.decode import FrameRange, VideoDecodeError, probe_size
 from tasks.pose.estimator import Detections, EstimatorConfig
-from tasks.pose.filters import POSE_DROP_REASONS, ClipFilterConfig, ClipVerdict, judge_clip
+from tasks.pose.filters import ClipFilterConfig, ClipVerdict, judge_clip
 from tasks.pose.person_tracks import (
     HOST_SIDES,
     HostSide,
@@ -52,7 +51,7 @@ from tasks.pose.person_tracks import (
 )
 
 POSES = get_table("poses")
-CLIPS = get_table("clips")
+CLIP_POSES = get_table("clip_poses")
 ROLES = ("host", "guest")
 SOURCE = "mediapipe"
 
@@ -87,8 +86,8 @@ class PoseStageResult:
 
     show: str
     video_id: str
-    poses: io.WriteResult | None  # None: no clip kept, no poses partition
-    clips: io.WriteResult
+    poses: io.WriteResult  # 0 rows when no clip was kept
+    clip_poses: io.WriteResult
     clips_judged: int
     clips_kept: int
     drop_reasons: dict[str, int]
@@ -110,22 +109,8 @@ class ClipPoses:
 
 
 def is_candidate(clips: pl.DataFrame) -> pl.Series:
-    """Clips this stage judges: kept upstream, or dropped by this stage before."""
-    return clips.get_column("kept") | clips.get_column("drop_reason").is_in(POSE_DROP_REASONS)
-
-
-def candidates_fingerprint(clips: pl.DataFrame) -> str:
-    """Content hash of what the stage reads from `clips` (not of what it writes back).
-
-    `io.fingerprint` of the partition would change when this stage rewrites kept/drop_reason,
-    so the next run would miss the cache once; this hashes only the candidates' upstream facts.
-    """
-    cols = ["clip_id", "start_s", "end_s", "speaker"]
-    chosen = clips.filter(is_candidate(clips)).select(cols).sort("clip_id")
-    digest = hashlib.sha256()
-    for row in chosen.iter_rows():
-        digest.update(repr(row).encode())
-    return digest.hexdigest()
+    """Clips this stage judges: those the speaker stage kept."""
+    return clips.get_column("kept")
 
 
 def video_media(settings: Settings, show: str, video_id: str) -> tuple[str, str]:
@@ -270,19 +255,12 @@ def estimate_video_poses(
         judged.append(clip_poses)
 
     tables = [c.rows for c in judged if c.rows is not None]
-    if tables:
-        poses_written: io.WriteResult | None = io.write_partition(
-            POSES, pa.concat_tables(tables), settings, show=show, video_id=video_id)
-    else:
-        # No kept clip: the video has no poses; remove what an earlier run wrote. (The writer
-        # cannot write an empty partition of a table with array bounds: storage_schemas bug.)
-        io.delete_partition(POSES, settings, show=show, video_id=video_id)
-        poses_written = None
-    clips_written = io.write_partition(CLIPS, updated_clips(clips, judged), settings,
-                                       show=show, video_id=video_id)
+    poses_written, verdicts_written = write_pose_outputs(
+        show, video_id, pa.concat_tables(tables) if tables else [], verdict_rows(judged),
+        settings)
     reasons = Counter(c.verdict.drop_reason for c in judged if not c.verdict.kept)
     return PoseStageResult(
-        show=show, video_id=video_id, poses=poses_written, clips=clips_written,
+        show=show, video_id=video_id, poses=poses_written, clip_poses=verdicts_written,
         clips_judged=len(judged), clips_kept=sum(c.verdict.kept for c in judged),
         drop_reasons=dict(sorted(reasons.items())),
         frames_decoded=sum(len(r.frames) for r in results),
@@ -293,30 +271,24 @@ def estimate_video_poses(
     )
 
 
-def updated_clips(clips: pl.DataFrame, judged: list[ClipPoses]) -> pl.DataFrame:
-    """The video's clips with the verdict columns of the judged ones filled in."""
-    verdicts = pl.DataFrame(
-        {
-            "clip_id": [c.clip_id for c in judged],
-            "new_kept": [c.verdict.kept for c in judged],
-            "new_reason": [c.verdict.drop_reason for c in judged],
-            "new_frames": [c.n_frames for c in judged],
-            "new_fraction": [c.verdict.two_person_fraction for c in judged],
-        },
-        schema={"clip_id": pl.String, "new_kept": pl.Boolean, "new_reason": pl.String,
-                "new_frames": pl.Int32, "new_fraction": pl.Float32},
-    )
-    joined = clips.join(verdicts, on="clip_id", how="left")
-    judged_row = pl.col("new_kept").is_not_null()
-    return joined.with_columns(
-        pl.when(judged_row).then(pl.col("new_kept")).otherwise(pl.col("kept")).alias("kept"),
-        pl.when(judged_row).then(pl.col("new_reason")).otherwise(pl.col("drop_reason"))
-        .alias("drop_reason"),
-        pl.when(judged_row).then(pl.col("new_frames")).otherwise(pl.col("n_frames"))
-        .alias("n_frames"),
-        pl.when(judged_row).then(pl.col("new_fraction"))
-        .otherwise(pl.col("two_person_fraction")).alias("two_person_fraction"),
-    ).select(CLIPS.column_names)
+def verdict_rows(judged: list[ClipPoses]) -> list[dict[str, Any]]:
+    """The `clip_poses` rows (partition columns out) of the judged clips."""
+    return [{"clip_id": c.clip_id, "kept": c.verdict.kept, "drop_reason": c.verdict.drop_reason,
+             "n_frames": c.n_frames, "two_person_fraction": c.verdict.two_person_fraction}
+            for c in judged]
+
+
+def write_pose_outputs(show: str, video_id: str, poses: pa.Table | list, verdicts: Any,
+                       settings: Settings) -> tuple[io.WriteResult, io.WriteResult]:
+    """The one writer of `poses` and `clip_poses`: replace one video's frames and verdicts.
+
+    The Synth Show's ground-truth mode writes its known poses through here too. A video with
+    no kept clip gets an empty `poses` partition (an earlier run's rows are removed).
+    """
+    poses_written = io.write_partition(POSES, poses, settings, show=show, video_id=video_id)
+    verdicts_written = io.write_partition(CLIP_POSES, verdicts, settings, show=show,
+                                          video_id=video_id)
+    return poses_written, verdicts_written
 
 
 def _run_with_progress(jobs: list[RangeJob], workers: int,
@@ -339,14 +311,14 @@ _CODE = ("tasks.pose.batch", "tasks.pose.bundle", "tasks.pose.decode", "tasks.po
 
 @dataclass
 class PoseInputs(CachePolicy):
-    """The video's sha256 and the candidate clips' fingerprint (candidates_fingerprint)."""
+    """The video's sha256 and the fingerprint of its `clips` partition."""
 
     def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
                     flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
         settings, show, video_id = inputs["settings"], inputs["show"], inputs["video_id"]
         _, sha256 = video_media(settings, show, video_id)
-        clips = read_clips(settings, show, video_id)
-        return hashlib.sha256(f"{sha256}:{candidates_fingerprint(clips)}".encode()).hexdigest()
+        clips = io.fingerprint("clips", settings, show=show, video_id=video_id)
+        return hashlib.sha256(f"{sha256}:{clips}".encode()).hexdigest()
 
 
 def _retry_on_decode_error(task_: Any, run: Any, state: Any) -> bool:

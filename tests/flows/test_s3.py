@@ -23,7 +23,8 @@ def test_every_table_round_trips_on_s3(s3_settings: Settings) -> None:
         rows = valid_rows(name, 3)
         result = io.write_partition(name, rows, s3_settings, **partition_of(spec))
         assert result.rows == 3
-        assert io.partition_files(name, s3_settings) == [result.path]
+        assert io.partitions(name, s3_settings) == [partition_of(spec)]
+        assert result.fingerprint == io.fingerprint(name, s3_settings)
         frame = io.read(name, s3_settings)
         assert frame.height == 3
         assert frame.columns == spec.column_names
@@ -40,6 +41,8 @@ def test_rewrite_replaces_the_partition_and_changes_the_fingerprint(s3_settings:
     assert io.fingerprint("clips", s3_settings) != before
     assert io.delete_partition("clips", s3_settings, **partition_of(spec))
     assert io.read("clips", s3_settings).height == 0
+    assert io.table_version("clips", s3_settings) == 2  # write, replace, delete: 3 commits
+    assert io.scan("clips", s3_settings, version=1).collect().height == 5
 
 
 def test_mlflow_artifacts_go_to_s3(moto_s3: S3Server, tmp_path: Path,

@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import polars as pl
 import pyarrow as pa
 import pytest
 
-from storage_schemas import TABLES, io, layout
+from storage_schemas import TABLES, io
 from storage_schemas.core.errors import InvalidIdError, InvariantError, SchemaError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import SKELETON
@@ -21,10 +23,6 @@ from tests.helpers import REPO_ROOT
 from tests.storage_schemas.factories import partition_of, valid_rows
 
 ALL_TABLES = sorted(TABLES)
-
-
-def _temporaries(settings: Settings) -> list[Path]:
-    return [p for p in Path(settings.data_root).rglob(f"{layout.TEMP_PREFIX}*")]
 
 
 @pytest.mark.parametrize("name", ALL_TABLES)
@@ -76,7 +74,8 @@ def test_each_column_invariant_rejects_a_bad_row(
     assert name in text and column in text
     if isinstance(info.value, InvariantError):
         assert message in text
-    assert io.partition_files(spec, settings) == []
+    assert io.partitions(spec, settings) == []
+    assert io.table_version(spec, settings) is None  # nothing committed
 
 
 @pytest.mark.parametrize("name", ALL_TABLES)
@@ -168,86 +167,107 @@ def test_writing_a_partition_twice_keeps_each_row_once(settings: Settings) -> No
     assert io.read("clips", settings).height == 1
 
 
-class _FailingMove:
-    """A filesystem that fails after the temporary file is fully written."""
-
-    def __init__(self, real):
-        self._real = real
-
-    def __getattr__(self, name):
-        return getattr(self._real, name)
-
-    def move(self, src, dest):
-        raise OSError("disk vanished")
+def test_identical_rewrite_commits_nothing(settings: Settings) -> None:
+    rows = valid_rows("clips")
+    first = io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    again = io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    assert first.committed and not again.committed
+    assert again.version == first.version == io.table_version("clips", settings)
+    assert again.fingerprint == first.fingerprint == io.fingerprint(
+        "clips", settings, show="synth", video_id="vid-001")
 
 
-def test_failure_after_temp_file_keeps_old_partition(settings: Settings, monkeypatch) -> None:
-    old = valid_rows("clips", n=2)
-    io.write_partition("clips", old, settings, show="synth", video_id="vid-001")
-    real = layout.filesystem
-    monkeypatch.setattr(layout, "filesystem",
-                        lambda s: (_FailingMove(real(s)[0]), real(s)[1]))
-    with pytest.raises(OSError, match="disk vanished"):
-        io.write_partition("clips", valid_rows("clips", n=3), settings,
-                           show="synth", video_id="vid-001")
-    monkeypatch.setattr(layout, "filesystem", real)
-    assert io.read("clips", settings).height == 2
-    assert _temporaries(settings) == []
+def test_every_write_is_one_version_and_old_versions_stay_readable(settings: Settings) -> None:
+    io.write_partition("clips", valid_rows("clips", n=2), settings, show="synth",
+                       video_id="vid-001")
+    second = io.write_partition("clips", valid_rows("clips", n=3), settings, show="synth",
+                                video_id="vid-001")
+    assert second.version == 1
+    assert io.scan("clips", settings, version=0).collect().height == 2
+    assert io.read("clips", settings).height == 3
+    assert io.history("clips", settings)[0]["operation"] == "WRITE"
 
 
-def test_killed_writer_leaves_old_partition_and_rerun_cleans_up(settings: Settings) -> None:
+def test_delete_where_removes_every_matching_partition_in_one_commit(settings: Settings) -> None:
+    spec = TABLES["poses_normalized"]
+    for method in ("individual", "vector"):
+        rows = valid_rows(spec)
+        for row in rows:
+            row["method"] = method
+        io.write_partition(spec, rows, settings, method=method, show="synth",
+                           video_id="vid-001")
+    before = io.table_version(spec, settings)
+    assert io.delete_where(spec, settings, show="synth", video_id="vid-001") == 6
+    assert io.table_version(spec, settings) == before + 1
+    assert io.read(spec, settings).height == 0
+    assert not io.delete_partition(spec, settings, method="vector", show="synth",
+                                   video_id="vid-001")
+
+
+_WRITER = textwrap.dedent("""
+    import sys
+    from storage_schemas import io
+    from storage_schemas.core.settings import Settings
+    from tests.storage_schemas.factories import valid_rows
+
+    root, n_rows, loops = Settings(data_root=sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+    print("STARTED", flush=True)
+    for i in range(loops):
+        rows = valid_rows("clips", n=n_rows)
+        for row in rows:
+            row["confidence"] = (i % 100) / 100
+        io.write_partition("clips", rows, root, show="synth", video_id="vid-001")
+    print("DONE", flush=True)
+""")
+
+
+def _writer(settings: Settings, n_rows: int, loops: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", _WRITER, settings.data_root, str(n_rows),
+                             str(loops)], cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "STARTED"
+    return proc
+
+
+def test_killed_writer_leaves_a_committed_version(settings: Settings) -> None:
     io.write_partition("clips", valid_rows("clips", n=2), settings,
                        show="synth", video_id="vid-001")
-    script = textwrap.dedent(f"""
-        import os, sys, time
-        from pyarrow import fs as pafs
-        from storage_schemas import io, layout
-        from storage_schemas.core.settings import Settings
-        from tests.storage_schemas.factories import valid_rows
-
-        class Hang:
-            def __init__(self, real): self._real = real
-            def __getattr__(self, n): return getattr(self._real, n)
-            def move(self, src, dest):
-                print("TEMP-WRITTEN", flush=True)
-                time.sleep(60)
-        real = layout.filesystem
-        layout.filesystem = lambda s: (Hang(real(s)[0]), real(s)[1])
-        root = Settings(data_root={settings.data_root!r})
-        rows = valid_rows("clips", n=5)
-        io.write_partition("clips", rows, root, show="synth", video_id="vid-001")
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO_ROOT,
-                            stdout=subprocess.PIPE, text=True)
+    proc = _writer(settings, n_rows=400, loops=1000)
     try:
-        assert proc.stdout.readline().strip() == "TEMP-WRITTEN"
-        assert len(_temporaries(settings)) == 1  # the kill happens with the temp file on disk
+        time.sleep(1.5)  # mid-way through some commit
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert io.read("clips", settings).height == 2  # readers never see the temporary
+    # whatever version the kill left is whole: the old 2 rows or one writer's 400, never a mix
+    assert io.read("clips", settings).height in (2, 400)
     io.write_partition("clips", valid_rows("clips", n=3), settings,
                        show="synth", video_id="vid-001")
     assert io.read("clips", settings).height == 3
-    assert _temporaries(settings) == []
 
 
-def test_filter_on_partition_scans_only_that_partition(settings: Settings) -> None:
+def test_two_writers_of_one_partition_leave_one_partition(settings: Settings) -> None:
+    procs = [_writer(settings, n_rows=n, loops=15) for n in (4, 6)]
+    for proc in procs:
+        assert proc.stdout.readline().strip() == "DONE"
+        assert proc.wait(timeout=120) == 0
+    frame = io.read("clips", settings)
+    assert frame.height in (4, 6)  # the last commit's rows, never both writers' rows
+    assert frame["clip_id"].is_unique().all()
+
+
+def test_filter_on_partition_reads_that_partition(settings: Settings) -> None:
     for video in ("vid-001", "0012", "vid-003"):
         rows = valid_rows("clips", n=2)
         for row in rows:
             row["video_id"] = video
             row["clip_id"] = f"{video}-{row['clip_id']}"
         io.write_partition("clips", rows, settings, show="synth", video_id=video)
-    frame = io.scan("clips", settings).filter(pl.col("video_id") == "0012")
-    plan = frame.explain()
-    assert "video_id=0012" in plan
-    assert "vid-001" not in plan and "vid-003" not in plan
-    result = frame.collect()
+    result = io.scan("clips", settings).filter(pl.col("video_id") == "0012").collect()
     assert result.height == 2 and result["video_id"].to_list() == ["0012", "0012"]
     assert result.schema["video_id"] == pl.String  # not inferred as an integer
+    assert io.partitions("clips", settings, video_id="0012") == [
+        {"show": "synth", "video_id": "0012"}]
 
 
 @pytest.mark.parametrize("bad", ["../escape", "a/b", "..", ".hidden", "x\ny", "", "a b"])
@@ -275,6 +295,15 @@ def test_fingerprint_changes_with_content_and_filters_partitions(settings: Setti
     rows[0]["confidence"] = 0.5
     io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
     assert io.fingerprint("clips", settings, video_id="vid-001") != only_first
+
+
+def test_a_copied_data_root_has_the_same_fingerprints(settings: Settings, tmp_path: Path) -> None:
+    io.write_partition("clips", valid_rows("clips"), settings, show="synth", video_id="vid-001")
+    copy = tmp_path / "elsewhere"
+    shutil.copytree(settings.data_root, copy)
+    moved = Settings(data_root=str(copy))
+    assert io.fingerprint("clips", moved) == io.fingerprint("clips", settings)
+    assert io.read("clips", moved).equals(io.read("clips", settings))
 
 
 def test_skeleton_tree_matches_the_paper() -> None:

@@ -1,13 +1,15 @@
-"""The fast ground-truth mode: `clips`, `words` and `poses` straight from the generator's truth.
+"""The fast ground-truth mode: the speaker, transcript and pose tables straight from the truth.
 
 Rows are those the real pipeline writes for the same episode, with `source='ground_truth'`:
 * clips: one per speaker turn (clip_id `<video_id>-c<NNNN>`, NNNN = the turn's index), the
-  turn's speech span, confidence 1, kept, n_frames, two_person_fraction 1;
+  turn's speech span, confidence 1, kept;
+* clip_poses: every clip kept, n_frames = its frames, two_person_fraction 1;
 * words: every word with its espeak-ng time, assigned to its turn's clip, `approximate=False`;
 * poses: both people in every frame of every clip, frames chosen as the pose stage chooses
   them (`FrameRange.of_span`: the 25 fps instants in [start_s, end_s)), track_id 0 for the host
   and 1 for the guest, `speaking` = the clip's speaker, `swap_repaired=False`.
-Only the pose estimator's error separates these rows from the rendered path's.
+Only the pose estimator's error separates these rows from the rendered path's. Each table is
+written through its owning stage's writer (`write_clips`, `write_words`, `write_pose_outputs`).
 """
 
 from __future__ import annotations
@@ -19,12 +21,14 @@ import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
-from storage_schemas import io
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.io import WriteResult
+from tasks.audio.speakers import write_clips
+from tasks.audio.transcripts import write_words
 from tasks.pose.decode import FrameRange
+from tasks.pose.stage import write_pose_outputs
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.episode import EpisodeFiles
 from tasks.sources.synth_show.ground_truth import (
@@ -65,18 +69,29 @@ def _frames(turn: dict) -> FrameRange:
 
 
 def clip_rows(truth: LoadedTruth, show: str) -> list[dict]:
-    doc = truth.document
     rows = []
-    for turn in doc["turns"]:
-        frames = _frames(turn)
-        n = max(0, min(frames.stop, int(doc["n_frames"])) - frames.first)
+    for turn in truth.document["turns"]:
         rows.append({
             "show": show, "video_id": truth.video_id,
             "clip_id": clip_id(truth.video_id, int(turn["index"])),
             "clip_index": int(turn["index"]), "start_s": float(turn["start_s"]),
             "end_s": float(turn["end_s"]), "speaker": turn["speaker"], "confidence": 1.0,
-            "source": SOURCE, "has_words": True, "kept": True, "drop_reason": None,
-            "n_frames": n, "two_person_fraction": 1.0,
+            "source": SOURCE, "kept": True, "drop_reason": None,
+        })
+    return rows
+
+
+def clip_pose_rows(truth: LoadedTruth) -> list[dict]:
+    """The pose verdict of every clip: kept, with all its frames (both people in each)."""
+    doc = truth.document
+    rows = []
+    for turn in doc["turns"]:
+        frames = _frames(turn)
+        rows.append({
+            "clip_id": clip_id(truth.video_id, int(turn["index"])), "kept": True,
+            "drop_reason": None,
+            "n_frames": max(0, min(frames.stop, int(doc["n_frames"])) - frames.first),
+            "two_person_fraction": 1.0,
         })
     return rows
 
@@ -134,22 +149,23 @@ def write_ground_truth_tables(
     settings: Settings,
     show: str | None = None,
 ) -> dict[str, list[WriteResult]]:
-    """Write clips, words and poses of each episode (one partition per table and episode).
+    """Write clips, words, poses and clip_poses of each episode (one partition per table).
 
     `show` names the `show` partition (default: the show the episodes were generated for).
     Rewriting an episode replaces its partitions (the writer is atomic per partition).
     """
-    written: dict[str, list[WriteResult]] = {"clips": [], "words": [], "poses": []}
+    written: dict[str, list[WriteResult]] = {"clips": [], "words": [], "poses": [],
+                                             "clip_poses": []}
     for episode in episodes:
         truth = as_loaded(episode)
         name = show or truth.show
-        key = {"show": name, "video_id": truth.video_id}
-        written["clips"].append(io.write_partition("clips", clip_rows(truth, name), settings,
-                                                   **key))
-        written["words"].append(io.write_partition("words", word_rows(truth, name), settings,
-                                                   **key))
-        written["poses"].append(io.write_partition("poses", pose_table(truth, name), settings,
-                                                   **key))
+        video = truth.video_id
+        written["clips"].append(write_clips(name, video, clip_rows(truth, name), settings))
+        written["words"].append(write_words(name, video, word_rows(truth, name), settings))
+        poses, verdicts = write_pose_outputs(name, video, pose_table(truth, name),
+                                             clip_pose_rows(truth), settings)
+        written["poses"].append(poses)
+        written["clip_poses"].append(verdicts)
     return written
 
 

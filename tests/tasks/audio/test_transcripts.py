@@ -239,21 +239,22 @@ def _clips(settings) -> None:
 
 
 def test_transcribe_video_without_captions_or_asr_keeps_clips_without_words(settings) -> None:
-    from storage_schemas import io
+    from storage_schemas import io, views
     from tasks.audio.transcripts import transcribe_video
 
     _clips(settings)
     result = transcribe_video("s", "v", settings, None, None)
     assert result.source is None and result.words.rows == 0
     clips = io.read("clips", settings, show="s", video_id="v").sort("clip_index")
-    assert not clips["has_words"].any()
     assert clips["kept"].to_list() == [True, True, False]  # unchanged: short clip dropped
+    assert io.table_version("clips", settings) == 0  # transcribe never writes clips
+    assert not views.clip_status(settings).collect()["has_words"].any()
 
 
 def test_transcribe_video_with_captions_or_asr_marks_has_words(settings, tmp_path: Path) -> None:
     import numpy as np
 
-    from storage_schemas import io
+    from storage_schemas import io, views
     from tasks.audio.decode import Audio
     from tasks.audio.transcripts import transcribe_video
 
@@ -267,7 +268,7 @@ def test_transcribe_video_with_captions_or_asr_marks_has_words(settings, tmp_pat
     captions.write_text(SRT)
     srt = transcribe_video("s", "v", settings, str(captions), "srt")
     assert srt.source == "srt" and srt.words.rows == 6
-    clips = io.read("clips", settings, show="s", video_id="v").sort("clip_index")
+    clips = views.clip_status(settings).sort("clip_index").collect()
     # "doing" (spread to ~4.1-4.5 s) falls in the last clip; the rewrite replaced the ASR words
     assert clips["has_words"].to_list() == [True, True, True]
     assert set(io.read("words", settings, show="s", video_id="v")["source"]) == {"srt"}

@@ -63,9 +63,15 @@ def clip_row(video_id: str, index: int, speaker: str, start_s: float, end_s: flo
              kept: bool = True) -> dict:
     return {"show": SHOW, "video_id": video_id, "clip_id": f"{video_id}-c{index:04d}",
             "clip_index": index, "start_s": start_s, "end_s": end_s, "speaker": speaker,
-            "confidence": 1.0, "source": "ground_truth", "has_words": True, "kept": kept,
-            "drop_reason": None if kept else "one person", "n_frames": None,
-            "two_person_fraction": None}
+            "confidence": 1.0, "source": "ground_truth", "kept": True, "drop_reason": None,
+            "pose_kept": kept}
+
+
+def verdict_rows(clips: list[dict]) -> list[dict]:
+    """The pose stage's verdicts (`clip_poses`): `pose_kept` of each clip row."""
+    return [{"clip_id": c["clip_id"], "kept": c["pose_kept"],
+             "drop_reason": None if c["pose_kept"] else "one person", "n_frames": 0,
+             "two_person_fraction": 1.0} for c in clips]
 
 
 def pose_rows(video_id: str, clip_index: int, speaker: str, frames: range,
@@ -106,7 +112,10 @@ def write_video(settings: Settings, video_id: str, *, clip0_words=CLIP0_WORDS,
     clips = [clip_row(video_id, 0, "host", 0.0, 6.4), clip_row(video_id, 1, "guest", 8.0, 10.4),
              clip_row(video_id, 2, "host", 11.0, 14.0, kept=False),
              clip_row(video_id, 3, "other", 15.0, 18.0)]
-    io.write_partition("clips", clips, settings, show=SHOW, video_id=video_id)
+    io.write_partition("clip_poses", verdict_rows(clips), settings, show=SHOW,
+                       video_id=video_id)
+    io.write_partition("clips", [{k: v for k, v in c.items() if k != "pose_kept"}
+                                 for c in clips], settings, show=SHOW, video_id=video_id)
     words = [*word_rows(video_id, 0, list(clip0_words)),
              *word_rows(video_id, 0, [("yeah", 1.0, 1.2)], speaker="guest"),  # listener's word
              *word_rows(video_id, 1, CLIP1_WORDS, speaker="guest"),
@@ -412,7 +421,7 @@ def test_tasks_are_cached_and_recompute_on_changed_inputs(
 def test_a_video_without_kept_clips_loses_its_partitions(show: Settings) -> None:
     word_model = train_word_vectors(show, SHOW, WORDS)
     build_samples(show, SHOW, word_model, SampleConfig(methods=(METHOD,)))
-    assert len(io.partition_files("samples", show)) == 6
+    assert len(io.partitions("samples", show)) == 6
     clips = io.read("clips", show, show=SHOW, video_id=VAL).with_columns(
         kept=pl.lit(False), drop_reason=pl.lit("one person"))
     io.write_partition("clips", clips, show, show=SHOW, video_id=VAL)
@@ -421,7 +430,7 @@ def test_a_video_without_kept_clips_loses_its_partitions(show: Settings) -> None
     for kind in ("listening", "speaking"):
         assert samples(show, kind, VAL).height == 0
     assert result.partitions_deleted == 2
-    assert len(io.partition_files("samples", show)) == 4
+    assert len(io.partitions("samples", show)) == 4
 
 
 def test_a_video_without_captions_gives_listening_samples_only(show: Settings) -> None:

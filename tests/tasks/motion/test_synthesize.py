@@ -8,7 +8,7 @@ import av
 import numpy as np
 import pytest
 
-from storage_schemas import io
+from storage_schemas import io, views
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.skeleton import FRAME_DIM, MAX_STEPS, SKELETON, STEP_DIM, WORD_DIM
 from tasks.gesture.normalize import GlobalStats, normalize_global, normalize_vector, rotate
@@ -321,7 +321,7 @@ def test_synth_show_episode_ground_truth_renders_and_retargets(settings, tmp_pat
     config = SynthShowConfig(show="synth", n_episodes=1, min_duration_s=20, max_duration_s=20)
     write_ground_truth_tables([generate_truth(config, 0)], settings)
     normalize_show("synth", settings)
-    clip = io.read("clips", settings).sort("clip_index").row(0, named=True)
+    clip = views.clip_status(settings).sort("clip_index").collect().row(0, named=True)
     scene = S.clip_scene(settings, clip["clip_id"])
     result = S.synthesize(scene, tmp_path)
     with av.open(str(result.video)) as container:

@@ -111,6 +111,5 @@ def register_video(settings, show: str, video_id: str, media: Path,
     io.write_partition("clips", [{
         "show": show, "video_id": video_id, "clip_id": f"{video_id}-c{i:04d}", "clip_index": i,
         "start_s": start, "end_s": end, "speaker": speaker, "confidence": 0.9,
-        "source": "estimated", "has_words": True, "kept": True, "drop_reason": None,
-        "n_frames": None, "two_person_fraction": None,
+        "source": "estimated", "kept": True, "drop_reason": None,
     } for i, (start, end, speaker) in enumerate(turns)], settings, show=show, video_id=video_id)

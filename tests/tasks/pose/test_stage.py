@@ -1,4 +1,4 @@
-"""The pose stage on a fake estimator: rows, roles, speaking, clips verdicts, reruns."""
+"""The pose stage on a fake estimator: rows, roles, speaking, clip verdicts, reruns."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from storage_schemas.core.skeleton import FPS, SKELETON
 from tasks.pose.filters import ClipFilterConfig
 from tasks.pose.stage import (
     PoseStageConfig,
-    candidates_fingerprint,
     estimate_video_poses,
     read_clips,
 )
@@ -44,11 +43,14 @@ def test_poses_rows_and_clip_verdicts(settings: Settings, video: str) -> None:
     result = run(settings)
     assert result.clips_judged == 3 and result.clips_kept == 2
     assert result.drop_reasons == {"not two people": 1}
-    clips = io.read("clips", settings, show="show", video_id="vid").sort("clip_index")
-    assert clips["kept"].to_list() == [True, True, False]
-    assert clips["drop_reason"].to_list() == [None, None, "not two people"]
-    assert clips["n_frames"].to_list() == [50, 48, 0]
-    assert clips["two_person_fraction"].to_list() == [1.0, 1.0, 0.0]
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid").sort("clip_id")
+    assert verdicts["kept"].to_list() == [True, True, False]
+    assert verdicts["drop_reason"].to_list() == [None, None, "not two people"]
+    assert verdicts["n_frames"].to_list() == [50, 48, 0]
+    assert verdicts["two_person_fraction"].to_list() == [1.0, 1.0, 0.0]
+    assert result.clip_poses.rows == 3
+    # `clips` is the speaker stage's: the pose stage never rewrites it
+    assert io.read("clips", settings, show="show", video_id="vid")["kept"].all()
 
     poses = io.read("poses", settings, show="show", video_id="vid")
     assert poses.height == 2 * (50 + 48) == 2 * result.frames_written
@@ -77,28 +79,26 @@ def test_host_on_the_right(settings: Settings, video: str) -> None:
     assert (x["host"] > x["guest"]).all()
 
 
-def test_rerun_rejudges_own_drops_and_keeps_upstream_ones(settings: Settings, video: str) -> None:
+def test_rerun_judges_what_the_speaker_stage_kept(settings: Settings, video: str) -> None:
+    run(settings)
     clips = read_clips(settings, "show", "vid")
-    before = candidates_fingerprint(clips)
+    clips_version = io.table_version("clips", settings)
     upstream = clips.with_columns(
         pl.when(pl.col("clip_index") == 1).then(False).otherwise(pl.col("kept")).alias("kept"),
         pl.when(pl.col("clip_index") == 1).then(pl.lit("low speaker confidence"))
         .otherwise(pl.col("drop_reason")).alias("drop_reason"))
     io.write_partition("clips", upstream, settings, show="show", video_id="vid")
     run(settings)
-    after = read_clips(settings, "show", "vid")
-    assert after["drop_reason"].to_list() == [None, "low speaker confidence", "not two people"]
-    assert after["n_frames"].to_list() == [50, None, 0]
-    # our own verdicts do not change what we read: the cache key is stable across reruns
-    assert candidates_fingerprint(after) == candidates_fingerprint(
-        read_clips(settings, "show", "vid")) != before
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid").sort("clip_id")
+    assert verdicts["clip_id"].to_list() == ["vid-c0000", "vid-c0002"]  # c0001: not a candidate
+    assert io.table_version("clips", settings) == clips_version + 1  # only our rewrite above
     # a stricter rule on a rerun drops the clips kept before, and their poses go too
     strict = PoseStageConfig(workers=1, filters=ClipFilterConfig(min_shoulder_width_px=100))
     result = run(settings, strict)
-    assert result.clips_kept == 0 and result.poses is None
+    assert result.clips_kept == 0 and result.poses.rows == 0
     assert io.read("poses", settings, show="show", video_id="vid").height == 0
-    assert read_clips(settings, "show", "vid")["drop_reason"].to_list() == [
-        "person too small", "low speaker confidence", "not two people"]
+    assert io.read("clip_poses", settings, show="show", video_id="vid").sort("clip_id")[
+        "drop_reason"].to_list() == ["person too small", "not two people"]
 
 
 def test_missing_inputs_say_what_to_do(settings: Settings) -> None:

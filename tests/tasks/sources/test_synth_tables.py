@@ -9,7 +9,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from storage_schemas import io
+from storage_schemas import io, views
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from tasks.pose.decode import FrameRange
 from tasks.sources.synth_show import (
@@ -22,14 +22,16 @@ from tasks.sources.synth_show.ground_truth import ROLES
 
 def test_tables_hold_the_truth(short_truth, settings) -> None:
     written = write_ground_truth_tables([short_truth], settings)
-    assert {k: len(v) for k, v in written.items()} == {"clips": 1, "words": 1, "poses": 1}
+    assert {k: len(v) for k, v in written.items()} == {"clips": 1, "words": 1, "poses": 1,
+                                                       "clip_poses": 1}
     show, video = short_truth.show, short_truth.video_id
 
     clips = io.read("clips", settings, show=show, video_id=video).sort("clip_index")
     assert clips["clip_id"].to_list() == [f"{video}-c{t.index:04d}" for t in short_truth.turns]
     assert clips["speaker"].to_list() == [t.speaker for t in short_truth.turns]
     assert clips["source"].unique().to_list() == ["ground_truth"]
-    assert clips["kept"].all() and clips["has_words"].all()
+    status = views.clip_status(settings).sort("clip_index").collect()
+    assert status["usable"].all() and status["has_words"].all()
 
     words = io.read("words", settings, show=show, video_id=video)
     assert words.height == len(short_truth.words)
@@ -41,7 +43,7 @@ def test_tables_hold_the_truth(short_truth, settings) -> None:
     assert words.sort("start_s")["word"].to_list() == [w.text for w in short_truth.words]
 
     poses = io.read("poses", settings, show=show, video_id=video)
-    for clip in clips.iter_rows(named=True):
+    for clip in status.iter_rows(named=True):
         frames = FrameRange.of_span(clip["start_s"], clip["end_s"])  # as the pose stage picks
         mine = poses.filter(pl.col("clip_id") == clip["clip_id"])
         assert mine.height == 2 * len(frames) == 2 * clip["n_frames"]
@@ -61,8 +63,9 @@ def test_tables_hold_the_truth(short_truth, settings) -> None:
 def test_rewriting_replaces_the_partition(short_truth, settings) -> None:
     first = write_ground_truth_tables([short_truth], settings)
     second = write_ground_truth_tables([short_truth], settings)
-    for table in ("clips", "words", "poses"):
-        assert first[table][0].sha256 == second[table][0].sha256
+    for table in ("clips", "words", "poses", "clip_poses"):
+        assert first[table][0].fingerprint == second[table][0].fingerprint
+        assert not second[table][0].committed  # identical rows: nothing committed
         assert io.read(table, settings).height == first[table][0].rows  # not duplicated
 
 
@@ -72,10 +75,10 @@ def test_rendered_and_fast_paths_write_the_same_rows(rendered_episode, short_tru
     from storage_schemas.core.settings import Settings
 
     fast, rendered = Settings(str(tmp_path / "fast")), Settings(str(tmp_path / "rendered"))
-    a = write_ground_truth_tables([short_truth], fast)
-    b = write_ground_truth_tables([rendered_episode], rendered)
-    for table in ("clips", "words", "poses"):
-        assert a[table][0].sha256 == b[table][0].sha256
+    write_ground_truth_tables([short_truth], fast)
+    write_ground_truth_tables([rendered_episode], rendered)
+    for table in ("clips", "words", "poses", "clip_poses"):
+        assert io.read(table, fast).equals(io.read(table, rendered))
 
 
 def test_fast_mode_writes_a_whole_show_quickly(short_config, settings) -> None:

@@ -1,0 +1,34 @@
+"""clip_poses: the pose stage's verdict on every clip it judged (paper IV-B/IV-C).
+
+Written only by the pose stage (`estimate_poses`, and the Synth Show's ground-truth mode through
+the same writer): one row per clip the speaker stage kept. `clips` is never rewritten; the view
+`clip_status` (storage_schemas/views.py) joins the two.
+"""
+
+import polars as pl
+import pyarrow as pa
+
+from storage_schemas.table import Column, TableSpec, rule
+
+TABLE = TableSpec(
+    name="clip_poses",
+    doc="The pose stage's verdict per judged clip: kept or the first broken filter rule.",
+    columns=(
+        Column("show", pa.string()),
+        Column("video_id", pa.string()),
+        Column("clip_id", pa.string(), doc="the judged clip (clips.clip_id)"),
+        Column("kept", pa.bool_(), doc="both people usable: the clip's frames are in `poses`"),
+        Column("drop_reason", pa.string(), nullable=True,
+               doc="the first pose filter the clip broke (tasks/pose/filters.py)"),
+        Column("n_frames", pa.int32(), bounds=(0, None),
+               doc="frames with both people written to `poses` (0 when dropped)"),
+        Column("two_person_fraction", pa.float32(), bounds=(0, 1),
+               doc="fraction of the clip's frames where both people were tracked"),
+    ),
+    primary_key=("clip_id",),
+    partition_by=("show", "video_id"),
+    extra_invariants=(
+        rule("dropped_has_reason", "a clip with kept=false must have a drop_reason",
+             pl.col("kept") | pl.col("drop_reason").is_not_null(), ("kept", "drop_reason")),
+    ),
+)
