@@ -13,7 +13,7 @@ from flows.reporting import Outcome, outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.settings import Settings
-from storage_schemas.samples import KINDS
+from storage_schemas.core.vocab import KINDS
 from tasks.learning.evaluate import EvalConfig, EvaluationResult, evaluate_model, report_evaluation
 from tasks.learning.train import TrainConfig, TrainResult
 

@@ -18,8 +18,6 @@ from prefect.futures import PrefectFuture, wait
 from storage_schemas import TABLES, io
 from storage_schemas.core.settings import Settings
 
-OK_STATES = ("Completed", "Cached")
-
 
 @dataclass(frozen=True)
 class Outcome:

@@ -14,7 +14,7 @@ from flows.evaluate import DEFAULT_EVAL, evaluate_models
 from flows.reporting import outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
-from storage_schemas.samples import KINDS
+from storage_schemas.core.vocab import KINDS
 from tasks.learning.evaluate import EvalConfig
 from tasks.learning.registry import PromotionResult, promote_champion
 from tasks.learning.train import TrainConfig

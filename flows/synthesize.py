@@ -9,11 +9,11 @@ from __future__ import annotations
 from prefect import flow
 
 from flows.runtime import resolve_settings
+from storage_schemas import layout
 from storage_schemas.layout import validate_id
 from tasks.motion.synthesize import SynthesisConfig, SynthesisResult, build_scene, synthesize_task
 
 DEFAULT_TEXT = "so tell me about the big show you did last week"
-SYNTHESIS_DIR = "synthesis"
 
 
 @flow(name="synthesize")
@@ -25,5 +25,5 @@ def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
     # build_scene loads the registered model and reads the tables it needs (one scene).
     scene = build_scene(settings, text=None if listen_to else text, listen_to=listen_to,
                         model=model)
-    out_dir = settings.local_path(SYNTHESIS_DIR, validate_id(name, "synthesis name"))
+    out_dir = settings.local_path(layout.SYNTHESIS_DIR, validate_id(name, "synthesis name"))
     return synthesize_task(scene, str(out_dir), config)

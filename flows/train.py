@@ -14,7 +14,7 @@ from prefect import flow
 from flows.reporting import Outcome, outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
 from storage_schemas.core.settings import Settings
-from storage_schemas.samples import KINDS
+from storage_schemas.core.vocab import KINDS
 from tasks.learning.train import TrainConfig, TrainResult, train_model
 
 DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare

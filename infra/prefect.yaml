@@ -55,7 +55,7 @@ deployments:
 
   - name: default
     entrypoint: flows/evaluate.py:evaluate
-    description: Evaluate the champion models (the paper's tables) and log them to MLflow.
+    description: Train (cached) and evaluate the models of one show's settings; log the paper's tables to MLflow.
     tags: [evaluate]
     work_pool: *pool
 

@@ -3,9 +3,9 @@
 import polars as pl
 import pyarrow as pa
 
+from storage_schemas.core.vocab import SPEAKERS
 from storage_schemas.table import Column, TableSpec, rule
 
-SPEAKERS = ("host", "guest", "other")
 SOURCES = ("estimated", "ground_truth")
 
 TABLE = TableSpec(

@@ -28,6 +28,8 @@ SYNTH_DIR = "synth"
 MODELS_DIR = "models"
 CHECKPOINTS_DIR = "checkpoints"
 PREFECT_RESULTS_DIR = "prefect-results"
+WORD_VECTORS_DIR = "word2vec"  # under MODELS_DIR, and the MLflow artifact folder of a word model
+SYNTHESIS_DIR = "synthesis"  # `gesturebot synthesize` outputs, one folder per name
 PARTITION_FILE = "data.parquet"
 TEMP_PREFIX = ".tmp-"
 

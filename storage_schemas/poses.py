@@ -3,9 +3,9 @@
 import pyarrow as pa
 
 from storage_schemas.core.skeleton import N_KEYPOINTS
+from storage_schemas.core.vocab import ROLES
 from storage_schemas.table import Column, TableSpec, increasing, keypoints
 
-ROLES = ("host", "guest")
 SOURCES = ("mediapipe", "ground_truth")
 
 TABLE = TableSpec(

@@ -3,9 +3,8 @@
 import pyarrow as pa
 
 from storage_schemas.core.skeleton import FRAME_DIM
+from storage_schemas.core.vocab import METHODS, ROLES
 from storage_schemas.table import Column, TableSpec, increasing, keypoints
-
-METHODS = ("individual", "global", "vector")
 
 TABLE = TableSpec(
     name="poses_normalized",
@@ -17,7 +16,7 @@ TABLE = TableSpec(
         Column("clip_id", pa.string()),
         Column("frame", pa.int32(), bounds=(0, None)),
         Column("time_s", pa.float64(), bounds=(0, None)),
-        Column("role", pa.string(), choices=("host", "guest")),
+        Column("role", pa.string(), choices=ROLES),
         Column("speaking", pa.bool_()),
         Column("features", keypoints(FRAME_DIM), doc="(12, 3) row-major, flattened"),
         Column("theta", pa.float32(), doc="rotation angle about z (rad), paper eq. 1"),

@@ -8,10 +8,8 @@ import polars as pl
 import pyarrow as pa
 
 from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
+from storage_schemas.core.vocab import KINDS, METHODS, ROLES, SPLITS
 from storage_schemas.table import Column, TableSpec, keypoints, rule
-
-KINDS = ("listening", "speaking")
-SPLITS = ("train", "val", "test")
 
 TABLE = TableSpec(
     name="samples",
@@ -20,7 +18,7 @@ TABLE = TableSpec(
         "words + speaker's steps -> listener's steps. Speaking: words -> speaker's steps."
     ),
     columns=(
-        Column("method", pa.string(), choices=("individual", "global", "vector")),
+        Column("method", pa.string(), choices=METHODS),
         Column("kind", pa.string(), choices=KINDS),
         Column("show", pa.string()),
         Column("video_id", pa.string()),
@@ -32,9 +30,9 @@ TABLE = TableSpec(
         Column("end_s", pa.float64(), bounds=(0, None),
                doc="end of the window's last step: (start_frame + 10 n_steps) / 25 fps"),
         Column("split", pa.string(), choices=SPLITS),
-        Column("speaker_role", pa.string(), choices=("host", "guest"),
+        Column("speaker_role", pa.string(), choices=ROLES,
                doc="who speaks in the clip (whose words and input steps)"),
-        Column("target_role", pa.string(), choices=("host", "guest"),
+        Column("target_role", pa.string(), choices=ROLES,
                doc="whose motion is the target: the listener (listening) or the speaker "
                    "(speaking); the learning target (paper Table III) filters on it"),
         Column("words", pa.list_(pa.string()), doc="at most 7 words, in time order"),

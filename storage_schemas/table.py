@@ -8,9 +8,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import polars as pl
 import pyarrow as pa
+
+from storage_schemas.core.errors import SchemaError
 
 SAMPLE_ROWS = 3  # offending rows quoted in an error message
 
@@ -152,6 +155,19 @@ class TableSpec:
             if c.name == name:
                 return c
         raise KeyError(f"table {self.name} has no column {name!r}")
+
+    def row(self, **values: Any) -> dict[str, Any]:
+        """One row of this table, built from the declaration: every column, in declared order.
+
+        Nullable columns left out are None; an unknown name or a missing non-nullable column is
+        a SchemaError naming them, so a stage never retypes the column list.
+        """
+        unknown = sorted(set(values) - set(self.column_names))
+        missing = [c.name for c in self.columns if not c.nullable and c.name not in values]
+        if unknown or missing:
+            raise SchemaError(f"table {self.name}: unknown columns {unknown}, missing columns "
+                              f"{missing}; the declaration is storage_schemas/{self.name}.py")
+        return {name: values.get(name) for name in self.column_names}
 
     @property
     def schema(self) -> pa.Schema:

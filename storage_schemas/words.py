@@ -3,6 +3,7 @@
 import polars as pl
 import pyarrow as pa
 
+from storage_schemas.core.vocab import SPEAKERS
 from storage_schemas.table import Column, TableSpec, increasing, rule
 
 SOURCES = ("json3", "vtt", "srt", "synth", "asr", "ground_truth")
@@ -19,7 +20,7 @@ TABLE = TableSpec(
         Column("raw", pa.string(), nullable=True, doc="the token as the caption wrote it"),
         Column("start_s", pa.float64(), bounds=(0, None)),
         Column("end_s", pa.float64(), bounds=(0, None)),
-        Column("speaker", pa.string(), nullable=True, choices=("host", "guest", "other")),
+        Column("speaker", pa.string(), nullable=True, choices=SPEAKERS),
         Column("source", pa.string(), choices=SOURCES),
         Column("approximate", pa.bool_(), doc="time spread over a cue, not a word offset"),
     ),

@@ -24,6 +24,7 @@ import numpy as np
 from prefect import get_run_logger, task
 
 from storage_schemas import io
+from storage_schemas.core import ids
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from tasks.core.caching import stage_cache
@@ -581,7 +582,7 @@ DROP_OTHER = "a third voice (neither host nor guest)"
 
 
 def clip_id(video_id: str, index: int) -> str:
-    return f"{video_id}-c{index:04d}"
+    return ids.clip_id(video_id, index)
 
 
 def clip_rows(show: str, video_id: str, turns: Sequence[Turn],

@@ -47,7 +47,6 @@ import json
 import logging
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Literal
 
 import numpy as np
 import polars as pl
@@ -58,7 +57,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, N_KEYPOINTS, SKELETON
-from storage_schemas.poses_normalized import METHODS
+from storage_schemas.core.vocab import METHODS
 from tasks.core.caching import stage_cache
 from tasks.core.splits import SplitConfig, split_of
 
@@ -67,7 +66,7 @@ log = logging.getLogger(__name__)
 EPS = 1e-6  # metres: far below MediaPipe's ~mm resolution, far above float32 noise at 1 m
 CHUNK_FRAMES = 16384  # (12, 3, 16384) float32 = 2.4 MB: a block stays in L2/L3 cache
 
-Method = Literal["individual", "global", "vector"]  # = storage_schemas.poses_normalized.METHODS
+Method = str  # one of storage_schemas.core.vocab.METHODS
 
 _LEFT_SHOULDER = SKELETON.index("left_shoulder")
 _RIGHT_SHOULDER = SKELETON.index("right_shoulder")

@@ -40,11 +40,21 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON
+from storage_schemas.core.vocab import (
+    BOTH,
+    GLOBAL,
+    GUEST,
+    HOST,
+    INDIVIDUAL,
+    KINDS,
+    LEARNING_TARGETS,
+    METHODS,
+    VECTOR,
+)
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
 from tasks.learning import registry
-from tasks.learning.sample_sets import METHODS, SampleSet, load_samples, predict_all
-from tasks.learning.samples import LEARNING_TARGETS
+from tasks.learning.sample_sets import SampleSet, load_samples, predict_all
 from tasks.learning.train import TrainResult
 
 log = logging.getLogger(__name__)
@@ -56,8 +66,8 @@ MIMICRY = "mimicry"
 PREDICTOR_LABELS = {MODEL: "seq2seq (ours)", MEAN_POSE: "mean pose",
                     NEAREST_NEIGHBOUR: "nearest neighbour", MIMICRY: "mimicry (mirrored)"}
 # Which run fills a table cell when several could: the paper's main setting first.
-TARGET_PREFERENCE = ("host", "both", "guest")
-METHOD_PREFERENCE = ("vector", "global", "individual")
+TARGET_PREFERENCE = (HOST, BOTH, GUEST)
+METHOD_PREFERENCE = (VECTOR, GLOBAL, INDIVIDUAL)
 
 
 @dataclass(frozen=True)
@@ -294,7 +304,7 @@ def table_methods(results: Sequence[EvaluationResult], metric: str) -> list[dict
     """Table I (metric "L") / II ("S_c"): show x model x predictor rows, method columns."""
     rows = []
     for show in dict.fromkeys(r.show for r in results):
-        for kind in ("listening", "speaking"):
+        for kind in KINDS:
             runs = [r for r in results if r.show == show and r.kind == kind]
             if not runs:
                 continue
@@ -322,7 +332,7 @@ def table_learning_targets(results: Sequence[EvaluationResult]) -> list[dict[str
     rows = []
     for show in dict.fromkeys(r.show for r in results):
         for metric in ("L", "S_c"):
-            for kind in ("listening", "speaking"):
+            for kind in KINDS:
                 runs = [r for r in results if r.show == show and r.kind == kind]
                 if not runs:
                     continue
@@ -339,7 +349,7 @@ def table_keypoint_vectors(results: Sequence[EvaluationResult]) -> list[dict[str
     """Table IV: per keypoint vector L and S_c of each model (paper's setting preferred)."""
     rows = []
     for show in dict.fromkeys(r.show for r in results):
-        for kind in ("listening", "speaking"):
+        for kind in KINDS:
             runs = [r for r in results if r.show == show and r.kind == kind]
             by_target = _pick(runs, TARGET_PREFERENCE, "learning_target")
             if by_target is None:

@@ -29,12 +29,13 @@ from models.metrics import score
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
+from storage_schemas.core.vocab import KINDS
 from tasks.core import mlflow_store
 from tasks.learning.sample_sets import load_samples, predict_all
 
 log = logging.getLogger(__name__)
 
-MODEL_NAMES = {"listening": "gesturebot-listening", "speaking": "gesturebot-speaking"}
+MODEL_NAMES = {kind: f"gesturebot-{kind}" for kind in KINDS}
 CHAMPION = "champion"
 TEST_L = "gesturebot.test_L"
 TEST_L_MEAN_POSE = "gesturebot.test_L_mean_pose"

@@ -18,10 +18,8 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
-from storage_schemas.samples import KINDS
-from tasks.learning.samples import LEARNING_TARGETS, select_learning_target
-
-METHODS = ("individual", "global", "vector")
+from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, SPLITS
+from tasks.learning.samples import select_learning_target
 
 
 @dataclass(frozen=True)
@@ -108,7 +106,7 @@ def load_samples(
     )
     rows = select_learning_target(frame, learning_target).sort("sample_id").collect()
     splits = {split: to_sample_set(rows.filter(pl.col("split") == split), kind)
-              for split in ("train", "val", "test")}
+              for split in SPLITS}
     if not len(splits["train"]):
         raise InputError(
             f"samples: no training samples for show={show!r}, kind={kind!r}, method={method!r}, "

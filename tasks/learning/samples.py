@@ -54,11 +54,11 @@ from prefect import get_run_logger, task
 from tqdm import tqdm
 
 from storage_schemas import get_table, io
+from storage_schemas.core import ids
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, WORD_DIM
-from storage_schemas.poses_normalized import METHODS
-from storage_schemas.samples import KINDS
+from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, ROLES
 from tasks.core.caching import stage_cache
 from tasks.core.splits import SplitConfig, split_of
 from tasks.gesture.packing import pack_steps
@@ -67,8 +67,6 @@ from tasks.learning.word_vectors import WordLookup, WordModel, load_word_lookup
 log = logging.getLogger(__name__)
 
 WINDOW_FRAMES = MAX_STEPS * FRAMES_PER_STEP  # 70 (paper VI-A)
-ROLES = ("host", "guest")
-LEARNING_TARGETS = ("host", "guest", "both")
 SAMPLES = get_table("samples")
 Frame = TypeVar("Frame", pl.DataFrame, pl.LazyFrame)
 
@@ -271,7 +269,7 @@ def clip_samples(
                 out[kind].append({
                     "method": context.method, "kind": kind, "show": context.show,
                     "video_id": context.video_id,
-                    "sample_id": f"{clip['clip_id']}-f{start:06d}",
+                    "sample_id": ids.sample_id(clip["clip_id"], start),
                     "clip_id": clip["clip_id"], "start_frame": start,
                     "start_s": start / FPS,
                     "end_s": (start + n_steps * FRAMES_PER_STEP) / FPS,

@@ -322,7 +322,7 @@ def train_word_vectors(
     pretrained_sha = file_sha256(config.pretrained_path) if config.pretrained_path and \
         Path(config.pretrained_path).is_file() else None
     model_id = model_id_for(corpus, config, pretrained_sha)
-    folder = Path(layout.models_dir(settings, "word2vec", model_id))
+    folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, model_id))
     if (folder / META_FILE).is_file():
         log.info("word model %s already saved at %s: reusing it", model_id, folder)
         return read_word_model(folder)
@@ -389,7 +389,7 @@ def log_word_model(settings: Settings, word_model: WordModel) -> str:
     for key in ("vocab_size", "lookup_size", "n_sentences", "n_tokens", "n_pretrained_overlap"):
         mlflow_client.log_metric(run_id, key, getattr(word_model, key))
     mlflow_client.log_metric(run_id, "n_train_videos", len(word_model.train_videos))
-    mlflow_client.log_artifacts(run_id, word_model.path, artifact_path="word2vec")
+    mlflow_client.log_artifacts(run_id, word_model.path, artifact_path=layout.WORD_VECTORS_DIR)
     mlflow_client.set_terminated(run_id)
     return run_id
 

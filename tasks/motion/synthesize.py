@@ -52,6 +52,7 @@ from storage_schemas.core.skeleton import (
     STEP_DIM,
     WORD_DIM,
 )
+from storage_schemas.core.vocab import GLOBAL, VECTOR
 from tasks.gesture.normalize import (
     GlobalStats,
     denormalize_global,
@@ -75,7 +76,7 @@ from tasks.motion.pepper import (
 
 log = logging.getLogger(__name__)
 
-DRIVABLE_METHODS = ("vector", "global")
+DRIVABLE_METHODS = (VECTOR, GLOBAL)
 VIDEO_FORMATS = ("mp4", "gif")
 VIDEO_NAME, TIMELINE_NAME, REPORT_NAME = "avatar", "pepper_timeline.json", "report.json"
 SECONDS_PER_STEP = FRAMES_PER_STEP / FPS  # 0.4 s: one step of 10 frames ~ one word (paper V)
@@ -318,7 +319,8 @@ def word_lookup_for(settings: Settings, loaded: LoadedModel):
             f"model {loaded.name} v{loaded.version}: expected one word model among the "
             f"{loaded.show!r} {loaded.kind} samples, found {ids}; rebuild the samples"
         )
-    return load_word_lookup(read_word_model(layout.models_dir(settings, "word2vec", ids[0])))
+    folder = layout.models_dir(settings, layout.WORD_VECTORS_DIR, ids[0])
+    return load_word_lookup(read_word_model(folder))
 
 
 def global_stats(settings: Settings, show: str) -> GlobalStats | None:

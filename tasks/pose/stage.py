@@ -53,7 +53,6 @@ from tasks.pose.person_tracks import (
 
 POSES = get_table("poses")
 CLIPS = get_table("clips")
-ROLES = ("host", "guest")
 SOURCE = "mediapipe"
 
 

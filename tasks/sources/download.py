@@ -33,6 +33,7 @@ from prefect.tasks import exponential_backoff
 from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
+from storage_schemas.videos import TABLE as VIDEOS
 from tasks.audio.captions import caption_format
 from tasks.core.caching import file_sha256
 from tasks.sources.manifest import Filters, ShowManifest, Source, url_video_id, video_id_of
@@ -114,14 +115,9 @@ def _now() -> dt.datetime:
 def failed_row(show: str, source: Source, video_id: str, error: str,
                attempts: int = 1) -> dict[str, Any]:
     """A `videos` row recording a source that could not be used, and why."""
-    return {
-        "show": show, "video_id": video_id, "source": source.location,
-        "source_kind": _kind(source), "status": "failed", "error": error, "title": None,
-        "media_path": None, "sha256": None, "size_bytes": None, "duration_s": None,
-        "fps": None, "width": None, "height": None, "has_audio": None, "captions_path": None,
-        "captions_format": None, "info_path": None, "attempts": attempts,
-        "ingested_at": _now(),
-    }
+    return VIDEOS.row(show=show, video_id=video_id, source=source.location,
+                      source_kind=_kind(source), status="failed", error=error,
+                      attempts=attempts, ingested_at=_now())
 
 
 def _kind(source: Source) -> str:
@@ -133,17 +129,15 @@ def _ok_row(show: str, source: Source, video_id: str, media: Path, sha256: str,
             captions: Path | None, info: Path | None, title: str | None,
             attempts: int) -> dict[str, Any]:
     probe = probe_media(media)
-    return {
-        "show": show, "video_id": video_id, "source": source.location,
-        "source_kind": _kind(source), "status": "ok", "error": None, "title": title,
-        "media_path": str(media), "sha256": sha256, "size_bytes": media.stat().st_size,
-        "duration_s": probe.duration_s, "fps": probe.fps, "width": probe.width,
-        "height": probe.height, "has_audio": probe.has_audio,
-        "captions_path": str(captions) if captions else None,
-        "captions_format": ("synth" if source.kind == "synth" else caption_format(captions))
+    return VIDEOS.row(
+        show=show, video_id=video_id, source=source.location, source_kind=_kind(source),
+        status="ok", title=title, media_path=str(media), sha256=sha256,
+        size_bytes=media.stat().st_size, duration_s=probe.duration_s, fps=probe.fps,
+        width=probe.width, height=probe.height, has_audio=probe.has_audio,
+        captions_path=str(captions) if captions else None,
+        captions_format=("synth" if source.kind == "synth" else caption_format(captions))
         if captions else None,
-        "info_path": str(info) if info else None, "attempts": attempts, "ingested_at": _now(),
-    }
+        info_path=str(info) if info else None, attempts=attempts, ingested_at=_now())
 
 
 # ------------------------------------------------------------------------------ local files

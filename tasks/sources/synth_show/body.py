@@ -200,7 +200,6 @@ SHOULDER_HALF = 0.175
 HIP_HALF = 0.10
 NECK = 0.13  # shoulder midpoint -> head pivot
 HEAD_CENTRE = np.array([0.0, -0.075, -0.01])  # from the head pivot, head frame
-HEAD_RADII = np.array([0.078, 0.108, 0.092])
 UPPER_ARM = 0.29
 FOREARM = 0.255
 THIGH = 0.44

@@ -62,6 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import ROLES
 from tasks.sources.synth_show.body import arm_channels, channel, rest_pose
 
 SELF_WORDS = frozenset({"i", "me", "my", "mine", "myself", "we", "our", "us"})
@@ -336,7 +337,7 @@ def animate(
     """Per role, (n_frames, N_CHANNELS) pose channels from the state and the events."""
     t = np.arange(n_frames) / fps
     out = {}
-    for role in ("host", "guest"):
+    for role in ROLES:
         persona, sign = personas[role], partner_sign[role]
         pose = np.tile(rest_pose(), (n_frames, 1))
         speaking = np.zeros(n_frames)

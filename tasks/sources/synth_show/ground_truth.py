@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.vocab import ROLES
 from tasks.gesture.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
@@ -64,7 +65,6 @@ from tasks.sources.synth_show.speech import (
     trim_silence,
 )
 
-ROLES = ("host", "guest")
 TRACK_IDS = {"host": 0, "guest": 1}
 SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
 TURN_GAP_S = (0.25, 0.9)  # silence between turns

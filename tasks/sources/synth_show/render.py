@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import ROLES
 from tasks.sources.synth_show.body import CameraStyle, PersonStyle, SceneStyle, body_points
 
 MASK_IDS = {"host": 1, "guest": 2}
@@ -242,7 +243,7 @@ class Renderer:
     def render(self, points: dict[str, dict], k: int) -> tuple[np.ndarray, np.ndarray]:
         """Frame k of per-role `body_points` -> (H, W, 3) uint8 RGB and (H, W) person mask."""
         builder = _Builder(self.scene.camera)
-        for role in ("host", "guest"):
+        for role in ROLES:
             person_ellipsoids(builder, self.scene.person(role), points[role], k)
         rgb, _, mask = self._trace(builder.build(), self.static_rgb, self.static_depth)
         return (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), mask
@@ -263,7 +264,7 @@ def render_frames(scene: SceneStyle, channels: np.ndarray) -> tuple[np.ndarray, 
         _RENDERERS.clear()
         renderer = _RENDERERS[key] = Renderer(scene)
     points = {role: body_points(scene.person(role), channels[:, i])
-              for i, role in enumerate(("host", "guest"))}
+              for i, role in enumerate(ROLES)}
     frames = np.empty((len(channels), renderer.height, renderer.width, 3), np.uint8)
     masks = np.empty((len(channels), renderer.height, renderer.width), np.uint8)
     for k in range(len(channels)):

@@ -20,6 +20,7 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from storage_schemas import io
+from storage_schemas.core import ids
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
@@ -42,7 +43,7 @@ SOURCE = "ground_truth"
 
 def clip_id(video_id: str, clip_index: int) -> str:
     """The project's clip id scheme."""
-    return f"{video_id}-c{clip_index:04d}"
+    return ids.clip_id(video_id, clip_index)
 
 
 def as_loaded(episode: EpisodeTruth | EpisodeFiles | LoadedTruth | Path) -> LoadedTruth:

@@ -13,7 +13,7 @@ from storage_schemas.core.errors import InputError
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from tasks.core import mlflow_store
 from tasks.learning import registry
-from tasks.learning.evaluate import evaluate, evaluate_model
+from tasks.learning.evaluate import MEAN_POSE, MODEL, evaluate, evaluate_model
 from tasks.learning.registry import CHAMPION, promote, promote_champion, record_test_scores
 from tasks.learning.sample_sets import load_samples, predict_all
 from tasks.learning.train import TrainConfig, model_config, pip_requirements, train, train_model
@@ -121,7 +121,13 @@ def test_prefect_tasks_train_evaluate_promote_and_publish_tables(settings, prefe
                                                  trained.model_version)
 
     trained, result, promotion = pipeline()
-    assert promotion.promoted and result.beats_mean_pose in (True, False)
+    assert promotion.promoted
+    # the evaluation's scores are what the registry compares later
+    version = mlflow_store.client(settings).get_model_version(trained.model_name,
+                                                             trained.model_version)
+    assert float(version.tags[registry.TEST_L]) == pytest.approx(result.scores[MODEL].L)
+    assert float(version.tags[registry.TEST_L_MEAN_POSE]) == pytest.approx(
+        result.scores[MEAN_POSE].L)
     artifact = Artifact.get("tiny-speaking-vector-both-test")
     assert artifact is not None and "mean pose" in str(artifact.data)
     assert Artifact.get("tiny-speaking-vector-both-table-iv") is not None

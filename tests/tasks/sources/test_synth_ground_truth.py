@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from storage_schemas.core.skeleton import SKELETON
+from storage_schemas.core.vocab import ROLES
 from tasks.gesture.keypoints import MEDIAPIPE_LANDMARKS, mediapipe_world_to_paper
 from tasks.sources.synth_show import EpisodeTruth, generate_truth, grammar
 from tasks.sources.synth_show.body import channel
-from tasks.sources.synth_show.ground_truth import ROLES, read_truth, write_truth
+from tasks.sources.synth_show.ground_truth import read_truth, write_truth
 
 
 def _lm(truth: EpisodeTruth, name: str) -> np.ndarray:

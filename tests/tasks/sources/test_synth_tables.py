@@ -11,13 +11,13 @@ import pytest
 
 from storage_schemas import io
 from storage_schemas.core.skeleton import N_KEYPOINTS
+from storage_schemas.core.vocab import ROLES
 from tasks.pose.decode import FrameRange
 from tasks.sources.synth_show import (
     generate_truth,
     write_ground_truth_tables,
     write_show_ground_truth,
 )
-from tasks.sources.synth_show.ground_truth import ROLES
 
 
 def test_tables_hold_the_truth(short_truth, settings) -> None:
