@@ -52,7 +52,6 @@ from tasks.pose.person_tracks import (
 
 POSES = get_table("poses")
 CLIP_POSES = get_table("clip_poses")
-ROLES = ("host", "guest")
 SOURCE = "mediapipe"
 
 

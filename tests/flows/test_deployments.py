@@ -136,10 +136,10 @@ def test_a_worker_killed_mid_build_then_rerun_completes_cleanly(
         prefect_server.cli("deployment", "run", "build-dataset/synth", "--param",
                            f"manifest={manifest}", env=env)
         deadline = time.monotonic() + 600
-        while time.monotonic() < deadline and not io.partition_files("clips", killed):
+        while time.monotonic() < deadline and not io.partitions("clips", killed):
             assert worker.poll() is None, (tmp_path / "killed.log").read_text()[-3000:]
             time.sleep(0.5)
-        assert io.partition_files("clips", killed), "the build never reached the clips stage"
+        assert io.partitions("clips", killed), "the build never reached the clips stage"
     finally:
         # SIGKILL the worker's whole session: the flow-run subprocess dies with it, mid-stage.
         import os
@@ -151,4 +151,4 @@ def test_a_worker_killed_mid_build_then_rerun_completes_cleanly(
     assert state == "Completed", state
     assert_tables_clean(killed)
     assert io.read("poses", killed, show="tiny").height > 0
-    assert pl.Series(io.partition_files("poses", killed)).is_unique().all()
+    assert io.read("poses", killed).select("clip_id", "role", "frame").is_unique().all()
