@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import random
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -200,19 +201,34 @@ def _table_uri(settings: Settings, spec: TableSpec) -> str:
     return layout.table_uri(settings, spec.name)
 
 
+# One DeltaTable per table and thread, brought up to date before each use (a log listing,
+# ~0.2 ms) instead of replaying the log on every read (~3 ms).
+_OPEN = threading.local()
+
+
 def _open(settings: Settings, spec: TableSpec, version: int | None = None) -> Any:
     """The table's DeltaTable at `version` (latest when None), or None if it does not exist."""
     from deltalake import DeltaTable
     from deltalake.exceptions import TableNotFoundError
 
+    uri = _table_uri(settings, spec)
+    cache: dict[str, Any] = _OPEN.__dict__.setdefault("tables", {})
+    if version is None and uri in cache:
+        try:
+            cache[uri].update_incremental()
+            return cache[uri]
+        except Exception:  # the table was removed or replaced under us: open it afresh
+            del cache[uri]
     try:
-        return DeltaTable(_table_uri(settings, spec), version=version,
-                          storage_options=storage_options(settings))
+        delta = DeltaTable(uri, version=version, storage_options=storage_options(settings))
     except TableNotFoundError:
         if version is not None:
             raise StorageError(f"table {spec.name} has no version {version} under "
                                f"{settings.data_root}") from None
         return None
+    if version is None:
+        cache[uri] = delta
+    return delta
 
 
 def _predicate(partition: Mapping[str, str]) -> str:
@@ -426,13 +442,17 @@ def scan(table: str | TableSpec, settings: Settings, version: int | None = None)
     """
     spec = _spec(table)
     delta = _open(settings, spec, version)
-    if delta is None or not delta.get_add_actions().num_rows:
+    files = delta.file_uris() if delta is not None else []
+    if not files:
         return pl.LazyFrame(schema=spec.polars_schema)
-    frame = pl.scan_delta(delta)
-    casts = []
-    declared = spec.polars_schema
+    # The files the snapshot names, read directly: data files are immutable, and our tables use
+    # no deletion vectors or column mapping, so this is the version's content.
+    frame = pl.scan_parquet(files, hive_partitioning=bool(spec.partition_by),
+                            hive_schema=spec.hive_schema or None,
+                            storage_options=storage_options(settings))
     present = frame.collect_schema()
-    for name, dtype in declared.items():
+    casts = []
+    for name, dtype in spec.polars_schema.items():
         if name not in present:
             raise SchemaError(f"table {spec.name}: the stored table has no column {name!r}; "
                               "it was written with an older declaration (rebuild the table)")

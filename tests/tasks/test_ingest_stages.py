@@ -7,11 +7,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 from prefect import flow
 
 from flows.runtime import flow_environment
-from storage_schemas import io
+from storage_schemas import io, views
 from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio, decode_audio_file
 from tasks.audio.speakers import SegmentationConfig, segment_speakers
@@ -109,5 +110,7 @@ def test_ingest_stages_on_the_real_sample(prefect_harness, show_dir: Path,
     yankee = words.filter(words["word"] == "yankee")
     assert yankee["speaker"].to_list() == ["guest"]
     with_words = set(words["clip_id"])
-    assert clips.filter(clips["has_words"])["clip_id"].to_list() == \
+    status = views.clip_status(settings).filter(pl.col("video_id") == "sample").sort(
+        "clip_index").collect()
+    assert status.filter(status["has_words"])["clip_id"].to_list() == \
         [c for c in clips["clip_id"] if c in with_words]

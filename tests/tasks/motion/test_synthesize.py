@@ -374,7 +374,7 @@ def test_cli_text_and_listen_to_with_registered_champions_end_to_end(settings, m
     assert spoken.exit_code == 0, spoken.output
     report = json.loads((tmp_path / "text" / "report.json").read_text())
     assert report["n_frames"] == 8 * 10 and report["robot_motion"].startswith("speaking")
-    clip = io.read("clips", settings).sort("clip_index").row(0, named=True)
+    clip = views.clip_status(settings).sort("clip_index").collect().row(0, named=True)
     listened = runner.invoke(app, ["synthesize", "--listen-to", clip["clip_id"],
                                    "--out", str(tmp_path / "listen"), "--gif"])
     assert listened.exit_code == 0, listened.output

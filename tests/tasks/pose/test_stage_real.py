@@ -45,7 +45,7 @@ def test_two_people_kept_one_person_dropped(settings: Settings, mixed_video: Pat
     register_video(settings, "show", "mixed", mixed_video, [(0.0, 4.0, "guest"),
                                                             (4.0, 7.0, "host")])
     result = estimate_video_poses("show", "mixed", settings, LENIENT)
-    clips = io.read("clips", settings, show="show", video_id="mixed").sort("clip_index")
+    clips = io.read("clip_poses", settings, show="show", video_id="mixed").sort("clip_id")
     assert clips["kept"].to_list() == [True, False]
     assert clips["drop_reason"].to_list() == [None, "not two people"]
     assert clips["two_person_fraction"][0] >= 0.9 and clips["two_person_fraction"][1] == 0.0
@@ -71,7 +71,7 @@ def test_prefect_task_is_cached(settings: Settings, tmp_path: Path, prefect_harn
     first = estimate_poses("show", "short", settings, LENIENT, return_state=True)
     again = estimate_poses("show", "short", settings, LENIENT, return_state=True)
     assert first.is_completed() and again.name == "Cached"
-    assert again.result().poses.sha256 == first.result().poses.sha256
+    assert again.result().poses.fingerprint == first.result().poses.fingerprint
     # another config recomputes
     other = PoseStageConfig(filters=ClipFilterConfig(max_back_facing_fraction=1.0,
                                                      max_arms_missing_fraction=1.0,
