@@ -27,16 +27,12 @@ from tasks.gesture.normalize import NormalizeConfig, normalize_poses
 from tasks.learning.samples import SampleConfig, build_samples_task
 from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
 from tasks.pose.stage import PoseStageConfig, estimate_poses
-from tasks.sources.download import (
-    DownloadConfig,
-    download,
-    list_sources,
-    synth_source,
-    write_videos,
-)
+from tasks.sources.download import download, list_sources, synth_source, write_videos
+from tasks.sources.listing import unique_sources
 from tasks.sources.manifest import ShowManifest, Source, enrollment_input
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.synth_show.stage import generate_synth_show
+from tasks.sources.ytdlp import DownloadConfig
 
 
 @dataclass(frozen=True)
@@ -120,7 +116,7 @@ def build_dataset(manifest: str, data_root: str | None = None,
     generated = [generate_synth_show(synth_config(name, s.options), settings)
                  for s in show.sources if s.kind == "synth"]
     episodes = {e.video_id: e for batch in generated for e in batch}
-    sources = [*singles, *synth_sources(list(episodes.values()))]
+    sources, _ = unique_sources([*singles, *synth_sources(list(episodes.values()))])
 
     # Per video: download -> audio -> clips -> words -> poses, each video its own branch.
     rows = [f.result() for f in download.map(name, sources, unmapped(settings),

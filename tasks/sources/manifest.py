@@ -36,6 +36,7 @@ from __future__ import annotations
 import datetime as dt
 import glob
 import hashlib
+import logging
 import re
 import tomllib
 from collections.abc import Sequence
@@ -47,6 +48,8 @@ from urllib.parse import parse_qs, unquote, urlparse
 from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from tasks.audio.speakers import SegmentationConfig
+
+log = logging.getLogger(__name__)
 
 HOST_SIDES = ("left", "right")
 SOURCE_KEYS = ("youtube", "url", "playlist", "channel", "files", "synth")
@@ -133,6 +136,8 @@ class ShowManifest:
     segmentation: SegmentationConfig
     filters: Filters
     sources: tuple[Source, ...]
+    # Entries left out because an earlier one gives the same video (reported, not an error).
+    duplicates: tuple[str, ...] = ()
 
     @classmethod
     def load(cls, path: str | Path) -> ShowManifest:
@@ -174,11 +179,11 @@ class ShowManifest:
         sources: list[Source] = []
         for i, entry in enumerate(raw_sources):
             sources.extend(_sources(entry, path.parent, f"{where} [[sources]] #{i + 1}"))
-        _check_unique_ids(sources, where)
+        sources, duplicates = _unique_sources(sources, where)
         return cls(path=path, name=name, title=str(show.get("title", name)),
                    host=_string(show, "host", f"{where} [show]"), host_side=host_side,
                    enrollment=enrollment, segmentation=segmentation, filters=filters,
-                   sources=tuple(sources))
+                   sources=tuple(sources), duplicates=tuple(duplicates))
 
     def enrollment_file(self) -> Path:
         """The enrollment audio file, checked to exist (file form only)."""
@@ -388,15 +393,35 @@ def _sources(entry: Any, base: Path, where: str) -> list[Source]:
     return out
 
 
-def _check_unique_ids(sources: list[Source], where: str) -> None:
-    seen: dict[str, str] = {}
+def _unique_sources(sources: list[Source], where: str) -> tuple[list[Source], list[str]]:
+    """Each video id once; the same video listed twice (the same file through two globs, an id
+    also given as a url) is kept once and reported. Two different local files with one id
+    (`a/ep1.mp4`, `b/ep1.mp4`) cannot both be written: that is an error."""
+    seen: dict[str, Source] = {}
+    out: list[Source] = []
+    duplicates: list[str] = []
     for source in sources:
         if source.video_id is None:
+            out.append(source)
             continue
-        if source.video_id in seen and seen[source.video_id] != source.location:
-            raise ConfigError(f"{where}: two sources give video id {source.video_id!r} "
-                              f"({seen[source.video_id]} and {source.location}); rename one file")
-        seen[source.video_id] = source.location
+        first = seen.get(source.video_id)
+        if first is None:
+            seen[source.video_id] = source
+            out.append(source)
+            continue
+        if first.kind == "local" and source.kind == "local" and \
+                first.location != source.location:
+            raise ConfigError(
+                f"{where} [[sources]]: two files give video id {source.video_id!r} "
+                f"({first.location} and {source.location}); rename one of them (the id is "
+                "the file name without its extension)")
+        duplicates.append(f"video {source.video_id!r} is listed more than once "
+                          f"({first.location}"
+                          f"{'' if first.location == source.location else ', ' + source.location}"
+                          "); it is fetched once")
+    for message in duplicates:
+        log.warning("%s: %s", where, message)
+    return out, duplicates
 
 
 def enrollment_input(manifest: ShowManifest, videos: Sequence[dict[str, object]],

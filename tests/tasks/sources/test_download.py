@@ -1,23 +1,31 @@
-"""download against a loopback HTTP server: direct mp4, an HTML5 page with captions, a cut
-connection, a 404, reruns; local files ingested in place."""
+"""The download stage against a loopback HTTP server, through the real Prefect tasks: direct mp4,
+an HTML5 page with captions, a cut connection, a 404 (not retried), a 503 (retried, attempts
+counted), an endless, an oversized and a slow response (capped), duplicates, reruns; local files
+ingested in place."""
 
 from __future__ import annotations
 
-import http.server
-import re
-import threading
-from collections import Counter
+import datetime as dt
+import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import polars as pl
 import pytest
+from prefect import flow, unmapped
 
+from flows.runtime import flow_environment
 from storage_schemas import io
 from storage_schemas.core.errors import InputError
-from tasks.sources.download import DownloadConfig, download_show, ingest_local, probe_media
-from tasks.sources.manifest import ShowManifest, Source
+from storage_schemas.core.settings import Settings
+from tasks.sources.download import DOWNLOAD_RETRIES, download, list_sources, write_videos
+from tasks.sources.listing import flatten_entries, passes_filters, unique_sources
+from tasks.sources.local import ingest_local
+from tasks.sources.manifest import Filters, ShowManifest, Source
+from tasks.sources.probe import probe_media
+from tasks.sources.ytdlp import DownloadConfig, http_status, is_permanent
+from tests.loopback import Site, serve_site
 from tests.tasks.media_factory import make_mp4
 
 CAPTIONS_VTT = """WEBVTT
@@ -32,80 +40,14 @@ PAGE = """<!DOCTYPE html><html><head><title>Episode page</title></head><body>
   <track kind="captions" src="/media/page-video.en.vtt" srclang="en" label="English">
 </video></body></html>"""
 
-
-@dataclass
-class Site:
-    """What the loopback server serves, and what it was asked for."""
-
-    files: dict[str, tuple[bytes, str]] = field(default_factory=dict)
-    # Paths whose every GET from byte 0 is cut off halfway (only a resumed GET completes):
-    # yt-dlp's generic extractor reads the head of the url first, so "cut the first GET only"
-    # would hit that probe instead of the download.
-    cut: set[str] = field(default_factory=set)
-    requests: Counter = field(default_factory=Counter)
-    ranges: list[tuple[str, int]] = field(default_factory=list)  # (path, first byte) resumed
-    url: str = ""
-
-    def media_gets(self, *paths: str) -> int:
-        return sum(n for (method, path), n in self.requests.items()
-                   if method == "GET" and (path in paths if paths else path.endswith(".mp4")))
-
-
-def _handler(site: Site) -> type[http.server.BaseHTTPRequestHandler]:
-    class Handler(http.server.BaseHTTPRequestHandler):
-        protocol_version = "HTTP/1.1"
-
-        def log_message(self, *args: object) -> None:
-            pass
-
-        def _serve(self, body_too: bool) -> None:
-            path = self.path.split("?")[0]
-            site.requests[(self.command, path)] += 1
-            if path not in site.files:
-                self.send_error(404, "Not Found")
-                return
-            body, ctype = site.files[path]
-            start, status = 0, 200
-            match = re.match(r"bytes=(\d+)-", self.headers.get("Range", ""))
-            if match:
-                start, status = int(match.group(1)), 206
-                if start:
-                    site.ranges.append((path, start))
-            self.send_response(status)
-            self.send_header("Content-Type", ctype)
-            self.send_header("Accept-Ranges", "bytes")
-            self.send_header("Content-Length", str(len(body) - start))
-            if status == 206:
-                self.send_header("Content-Range", f"bytes {start}-{len(body) - 1}/{len(body)}")
-            self.end_headers()
-            if not body_too:
-                return
-            if self.command == "GET" and path in site.cut and start == 0:
-                self.wfile.write(body[start:start + (len(body) - start) // 2])
-                self.wfile.flush()
-                self.close_connection = True
-                return
-            self.wfile.write(body[start:])
-
-        def do_GET(self) -> None:
-            self._serve(True)
-
-        def do_HEAD(self) -> None:
-            self._serve(False)
-
-    return Handler
+FAST = DownloadConfig(retries=3, backoff_s=0.0, max_backoff_s=0.0, socket_timeout_s=5,
+                      progress=False)
 
 
 @pytest.fixture
-def site(tmp_path: Path) -> Iterator[Site]:
-    site = Site()
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _handler(site))
-    site.url = f"http://127.0.0.1:{server.server_address[1]}"
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield site
-    server.shutdown()
-    server.server_close()
+def site() -> Iterator[Site]:
+    with serve_site() as running:
+        yield running
 
 
 @pytest.fixture(scope="module")
@@ -113,11 +55,7 @@ def mp4_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return make_mp4(tmp_path_factory.mktemp("media") / "clip.mp4", seconds=2.0).read_bytes()
 
 
-FAST = DownloadConfig(retries=3, backoff_s=0.0, max_backoff_s=0.0, socket_timeout_s=5,
-                      progress=False)
-
-
-def _manifest(tmp_path: Path, urls: list[str]) -> ShowManifest:
+def _manifest(tmp_path: Path, urls: list[str], extra: str = "") -> ShowManifest:
     path = tmp_path / "show.toml"
     listed = ", ".join(f'"{u}"' for u in urls)
     path.write_text(f"""
@@ -129,12 +67,34 @@ host_side = "left"
 file = "host.wav"
 [[sources]]
 url = [{listed}]
-""")
+{extra}""")
+    (tmp_path / "host.wav").write_bytes(b"RIFF")
     return ShowManifest.load(path)
 
 
-def test_direct_mp4_html5_page_cut_connection_and_404(site: Site, mp4_bytes: bytes,
-                                                      tmp_path: Path, settings) -> None:
+@flow
+def fetch_show(manifest: ShowManifest, settings: Settings,
+               config: DownloadConfig) -> list[dict[str, Any]]:
+    """The build's first steps: list the sources, download each (the real task, no waits
+    between Prefect retries), write `videos`."""
+    singles, failures = list_sources(manifest, config)
+    quick = download.with_options(retry_delay_seconds=0, retry_jitter_factor=None)
+    rows = [f.result() for f in quick.map(manifest.name, singles, unmapped(settings),
+                                              unmapped(config))]
+    write_videos(manifest.name, [*failures, *rows], settings)
+    return rows
+
+
+def fetch(manifest: ShowManifest, settings: Settings,
+          config: DownloadConfig = FAST) -> dict[str, dict[str, Any]]:
+    with flow_environment(settings):
+        rows = fetch_show(manifest, settings, config)
+    return {r["source"]: r for r in rows}
+
+
+def test_direct_mp4_html5_page_cut_connection_and_404(prefect_harness, site: Site,
+                                                      mp4_bytes: bytes, tmp_path: Path,
+                                                      settings: Settings) -> None:
     site.files["/media/direct.mp4"] = (mp4_bytes, "video/mp4")
     site.files["/media/page-video.mp4"] = (mp4_bytes, "video/mp4")
     site.files["/media/page-video.en.vtt"] = (CAPTIONS_VTT.encode(), "text/vtt")
@@ -145,8 +105,7 @@ def test_direct_mp4_html5_page_cut_connection_and_404(site: Site, mp4_bytes: byt
             f"{site.url}/media/missing.mp4", f"{site.url}/media/flaky.mp4"]
     manifest = _manifest(tmp_path, urls)
 
-    rows = download_show(manifest, settings, FAST)
-    io.write_partition("videos", rows, settings, show="loop")
+    rows = fetch(manifest, settings)
     videos = io.read("videos", settings, show="loop")
     by_source = {r["source"]: r for r in videos.to_dicts()}
     assert len(videos) == 4
@@ -154,6 +113,7 @@ def test_direct_mp4_html5_page_cut_connection_and_404(site: Site, mp4_bytes: byt
     direct = by_source[urls[0]]
     assert direct["status"] == "ok" and direct["has_audio"] and direct["duration_s"] > 1.5
     assert Path(direct["media_path"]).read_bytes() == mp4_bytes
+    assert direct["attempts"] == 1
 
     page = by_source[urls[1]]
     assert page["status"] == "ok", page["error"]
@@ -161,8 +121,11 @@ def test_direct_mp4_html5_page_cut_connection_and_404(site: Site, mp4_bytes: byt
     assert Path(page["captions_path"]).read_text().strip().endswith("Hello there")
     assert page["info_path"] and Path(page["info_path"]).is_file()
 
+    # A 404 is permanent: recorded at once, one request, not DOWNLOAD_RETRIES more.
     missing = by_source[urls[2]]
     assert missing["status"] == "failed" and "404" in missing["error"]
+    assert missing["attempts"] == 1
+    assert site.gets("/media/missing.mp4") == 1
 
     flaky = by_source[urls[3]]
     assert flaky["status"] == "ok", flaky["error"]
@@ -176,21 +139,91 @@ def test_direct_mp4_html5_page_cut_connection_and_404(site: Site, mp4_bytes: byt
     # failed source is tried again, as it should be).
     done = ("/media/direct.mp4", "/media/page-video.mp4", "/media/flaky.mp4")
     before = site.media_gets(*done)
-    again = download_show(manifest, settings, FAST)
+    again = fetch(manifest, settings)
     assert site.media_gets(*done) == before
-    assert site.requests[("GET", "/episode.html")] == 1
-    assert sorted((r["video_id"], r["status"]) for r in again) == \
-        sorted((r["video_id"], r["status"]) for r in rows)
+    assert site.gets("/episode.html") == 1
+    assert sorted((r["video_id"], r["status"]) for r in again.values()) == \
+        sorted((r["video_id"], r["status"]) for r in rows.values())
 
 
-def test_corrupted_download_is_fetched_again(site: Site, mp4_bytes: bytes, tmp_path: Path,
-                                             settings) -> None:
+def test_a_transient_error_is_retried_and_attempts_counts_the_tries(
+        prefect_harness, site: Site, mp4_bytes: bytes, tmp_path: Path,
+        settings: Settings) -> None:
+    site.files["/media/busy.mp4"] = (mp4_bytes, "video/mp4")
+    site.fail_first["/media/busy.mp4"] = (2, 503)  # two tries answered 503, the third served
+    site.files["/media/down.mp4"] = (mp4_bytes, "video/mp4")
+    site.fail_first["/media/down.mp4"] = (100, 503)  # never served
+    urls = [f"{site.url}/media/busy.mp4", f"{site.url}/media/down.mp4"]
+    no_inner_retries = DownloadConfig(retries=0, backoff_s=0.0, max_backoff_s=0.0,
+                                      socket_timeout_s=5, progress=False)
+    rows = fetch(_manifest(tmp_path, urls), settings, no_inner_retries)
+    busy, down = rows[urls[0]], rows[urls[1]]
+    assert busy["status"] == "ok" and busy["attempts"] == 3, busy
+    assert down["status"] == "failed" and "503" in down["error"]
+    assert down["attempts"] == DOWNLOAD_RETRIES + 1
+
+
+def test_endless_oversized_and_slow_downloads_are_capped(prefect_harness, site: Site,
+                                                         mp4_bytes: bytes, tmp_path: Path,
+                                                         settings: Settings) -> None:
+    site.endless.add("/media/endless.mp4")  # 200, no Content-Length, never ends
+    site.files["/media/big.mp4"] = (mp4_bytes + bytes(2 << 20), "video/mp4")  # 2 MiB announced
+    site.slow.add("/media/slow.mp4")  # 1 KiB every 0.2 s, no Content-Length
+    site.files["/media/fine.mp4"] = (mp4_bytes, "video/mp4")
+    urls = [f"{site.url}/media/{name}.mp4" for name in ("endless", "big", "slow", "fine")]
+    capped = DownloadConfig(retries=3, backoff_s=0.0, max_backoff_s=0.0, socket_timeout_s=5,
+                            progress=False, max_filesize_mb=1.0, deadline_s=3.0)
+    started = time.monotonic()
+    rows = fetch(_manifest(tmp_path, urls), settings, capped)
+    took = time.monotonic() - started
+    endless, big, slow, fine = (rows[u] for u in urls)
+
+    assert endless["status"] == "failed" and "max_filesize_mb=1" in endless["error"], endless
+    # stopped near the cap (the rest sat in socket buffers), not at the site's 256 MiB limit
+    assert site.streamed["/media/endless.mp4"] < 64 * 1024 * 1024
+    assert big["status"] == "failed" and "max-filesize" in big["error"], big
+    assert site.gets("/media/big.mp4") >= 1
+    assert slow["status"] == "failed" and "deadline_s=3" in slow["error"], slow
+    # Caps are permanent: one attempt each, not DOWNLOAD_RETRIES more.
+    assert (endless["attempts"], big["attempts"], slow["attempts"]) == (1, 1, 1)
+    assert fine["status"] == "ok"
+    assert took < 60
+    # Nothing half-downloaded is left to resume into the same cap next time.
+    media = Path(settings.data_root) / "media" / "loop"
+    assert not [p for p in media.rglob("*.part")]
+
+
+def test_duplicate_sources_are_fetched_once_and_the_show_goes_on(
+        prefect_harness, site: Site, mp4_bytes: bytes, tmp_path: Path,
+        settings: Settings) -> None:
+    site.files["/media/direct.mp4"] = (mp4_bytes, "video/mp4")
+    url = f"{site.url}/media/direct.mp4"
+    manifest = _manifest(tmp_path, [url, url],
+                         extra=f'[[sources]]\nurl = "{url}"\n')
+    assert len(manifest.sources) == 1 and len(manifest.duplicates) == 2
+    # A playlist that overlaps the ids of other entries is expanded, then de-duplicated too.
+    youtube = [Source("youtube", f"https://www.youtube.com/watch?v={v}", v)
+               for v in ("aaaaaaaaaaa", "bbbbbbbbbbb", "aaaaaaaaaaa")]
+    kept, left_out = unique_sources([*youtube,
+                                     Source("youtube", "https://youtu.be/bbbbbbbbbbb",
+                                            "bbbbbbbbbbb")])
+    assert [s.video_id for s in kept] == ["aaaaaaaaaaa", "bbbbbbbbbbb"]
+    assert [d.video_id for d in left_out] == ["aaaaaaaaaaa", "bbbbbbbbbbb"]
+
+    rows = fetch(manifest, settings)
+    assert [r["status"] for r in rows.values()] == ["ok"]
+    assert io.read("videos", settings, show="loop").height == 1
+    assert site.gets("/media/direct.mp4") >= 1
+
+
+def test_corrupted_download_is_fetched_again(prefect_harness, site: Site, mp4_bytes: bytes,
+                                             tmp_path: Path, settings: Settings) -> None:
     site.files["/media/direct.mp4"] = (mp4_bytes, "video/mp4")
     manifest = _manifest(tmp_path, [f"{site.url}/media/direct.mp4"])
-    (row,) = download_show(manifest, settings, FAST)
+    (row,) = fetch(manifest, settings).values()
     Path(row["media_path"]).write_bytes(b"\0" * len(mp4_bytes))  # same size, wrong content
     gets = site.media_gets()
-    (again,) = download_show(manifest, settings, FAST)
+    (again,) = fetch(manifest, settings).values()
     assert site.media_gets() > gets
     assert Path(again["media_path"]).read_bytes() == mp4_bytes
 
@@ -232,47 +265,31 @@ def test_probe_rejects_non_video(tmp_path: Path) -> None:
     bad.write_text("hello")
     with pytest.raises(InputError, match="x.mp4"):
         probe_media(bad)
+    with pytest.raises(InputError, match="not a readable video"):
+        probe_media(tmp_path)
     assert ingest_local("s", Source("local", str(tmp_path / "gone.mp4"), "gone"))["status"] \
         == "failed"
 
 
-def test_download_task_retries_then_records_the_failure(prefect_harness, site: Site,
-                                                        mp4_bytes: bytes, tmp_path: Path,
-                                                        settings) -> None:
-    from prefect import flow
+def test_permanent_and_transient_http_errors() -> None:
+    from yt_dlp.utils import DownloadError as YtDlpError
 
-    from flows.runtime import flow_environment
-    from tasks.sources.download import DOWNLOAD_RETRIES, download
-
-    site.files["/media/direct.mp4"] = (mp4_bytes, "video/mp4")
-    manifest = _manifest(tmp_path, [f"{site.url}/media/direct.mp4",
-                                    f"{site.url}/media/missing.mp4"])
-    quick = download.with_options(retry_delay_seconds=0)
-
-    @flow
-    def fetch_all() -> list[dict]:
-        return [quick(manifest.name, s, settings, FAST) for s in manifest.sources]
-
-    with flow_environment(settings):
-        ok, missing = fetch_all()
-    assert ok["status"] == "ok"
-    assert missing["status"] == "failed" and "404" in missing["error"]
-    assert missing["attempts"] == DOWNLOAD_RETRIES + 1
-    assert site.requests[("GET", "/media/missing.mp4")] == DOWNLOAD_RETRIES + 1
+    assert http_status(YtDlpError("ERROR: [generic] Unable to download webpage: HTTP Error "
+                                  "404: Not Found (caused by <HTTPError 404: Not Found>)")) == 404
+    assert is_permanent(YtDlpError("HTTP Error 403: Forbidden"))
+    assert is_permanent(YtDlpError("ERROR: Unsupported URL: http://127.0.0.1/x"))
+    for transient in ("HTTP Error 503: Service Unavailable", "HTTP Error 429: Too Many",
+                      "HTTP Error 408: Request Timeout", "[Errno 111] Connection refused"):
+        assert not is_permanent(YtDlpError(transient)), transient
 
 
 def test_collection_filters() -> None:
-    import datetime as dt
-
-    from tasks.sources.download import _flatten, _passes
-    from tasks.sources.manifest import Filters
-
     window = Filters(date_after=dt.date(2019, 1, 1), date_before=dt.date(2019, 12, 31),
                      min_duration_s=60)
-    assert _passes({"upload_date": "20190601", "duration": 300}, window)
-    assert not _passes({"upload_date": "20181231", "duration": 300}, window)
-    assert not _passes({"upload_date": "20200101", "duration": 300}, window)
-    assert not _passes({"upload_date": "20190601", "duration": 30}, window)
-    assert _passes({}, window)  # unknown metadata is not a reason to drop a video
+    assert passes_filters({"upload_date": "20190601", "duration": 300}, window)
+    assert not passes_filters({"upload_date": "20181231", "duration": 300}, window)
+    assert not passes_filters({"upload_date": "20200101", "duration": 300}, window)
+    assert not passes_filters({"upload_date": "20190601", "duration": 30}, window)
+    assert passes_filters({}, window)  # unknown metadata is not a reason to drop a video
     tabs = [{"_type": "playlist", "entries": [{"id": "a"}, {"id": "b"}]}, {"id": "c"}, None]
-    assert [e["id"] for e in _flatten(tabs)] == ["a", "b", "c"]
+    assert [e["id"] for e in flatten_entries(tabs)] == ["a", "b", "c"]

@@ -135,7 +135,7 @@ def test_duplicate_local_ids_are_refused(tmp_path: Path) -> None:
         (tmp_path / folder).mkdir()
         (tmp_path / folder / "ep1.mp4").write_text("x")
     path = write(tmp_path, BASE + '[[sources]]\nfiles = ["a/*.mp4", "b/*.mp4"]')
-    with pytest.raises(ConfigError, match="two sources give video id 'ep1'"):
+    with pytest.raises(ConfigError, match="two files give video id 'ep1'"):
         ShowManifest.load(path)
 
 
