@@ -1,7 +1,7 @@
 """The one writer and reader of every table: Delta Lake tables through `deltalake` (delta-rs).
 
 Each table is one Delta table, ``<data root>/tables/<table>/``, partitioned by its declared
-`partition_by` columns (hive folders). Why Delta (docs/cache.md, README "Data root"): a write
+`partition_by` columns (hive folders). Why Delta (docs/caching.md, README "Data root"): a write
 is a commit to the table's transaction log, so
 
 * replacing one video's partition is ONE atomic commit (a predicate overwrite: the old files
@@ -481,6 +481,11 @@ def fingerprint(table: str | TableSpec, settings: Settings, **equals: str) -> st
                           f"{list(spec.partition_by)}, got {unknown}")
     values = {k: layout.validate_id(v, k) for k, v in equals.items()}
     return _digest_files(spec.name, _files(_open(settings, spec), values))
+
+
+def empty_fingerprint(table: str | TableSpec) -> str:
+    """The fingerprint of partitions that hold no file (never written, or deleted)."""
+    return _digest_files(_spec(table).name, [])
 
 
 def rows_fingerprint(table: str | TableSpec, settings: Settings, columns: list[str],

@@ -16,7 +16,8 @@ from prefect import get_run_logger, task
 from storage_schemas import layout
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
-from tasks.core.caching import stage_cache
+from tasks.core.caching import FileOutput, stage_cache
+from tasks.core.retries import transient_only
 
 SAMPLE_RATE = 16_000
 AUDIO_FILE = "audio-16k.npy"
@@ -97,6 +98,7 @@ class DecodedAudio:
     audio_path: str | None
     duration_s: float | None
     error: str | None = None
+    written: FileOutput | None = None  # the .npy under the data root (the cache record's output)
 
     @property
     def ok(self) -> bool:
@@ -124,10 +126,12 @@ def decode_to_file(show: str, video_id: str, media_path: str, settings: Settings
     temp = target.with_suffix(".tmp.npy")
     np.save(temp, audio.samples)
     temp.replace(target)  # atomic: a killed decode never leaves a half file under the name
-    return DecodedAudio(show, video_id, media_path, str(target), audio.duration_s)
+    return DecodedAudio(show, video_id, media_path, str(target), audio.duration_s,
+                        written=FileOutput.of(settings, target))
 
 
-@task(name="decode_audio", retries=1, retry_delay_seconds=[5],
+@task(name="decode_audio", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5],
       **stage_cache(files=("media_path",)))
 def decode_audio(show: str, video_id: str, media_path: str, settings: Settings) -> DecodedAudio:
     """Stage: a video's sound as 16 kHz mono float32 (no audio / truncated -> the reason)."""

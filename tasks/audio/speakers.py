@@ -28,6 +28,7 @@ from storage_schemas.core import ids
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 
 log = logging.getLogger(__name__)
 
@@ -654,7 +655,8 @@ def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav:
     return clip_rows(show, video_id, turns, config)
 
 
-@task(name="segment_speakers", retries=1, retry_delay_seconds=[5],
+@task(name="segment_speakers", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5],
       **stage_cache(files=("audio_path", "enrollment_path")))
 def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path: str,
                      enrollment_span: tuple[float, float] | None,

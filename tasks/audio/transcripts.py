@@ -17,6 +17,7 @@ from tasks.audio.asr import AsrBackend, AsrConfig
 from tasks.audio.captions import FORMATS, CaptionWord, caption_format, parse_captions
 from tasks.audio.decode import Audio
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 
 
 @dataclass(frozen=True)
@@ -110,8 +111,9 @@ def write_words(show: str, video_id: str, rows: Sequence[dict[str, object]] | ob
     return io.write_partition("words", rows, settings, show=show, video_id=video_id)
 
 
-@task(name="transcribe", retries=1, retry_delay_seconds=[5],
-      **stage_cache(files=("captions_path",), code=("tasks.audio.asr",)))
+@task(name="transcribe", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5],
+      **stage_cache(files=("captions_path", "audio_path")))
 def transcribe(show: str, video_id: str, clips: io.WriteResult, captions_path: str | None,
                captions_format: str | None, settings: Settings,
                asr: AsrConfig | None = None, audio_path: str | None = None) -> TranscribeResult:

@@ -1,68 +1,93 @@
-"""Cache policies for stage tasks: a task's key is its input content + its config + its code.
+"""The one cache contract of every stage task (docs/caching.md; docs/architecture.md rule 10).
 
-docs/architecture.md rule 10: a rerun with the same inputs and code is a cache hit; a changed
-input, config
-or code recomputes exactly what depends on it. Prefect's stock `INPUTS + TASK_SOURCE` falls short
-here in three ways, which these policies fix:
+A stage task's cache key is the digest of
 
-- a path parameter hashes as its *name*, not its content  -> `FileContent` hashes the file;
-- a stage that reads a table by (show, video_id) has no input that changes when the table
-  changes                                                  -> `TableContent` adds
-  `storage_schemas.io.fingerprint` of the partitions it reads;
-- `TASK_SOURCE` covers the decorated function only, not the pure functions it calls
-                                                           -> `CodeVersion` hashes the source of
-  the whole stage module (plus any modules named in `code`).
+1. its **config and parameters**: every parameter except `exclude`, frozen dataclasses field
+   by field; the `Settings` (where the data root is) and the file parameters enter only
+   through what they point at, never as absolute paths: every string is rewritten relative to
+   the data root, so a data root copied elsewhere has the same keys;
+2. the **content of exactly what it reads**: the sha256 of its file parameters (`files=`), the
+   `storage_schemas.io.fingerprint` of the table partitions it reads (`tables=`, filtered on
+   its parameters), and anything else a stage reads through a `reads=` function;
+3. its **code**: a hash of every first-party module in the import closure of the task's own
+   module, found by walking the `import` statements (`ast`) of our packages, never listed by
+   hand, so editing `tasks/core/splits.py` reruns exactly the stages that import it;
+4. the versions of the **third-party packages that change results** (mediapipe, resemblyzer,
+   torch, gensim, numpy, ...) that the same closure imports.
+
+The **record** is the task's persisted result. It names what the stage wrote: every
+`storage_schemas.io.WriteResult` (table partition + its fingerprint) and every `FileOutput`
+(a file under the data root + its sha256) found in the result, and any object with a
+`stale_reason(settings)` method. On a lookup the outputs are compared with the data root as
+it is now; a hit whose outputs are missing or different is a miss: the record is expired and
+the stage reruns (and rewrites them).
 
 Usage in a stage module (one line on the decorator; retries stay beside it):
 
-    from tasks.core.caching import stage_cache
-
     @task(name="normalize_poses", retries=2, retry_delay_seconds=[1, 10],
-          **stage_cache(tables={"poses": ("show", "video_id")}))
-    def normalize_poses_task(show: str, video_id: str, config: NormalizeConfig,
-                             settings: Settings) -> io.WriteResult: ...
+          retry_condition_fn=transient_only,
+          **stage_cache(tables={"poses": ("show",)}))
+    def normalize_poses(show: str, settings: Settings, config: NormalizeConfig) -> ...: ...
 
-- every parameter is part of the key (configs and `Settings` are frozen dataclasses: hashed
-  field by field); name throw-away parameters in `exclude` (e.g. a progress flag);
-- `files=("media_path",)`: those parameters are paths (str/Path, a list of them, or None) whose
-  *content* (sha256) enters the key;
-- `tables={"poses": ("show", "video_id")}`: the task reads table `poses` filtered on the
-  parameters `show` and `video_id` (parameter names = column names); the key includes the
-  fingerprint of exactly those partitions. The `Settings` is found in the parameter named
-  `settings_param` ("settings").
-- `code=("models.seq2seq",)`: further modules whose source is part of the code version.
+Content ids that live in tables (a word model's id, the normalisation statistics' id) use the
+same code hash: `code_version(module_name)`.
 
-Passing a `storage_schemas.io.WriteResult` from one task to the next needs nothing extra: its
-`sha256` is an input, so a changed upstream partition changes the downstream key.
-
-Results are persisted (`persist_result=True`) in Prefect's result storage; the flows point it at
+Results are persisted in Prefect's result storage; the flows point it at
 `storage_schemas.layout.prefect_results_dir(settings)` (flows/runtime.py), so cache records
-live beside the data they describe and survive server restarts.
+live beside the data they describe: copying the data root copies its cache.
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import datetime as dt
 import enum
 import hashlib
-import importlib
-import inspect
 import json
+import logging
 import os
-from collections.abc import Mapping, Sequence
+import sys
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cache
+from importlib import metadata
 from pathlib import Path, PurePath
 from typing import Any
 
 from prefect.cache_policies import CachePolicy
 from prefect.context import TaskRunContext
 
+from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.settings import Settings
+
+log = logging.getLogger(__name__)
 
 _CHUNK = 1 << 20
 # Hash of a file keyed by (path, size, mtime_ns): videos are hashed once per process, not on
 # every task that names them.
 _FILE_HASHES: dict[tuple[str, int, int], str] = {}
+
+# Our packages live side by side in the project root (the folder holding `tasks/`); a module
+# of one of them is first-party, and its source is part of the code hash.
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+
+# Third-party distributions whose version can change a stage's numbers (models, decoders,
+# numerical kernels). A stage's key holds the versions of those its import closure imports;
+# libraries that only move data (polars, pyarrow, prefect, deltalake) are left out so that
+# upgrading them does not rebuild every table.
+RESULT_CHANGING = frozenset({
+    "av", "cv2", "espeakng_loader", "faster_whisper", "gensim", "librosa", "mediapipe", "numpy",
+    "PIL", "resemblyzer", "scipy", "silero_vad", "sklearn", "torch", "webrtcvad",
+})
+
+# An expired record reads as absent to Prefect (ResultStore.exists checks the expiration).
+_EXPIRED = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)
+
+
+# --------------------------------------------------------------------------- file content
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -85,8 +110,49 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return _FILE_HASHES[memo]
 
 
+@dataclass(frozen=True)
+class FileOutput:
+    """A file a stage wrote under the data root: its path relative to the root and sha256."""
+
+    path: str
+    sha256: str
+
+    @classmethod
+    def of(cls, settings: Settings, path: str | os.PathLike[str]) -> FileOutput:
+        stored = layout.relative_to_root(settings, str(path))
+        assert stored is not None
+        return cls(stored, file_sha256(path))
+
+    def local(self, settings: Settings) -> str:
+        """The file's path under `settings`' data root."""
+        resolved = layout.resolve_stored(settings, self.path)
+        assert resolved is not None
+        return resolved
+
+    def stale_reason(self, settings: Settings) -> str | None:
+        path = Path(self.local(settings))
+        if not path.is_file():
+            return f"output file {self.path} is missing"
+        if file_sha256(path) != self.sha256:
+            return f"output file {self.path} changed since the stage wrote it"
+        return None
+
+
+# --------------------------------------------------------------------------- parameters
+
+
 def canonical(value: Any) -> Any:
     """A JSON-able, order-stable form of a task input (dataclasses field by field)."""
+    if isinstance(value, Settings):
+        # Where the data lives is not what the stage computes: the root itself stays out of
+        # the key (records live under the root), the other locations relative to it.
+        return {"__type__": "Settings", "mlflow_tracking_uri": value.mlflow_tracking_uri,
+                "mlflow_artifact_root": value.mlflow_artifact_root}
+    if isinstance(value, io.WriteResult):
+        # An upstream stage's output enters by content: the table version it was committed at
+        # moves with every other partition's writes and would rerun everything downstream.
+        return {"__type__": "WriteResult", "table": value.table,
+                "partition": canonical(value.partition), "fingerprint": value.fingerprint}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         fields = {f.name: canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
         return {"__type__": f"{type(value).__module__}.{type(value).__qualname__}", **fields}
@@ -110,113 +176,298 @@ def canonical(value: Any) -> Any:
     )
 
 
+def _relative(obj: Any, roots: Sequence[str]) -> Any:
+    """`obj` with every occurrence of a data root in a string replaced by a placeholder."""
+    if isinstance(obj, str):
+        for root in roots:
+            obj = obj.replace(root, "<data root>")
+        return obj
+    if isinstance(obj, dict):
+        return {k: _relative(v, roots) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_relative(v, roots) for v in obj]
+    return obj
+
+
+def _root_spellings(settings: Settings | None) -> list[str]:
+    if settings is None:
+        return []
+    spellings = {settings.data_root}
+    if settings.local_root:
+        spellings |= {settings.local_root, str(Path(settings.local_root).resolve()),
+                      Path(settings.local_root).resolve().as_uri()}
+    return sorted(spellings, key=len, reverse=True)
+
+
 def _digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
-@dataclass
-class AllInputs(CachePolicy):
-    """Every parameter except `exclude`, dataclasses hashed field by field."""
-
-    exclude: tuple[str, ...] = ()
-
-    def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
-                    flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        kept = {k: canonical(v) for k, v in (inputs or {}).items() if k not in self.exclude}
-        return _digest(kept)
+# --------------------------------------------------------------------------- code
 
 
-@dataclass
-class FileContent(CachePolicy):
-    """sha256 of the files named by the given parameters (a path, a list of paths, or None)."""
+def _module_file(name: str) -> Path | None:
+    """The source file of first-party module `name`, or None (third-party, or not a module)."""
+    parts = name.split(".")
+    base = PROJECT_ROOT.joinpath(*parts)
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
 
-    params: tuple[str, ...] = ()
 
-    def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
-                    flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        hashes: dict[str, Any] = {}
-        for name in self.params:
-            if name not in inputs:
-                raise ConfigError(f"cache key: files={self.params} names a parameter {name!r} "
-                                  "that the task does not have")
-            value = inputs[name]
-            if value is None:
-                hashes[name] = None
-            elif isinstance(value, str | os.PathLike):
-                hashes[name] = file_sha256(value)
+def _is_first_party(top: str) -> bool:
+    return (PROJECT_ROOT / top / "__init__.py").is_file()
+
+
+def read_source(path: Path) -> bytes:
+    """The bytes of one of our source files (tests replace this to simulate an edit)."""
+    return path.read_bytes()
+
+
+def _imports_of(name: str, path: Path) -> set[str]:
+    """Every module name `name`'s source imports (anywhere in it, lazy imports included)."""
+    tree = ast.parse(read_source(path), filename=str(path))
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, *([node.module] if node.module else [])])
             else:
-                hashes[name] = [file_sha256(v) for v in value]
-        return _digest(hashes)
+                base = node.module or ""
+            found.add(base)
+            # `from pkg import mod` imports a submodule when `mod` is one.
+            found.update(f"{base}.{alias.name}" for alias in node.names)
+    return {n for n in found if n}
+
+
+_CLOSURE_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class CodeClosure:
+    """The first-party modules a module imports, transitively, and the third-party tops."""
+
+    modules: tuple[str, ...]
+    third_party: tuple[str, ...]
+
+
+def import_closure(module_name: str) -> CodeClosure:
+    """Walk the imports of `module_name` through our packages (parents included)."""
+    with _CLOSURE_LOCK:
+        return _import_closure(module_name)
+
+
+@cache
+def _import_closure(module_name: str) -> CodeClosure:
+    seen: dict[str, Path] = {}
+    third: set[str] = set()
+    todo = [module_name]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        top = name.partition(".")[0]
+        if not _is_first_party(top):
+            if top not in sys.stdlib_module_names and top != "__future__":
+                third.add(top)
+            continue
+        path = _module_file(name)
+        if path is None:  # `from pkg import attribute`: not a module
+            continue
+        seen[name] = path
+        # Importing a.b.c runs a/__init__.py and a/b/__init__.py first.
+        parts = name.split(".")
+        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
+        todo.extend(_imports_of(name, path))
+    if not seen:
+        raise ConfigError(f"cache key: {module_name} is not a module of this project "
+                          f"(looked under {PROJECT_ROOT})")
+    return CodeClosure(tuple(sorted(seen)), tuple(sorted(third)))
+
+
+@cache
+def _distributions() -> Mapping[str, list[str]]:
+    return metadata.packages_distributions()
+
+
+def package_versions(tops: Sequence[str]) -> dict[str, str]:
+    """Versions of the result-changing distributions providing import names `tops`."""
+    versions = {}
+    for top in sorted(set(tops) & RESULT_CHANGING):
+        for dist in _distributions().get(top, [top]):
+            try:
+                versions[dist] = metadata.version(dist)
+            except metadata.PackageNotFoundError:
+                versions[dist] = "not installed"
+    return versions
+
+
+def code_fingerprint(module_name: str) -> dict[str, Any]:
+    """What the code part of a key is made of: module -> source sha256, package -> version."""
+    closure = import_closure(module_name)
+    sources = {m: hashlib.sha256(read_source(_module_file(m))).hexdigest()  # type: ignore[arg-type]
+               for m in closure.modules}
+    return {"modules": sources, "packages": package_versions(closure.third_party)}
+
+
+def code_version(module_name: str) -> str:
+    """16 hex digits naming the code of `module_name` and everything it imports."""
+    return _digest(code_fingerprint(module_name))[:16]
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def recorded_outputs(value: Any) -> Iterator[Any]:
+    """Every output record inside a task result: WriteResults, FileOutputs, `stale_reason`s."""
+    if isinstance(value, io.WriteResult | FileOutput):
+        yield value
+        return
+    if hasattr(value, "stale_reason") and not isinstance(value, type):
+        yield value
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            yield from recorded_outputs(getattr(value, f.name))
+    elif isinstance(value, Mapping):
+        for v in value.values():
+            yield from recorded_outputs(v)
+    elif isinstance(value, list | tuple | set | frozenset):
+        for v in value:
+            yield from recorded_outputs(v)
+
+
+def stale_reason(value: Any, settings: Settings) -> str | None:
+    """Why a recorded result no longer describes the data root (None: it still does)."""
+    for output in recorded_outputs(value):
+        if isinstance(output, io.WriteResult):
+            now = io.fingerprint(output.table, settings, **output.partition_values)
+            if now != output.fingerprint:
+                return (f"{output.where()} is missing" if now == io.empty_fingerprint(
+                    output.table) else f"{output.where()} changed since the stage wrote it")
+        else:
+            reason = output.stale_reason(settings)
+            if reason:
+                return reason
+    return None
+
+
+# --------------------------------------------------------------------------- the policy
+
+
+Reader = Callable[[Mapping[str, Any]], Any]
 
 
 @dataclass
-class TableContent(CachePolicy):
-    """`io.fingerprint` of the table partitions the task reads (filters taken from parameters)."""
+class StageCache(CachePolicy):
+    """The stage cache contract (module docstring): inputs + content read + code + packages."""
 
+    files: tuple[str, ...] = ()
     tables: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    reads: tuple[Reader, ...] = ()
+    exclude: tuple[str, ...] = ()
     settings_param: str = "settings"
 
-    def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
-                    flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        from storage_schemas import (
-            io,  # storage_schemas imports storage_schemas.core.settings: avoid a cycle
-        )
-
+    def key_payload(self, module_name: str, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        """What the key is the digest of (no absolute path in it)."""
         settings = inputs.get(self.settings_param)
-        if settings is None:
-            raise ConfigError(f"cache key: tables={dict(self.tables)} needs the task's Settings in "
-                              f"a parameter named {self.settings_param!r}")
-        prints = {}
-        for table, by in sorted(self.tables.items()):
-            missing = [p for p in by if p not in inputs]
-            if missing:
-                raise ConfigError(f"cache key: table {table!r} is filtered on {missing}, which "
-                                  "are not parameters of the task")
-            equals = {p: str(inputs[p]) for p in by}
-            prints[table] = io.fingerprint(table, settings, **equals)
-        return _digest(prints)
+        if self.tables and not isinstance(settings, Settings):
+            raise ConfigError(f"cache key: tables={dict(self.tables)} needs the task's Settings "
+                              f"in a parameter named {self.settings_param!r}")
+        skip = {*self.exclude, *self.files}
+        payload: dict[str, Any] = {
+            "module": module_name,
+            "inputs": {k: canonical(v) for k, v in inputs.items() if k not in skip},
+            "files": {name: self._file_hashes(inputs, name) for name in self.files},
+            "tables": {table: io.fingerprint(table, settings, **self._equals(inputs, table, by))
+                       for table, by in sorted(self.tables.items())},
+            "reads": {reader.__name__: canonical(reader(inputs)) for reader in self.reads},
+            "code": code_fingerprint(module_name),
+        }
+        return _relative(payload, _root_spellings(settings if isinstance(settings, Settings)
+                                                  else None))
 
+    def _file_hashes(self, inputs: Mapping[str, Any], name: str) -> Any:
+        if name not in inputs:
+            raise ConfigError(f"cache key: files={self.files} names a parameter {name!r} that "
+                              "the task does not have")
+        value = inputs[name]
+        if value is None:
+            return None
+        if isinstance(value, FileOutput):
+            return value.sha256
+        if isinstance(value, str | os.PathLike):
+            return file_sha256(value)
+        return [file_sha256(v) for v in value]
 
-def _module_source_hash(module_name: str) -> str:
-    module = importlib.import_module(module_name)
-    source = inspect.getsourcefile(module)
-    if source is None:
-        raise ConfigError(f"cache key: module {module_name} has no source file to version")
-    return hashlib.sha256(Path(source).read_bytes()).hexdigest()
-
-
-@dataclass
-class CodeVersion(CachePolicy):
-    """Source of the task's own module plus `modules`: editing a stage's helpers recomputes it."""
-
-    modules: tuple[str, ...] = ()
+    @staticmethod
+    def _equals(inputs: Mapping[str, Any], table: str, by: Sequence[str]) -> dict[str, str]:
+        missing = [p for p in by if p not in inputs]
+        if missing:
+            raise ConfigError(f"cache key: table {table!r} is filtered on {missing}, which are "
+                              "not parameters of the task")
+        return {p: str(inputs[p]) for p in by}
 
     def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
                     flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        own = task_ctx.task.fn.__module__ if task_ctx else None
-        names = sorted({*(m for m in [own] if m), *self.modules})
-        return _digest({name: _module_source_hash(name) for name in names})
+        module_name = task_ctx.task.fn.__module__
+        key = _digest(self.key_payload(module_name, inputs or {}))
+        settings = (inputs or {}).get(self.settings_param)
+        if isinstance(settings, Settings):
+            expire_if_stale(key, settings, task_ctx)
+        return key
+
+
+def expire_if_stale(key: str, settings: Settings, task_ctx: TaskRunContext | None) -> bool:
+    """Expire the record under `key` when its outputs are gone or changed; True if expired."""
+    from prefect.results import get_result_store
+
+    store = (task_ctx.result_store if task_ctx is not None and task_ctx.result_store
+             else get_result_store())
+    if not store.exists(key):
+        return False
+    try:
+        value = store.read(key).result
+    except Exception as exc:  # an unreadable record is no record
+        reason = f"its record cannot be read ({type(exc).__name__})"
+    else:
+        reason = stale_reason(value, settings)
+    if reason is None:
+        return False
+    name = task_ctx.task.name if task_ctx is not None else "stage"
+    _logger().warning("%s: cached result discarded, %s; rerunning", name, reason)
+    store.write(obj=None, key=key, expiration=_EXPIRED)
+    return True
+
+
+def _logger() -> Any:
+    from prefect.exceptions import MissingContextError
+    from prefect.logging import get_run_logger
+
+    try:
+        return get_run_logger()
+    except MissingContextError:
+        return log
 
 
 def stage_cache_policy(
     *,
     files: Sequence[str] = (),
     tables: Mapping[str, Sequence[str]] | None = None,
-    code: Sequence[str] = (),
+    reads: Sequence[Reader] = (),
     exclude: Sequence[str] = (),
     settings_param: str = "settings",
-) -> CachePolicy:
-    """The cache policy of a stage task: inputs + file content + table content + code."""
-    policy: CachePolicy = AllInputs(exclude=tuple(exclude)) + CodeVersion(modules=tuple(code))
-    if files:
-        policy = policy + FileContent(params=tuple(files))
-    if tables:
-        policy = policy + TableContent(
-            tables={name: tuple(by) for name, by in tables.items()}, settings_param=settings_param
-        )
-    return policy
+) -> StageCache:
+    """The cache policy of a stage task (module docstring)."""
+    return StageCache(files=tuple(files),
+                      tables={name: tuple(by) for name, by in (tables or {}).items()},
+                      reads=tuple(reads), exclude=tuple(exclude), settings_param=settings_param)
 
 
 def stage_cache(**kwargs: Any) -> dict[str, Any]:
-    """Decorator options for a stage task: `@task(**stage_cache(tables=...))` (see module doc)."""
+    """Decorator options for a stage task: `@task(**stage_cache(tables=...))` (module doc)."""
     return {"cache_policy": stage_cache_policy(**kwargs), "persist_result": True}

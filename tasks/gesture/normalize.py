@@ -58,7 +58,8 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, N_KEYPOINTS, SKELETON
 from storage_schemas.core.vocab import METHODS
-from tasks.core.caching import stage_cache
+from tasks.core.caching import code_version, stage_cache
+from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
 
 log = logging.getLogger(__name__)
@@ -483,6 +484,7 @@ class NormalizeResult:
     videos: tuple[str, ...]
     rows_per_method: int
     invalid_frames: int  # frames with flags != 0 in the vector method
+    written: tuple[io.WriteResult, ...] = ()  # every partition replaced (the cache's outputs)
 
 
 def _poses_frames(settings: Settings, show: str, video_id: str) -> pl.DataFrame:
@@ -527,14 +529,9 @@ def _stats_id(settings: Settings, show: str, videos: list[str], config: Normaliz
         "inputs": {v: io.fingerprint("poses", settings, show=show, video_id=v) for v in videos},
         "config": asdict(config),
         "split": asdict(split),
-        "code": _code_version(),
+        "code": code_version(__name__),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _code_version() -> str:
-    with open(__file__, "rb") as handle:
-        return hashlib.sha256(handle.read()).hexdigest()
 
 
 def normalized_rows(
@@ -572,24 +569,25 @@ def normalize_show(
         )
     stats, n_frames = _training_bounds(settings, show, train, config)
     stats_id = _stats_id(settings, show, train, config, split)
-    io.write_partition("normalization_stats", [{
+    written = [io.write_partition("normalization_stats", [{
         "stats_id": stats_id, "split": "train", "k_min": list(stats.k_min),
         "k_max": list(stats.k_max), "n_frames": n_frames, "n_videos": len(train),
         "created_at": dt.datetime.now(dt.UTC),
-    }], settings, show=show)
+    }], settings, show=show)]
 
     rows = invalid = 0
     for video_id in tqdm(videos, desc=f"normalize {show}", unit="video", disable=None):
         poses = _poses_frames(settings, show, video_id)
         for method in METHODS:
             out = normalized_rows(poses, method, stats, stats_id, config)
-            io.write_partition("poses_normalized", out, settings, method=method, show=show,
-                               video_id=video_id)
+            written.append(io.write_partition("poses_normalized", out, settings, method=method,
+                                              show=show, video_id=video_id))
             if method == "vector":
                 invalid += int((~out.get_column("valid")).sum())
         rows += poses.height
     _drop_stale_videos(settings, show, set(videos))
-    return NormalizeResult(show, stats_id, stats, tuple(train), tuple(videos), rows, invalid)
+    return NormalizeResult(show, stats_id, stats, tuple(train), tuple(videos), rows, invalid,
+                           tuple(written))
 
 
 def _drop_stale_videos(settings: Settings, show: str, videos: set[str]) -> None:
@@ -603,7 +601,8 @@ def _drop_stale_videos(settings: Settings, show: str, videos: set[str]) -> None:
         log.info("show %s: removed poses_normalized of withdrawn video %s", show, video_id)
 
 
-@task(name="normalize_poses", retries=2, retry_delay_seconds=[1, 10],
+@task(name="normalize_poses", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 10],
       **stage_cache(tables={"poses": ("show",)}))
 def normalize_poses(
     show: str, settings: Settings, config: NormalizeConfig = NormalizeConfig(),

@@ -53,6 +53,7 @@ from storage_schemas.core.vocab import (
 )
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 from tasks.learning import registry
 from tasks.learning.sample_sets import SampleSet, load_samples, predict_all
 from tasks.learning.train import TrainResult
@@ -416,8 +417,9 @@ def _prefect_rows(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             for row in rows]
 
 
-@task(name="evaluate_model", retries=1, retry_delay_seconds=5,
-      **stage_cache(code=("models.metrics", "tasks.learning.train")))
+@task(name="evaluate_model", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=5,
+      **stage_cache())
 def evaluate_model(settings: Settings, trained: TrainResult,
                    config: EvalConfig = EvalConfig()) -> EvaluationResult:
     """Test-split L / S_c of one trained model beside the baselines (MLflow + Prefect tables)."""
@@ -436,8 +438,9 @@ def evaluate_model(settings: Settings, trained: TrainResult,
     return result
 
 
-@task(name="report_evaluation", retries=1, retry_delay_seconds=5,
-      **stage_cache(code=("models.metrics", "tasks.core.mlflow_store")))
+@task(name="report_evaluation", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=5,
+      **stage_cache())
 def report_evaluation(settings: Settings, show: str,
                       results: list[EvaluationResult]) -> ReportResult:
     """The paper's Tables I-IV over the given evaluations (MLflow + Prefect table artifacts)."""

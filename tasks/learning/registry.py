@@ -31,6 +31,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.core.vocab import KINDS
 from tasks.core import mlflow_store
+from tasks.core.retries import transient_only
 from tasks.learning.sample_sets import load_samples, predict_all
 
 log = logging.getLogger(__name__)
@@ -145,7 +146,8 @@ def promote(settings: Settings, name: str, version: str, *, force: bool = False)
                            None if champion is None else str(champion.version), champion_L)
 
 
-@task(name="promote_champion", retries=2, retry_delay_seconds=[1, 5])
+@task(name="promote_champion", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 5])
 def promote_champion(settings: Settings, name: str, version: str,
                      force: bool = False) -> PromotionResult:
     """Move the `champion` alias to `version` only if it wins on the same test set."""

@@ -60,6 +60,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, WORD_DIM
 from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, ROLES
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
 from tasks.gesture.packing import pack_steps
 from tasks.learning.word_vectors import WordLookup, WordModel, load_word_lookup
@@ -119,6 +120,7 @@ class SamplesResult:
     counts: tuple[SampleCount, ...]
     partitions_written: int
     partitions_deleted: int
+    written: tuple[io.WriteResult, ...] = ()  # the partitions replaced (the cache's outputs)
 
     @property
     def total(self) -> int:
@@ -362,7 +364,7 @@ def build_samples(
             )
     counts: dict[tuple[str, str, str], int] = {}
     current: set[tuple[str, str, str]] = set()  # (method, kind, video_id) written now
-    written = 0
+    written: list[io.WriteResult] = []
     for video_id in tqdm(videos, desc=f"samples {show}", unit="video", disable=None):
         split = split_of(video_id, config.split)
         clips = clips_all.filter(pl.col("video_id") == video_id)
@@ -376,9 +378,8 @@ def build_samples(
                 key = (method, kind, split)
                 counts[key] = counts.get(key, 0) + table.num_rows
                 if table.num_rows:
-                    io.write_partition(SAMPLES, table, settings, method=method, kind=kind,
-                                       show=show, video_id=video_id)
-                    written += 1
+                    written.append(io.write_partition(SAMPLES, table, settings, method=method,
+                                                      kind=kind, show=show, video_id=video_id))
                     current.add((method, kind, video_id))
     stale = {p for p in _existing_partitions(settings, show)
              if p[0] in config.methods and p[1] in config.kinds and p not in current}
@@ -388,15 +389,14 @@ def build_samples(
     return SamplesResult(
         show=show, word_model_id=word_model.model_id,
         counts=tuple(SampleCount(m, k, s, n) for (m, k, s), n in sorted(counts.items())),
-        partitions_written=written, partitions_deleted=len(stale),
+        partitions_written=len(written), partitions_deleted=len(stale), written=tuple(written),
     )
 
 
-@task(name="build_samples", retries=2, retry_delay_seconds=[1, 10],
+@task(name="build_samples", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 10],
       **stage_cache(tables={"clips": ("show",), "clip_poses": ("show",), "words": ("show",),
-                            "poses_normalized": ("show",)},
-                    code=("tasks.learning.word_vectors", "tasks.gesture.packing",
-                          "storage_schemas.samples")))
+                            "poses_normalized": ("show",)}))
 def build_samples_task(
     settings: Settings, show: str, word_model: WordModel, config: SampleConfig = SampleConfig()
 ) -> SamplesResult:

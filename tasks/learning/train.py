@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import json
 import logging
 import os
@@ -52,15 +51,14 @@ from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD_DIM
 from tasks.core import mlflow_store
-from tasks.core.caching import canonical, stage_cache
+from tasks.core.caching import canonical, code_version, stage_cache
+from tasks.core.retries import transient_only
 from tasks.learning import registry
 from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "last.pt"
-# The code whose change must not resume an old checkpoint (nor hit an old cache entry).
-CODE_MODULES = ("tasks.learning.train", "models.seq2seq", "models.losses", "models.metrics")
 
 
 def model_config(hidden_size: int = 360, num_layers: int = 1) -> Seq2SeqConfig:
@@ -132,6 +130,16 @@ class TrainResult:
     metrics: dict[str, float]
     checkpoint_dir: str
     config: TrainConfig
+
+    def stale_reason(self, settings: Settings) -> str | None:
+        """Why this result no longer names a registered model (the cache record's output)."""
+        from mlflow.exceptions import MlflowException
+
+        try:
+            mlflow_store.client(settings).get_model_version(self.model_name, self.model_version)
+        except MlflowException:
+            return f"registered model {self.model_uri} is gone"
+        return None
 
 
 @dataclass(frozen=True)
@@ -281,19 +289,12 @@ def fit(
     return FitResult(history, best_epoch, best_state, stopped, resumed_from)
 
 
-def _code_version() -> str:
-    digest = hashlib.sha256()
-    for name in CODE_MODULES:
-        digest.update(Path(importlib.import_module(name).__file__).read_bytes())
-    return digest.hexdigest()
-
-
 def run_key(show: str, kind: str, method: str, learning_target: str, config: TrainConfig,
             dataset_fingerprint: str) -> str:
     """12 hex digits naming one training (inputs + config + code): its checkpoint folder."""
     payload = {"show": show, "kind": kind, "method": method, "target": learning_target,
                "config": config.run_key_fields(), "data": dataset_fingerprint,
-               "code": _code_version()}
+               "code": code_version(__name__)}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -336,10 +337,9 @@ def train(
     folder = Path(layout.checkpoints_dir(settings, f"{show}-{kind}-{method}-{learning_target}"
                                                    f"-{key}"))
     checkpoint = folder / CHECKPOINT_FILE
+    # A checkpoint with this run key is resumed (a crash, a retry, or a cache miss after the
+    # registered version went away: a finished run then only logs and registers again).
     saved = load_checkpoint(checkpoint) if config.resume else None
-    if saved is not None and saved["meta"].get("result"):
-        log.info("training %s already finished: returning its result", folder)
-        return _result_from_json(saved["meta"]["result"], config)
     run_id = saved["meta"]["run_id"] if saved is not None else None
 
     tags = {"gesturebot.kind": kind, "gesturebot.method": method, "gesturebot.show": show,
@@ -387,24 +387,12 @@ def train(
         learning_target=learning_target, dataset_fingerprint=fingerprint, metrics=metrics,
         checkpoint_dir=str(folder), config=config,
     )
-    saved = load_checkpoint(checkpoint)
-    saved["meta"] = {**saved["meta"], "result": _result_to_json(result)}
-    save_checkpoint(checkpoint, saved)
     return result
 
 
-def _result_to_json(result: TrainResult) -> str:
-    fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
-    fields.pop("config")
-    return json.dumps(fields, sort_keys=True)
-
-
-def _result_from_json(text: str, config: TrainConfig) -> TrainResult:
-    return TrainResult(**json.loads(text), config=config)
-
-
-@task(name="train_model", retries=1, retry_delay_seconds=5,
-      **stage_cache(tables={"samples": ("method", "kind", "show")}, code=CODE_MODULES))
+@task(name="train_model", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=5,
+      **stage_cache(tables={"samples": ("method", "kind", "show")}))
 def train_model(
     settings: Settings,
     show: str,

@@ -35,7 +35,7 @@ import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,14 +45,13 @@ import numpy as np
 import polars as pl
 from gensim.models import KeyedVectors, Word2Vec
 from prefect import get_run_logger, task
-from prefect.cache_policies import CachePolicy
-from prefect.context import TaskRunContext
 
 from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import WORD_DIM
-from tasks.core.caching import file_sha256, stage_cache_policy
+from tasks.core.caching import code_version, file_sha256, stage_cache
+from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
 
 log = logging.getLogger(__name__)
@@ -61,8 +60,6 @@ OOV_POLICIES = ("mean", "zero")
 MODEL_FILE = "word2vec.model"
 VECTORS_FILE = "vectors.kv"
 META_FILE = "meta.json"
-# Changing this module changes every model id and cache key (docs/architecture.md, rule 10).
-CODE_VERSION = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 _PRETRAINED_FORMATS = {".txt": "text", ".vec": "text", ".bin": "binary", ".kv": "keyedvectors"}
 
 
@@ -131,6 +128,13 @@ class WordModel:
     train_videos: tuple[str, ...]
     n_pretrained_overlap: int
     config: WordVectorConfig
+
+    def stale_reason(self, settings: Settings) -> str | None:
+        """Why this model is no longer under the data root (the cache record's output)."""
+        folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, self.model_id))
+        if not (folder / META_FILE).is_file() or not (folder / VECTORS_FILE).is_file():
+            return f"word model {self.model_id} is missing from {layout.WORD_VECTORS_DIR}/"
+        return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,7 +267,7 @@ def model_id_for(corpus: str, config: WordVectorConfig, pretrained_sha: str | No
     payload = json.dumps(
         {"corpus": corpus, "config": asdict(config) | {"pretrained_path": None},
          "pretrained_sha256": pretrained_sha, "gensim": gensim.__version__,
-         "code": CODE_VERSION},
+         "code": code_version(__name__)},
         sort_keys=True,
     )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
@@ -334,7 +338,7 @@ def train_word_vectors(
         "n_sentences": len(sentences), "n_tokens": sum(len(s) for s in sentences),
         "train_videos": list(train_videos), "n_pretrained_overlap": overlap,
         "pretrained_sha256": pretrained_sha, "config": asdict(config),
-        "gensim": gensim.__version__, "code_version": CODE_VERSION,
+        "gensim": gensim.__version__, "code_version": code_version(__name__),
         "created_at": dt.datetime.now(dt.UTC).isoformat(),
     }
     save_word_model(folder, model, lookup, meta)
@@ -394,19 +398,16 @@ def log_word_model(settings: Settings, word_model: WordModel) -> str:
     return run_id
 
 
-@dataclass
-class PretrainedContent(CachePolicy):
+def pretrained_sha256(inputs: Mapping[str, Any]) -> str | None:
     """sha256 of the config's pretrained file: replacing it in place must retrain."""
-
-    def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
-                    flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        config: WordVectorConfig = inputs.get("config") or WordVectorConfig()
-        path = config.pretrained_path
-        return file_sha256(path) if path and Path(path).is_file() else None
+    config: WordVectorConfig = inputs.get("config") or WordVectorConfig()
+    path = config.pretrained_path
+    return file_sha256(path) if path and Path(path).is_file() else None
 
 
-@task(name="train_word_vectors", retries=2, retry_delay_seconds=[1, 10], persist_result=True,
-      cache_policy=stage_cache_policy(tables={"words": ("show",)}) + PretrainedContent())
+@task(name="train_word_vectors", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 10],
+      **stage_cache(tables={"words": ("show",)}, reads=(pretrained_sha256,)))
 def train_word_vectors_task(
     settings: Settings, show: str, config: WordVectorConfig = WordVectorConfig()
 ) -> WordModel:

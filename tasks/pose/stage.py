@@ -15,11 +15,10 @@ side, judge each clip (filters.py), and write
 
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,14 +27,12 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 from prefect import get_run_logger, task
-from prefect.cache_policies import CachePolicy
-from prefect.context import TaskRunContext
 
-from storage_schemas import get_table, io
+from storage_schemas import get_table, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, N_KEYPOINTS
-from tasks.core.caching import stage_cache_policy
+from tasks.core.caching import stage_cache
 from tasks.gesture.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
@@ -123,9 +120,7 @@ def video_media(settings: Settings, show: str, video_id: str) -> tuple[str, str]
             f"video {show}/{video_id} has status {row['status']!r} ({row['error']}): "
             "there is no media to estimate poses on; fix the download and rerun ingest"
         )
-    path = Path(row["media_path"])
-    if not path.is_absolute():
-        path = settings.local_path(str(path))
+    path = Path(layout.resolve_stored(settings, row["media_path"]) or "")
     if not path.is_file():
         raise InputError(f"media file {path} of video {show}/{video_id} does not exist: "
                          "rerun the download")
@@ -304,20 +299,9 @@ def _run_with_progress(jobs: list[RangeJob], workers: int,
 
 # --- the Prefect task -------------------------------------------------------------------------
 
-_CODE = ("tasks.pose.batch", "tasks.pose.bundle", "tasks.pose.decode", "tasks.pose.estimator",
-         "tasks.pose.filters", "tasks.pose.person_tracks", "tasks.gesture.keypoints")
-
-
-@dataclass
-class PoseInputs(CachePolicy):
-    """The video's sha256 and the fingerprint of its `clips` partition."""
-
-    def compute_key(self, task_ctx: TaskRunContext, inputs: dict[str, Any],
-                    flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        settings, show, video_id = inputs["settings"], inputs["show"], inputs["video_id"]
-        _, sha256 = video_media(settings, show, video_id)
-        clips = io.fingerprint("clips", settings, show=show, video_id=video_id)
-        return hashlib.sha256(f"{sha256}:{clips}".encode()).hexdigest()
+def media_sha256(inputs: Mapping[str, Any]) -> str:
+    """The video's content (its `videos` row's sha256): the stage decodes its frames."""
+    return video_media(inputs["settings"], inputs["show"], inputs["video_id"])[1]
 
 
 def _retry_on_decode_error(task_: Any, run: Any, state: Any) -> bool:
@@ -328,8 +312,8 @@ def _retry_on_decode_error(task_: Any, run: Any, state: Any) -> bool:
 
 @task(name="estimate_poses", retries=2, retry_delay_seconds=[2, 10],
       retry_condition_fn=_retry_on_decode_error,
-      cache_policy=stage_cache_policy(code=_CODE, exclude=("progress",)) + PoseInputs(),
-      persist_result=True)
+      **stage_cache(tables={"clips": ("show", "video_id")}, reads=(media_sha256,),
+                    exclude=("progress",)))
 def estimate_poses(
     show: str,
     video_id: str,

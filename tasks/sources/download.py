@@ -23,8 +23,9 @@ from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.tasks import exponential_backoff
 
-from storage_schemas import io
+from storage_schemas import io, layout
 from storage_schemas.core.settings import Settings
+from tasks.core.retries import transient_only
 from tasks.sources.listing import collection_video_id, plan_sources
 from tasks.sources.local import ingest_local
 from tasks.sources.manifest import ShowManifest, Source
@@ -121,7 +122,19 @@ def one_row_per_video(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, An
     return list(best.values()), dropped
 
 
-@task(name="write_videos", retries=2, retry_delay_seconds=[1, 10], cache_policy=NO_CACHE)
+# Path columns of `videos`: stored relative to the data root (a copied or moved data root keeps
+# working and stays cached); a file outside the data root keeps its absolute path.
+PATH_COLUMNS = ("media_path", "captions_path", "info_path")
+
+
+def stored_paths(row: dict[str, Any], settings: Settings) -> dict[str, Any]:
+    """`row` with its paths as stored in the table (relative to the data root when inside)."""
+    return {**row, **{c: layout.relative_to_root(settings, row[c]) for c in PATH_COLUMNS
+                      if row.get(c) is not None}}
+
+
+@task(name="write_videos", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 10], cache_policy=NO_CACHE)
 def write_videos(show: str, rows: list[dict[str, Any]], settings: Settings,
                  audio_errors: dict[str, str] | None = None) -> io.WriteResult:
     """Stage: the show's `videos` partition, one row per video (the single writer of it)."""
@@ -130,7 +143,8 @@ def write_videos(show: str, rows: list[dict[str, Any]], settings: Settings,
     if dropped:
         logger.warning("%s: %d duplicate rows left out: %s", show, len(dropped),
                        ", ".join(dropped[:20]))
-    result = io.write_partition("videos", merged, settings, show=show)
+    result = io.write_partition("videos", [stored_paths(r, settings) for r in merged], settings,
+                                show=show)
     failed = [r for r in merged if r["status"] == "failed"]
     logger.info("%s: %d videos, %d failed%s", show, len(merged), len(failed),
                 "".join(f"\n  {r['video_id']}: {r['error']}" for r in failed[:20]))

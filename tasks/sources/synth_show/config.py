@@ -13,9 +13,9 @@ from storage_schemas.core.errors import ConfigError, InvalidIdError
 from storage_schemas.core.skeleton import FPS
 from storage_schemas.layout import validate_id
 
-# Bump when a change to the generator changes its output for the same config: every cached
-# episode is then regenerated (its stored config hash no longer matches).
-GENERATOR_VERSION = "3"
+# The generator's code (every module the episode renderer imports, tasks/core/caching.py's code
+# hash): a change to it regenerates every cached episode (its stored hash no longer matches).
+GENERATOR_MODULE = "tasks.sources.synth_show.episode"
 
 # Random streams: one per concern, so that e.g. a change to the dialogue grammar does not move
 # the camera of every episode.
@@ -106,9 +106,12 @@ class SynthShowConfig:
 
     def episode_hash(self, index: int) -> str:
         """Content key of episode `index`: every field but n_episodes, plus the code version."""
+        from tasks.core.caching import code_version
+
         fields = asdict(self)
         fields.pop("n_episodes")
-        payload = json.dumps({"fields": fields, "index": index, "version": GENERATOR_VERSION},
+        payload = json.dumps({"fields": fields, "index": index,
+                              "version": code_version(GENERATOR_MODULE)},
                              sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

@@ -3,7 +3,8 @@
 `generate_synth_show` is not cached by Prefect: `generate_show` keeps its own cache on disk
 (episode.json + config hash per episode), which also notices deleted or partial episodes that a
 Prefect cache record would not. `write_synth_ground_truth` is cached on config + code
-(tasks/core/caching.py); its WriteResults carry the partitions' content hashes downstream.
+(tasks/core/caching.py); its WriteResults are the cache record's outputs: a deleted or
+changed partition reruns it.
 """
 
 from __future__ import annotations
@@ -16,12 +17,10 @@ from prefect.cache_policies import NO_CACHE
 from storage_schemas.core.settings import Settings
 from storage_schemas.layout import synth_dir
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.episode import EpisodeFiles, generate_show
-from tasks.sources.synth_show.tables import write_show_ground_truth
-
-CODE = tuple(f"tasks.sources.synth_show.{m}" for m in (
-    "config", "speech", "dialogue", "grammar", "body", "ground_truth", "tables"))
+from tasks.sources.synth_show.tables import GroundTruthWritten, write_show_ground_truth
 
 
 def show_folder(config: SynthShowConfig, settings: Settings) -> Path:
@@ -29,7 +28,8 @@ def show_folder(config: SynthShowConfig, settings: Settings) -> Path:
     return Path(synth_dir(settings, config.show))
 
 
-@task(name="generate_synth_show", retries=1, retry_delay_seconds=[5], cache_policy=NO_CACHE)
+@task(name="generate_synth_show", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5], cache_policy=NO_CACHE)
 def generate_synth_show(config: SynthShowConfig, settings: Settings, workers: int = 2
                         ) -> list[EpisodeFiles]:
     """Render (or find cached) every episode of the show under <data root>/synth/<show>/."""
@@ -39,12 +39,13 @@ def generate_synth_show(config: SynthShowConfig, settings: Settings, workers: in
     return episodes
 
 
-@task(name="write_synth_ground_truth", retries=1, retry_delay_seconds=[5],
-      **stage_cache(code=CODE, exclude=("workers",)))
+@task(name="write_synth_ground_truth", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5],
+      **stage_cache(exclude=("workers",)))
 def write_synth_ground_truth(config: SynthShowConfig, settings: Settings, workers: int = 2
-                             ) -> list[str]:
+                             ) -> GroundTruthWritten:
     """Fast mode: clips/words/poses with source='ground_truth' for every episode, no video."""
-    video_ids = write_show_ground_truth(config, settings, workers=workers)
+    written = write_show_ground_truth(config, settings, workers=workers)
     get_run_logger().info("synth show %s: ground truth of %d episodes written", config.show,
-                          len(video_ids))
-    return video_ids
+                          len(written.video_ids))
+    return written

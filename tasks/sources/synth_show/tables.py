@@ -15,6 +15,7 @@ written through its owning stage's writer (`write_clips`, `write_words`, `write_
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -170,15 +171,25 @@ def write_ground_truth_tables(
     return written
 
 
+@dataclass(frozen=True)
+class GroundTruthWritten:
+    """What the fast mode wrote: the episodes' ids and every partition it replaced."""
+
+    video_ids: tuple[str, ...]
+    written: tuple[WriteResult, ...]
+
+
 def write_show_ground_truth(config: SynthShowConfig, settings: Settings, workers: int = 2
-                           ) -> list[str]:
+                           ) -> GroundTruthWritten:
     """The fast mode for a whole show: generate every episode's truth and write its tables.
 
-    Nothing is rendered; returns the video ids written.
+    Nothing is rendered; returns the video ids and the partitions written.
     """
-    written = []
+    ids: list[str] = []
+    written: list[WriteResult] = []
     for truth in tqdm(generate_truths(config, workers=workers), total=config.n_episodes,
                       desc=f"ground truth {config.show}", unit="episode", disable=None):
-        write_ground_truth_tables([truth], settings, config.show)
-        written.append(truth.video_id)
-    return written
+        for results in write_ground_truth_tables([truth], settings, config.show).values():
+            written.extend(results)
+        ids.append(truth.video_id)
+    return GroundTruthWritten(tuple(ids), tuple(written))

@@ -1,7 +1,10 @@
-"""The stage cache policy: input content + config + code; a changed input recomputes."""
+"""The stage cache contract: config + content read + import-closure code + package versions;
+a record whose outputs are gone or changed is a miss (real Prefect, real Delta tables)."""
 
 from __future__ import annotations
 
+import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +25,8 @@ class ToyConfig:
 
 
 CALLS: list[str] = []
+CLIPS = partition_of(get_table("clips"))
+WORDS = partition_of(get_table("words"))
 
 
 @task(**caching.stage_cache(files=("media",), tables={"clips": ("show", "video_id")}))
@@ -37,9 +42,22 @@ def toy_build(media: Path, video_id: str, config: ToyConfig, settings: Settings)
     return [state.name, state.result()]
 
 
+@task(**caching.stage_cache(tables={"clips": ("show", "video_id")}))
+def toy_writer(show: str, video_id: str, settings: Settings) -> io.WriteResult:
+    """Reads clips, writes words: an output the cache record must check."""
+    CALLS.append(f"write:{video_id}")
+    n = io.read("clips", settings, show=show, video_id=video_id).height
+    return io.write_partition("words", valid_rows("words", n), settings, show=show,
+                              video_id=video_id)
+
+
+@flow
+def toy_writer_build(settings: Settings) -> str:
+    return toy_writer(CLIPS["show"], CLIPS["video_id"], settings, return_state=True).name
+
+
 def _write_clips(settings: Settings, n: int) -> None:
-    io.write_partition("clips", valid_rows("clips", n), settings, **partition_of(
-        get_table("clips")))
+    io.write_partition("clips", valid_rows("clips", n), settings, **CLIPS)
 
 
 @pytest.fixture
@@ -51,7 +69,7 @@ def media(tmp_path: Path) -> Path:
 
 def test_rerun_is_a_cache_hit_and_each_input_kind_invalidates(
         prefect_harness, settings: Settings, media: Path) -> None:
-    video = partition_of(get_table("clips"))["video_id"]
+    video = CLIPS["video_id"]
     _write_clips(settings, 3)
     with flow_environment(settings):
         first = toy_build(media, video, ToyConfig(), settings)
@@ -72,13 +90,83 @@ def test_rerun_is_a_cache_hit_and_each_input_kind_invalidates(
     assert any(results.iterdir()), "persisted results belong under the data root"
 
 
-def test_code_version_covers_the_whole_stage_module() -> None:
-    policy = caching.CodeVersion(modules=("tasks.core.splits",))
-    key = policy.compute_key(None, {}, {})  # type: ignore[arg-type]
-    assert key == caching.CodeVersion(modules=("tasks.core.splits",)).compute_key(
-        None, {}, {})  # type: ignore[arg-type]
-    assert key != caching.CodeVersion(modules=("storage_schemas.core.errors",)).compute_key(
-        None, {}, {})  # type: ignore[arg-type]
+def test_a_hit_whose_output_is_missing_or_changed_reruns_and_restores_it(
+        prefect_harness, settings: Settings) -> None:
+    _write_clips(settings, 3)
+    with flow_environment(settings):
+        first = toy_writer_build(settings)
+        hit = toy_writer_build(settings)
+        written = io.read("words", settings, **WORDS)
+        io.delete_partition("words", settings, **WORDS)          # the output went away
+        after_delete = toy_writer_build(settings)
+        restored = io.read("words", settings, **WORDS)
+        io.write_partition("words", valid_rows("words", 1), settings, **WORDS)  # overwritten
+        after_change = toy_writer_build(settings)
+        again = toy_writer_build(settings)
+    assert [first, hit, after_delete, after_change, again] == [
+        "Completed", "Cached", "Completed", "Completed", "Cached"]
+    assert restored.sort("clip_id", "word_index").equals(written.sort("clip_id", "word_index"))
+    assert io.read("words", settings, **WORDS).height == 3
+
+
+def test_a_copied_data_root_has_the_same_keys_and_its_records_hit(
+        prefect_harness, settings: Settings, tmp_path: Path) -> None:
+    _write_clips(settings, 3)
+    with flow_environment(settings):
+        assert toy_writer_build(settings) == "Completed"
+    copy = Settings(data_root=str(tmp_path / "elsewhere" / "data"))
+    shutil.copytree(settings.data_root, copy.data_root)
+    with flow_environment(copy):
+        assert toy_writer_build(copy) == "Cached"
+
+
+def test_the_key_holds_no_absolute_path(settings: Settings, media: Path) -> None:
+    inside = Path(settings.data_root) / "media" / "a.npy"
+    inside.parent.mkdir(parents=True)
+    inside.write_text("x")
+    policy = caching.stage_cache_policy(files=("media",))
+    payload = policy.key_payload(toy_stage.fn.__module__, {
+        "media": str(inside), "other_path": str(inside), "settings": settings,
+        "config": ToyConfig()})
+    text = json.dumps(payload)
+    assert settings.data_root not in text
+    assert "<data root>/media/a.npy" in text  # a path parameter is kept relative to the root
+    assert payload["files"]["media"] == caching.file_sha256(inside)
+
+
+def test_code_is_the_import_closure_of_the_stage_module() -> None:
+    samples = caching.import_closure("tasks.learning.samples")
+    assert {"tasks.core.splits", "tasks.gesture.packing", "tasks.learning.word_vectors",
+            "storage_schemas.samples", "storage_schemas.core.ids", "tasks", "tasks.learning",
+            } <= set(samples.modules)
+    assert "gensim" in samples.third_party
+    decode = caching.import_closure("tasks.audio.decode")
+    assert "tasks.core.splits" not in decode.modules
+    assert "tasks.learning.samples" not in decode.modules
+    assert "av" in caching.package_versions(decode.third_party) or \
+        "av" in decode.third_party
+    pose = caching.code_fingerprint("tasks.pose.stage")
+    assert {"mediapipe", "numpy"} <= set(pose["packages"])
+    assert "polars" not in pose["packages"]  # moves data, does not change results
+
+
+def test_editing_a_module_changes_exactly_the_code_of_the_stages_importing_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    before = {m: caching.code_version(m) for m in ("tasks.learning.samples",
+                                                    "tasks.gesture.normalize",
+                                                    "tasks.audio.decode", "tasks.pose.stage")}
+    original = caching.read_source
+
+    def edited(path: Path) -> bytes:
+        extra = b"\n# edited\n" if path.as_posix().endswith("tasks/core/splits.py") else b""
+        return original(path) + extra
+
+    monkeypatch.setattr(caching, "read_source", edited)
+    after = {m: caching.code_version(m) for m in before}
+    assert after["tasks.learning.samples"] != before["tasks.learning.samples"]
+    assert after["tasks.gesture.normalize"] != before["tasks.gesture.normalize"]
+    assert after["tasks.audio.decode"] == before["tasks.audio.decode"]
+    assert after["tasks.pose.stage"] == before["tasks.pose.stage"]
 
 
 def test_canonical_hashes_dataclasses_by_field_and_rejects_opaque_objects() -> None:
@@ -89,12 +177,29 @@ def test_canonical_hashes_dataclasses_by_field_and_rejects_opaque_objects() -> N
         caching.canonical(object())
 
 
+def test_an_upstream_write_enters_by_content_not_by_table_version() -> None:
+    one = io.WriteResult("clips", (("show", "s"),), 3, version=4, fingerprint="f")
+    other = io.WriteResult("clips", (("show", "s"),), 3, version=9, fingerprint="f",
+                           committed=False)
+    assert caching.canonical(one) == caching.canonical(other)
+
+
 def test_file_hash_names_a_missing_input(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="does not exist"):
         caching.file_sha256(tmp_path / "gone.mp4")
 
 
-def test_table_content_needs_the_settings_parameter() -> None:
-    policy = caching.TableContent(tables={"clips": ("show",)})
+def test_tables_need_the_settings_parameter() -> None:
+    policy = caching.stage_cache_policy(tables={"clips": ("show",)})
     with pytest.raises(ConfigError, match="needs the task's Settings"):
-        policy.compute_key(None, {"show": "synth"}, {})  # type: ignore[arg-type]
+        policy.key_payload("tasks.audio.decode", {"show": "synth"})
+
+
+def test_no_stage_keeps_a_code_version_of_its_own() -> None:
+    root = caching.PROJECT_ROOT
+    for package in ("tasks", "flows", "storage_schemas", "models"):
+        for path in (root / package).rglob("*.py"):
+            text = path.read_text()
+            for scheme in ("CODE_VERSION", "_code_version", "GENERATOR_VERSION", "CodeVersion",
+                           "CODE_MODULES"):
+                assert scheme not in text, f"{path}: {scheme} (use caching.code_version)"

@@ -28,10 +28,12 @@ def test_ground_truth_task_writes_tables_and_hits_its_cache(prefect_harness, sho
         return first, second
 
     first, second = twice()
-    assert first.result() == [config.video_id(0), config.video_id(1)]
+    assert first.result().video_ids == (config.video_id(0), config.video_id(1))
+    assert {w.table for w in first.result().written} == {"clips", "words", "poses",
+                                                          "clip_poses"}
     assert second.is_completed() and second.name == "Cached"
     clips = io.read("clips", settings, show="stage-show")
-    assert sorted(set(clips["video_id"])) == first.result()
+    assert tuple(sorted(set(clips["video_id"]))) == first.result().video_ids
 
 
 def test_show_task_renders_into_the_data_root(prefect_harness, short_config, settings) -> None:

@@ -84,7 +84,7 @@ def test_rendered_and_fast_paths_write_the_same_rows(rendered_episode, short_tru
 def test_fast_mode_writes_a_whole_show_quickly(short_config, settings) -> None:
     config = dataclasses.replace(short_config, show="fast-show", n_episodes=3)
     started = time.perf_counter()
-    ids = write_show_ground_truth(config, settings, workers=2)
+    ids = list(write_show_ground_truth(config, settings, workers=2).video_ids)
     elapsed = time.perf_counter() - started
     assert ids == [config.video_id(i) for i in range(3)]
     assert set(io.read("clips", settings, show="fast-show")["video_id"]) == set(ids)
