@@ -16,15 +16,23 @@ from typing import Any
 
 from prefect import flow, unmapped
 
-from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
+from flows.reporting import (
+    BranchesFailed,
+    Outcome,
+    all_ok,
+    failed,
+    outcomes,
+    publish_summary,
+    row_outcomes,
+)
 from flows.runtime import default_task_runner, resolve_settings
-from storage_schemas.core.errors import ConfigError, GesturebotError
+from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio
 from tasks.audio.speakers import segment_speakers
 from tasks.audio.transcripts import transcribe
 from tasks.gesture.normalize import NormalizeConfig, normalize_poses
-from tasks.learning.samples import SampleConfig, build_samples_task
+from tasks.learning.samples import SampleConfig, build_samples_task, count_usable_clips
 from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
 from tasks.pose.stage import PoseStageConfig, estimate_poses
 from tasks.sources.download import download, list_sources, synth_source, write_videos
@@ -32,6 +40,7 @@ from tasks.sources.listing import unique_sources
 from tasks.sources.manifest import ShowManifest, Source, enrollment_input
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.synth_show.stage import generate_synth_show
+from tasks.sources.withdraw import withdraw_videos
 from tasks.sources.ytdlp import DownloadConfig
 
 
@@ -62,7 +71,7 @@ class BuildSummary:
         return failed(self.outcomes)
 
 
-class BuildFailed(GesturebotError):
+class BuildFailed(BranchesFailed):
     """Some branches of a build failed; the rest completed and were written."""
 
 
@@ -84,6 +93,9 @@ def synth_config(show: str, options: dict[str, Any]) -> SynthShowConfig:
 
 def synth_sources(episodes: Sequence[EpisodeFiles]) -> list[Source]:
     return [synth_source(e.video_id, e.video, e.captions) for e in episodes]
+
+
+SHOW_STAGES = ("normalize_poses", "train_word_vectors", "build_samples")
 
 
 def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
@@ -151,9 +163,18 @@ def build_dataset(manifest: str, data_root: str | None = None,
                 *outcomes("transcribe", video_ids, words),
                 *outcomes("estimate_poses", video_ids, poses)]
 
-    # Show level: statistics, word vectors and samples over every partition of the show.
-    records += build_show_tables(name, settings, configs)
-    counts = publish_summary("build-dataset", records, settings)
+    # The dataset follows the manifest: a video that left it, or failed now, leaves every table.
+    withdraw_videos(name, all_ok(video_ids, records), settings)
+
+    # Show level: statistics, word vectors and samples over every partition of the show. A show
+    # whose clips were all dropped is a successful build with a warning and the reasons.
+    usable = count_usable_clips(settings, name)
+    if usable.usable:
+        records += build_show_tables(name, settings, configs)
+    else:
+        records += [Outcome(stage, name, "Skipped", True, usable.message())
+                    for stage in SHOW_STAGES]
+    counts = publish_summary("build-dataset", records, settings, show=name)
     summary = BuildSummary(name, tuple(records), counts)
     if fail_on_branch_error and summary.failed:
         raise BuildFailed(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from prefect import flow
 
-from flows.reporting import Outcome, outcomes, publish_summary
+from flows.reporting import Outcome, outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.settings import Settings
@@ -42,5 +42,6 @@ def evaluate(show: str = "synth", data_root: str | None = None,
     settings = resolve_settings(data_root)
     trained, records = train_models(settings, show, kinds, methods, learning_target, config)
     results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
-    publish_summary("evaluate", [*records, *more], settings)
+    publish_summary("evaluate", [*records, *more], settings, show=show)
+    raise_if_failed("evaluate", [*records, *more])
     return results

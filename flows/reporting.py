@@ -16,6 +16,7 @@ from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from prefect.futures import PrefectFuture, wait
 
 from storage_schemas import TABLES, io
+from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings
 
 
@@ -54,11 +55,34 @@ def failed(records: Iterable[Outcome]) -> list[Outcome]:
     return [r for r in records if not r.ok]
 
 
-def table_counts(settings: Settings) -> dict[str, int]:
-    """Rows per table under the data root (0 for tables not written yet)."""
+class BranchesFailed(GesturebotError):
+    """Some branches of a flow run failed; the others completed (see the summary artifact)."""
+
+
+def raise_if_failed(flow_name: str, records: Sequence[Outcome]) -> None:
+    """End the flow run Failed when any branch failed (after the summary is published)."""
+    bad = failed(records)
+    if bad:
+        raise BranchesFailed(
+            f"{flow_name}: {len(bad)} branch(es) failed "
+            f"({', '.join(f'{r.stage}[{r.item}]' for r in bad)}); the others completed. See "
+            "the summary artifact, fix the input, and rerun: completed work is cached")
+
+
+def all_ok(items: Iterable[str], records: Iterable[Outcome]) -> list[str]:
+    """The items none of whose branches failed (in `items`' order)."""
+    bad = {r.item for r in failed(records)}
+    return [item for item in items if item not in bad]
+
+
+def table_counts(settings: Settings, show: str | None = None) -> dict[str, int]:
+    """Rows per table (of `show` when given; 0 for tables not written yet)."""
     counts = {}
     for name, spec in TABLES.items():
-        counts[name] = io.scan(spec, settings).select(pl.len()).collect().item()
+        frame = io.scan(spec, settings)
+        if show is not None:
+            frame = frame.filter(pl.col("show") == show)
+        counts[name] = frame.select(pl.len()).collect().item()
     return counts
 
 
@@ -83,9 +107,10 @@ def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, i
 
 
 @task(name="publish_summary")
-def publish_summary(flow_name: str, records: list[Outcome], settings: Settings) -> dict[str, int]:
-    """Write the run's summary artifacts; returns the table row counts."""
-    counts = table_counts(settings)
+def publish_summary(flow_name: str, records: list[Outcome], settings: Settings,
+                    show: str | None = None) -> dict[str, int]:
+    """Write the run's summary artifacts; returns the table row counts (of `show` if given)."""
+    counts = table_counts(settings, show)
     key = flow_name.lower().replace("_", "-")
     create_table_artifact(
         key=f"{key}-branches",

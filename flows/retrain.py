@@ -11,7 +11,7 @@ from prefect import flow
 
 from flows.build_dataset import DEFAULT_CONFIGS, ShowConfigs, build_dataset
 from flows.evaluate import DEFAULT_EVAL, evaluate_models
-from flows.reporting import outcomes, publish_summary
+from flows.reporting import outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.vocab import KINDS
@@ -40,5 +40,8 @@ def retrain(manifest: str, data_root: str | None = None,
     records += [*more, *outcomes("promote_champion",
                                  [f"{e.model_name}/v{e.model_version}" for e in evaluated],
                                  promotions)]
-    publish_summary("retrain", [*built.outcomes, *records], settings)
+    publish_summary("retrain", [*built.outcomes, *records], settings, show=built.show)
+    # Failed when any branch failed (a video, a training, an evaluation): promotions that
+    # happened are kept, and the summary lists every branch.
+    raise_if_failed("retrain", [*built.outcomes, *records])
     return [f.result() for f in promotions if f.state.is_completed()]

@@ -11,7 +11,7 @@ from itertools import product
 
 from prefect import flow
 
-from flows.reporting import Outcome, outcomes, publish_summary
+from flows.reporting import Outcome, outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
@@ -41,5 +41,6 @@ def train(show: str = "synth", data_root: str | None = None,
     """Train listening and speaking models of one show; returns the models that trained."""
     settings = resolve_settings(data_root)
     results, records = train_models(settings, show, kinds, methods, learning_target, config)
-    publish_summary("train", records, settings)
+    publish_summary("train", records, settings, show=show)
+    raise_if_failed("train", records)
     return [r for r in results if r is not None]

@@ -615,6 +615,11 @@ def write_clips(show: str, video_id: str, rows: Sequence[dict[str, object]] | ob
     return io.write_partition("clips", rows, settings, show=show, video_id=video_id)
 
 
+def remove_clips(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's clips (one commit); rows removed."""
+    return io.delete_where("clips", settings, show=show, video_id=video_id)
+
+
 _THREAD = threading.local()
 
 

@@ -111,6 +111,11 @@ def write_words(show: str, video_id: str, rows: Sequence[dict[str, object]] | ob
     return io.write_partition("words", rows, settings, show=show, video_id=video_id)
 
 
+def remove_words(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's words (one commit); rows removed."""
+    return io.delete_where("words", settings, show=show, video_id=video_id)
+
+
 @task(name="transcribe", retry_condition_fn=transient_only,
       retries=1, retry_delay_seconds=[5],
       **stage_cache(files=("captions_path", "audio_path")))

@@ -7,6 +7,7 @@ moves an existing video to another split.
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 
 
@@ -39,3 +40,16 @@ def split_of(video_id: str, config: SplitConfig = SplitConfig()) -> str:
     if position < config.train + config.val:
         return "val"
     return "test"
+
+
+def videos_needed(config: SplitConfig = SplitConfig(), confidence: float = 0.9) -> int:
+    """Videos a show needs so that validation and test both get one with `confidence`.
+
+    Each video lands in a split independently (its id's hash), so with n videos the chance that
+    the smaller of val/test stays empty is (1 - fraction)^n, for either of the two.
+    """
+    smallest = min(f for f in (config.val, config.test) if f > 0) if config.val or \
+        config.test else 1.0
+    if smallest >= 1.0:
+        return 1
+    return max(3, math.ceil(math.log((1 - confidence) / 2) / math.log(1 - smallest)))

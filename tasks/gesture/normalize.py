@@ -601,6 +601,11 @@ def _drop_stale_videos(settings: Settings, show: str, videos: set[str]) -> None:
         log.info("show %s: removed poses_normalized of withdrawn video %s", show, video_id)
 
 
+def remove_normalized(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's normalised frames, every method at once; rows removed."""
+    return io.delete_where("poses_normalized", settings, show=show, video_id=video_id)
+
+
 @task(name="normalize_poses", retry_condition_fn=transient_only,
       retries=2, retry_delay_seconds=[1, 10],
       **stage_cache(tables={"poses": ("show",)}))

@@ -19,7 +19,11 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
 from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, SPLITS
+from tasks.core.splits import SplitConfig, videos_needed
 from tasks.learning.samples import select_learning_target
+
+# The samples' default split (build_samples' SampleConfig.split): for the refusal's advice.
+SPLIT = SplitConfig()
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,19 @@ def load_samples(
             f"learning_target={learning_target!r} ({rows.height} rows in other splits): run "
             "build_samples for this show first"
         )
+    empty = [split for split in SPLITS if not len(splits[split])]
+    if empty:
+        # Refused before training: a model with no validation (early stopping, model choice)
+        # or no test samples (the paper's tables) cannot be judged.
+        videos = {split: rows.filter(pl.col("split") == split).get_column("video_id")
+                  .n_unique() for split in SPLITS}
+        raise InputError(
+            f"samples of show={show!r}, kind={kind!r}, method={method!r}: the "
+            f"{' and '.join(empty)} split(s) are empty (videos per split: {videos}). Videos "
+            "are split by a hash of "
+            f"their id (default fractions {SPLIT.train}/{SPLIT.val}/{SPLIT.test}), so a show "
+            f"needs about {videos_needed(SPLIT)} usable videos for validation and test to both "
+            "get one (90% chance); add videos to the manifest or change the SplitConfig")
     return splits
 
 

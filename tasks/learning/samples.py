@@ -51,6 +51,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 from prefect import get_run_logger, task
+from prefect.cache_policies import NO_CACHE
 from tqdm import tqdm
 
 from storage_schemas import get_table, io, views
@@ -391,6 +392,50 @@ def build_samples(
         counts=tuple(SampleCount(m, k, s, n) for (m, k, s), n in sorted(counts.items())),
         partitions_written=len(written), partitions_deleted=len(stale), written=tuple(written),
     )
+
+
+@dataclass(frozen=True)
+class UsableClips:
+    """How many of a show's clips both stages kept, and why the others were dropped."""
+
+    show: str
+    clips: int
+    usable: int
+    drop_reasons: tuple[tuple[str, int], ...]  # (reason, clips), most frequent first
+
+    def message(self) -> str:
+        reasons = ", ".join(f"{reason}: {n}" for reason, n in self.drop_reasons) or "none"
+        return (f"show {self.show}: {self.usable} of {self.clips} clips usable; dropped: "
+                f"{reasons}")
+
+
+def usable_clips(settings: Settings, show: str) -> UsableClips:
+    """The show's usable clips (kept by the speaker and pose stages) and the drop reasons."""
+    status = views.clip_status(settings).filter(pl.col("show") == show).collect()
+    reason = (pl.when(~pl.col("kept")).then(pl.col("drop_reason"))
+              .otherwise(pl.col("pose_drop_reason").fill_null("not judged by the pose stage")))
+    dropped = (status.filter(~pl.col("usable")).select(reason.alias("reason"))
+               .group_by("reason").len().sort(["len", "reason"], descending=[True, False]))
+    return UsableClips(show, status.height, int(status.get_column("usable").sum()),
+                       tuple((r, int(n)) for r, n in dropped.iter_rows()))
+
+
+@task(name="count_usable_clips", retry_condition_fn=transient_only, retries=2,
+      retry_delay_seconds=[1, 10], cache_policy=NO_CACHE)
+def count_usable_clips(settings: Settings, show: str) -> UsableClips:
+    """Stage: are there clips to learn from? All dropped is a warning with the reasons."""
+    result = usable_clips(settings, show)
+    if result.usable:
+        get_run_logger().info(result.message())
+    else:
+        get_run_logger().warning("%s: nothing to learn from, the show-level stages are "
+                                 "skipped", result.message())
+    return result
+
+
+def remove_samples(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's samples, every method and kind at once; rows removed."""
+    return io.delete_where(SAMPLES, settings, show=show, video_id=video_id)
 
 
 @task(name="build_samples", retry_condition_fn=transient_only,

@@ -285,6 +285,12 @@ def write_pose_outputs(show: str, video_id: str, poses: pa.Table | list, verdict
     return poses_written, verdicts_written
 
 
+def remove_pose_outputs(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's frames and verdicts (one commit per table); rows removed."""
+    return (io.delete_where(POSES, settings, show=show, video_id=video_id)
+            + io.delete_where(CLIP_POSES, settings, show=show, video_id=video_id))
+
+
 def _run_with_progress(jobs: list[RangeJob], workers: int,
                        estimate: Callable[[RangeJob], RangeResult],
                        progress: bool) -> list[RangeResult]:

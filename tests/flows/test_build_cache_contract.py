@@ -147,3 +147,15 @@ def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest:
     seen = build(copy, manifest)
     assert ran(seen) == set(), seen
     assert_same_tables(built, snapshot(copy))
+
+
+def test_a_video_withdrawn_from_the_manifest_leaves_every_table(
+        built, shared: Settings, root: Path) -> None:
+    assert VIDEOS[1] in set(io.read("samples", shared, show="tiny").get_column("video_id"))
+    fewer = tiny_manifest(root / "tiny-one.toml", episodes=1)  # episode e001 taken out
+    seen = build(shared, fewer)
+    assert (("decode_audio", VIDEOS[1])) not in seen
+    for name in ("clips", "words", "clip_poses", "poses", "poses_normalized", "samples"):
+        left = set(io.read(name, shared, show="tiny").get_column("video_id"))
+        assert left == {VIDEOS[0]}, (name, left)
+    assert seen[("build_samples", "tiny")] == "Completed"
