@@ -4,17 +4,17 @@ Per-video stages are mapped, so a video that fails fails only its own branch (re
 summary artifact; the other videos go on). The show-level stages (normalisation statistics,
 word vectors, samples) run over every partition of the show that exists when they start,
 including branches that completed in earlier runs and ground-truth episodes written by the
-Synth Show's fast mode. Every task is cached on its inputs' content, config and code
-(tasks/core/caching.py): a rerun of an unchanged build is all cache hits.
+Synth Show's fast mode; before them, the rows of videos that left the manifest or failed in
+this build are removed from every table (tasks/sources/withdraw.py). Every task is cached by
+the contract of tasks/core/caching.py: a rerun of an unchanged build is all cache hits. One
+build of a show runs at a time (tasks/core/locks.py). The flow body only composes tasks.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
-from prefect import flow, unmapped
+from prefect import flow, get_run_logger, unmapped
 
 from flows.reporting import (
     BranchesFailed,
@@ -26,19 +26,18 @@ from flows.reporting import (
     row_outcomes,
 )
 from flows.runtime import default_task_runner, resolve_settings
-from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio
 from tasks.audio.speakers import segment_speakers
 from tasks.audio.transcripts import transcribe
+from tasks.core.locks import show_build_slot
 from tasks.gesture.normalize import NormalizeConfig, normalize_poses
 from tasks.learning.samples import SampleConfig, build_samples_task, count_usable_clips
 from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
 from tasks.pose.stage import PoseStageConfig, estimate_poses
-from tasks.sources.download import download, list_sources, synth_source, write_videos
-from tasks.sources.listing import unique_sources
-from tasks.sources.manifest import ShowManifest, Source, enrollment_input
-from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
+from tasks.sources.download import download, list_sources, write_videos
+from tasks.sources.manifest import ShowManifest
+from tasks.sources.plan import load_manifest, merge_sources, plan_videos, synth_configs
 from tasks.sources.synth_show.stage import generate_synth_show
 from tasks.sources.withdraw import withdraw_videos
 from tasks.sources.ytdlp import DownloadConfig
@@ -75,26 +74,6 @@ class BuildFailed(BranchesFailed):
     """Some branches of a build failed; the rest completed and were written."""
 
 
-# The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
-# `episodes` is the manifest's friendlier name for n_episodes.
-_SYNTH_ALIASES = {"episodes": "n_episodes"}
-
-
-def synth_config(show: str, options: dict[str, Any]) -> SynthShowConfig:
-    """The SynthShowConfig a manifest's `synth` source asks for."""
-    known = {f.name for f in fields(SynthShowConfig)} - {"show"}
-    named = {_SYNTH_ALIASES.get(k, k): v for k, v in options.items()}
-    unknown = sorted(set(named) - known)
-    if unknown:
-        raise ConfigError(f"show {show}: unknown synth options {unknown}; use episodes, "
-                          f"{', '.join(sorted(known - {'n_episodes'}))}")
-    return SynthShowConfig(show=show, **named)
-
-
-def synth_sources(episodes: Sequence[EpisodeFiles]) -> list[Source]:
-    return [synth_source(e.video_id, e.video, e.captions) for e in episodes]
-
-
 SHOW_STAGES = ("normalize_poses", "train_word_vectors", "build_samples")
 
 
@@ -117,48 +96,62 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> li
 @flow(name="build-dataset", task_runner=default_task_runner())
 def build_dataset(manifest: str, data_root: str | None = None,
                   configs: ShowConfigs = DEFAULT_CONFIGS,
-                  fail_on_branch_error: bool = True) -> BuildSummary:
-    """Build every table of one show manifest; the summary artifact lists each branch."""
-    settings = resolve_settings(data_root)
-    show = ShowManifest.load(manifest)
-    name = show.name
+                  fail_on_branch_error: bool = True,
+                  wait_for_other_build_s: float | None = 3600.0) -> BuildSummary:
+    """Build every table of one show manifest; the summary artifact lists each branch.
 
+    One build of a show at a time (tasks/core/locks.py): a second build of the same show waits
+    up to `wait_for_other_build_s` (None: as long as it takes), then refuses with ShowBusy.
+    """
+    settings = resolve_settings(data_root)
+    show = load_manifest(manifest)
+    with show_build_slot(settings, show.name, wait_for_other_build_s, get_run_logger()):
+        records = build_show(show, settings, configs)
+        counts = publish_summary("build-dataset", records, settings, show=show.name)
+    summary = BuildSummary(show.name, tuple(records), counts)
+    if fail_on_branch_error and summary.failed:
+        raise BuildFailed(
+            f"build-dataset {show.name}: {len(summary.failed)} branch(es) failed "
+            f"({', '.join(f'{r.stage}[{r.item}]' for r in summary.failed)}); the others were "
+            "written. See the summary artifact, fix the input, and rerun: completed work is "
+            "cached")
+    return summary
+
+
+def build_show(show: ShowManifest, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
+    """The build's steps, in the order of the pipeline diagram; every branch's outcome."""
+    name = show.name
     # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.
     singles, listing_failures = list_sources(show, configs.download)
-    generated = [generate_synth_show(synth_config(name, s.options), settings)
-                 for s in show.sources if s.kind == "synth"]
-    episodes = {e.video_id: e for batch in generated for e in batch}
-    sources, _ = unique_sources([*singles, *synth_sources(list(episodes.values()))])
+    episodes = [e for config in synth_configs(show)
+                for e in generate_synth_show(config, settings)]
+    sources = merge_sources(singles, episodes)
 
     # Per video: download -> audio -> clips -> words -> poses, each video its own branch.
     rows = [f.result() for f in download.map(name, sources, unmapped(settings),
                                              unmapped(configs.download))]
-    ok = [r for r in rows if r["status"] == "ok"]
-    audio_futures = decode_audio.map(name, [r["video_id"] for r in ok],
-                                     [r["media_path"] for r in ok], unmapped(settings))
+    videos = plan_videos(show, rows, episodes)
+    audio_futures = decode_audio.map(name, [v.video_id for v in videos],
+                                     [v.media_path for v in videos], unmapped(settings))
     records = [*row_outcomes("download", [*listing_failures, *rows]),
-               *outcomes("decode_audio", [r["video_id"] for r in ok], audio_futures)]
+               *outcomes("decode_audio", [v.video_id for v in videos], audio_futures)]
     audio = {a.video_id: a for a in (f.result() for f in audio_futures if f.state.is_completed())}
-    audio_errors = {v: a.error for v, a in audio.items() if not a.ok}
-    write_videos(name, [*listing_failures, *rows], settings, audio_errors)
+    write_videos(name, [*listing_failures, *rows], settings,
+                 {v: a.error for v, a in audio.items() if not a.ok})
 
-    decoded = [r for r in ok if r["video_id"] in audio and audio[r["video_id"]].ok]
-    # A Synth Show episode brings its own host sample; other shows name one in the manifest.
-    enrollments = [enrollment_input(show, ok, generated=str(episodes[r["video_id"]].enrollment)
-                                    if r["video_id"] in episodes else None)
-                   for r in decoded]
-    clips = [segment_speakers.submit(name, r["video_id"], audio[r["video_id"]].audio_path,
-                                     path, span, show.segmentation, settings)
-             for r, (path, span) in zip(decoded, enrollments, strict=True)]
-    words = [transcribe.submit(name, r["video_id"], c, r["captions_path"],
-                               r["captions_format"], settings,
-                               audio_path=audio[r["video_id"]].audio_path)
-             for r, c in zip(decoded, clips, strict=True)]
+    decoded = [v for v in videos if v.video_id in audio and audio[v.video_id].ok]
+    clips = [segment_speakers.submit(name, v.video_id, audio[v.video_id].audio_path,
+                                     v.enrollment_path, v.enrollment_span, show.segmentation,
+                                     settings)
+             for v in decoded]
+    words = [transcribe.submit(name, v.video_id, c, v.captions_path, v.captions_format,
+                               settings, audio_path=audio[v.video_id].audio_path)
+             for v, c in zip(decoded, clips, strict=True)]
     # Poses read the video's clips (segment_speakers' output) and write their own tables.
-    poses = [estimate_poses.submit(name, r["video_id"], settings, configs.pose, show.host_side,
+    poses = [estimate_poses.submit(name, v.video_id, settings, configs.pose, show.host_side,
                                    wait_for=[c])
-             for r, c in zip(decoded, clips, strict=True)]
-    video_ids = [r["video_id"] for r in decoded]
+             for v, c in zip(decoded, clips, strict=True)]
+    video_ids = [v.video_id for v in decoded]
     records += [*outcomes("segment_speakers", video_ids, clips),
                 *outcomes("transcribe", video_ids, words),
                 *outcomes("estimate_poses", video_ids, poses)]
@@ -174,12 +167,4 @@ def build_dataset(manifest: str, data_root: str | None = None,
     else:
         records += [Outcome(stage, name, "Skipped", True, usable.message())
                     for stage in SHOW_STAGES]
-    counts = publish_summary("build-dataset", records, settings, show=name)
-    summary = BuildSummary(name, tuple(records), counts)
-    if fail_on_branch_error and summary.failed:
-        raise BuildFailed(
-            f"build-dataset {name}: {len(summary.failed)} branch(es) failed "
-            f"({', '.join(f'{r.stage}[{r.item}]' for r in summary.failed)}); the others were "
-            "written. See the summary artifact, fix the input, and rerun: completed work is "
-            "cached")
-    return summary
+    return records

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from flows.build_dataset import BuildSummary, ShowConfigs, build_dataset, synth_config
+from flows.build_dataset import BuildSummary, ShowConfigs, build_dataset
 from flows.runtime import RunnerConfig, run_flow
 from storage_schemas import TABLES, io
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
+from tasks.sources.plan import synth_config
 from tests.flows.conftest import tiny_manifest
 
 pytestmark = pytest.mark.slow
