@@ -26,7 +26,7 @@ import os
 import socket
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from storage_schemas import layout
@@ -107,15 +107,12 @@ def _prefect_slot(show: str, wait_s: float | None,
                   logger: logging.Logger | logging.LoggerAdapter) -> Iterator[None]:
     from prefect import get_client
     from prefect.concurrency.sync import concurrency
-
     from prefect.exceptions import ObjectAlreadyExists
 
     name = concurrency_limit_name(show)
-    with get_client(sync_client=True) as client:
-        try:
-            client.upsert_global_concurrency_limit_by_name(name, limit=1)
-        except ObjectAlreadyExists:  # another build created it a moment ago
-            pass
+    # suppress: another build may have created the limit a moment ago
+    with get_client(sync_client=True) as client, suppress(ObjectAlreadyExists):
+        client.upsert_global_concurrency_limit_by_name(name, limit=1)
     try:
         with concurrency(name, occupy=1, timeout_seconds=wait_s, strict=True):
             yield

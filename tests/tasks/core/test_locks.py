@@ -27,9 +27,9 @@ def test_a_second_build_of_the_show_waits_then_refuses_naming_the_holder(
     try:
         assert held.wait(60)
         started = time.monotonic()
-        with pytest.raises(ShowBusy, match=r"another build holds .*build-tiny.lock \(pid \d+"):
-            with show_build_slot(settings, "tiny", wait_s=1.0):
-                pass
+        with pytest.raises(ShowBusy, match=r"another build holds .*build-tiny.lock \(pid \d+"), \
+                show_build_slot(settings, "tiny", wait_s=1.0):
+            pass
         assert time.monotonic() - started >= 1.0  # it waited before refusing
         with show_build_slot(settings, "other-show", wait_s=1.0):  # other shows are free
             pass
