@@ -36,6 +36,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import polars as pl
@@ -468,11 +469,13 @@ def read(table: str | TableSpec, settings: Settings, **equals: str) -> pl.DataFr
     return frame.collect()
 
 
-def fingerprint(table: str | TableSpec, settings: Settings, **equals: str) -> str:
+def fingerprint(table: str | TableSpec, settings: Settings, version: int | None = None,
+                **equals: str) -> str:
     """Fingerprint of the partitions matching `equals` (partition columns), from the log.
 
     Changes whenever their content changes (new files), never when another partition does;
-    identical for a data root copied elsewhere. Reads no data.
+    identical for a data root copied elsewhere. Reads no data. `version`: as of that table
+    version (time travel; StorageError when the version is gone).
     """
     spec = _spec(table)
     unknown = [k for k in equals if k not in spec.partition_by]
@@ -480,12 +483,28 @@ def fingerprint(table: str | TableSpec, settings: Settings, **equals: str) -> st
         raise SchemaError(f"table {spec.name}: fingerprint by partition columns "
                           f"{list(spec.partition_by)}, got {unknown}")
     values = {k: layout.validate_id(v, k) for k, v in equals.items()}
-    return _digest_files(spec.name, _files(_open(settings, spec), values))
+    return _digest_files(spec.name, _files(_open(settings, spec, version), values))
 
 
 def empty_fingerprint(table: str | TableSpec) -> str:
     """The fingerprint of partitions that hold no file (never written, or deleted)."""
     return _digest_files(_spec(table).name, [])
+
+
+def files_present(table: str | TableSpec, settings: Settings, version: int | None = None,
+                  **equals: str) -> bool:
+    """True when every data file of the matching partitions at `version` is still stored.
+
+    `vacuum` deletes the files old versions need; their log entries stay, so a fingerprint
+    alone cannot tell. Checked on local data roots (remote stores answer True).
+    """
+    spec = _spec(table)
+    if settings.local_root is None:
+        return True
+    values = {k: layout.validate_id(v, k) for k, v in equals.items()}
+    root = Path(_table_uri(settings, spec))
+    return all((root / path).is_file() for path, _, _ in _files(_open(settings, spec, version),
+                                                                values))
 
 
 def rows_fingerprint(table: str | TableSpec, settings: Settings, columns: list[str],

@@ -36,7 +36,6 @@ from prefect import task
 from torch import Tensor
 
 from models.metrics import Scores, keypoint_view, score
-from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON
@@ -54,7 +53,7 @@ from storage_schemas.core.vocab import (
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
-from tasks.learning import registry
+from tasks.learning import lineage, registry
 from tasks.learning.sample_sets import SampleSet, load_samples, predict_all
 from tasks.learning.train import TrainResult
 
@@ -237,14 +236,13 @@ def evaluate(settings: Settings, trained: TrainResult,
     import matplotlib
 
     matplotlib.use("Agg")
+    # Exactly the samples the model was trained on (its lineage), whatever the table holds now.
+    if trained.lineage is None:
+        raise InputError(f"{trained.model_uri} records no lineage (trained before it was "
+                         "recorded): retrain it before evaluating (train_model)")
+    lineage.require_available(settings, trained.lineage, trained.model_uri)
     splits = load_samples(settings, trained.show, trained.kind, trained.method,
-                          trained.learning_target)
-    current = io.fingerprint("samples", settings, method=trained.method, kind=trained.kind,
-                             show=trained.show)
-    if current != trained.dataset_fingerprint:
-        raise InputError(
-            f"samples for {trained.show}/{trained.kind}/{trained.method} changed since run "
-            f"{trained.run_id} was trained: retrain before evaluating (train_model)")
+                          trained.learning_target, version=trained.lineage.samples_version)
     test_set = splits["test"]
     if not len(test_set):
         raise InputError(f"samples: no test samples for {trained.show}/{trained.kind}/"

@@ -101,11 +101,15 @@ def to_sample_set(frame: pl.DataFrame, kind: str) -> SampleSet:
 
 
 def load_samples(
-    settings: Settings, show: str, kind: str, method: str, learning_target: str
+    settings: Settings, show: str, kind: str, method: str, learning_target: str,
+    version: int | None = None,
 ) -> dict[str, SampleSet]:
-    """The train/val/test samples of one show, kind, method and learning target, by split."""
+    """The train/val/test samples of one show, kind, method and learning target, by split.
+
+    `version`: the `samples` table as of that version (a model's lineage); None: the current.
+    """
     check_choices(kind, method, learning_target)
-    frame = io.scan("samples", settings).filter(
+    frame = io.scan("samples", settings, version=version).filter(
         (pl.col("show") == show) & (pl.col("kind") == kind) & (pl.col("method") == method)
     )
     rows = select_learning_target(frame, learning_target).sort("sample_id").collect()

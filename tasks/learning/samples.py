@@ -171,6 +171,35 @@ def words_in_window(midpoints_s: np.ndarray, start_frame: int, n_steps: int) -> 
 
 
 @dataclass(frozen=True, eq=False)
+class WindowWords:
+    """The words of one window as a model takes them (paper V-A: at most 7 words per window)."""
+
+    indices: np.ndarray  # (k,) indices of the kept words into the clip's word list, k <= 7
+    n_spoken: int  # words whose midpoint lies in the window (before the cut to 7)
+    vectors: np.ndarray  # (7, 360) float32, zero-padded
+    mask: np.ndarray  # (7,) True for a real word
+    oov: np.ndarray  # (7,) True for a word the word model did not know
+
+
+def window_words(vectors: np.ndarray, oov: np.ndarray, midpoints_s: np.ndarray,
+                 start_frame: int, n_steps: int) -> WindowWords:
+    """The one word assignment of samples and synthesis: a word belongs to the window its
+    midpoint falls in; the first 7 (in time order) are kept.
+
+    `vectors` (n, 360) / `oov` (n,) embed the clip's words in time order, `midpoints_s` (n,)
+    their midpoints on the same clock as `start_frame / FPS`.
+    """
+    spoken = words_in_window(midpoints_s, start_frame, n_steps)
+    kept = spoken[:MAX_STEPS]
+    word_vectors = np.zeros((MAX_STEPS, WORD_DIM), dtype=np.float32)
+    word_vectors[: len(kept)] = vectors[kept]
+    oov_mask = np.zeros(MAX_STEPS, dtype=bool)
+    oov_mask[: len(kept)] = oov[kept]
+    return WindowWords(kept, len(spoken), word_vectors, np.arange(MAX_STEPS) < len(kept),
+                       oov_mask)
+
+
+@dataclass(frozen=True, eq=False)
 class ClipFrames:
     """One clip's features per role on a dense frame grid starting at `first_frame`."""
 
@@ -254,15 +283,10 @@ def clip_samples(
         for run_start, run_stop in usable_runs(needs[kind]):
             first = frames.first_frame
             for start, n_steps in windows_in_run(first + run_start, first + run_stop, config):
-                spoken = words_in_window(midpoints, start, n_steps)
-                if len(spoken) < min_words[kind]:
+                chosen = window_words(vectors, oov, midpoints, start, n_steps)
+                if chosen.n_spoken < min_words[kind]:
                     continue
-                kept = spoken[:MAX_STEPS]
-                word_vectors = np.zeros((MAX_STEPS, WORD_DIM), dtype=np.float32)
-                word_vectors[: len(kept)] = vectors[kept]
-                word_mask = np.arange(MAX_STEPS) < len(kept)
-                oov_mask = np.zeros(MAX_STEPS, dtype=bool)
-                oov_mask[: len(kept)] = oov[kept]
+                kept = chosen.indices
                 speaker_steps, step_mask = frames.steps(speaker, start, n_steps)
                 if kind == "listening":
                     target, _ = frames.steps(listener, start, n_steps)
@@ -279,8 +303,9 @@ def clip_samples(
                     "split": context.split, "speaker_role": speaker,
                     "target_role": listener if kind == "listening" else speaker,
                     "words": [tokens[i] for i in kept], "n_words": len(kept),
-                    "n_words_spoken": len(spoken), "n_steps": n_steps,
-                    "word_vectors": word_vectors, "word_mask": word_mask, "oov_mask": oov_mask,
+                    "n_words_spoken": chosen.n_spoken, "n_steps": n_steps,
+                    "word_vectors": chosen.vectors, "word_mask": chosen.mask,
+                    "oov_mask": chosen.oov,
                     "input_steps": inputs, "target_steps": target, "step_mask": step_mask,
                     "word_model_id": context.word_model_id,
                 })

@@ -53,7 +53,7 @@ from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD
 from tasks.core import mlflow_store
 from tasks.core.caching import canonical, code_version, stage_cache
 from tasks.core.retries import transient_only
-from tasks.learning import registry
+from tasks.learning import lineage, registry
 from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
 
 log = logging.getLogger(__name__)
@@ -130,6 +130,7 @@ class TrainResult:
     metrics: dict[str, float]
     checkpoint_dir: str
     config: TrainConfig
+    lineage: lineage.Lineage | None = None  # what it was trained with (tasks/learning/lineage)
 
     def stale_reason(self, settings: Settings) -> str | None:
         """Why this result no longer names a registered model (the cache record's output)."""
@@ -331,8 +332,11 @@ def train(
 ) -> TrainResult:
     """Train, track and register one model; resumes a crashed run with the same inputs."""
     check_choices(kind, method, learning_target)
-    splits = load_samples(settings, show, kind, method, learning_target)
-    fingerprint = io.fingerprint("samples", settings, method=method, kind=kind, show=show)
+    # One snapshot of the samples for the whole run: its version is the model's lineage.
+    samples_version = io.table_version("samples", settings)
+    splits = load_samples(settings, show, kind, method, learning_target, version=samples_version)
+    fingerprint = io.fingerprint("samples", settings, version=samples_version, method=method,
+                                 kind=kind, show=show)
     key = run_key(show, kind, method, learning_target, config, fingerprint)
     folder = Path(layout.checkpoints_dir(settings, f"{show}-{kind}-{method}-{learning_target}"
                                                    f"-{key}"))
@@ -378,14 +382,16 @@ def train(
         figure.clear()
         info = mlflow.pytorch.log_model(model.eval(), name="model", serialization_format="pickle",
                                         pip_requirements=pip_requirements())
+        trained_with = lineage.capture(settings, show, kind, method, samples_version)
+        mlflow.set_tags(trained_with.tags())
         version = registry.register_model(settings, info.model_uri, kind, tags={
-            **tags, "gesturebot.dataset_fingerprint": fingerprint})
+            **tags, "gesturebot.dataset_fingerprint": fingerprint, **trained_with.tags()})
     result = TrainResult(
         run_id=run_id, experiment_id=run.info.experiment_id,
         model_uri=f"models:/{version.name}/{version.version}", model_name=version.name,
         model_version=str(version.version), show=show, kind=kind, method=method,
         learning_target=learning_target, dataset_fingerprint=fingerprint, metrics=metrics,
-        checkpoint_dir=str(folder), config=config,
+        checkpoint_dir=str(folder), config=config, lineage=trained_with,
     )
     return result
 

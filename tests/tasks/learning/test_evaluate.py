@@ -128,13 +128,21 @@ def test_evaluation_is_logged_to_the_training_run_and_the_version(evaluated):
     assert version.tags["gesturebot.test_fingerprint"] == result.test_fingerprint
 
 
-def test_evaluation_refuses_samples_that_changed_since_training(evaluated):
+def test_evaluation_uses_exactly_the_samples_the_model_was_trained_on(evaluated):
     settings, results = evaluated
-    trained, _ = results["speaking"]
+    trained, before = results["speaking"]
+    tags = mlflow_store.client(settings).get_model_version(trained.model_name,
+                                                            trained.model_version).tags
+    assert tags["gesturebot.lineage.samples_version"] == str(trained.lineage.samples_version)
+    assert tags["gesturebot.lineage.code_version"] == trained.lineage.code_version
     rows = make_rows("speaking", "vector", "tiny", "v5", 3, seed=99)
     io.write_partition("samples", rows, settings, method="vector", kind="speaking",
-                       show="tiny", video_id="v5")
-    with pytest.raises(InputError, match="changed since run"):
+                       show="tiny", video_id="v5")  # the test video's samples change
+    again = evaluate(settings, trained)  # read at the trained-on version (time travel)
+    assert again.test_fingerprint == before.test_fingerprint
+    assert pytest.approx(before.scores[MODEL].L) == again.scores[MODEL].L
+    io.vacuum("samples", settings, retention_hours=0, dry_run=False)  # old versions' files go
+    with pytest.raises(InputError, match=r"no longer holds the rows it was trained on"):
         evaluate(settings, trained)
 
 
