@@ -16,7 +16,7 @@ import pytest
 from prefect import flow, unmapped
 
 from flows.runtime import flow_environment
-from storage_schemas import io
+from storage_schemas import io, layout
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from tasks.sources.download import DOWNLOAD_RETRIES, download, list_sources, write_videos
@@ -109,6 +109,11 @@ def test_direct_mp4_html5_page_cut_connection_and_404(prefect_harness, site: Sit
     videos = io.read("videos", settings, show="loop")
     by_source = {r["source"]: r for r in videos.to_dicts()}
     assert len(videos) == 4
+    for row in by_source.values():  # stored relative to the data root (a copy keeps working)
+        for column in ("media_path", "captions_path", "info_path"):
+            if row[column] is not None:
+                assert not Path(row[column]).is_absolute(), (column, row[column])
+                row[column] = layout.resolve_stored(settings, row[column])
 
     direct = by_source[urls[0]]
     assert direct["status"] == "ok" and direct["has_audio"] and direct["duration_s"] > 1.5
