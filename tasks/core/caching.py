@@ -297,14 +297,19 @@ def _distributions() -> Mapping[str, list[str]]:
 
 def package_versions(tops: Sequence[str]) -> dict[str, str]:
     """Versions of the result-changing distributions providing import names `tops`."""
+    return dict(_package_versions(tuple(sorted(set(tops) & RESULT_CHANGING))))
+
+
+@cache  # installed versions do not change under a running process
+def _package_versions(tops: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
     versions = {}
-    for top in sorted(set(tops) & RESULT_CHANGING):
+    for top in tops:
         for dist in _distributions().get(top, [top]):
             try:
                 versions[dist] = metadata.version(dist)
             except metadata.PackageNotFoundError:
                 versions[dist] = "not installed"
-    return versions
+    return tuple(sorted(versions.items()))
 
 
 def code_fingerprint(module_name: str) -> dict[str, Any]:
