@@ -149,9 +149,13 @@ def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(setting
     data = load_samples(settings, "tiny", "speaking", "vector", "both")
     assert predict_all(model, data["test"]).shape == (16, 7, 360)
 
+    # Whether to train at all is the cache contract's decision (train_model); called again
+    # directly, train resumes the finished checkpoint: no epoch reruns, the same MLflow run.
     again = train(settings, "tiny", "speaking", "vector", "both", SMALL)
-    assert again.run_id == result.run_id and again.model_version == "1"  # idempotent
-    assert len(client.search_model_versions("name='gesturebot-speaking'")) == 1
+    assert again.run_id == result.run_id and again.metrics == result.metrics
+    assert [m.step for m in client.get_metric_history(result.run_id, "val_L")] == [1, 2, 3, 4]
+    assert version.tags["gesturebot.lineage.samples_fingerprint"] == params[
+        "dataset_fingerprint"]
 
 
 _TRAIN_SCRIPT = """
