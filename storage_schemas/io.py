@@ -486,6 +486,32 @@ def fingerprint(table: str | TableSpec, settings: Settings, version: int | None 
     return _digest_files(spec.name, _files(_open(settings, spec, version), values))
 
 
+def fingerprints(table: str | TableSpec, settings: Settings,
+                 partitions: list[Mapping[str, str]]) -> list[str]:
+    """`fingerprint` of each of `partitions` (full partition values), reading the log once."""
+    spec = _spec(table)
+    delta = _open(settings, spec)
+    if delta is None or not partitions:
+        return [_digest_files(spec.name, []) for _ in partitions]
+    actions = pa.table(delta.get_add_actions(flatten=True))
+    keys = [f"partition.{k}" for k in spec.partition_by]
+    columns = [actions.column(k).to_pylist() for k in keys] if spec.partition_by else []
+    paths = actions.column("path").to_pylist()
+    sizes = actions.column("size_bytes").to_pylist()
+    rows = (actions.column("num_records").to_pylist() if "num_records" in actions.column_names
+            else [None] * actions.num_rows)
+    grouped: dict[tuple[str, ...], list[tuple[str, int, int]]] = {}
+    for i, path in enumerate(paths):
+        values = tuple(column[i] for column in columns)
+        grouped.setdefault(values, []).append((path, sizes[i], rows[i] if rows[i] is not None
+                                               else -1))
+    out = []
+    for partition in partitions:
+        values = tuple(str(partition[k]) for k in spec.partition_by)
+        out.append(_digest_files(spec.name, sorted(grouped.get(values, []))))
+    return out
+
+
 def empty_fingerprint(table: str | TableSpec) -> str:
     """The fingerprint of partitions that hold no file (never written, or deleted)."""
     return _digest_files(_spec(table).name, [])

@@ -348,16 +348,20 @@ def recorded_outputs(value: Any) -> Iterator[Any]:
 
 def stale_reason(value: Any, settings: Settings) -> str | None:
     """Why a recorded result no longer describes the data root (None: it still does)."""
+    writes: dict[str, list[io.WriteResult]] = {}
     for output in recorded_outputs(value):
         if isinstance(output, io.WriteResult):
-            now = io.fingerprint(output.table, settings, **output.partition_values)
-            if now != output.fingerprint:
-                return (f"{output.where()} is missing" if now == io.empty_fingerprint(
-                    output.table) else f"{output.where()} changed since the stage wrote it")
+            writes.setdefault(output.table, []).append(output)
         else:
             reason = output.stale_reason(settings)
             if reason:
                 return reason
+    for table, written in sorted(writes.items()):  # one log read per table
+        now = io.fingerprints(table, settings, [w.partition_values for w in written])
+        for output, current in zip(written, now, strict=True):
+            if current != output.fingerprint:
+                return (f"{output.where()} is missing" if current == io.empty_fingerprint(
+                    table) else f"{output.where()} changed since the stage wrote it")
     return None
 
 

@@ -203,3 +203,15 @@ def test_no_stage_keeps_a_code_version_of_its_own() -> None:
             for scheme in ("CODE_VERSION", "_code_version", "GENERATOR_VERSION", "CodeVersion",
                            "CODE_MODULES"):
                 assert scheme not in text, f"{path}: {scheme} (use caching.code_version)"
+
+
+def test_the_batched_output_check_agrees_with_one_fingerprint_per_partition(
+        settings: Settings) -> None:
+    for video in ("a", "b", "c"):
+        rows = [{**r, "video_id": video, "clip_id": f"{video}-{r['clip_id']}"}
+                for r in valid_rows("clips", 2)]
+        io.write_partition("clips", rows, settings, show="synth", video_id=video)
+    asked = [{"show": "synth", "video_id": v} for v in ("c", "a", "gone", "b")]
+    assert io.fingerprints("clips", settings, asked) == [
+        io.fingerprint("clips", settings, **p) for p in asked]
+    assert io.fingerprints("clips", settings, asked)[2] == io.empty_fingerprint("clips")
