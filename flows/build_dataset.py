@@ -140,12 +140,12 @@ def build_show(show: ShowManifest, settings: Settings, configs: ShowConfigs) -> 
                  {v: a.error for v, a in audio.items() if not a.ok})
 
     decoded = [v for v in videos if v.video_id in audio and audio[v.video_id].ok]
-    clips = [segment_speakers.submit(name, v.video_id, audio[v.video_id].audio_path,
+    clips = [segment_speakers.submit(name, v.video_id, audio[v.video_id].audio_file(settings),
                                      v.enrollment_path, v.enrollment_span, show.segmentation,
                                      settings)
              for v in decoded]
     words = [transcribe.submit(name, v.video_id, c, v.captions_path, v.captions_format,
-                               settings, audio_path=audio[v.video_id].audio_path)
+                               settings, audio_path=audio[v.video_id].audio_file(settings))
              for v, c in zip(decoded, clips, strict=True)]
     # Poses read the video's clips (segment_speakers' output) and write their own tables.
     poses = [estimate_poses.submit(name, v.video_id, settings, configs.pose, show.host_side,

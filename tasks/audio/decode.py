@@ -104,6 +104,11 @@ class DecodedAudio:
     def ok(self) -> bool:
         return self.error is None
 
+    def audio_file(self, settings: Settings) -> str | None:
+        """The samples' file under `settings`' data root (a cached result may come from a
+        data root that was copied or moved here since)."""
+        return self.written.local(settings) if self.written is not None else self.audio_path
+
     def load(self) -> Audio:
         """The samples (memory-mapped); decoded again from the media if the file went away."""
         if self.audio_path is None:

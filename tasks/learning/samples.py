@@ -64,7 +64,7 @@ from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
 from tasks.gesture.packing import pack_steps
-from tasks.learning.word_vectors import WordLookup, WordModel, load_word_lookup
+from tasks.learning.word_vectors import WordLookup, WordModel, load_word_lookup, located
 
 log = logging.getLogger(__name__)
 
@@ -376,7 +376,7 @@ def build_samples(
 ) -> SamplesResult:
     """Write the show's samples for every configured method and kind; return the counts."""
     check_word_model(word_model, config)
-    lookup = load_word_lookup(word_model)
+    lookup = load_word_lookup(located(word_model, settings))
     clips_all = views.clip_status(settings).filter(pl.col("show") == show).collect()
     if clips_all.is_empty():
         raise InputError(f"show {show!r} has no clips: run the segmentation stage first")

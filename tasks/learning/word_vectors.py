@@ -347,6 +347,13 @@ def train_word_vectors(
     return read_word_model(folder)
 
 
+def located(word_model: WordModel, settings: Settings) -> WordModel:
+    """The same model as saved under `settings`' data root (a cached WordModel may name the
+    folder of a data root that was copied or moved here since)."""
+    folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, word_model.model_id))
+    return read_word_model(folder) if (folder / META_FILE).is_file() else word_model
+
+
 def load_word_lookup(word_model: WordModel) -> WordLookup:
     """The model's lookup table with its out-of-vocabulary vector."""
     path = Path(word_model.path) / VECTORS_FILE

@@ -144,9 +144,16 @@ def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest:
                                               root: Path) -> None:
     copy = Settings(data_root=str(root / "moved" / "data"))
     shutil.copytree(shared.data_root, copy.data_root)
-    seen = build(copy, manifest)
-    assert ran(seen) == set(), seen
-    assert_same_tables(built, snapshot(copy))
+    away = Path(shared.data_root).with_name("away")
+    Path(shared.data_root).rename(away)  # moved, not only copied: nothing may point back
+    try:
+        seen = build(copy, manifest)
+        assert ran(seen) == set(), seen
+        assert_same_tables(built, snapshot(copy))
+        stored = io.read("videos", copy, show="tiny").get_column("media_path").to_list()
+        assert all(not Path(p).is_absolute() for p in stored), stored
+    finally:
+        away.rename(shared.data_root)
 
 
 def test_a_video_withdrawn_from_the_manifest_leaves_every_table(
