@@ -135,7 +135,7 @@ def synthesize(
 ) -> None:
     """Avatar video + Pepper timeline from a registered model (or ground truth from the tables)."""
     from tasks.motion import synthesize as synthesis
-    from tasks.motion.pepper import NaoqiRobot, TimelineConfig
+    from tasks.pepper import NaoqiRobot, TimelineConfig
 
     settings = settings_from_env()
     scene = synthesis.build_scene(settings, text=text, listen_to=listen_to, sample=sample,

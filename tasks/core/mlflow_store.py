@@ -124,3 +124,88 @@ def log_table(rows: Sequence[Mapping[str, Any]], name: str, title: str,
     """Log rows to the active run as `<artifact_dir>/<name>.md` and `.csv`."""
     mlflow.log_text(markdown_table(rows, title), f"{artifact_dir}/{name}.md")
     mlflow.log_text(csv_table(rows), f"{artifact_dir}/{name}.csv")
+
+
+# ---------------------------------------------------------------------------------------------
+# Lineage: the run's datasets, and links between MLflow runs and Prefect runs
+
+MLFLOW_UI_URL = "http://127.0.0.1:5000"  # `make mlflow-server` over the same store
+PREFECT_FLOW_RUN_ID = "prefect.flow_run_id"
+PREFECT_FLOW_RUN_NAME = "prefect.flow_run_name"
+PREFECT_TASK_RUN_ID = "prefect.task_run_id"
+PREFECT_FLOW_RUN_URL = "prefect.flow_run_url"
+
+
+def log_sample_splits(splits: Mapping[str, Any], show: str, kind: str, method: str,
+                      fingerprint: str, settings: Settings) -> None:
+    """Log each split's samples as an MLflow dataset (`mlflow.log_input`) of the active run.
+
+    The dataset is the list of sample ids, its source the `samples` Delta table; its digest
+    the split's content fingerprint, so two runs on the same samples show the same dataset.
+    """
+    import mlflow.data
+    import pandas as pd
+
+    source = layout.table_uri(settings, "samples")
+    for split, samples in splits.items():
+        if not len(samples):
+            continue
+        frame = pd.DataFrame({"sample_id": list(samples.sample_ids)})
+        dataset = mlflow.data.from_pandas(
+            frame, source=source, name=f"samples/{show}/{kind}/{method}/{split}",
+            digest=samples.fingerprint()[:36])
+        mlflow.log_input(dataset, context=split,
+                         tags={"samples_fingerprint": fingerprint[:250]})
+
+
+def run_url(settings: Settings, experiment_id: str, run_id: str) -> str:
+    """Where the MLflow UI shows a run (the tracking server, or `make mlflow-server`)."""
+    uri = settings.mlflow_tracking_uri
+    base = uri.rstrip("/") if uri.startswith(("http://", "https://")) else MLFLOW_UI_URL
+    return f"{base}/#/experiments/{experiment_id}/runs/{run_id}"
+
+
+def prefect_run_tags() -> dict[str, str]:
+    """MLflow tags naming the Prefect flow run and task run this code runs in ({} outside)."""
+    from prefect.context import FlowRunContext, TaskRunContext
+
+    tags: dict[str, str] = {}
+    flow_context = FlowRunContext.get()
+    if flow_context is not None and flow_context.flow_run is not None:
+        flow_run = flow_context.flow_run
+        tags[PREFECT_FLOW_RUN_ID] = str(flow_run.id)
+        tags[PREFECT_FLOW_RUN_NAME] = flow_run.name
+        ui = _prefect_ui_url()
+        if ui:
+            tags[PREFECT_FLOW_RUN_URL] = f"{ui}/runs/flow-run/{flow_run.id}"
+    task_context = TaskRunContext.get()
+    if task_context is not None:
+        tags[PREFECT_TASK_RUN_ID] = str(task_context.task_run.id)
+        tags.setdefault(PREFECT_FLOW_RUN_ID, str(task_context.task_run.flow_run_id))
+    return tags
+
+
+def _prefect_ui_url() -> str | None:
+    from prefect.settings import get_current_settings
+
+    ui = get_current_settings().ui_url
+    return str(ui).rstrip("/") if ui else None
+
+
+def artifact_key(text: str) -> str:
+    """A Prefect artifact key (lower-case letters, digits, dashes) from free text."""
+    return "-".join(filter(None, "".join(c if c.isalnum() else "-" for c in
+                                         text.lower()).split("-")))[:100]
+
+
+def publish_run_link(settings: Settings, run_id: str, key: str, description: str) -> str:
+    """Inside a Prefect run: a link artifact to the MLflow run; the run's URL either way."""
+    from prefect.artifacts import create_link_artifact
+    from prefect.context import FlowRunContext, TaskRunContext
+
+    run = client(settings).get_run(run_id)
+    url = run_url(settings, run.info.experiment_id, run_id)
+    if FlowRunContext.get() is not None or TaskRunContext.get() is not None:
+        create_link_artifact(link=url, link_text=f"MLflow run {run_id[:8]}",
+                             key=artifact_key(f"mlflow-{key}"), description=description)
+    return url

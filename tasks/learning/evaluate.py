@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mlflow
-import mlflow.pytorch
 import torch
 from prefect import task
 from torch import Tensor
@@ -53,7 +52,7 @@ from storage_schemas.core.vocab import (
 )
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
-from tasks.learning import registry
+from tasks.learning import registry, served_model
 from tasks.learning.sample_sets import SampleSet, load_samples, predict_all
 from tasks.learning.train import TrainResult
 
@@ -250,7 +249,7 @@ def evaluate(settings: Settings, trained: TrainResult,
                          f"{trained.method}/{trained.learning_target}: the split has too few "
                          "videos; add videos or change SplitConfig")
     mlflow_store.configure(settings)
-    model = mlflow.pytorch.load_model(trained.model_uri)
+    model = served_model.load_network(trained.model_uri)
     predictions = score_predictors(model, splits["train"], test_set, trained.method, config)
     result = EvaluationResult(
         run_id=trained.run_id, show=trained.show, kind=trained.kind, method=trained.method,

@@ -31,6 +31,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.core.vocab import KINDS
 from tasks.core import mlflow_store
+from tasks.learning import served_model
 from tasks.learning.sample_sets import load_samples, predict_all
 
 log = logging.getLogger(__name__)
@@ -50,11 +51,28 @@ def model_name(kind: str) -> str:
                           f"{sorted(MODEL_NAMES)}") from None
 
 
+REGISTERED_DESCRIPTIONS = {
+    "speaking": "gesturebot speaking models (Hua et al., paper V): the robot's words -> its body "
+                "motion and a Pepper timeline. The `champion` alias is the best on the test set.",
+    "listening": "gesturebot listening models (Hua et al., paper V): the human's words and motion "
+                 "-> the robot's listening motion and a Pepper timeline. The `champion` alias is "
+                 "the best on the test set.",
+}
+
+
 def register_model(settings: Settings, model_uri: str, kind: str,
-                   tags: Mapping[str, str] | None = None) -> ModelVersion:
+                   tags: Mapping[str, str] | None = None,
+                   description: str | None = None) -> ModelVersion:
     """Register a logged model as a new version of its kind's registered model."""
     mlflow_store.configure(settings)
-    return mlflow.register_model(model_uri, model_name(kind), tags=dict(tags or {}))
+    name = model_name(kind)
+    version = mlflow.register_model(model_uri, name, tags=dict(tags or {}))
+    client = mlflow_store.client(settings)
+    if not client.get_registered_model(name).description:
+        client.update_registered_model(name, description=REGISTERED_DESCRIPTIONS[kind])
+    if description:
+        version = client.update_model_version(name, version.version, description=description)
+    return version
 
 
 def record_test_scores(settings: Settings, name: str, version: str, test_fingerprint: str,
@@ -89,9 +107,6 @@ def _champion(client, name: str) -> ModelVersion | None:
 def _test_L_on_candidate_set(settings: Settings, champion: ModelVersion,
                              candidate: ModelVersion) -> float:
     """L of the champion model on the candidate's test set (reloaded and checked)."""
-    import mlflow.pytorch
-
-
     tags = candidate.tags
     test_set = load_samples(settings, tags["gesturebot.show"], tags["gesturebot.kind"],
                             tags["gesturebot.method"], tags["gesturebot.learning_target"])["test"]
@@ -100,7 +115,7 @@ def _test_L_on_candidate_set(settings: Settings, champion: ModelVersion,
             f"{candidate.name} version {candidate.version}: its test samples changed since it "
             "was evaluated; evaluate it again (evaluate_model) before promoting")
     mlflow_store.configure(settings)
-    model = mlflow.pytorch.load_model(f"models:/{champion.name}/{champion.version}")
+    model = served_model.load_network(f"models:/{champion.name}/{champion.version}")
     return score(predict_all(model, test_set), test_set.target_steps, test_set.step_mask,
                  N_KEYPOINTS).L
 

@@ -17,8 +17,11 @@ resumed fit is bit-identical to an uninterrupted one.
 Tracked in MLflow (tasks/core/mlflow_store.py): every config field as a param, the samples
 fingerprint,
 per-epoch train loss / validation L and S_c, the loss curve, and the best model logged with
-`mlflow.pytorch` in the pickle format (loads back as `ListeningModel`/`SpeakingModel`; the
-default pt2 export would load as a GraphModule) and registered (tasks/learning/registry.py).
+a self-contained MLflow pyfunc model (text -> motion + Pepper timeline, with its word vectors,
+statistics, signature and input example; tasks/learning/served_model.py), registered with a
+description (tasks/learning/registry.py). The train/val/test samples are the run's datasets
+(`mlflow.log_input`), and inside a Prefect run the MLflow run is tagged with the flow and task
+run (and the task publishes a link to the MLflow run).
 """
 
 from __future__ import annotations
@@ -37,7 +40,6 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
-import mlflow.pytorch
 import numpy as np
 import torch
 from prefect import task
@@ -53,7 +55,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD_DIM
 from tasks.core import mlflow_store
 from tasks.core.caching import canonical, stage_cache
-from tasks.learning import registry
+from tasks.learning import registry, served_model
 from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
 
 log = logging.getLogger(__name__)
@@ -343,11 +345,14 @@ def train(
     run_id = saved["meta"]["run_id"] if saved is not None else None
 
     tags = {"gesturebot.kind": kind, "gesturebot.method": method, "gesturebot.show": show,
-            "gesturebot.learning_target": learning_target, "gesturebot.run_key": key}
+            "gesturebot.learning_target": learning_target, "gesturebot.run_key": key,
+            **mlflow_store.prefect_run_tags()}
     with mlflow_store.start_run(settings, show, run_name=f"{kind}-{method}-{learning_target}",
                             run_id=run_id, tags=tags) as run:
         run_id = run.info.run_id
         if saved is None:
+            mlflow_store.log_sample_splits(splits, show, kind, method, fingerprint,
+                                           settings)
             mlflow.log_params(mlflow_store.flatten_params(config))
             mlflow.log_params({"show": show, "kind": kind, "method": method,
                                "learning_target": learning_target,
@@ -376,10 +381,15 @@ def train(
         figure = _plot_loss_curve(fitted.history, f"{show} {kind} ({method})")
         mlflow.log_figure(figure, "plots/loss_curve.png")
         figure.clear()
-        info = mlflow.pytorch.log_model(model.eval(), name="model", serialization_format="pickle",
-                                        pip_requirements=pip_requirements())
+        # A self-contained pyfunc model (text -> motion + Pepper timeline) carrying its word
+        # vectors, statistics and card: tasks/learning/served_model.py.
+        generator = served_model.generator_for(settings, model.eval(), show, kind, method,
+                                               fingerprint)
+        info = served_model.log_served_model(generator, registry.model_name(kind))
         version = registry.register_model(settings, info.model_uri, kind, tags={
-            **tags, "gesturebot.dataset_fingerprint": fingerprint})
+            **tags, "gesturebot.dataset_fingerprint": fingerprint,
+            "gesturebot.word_model_id": generator.card.word_model_id},
+            description=served_model.describe(generator.card))
     result = TrainResult(
         run_id=run_id, experiment_id=run.info.experiment_id,
         model_uri=f"models:/{version.name}/{version.version}", model_name=version.name,
@@ -417,6 +427,9 @@ def train_model(
     from prefect import get_run_logger
 
     result = train(settings, show, kind, method, learning_target, config)
+    mlflow_store.publish_run_link(settings, result.run_id, f"{kind}-{method}-{learning_target}",
+                                  f"MLflow run of the {show} {kind} model ({method}, "
+                                  f"{learning_target}), registered as {result.model_uri}")
     get_run_logger().info("%s %s/%s: best val L %.4f at epoch %d -> %s", show, kind, method,
                           result.metrics["best_val_L"], result.metrics["best_epoch"],
                           result.model_uri)

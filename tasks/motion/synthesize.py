@@ -9,7 +9,7 @@ one, else the first. What is written to the output folder:
   panel drawing Pepper as the timeline moves it (joint limits and key-frame interpolation
   included), so the robot's version can be judged beside the motion it was asked to follow;
 * ``pepper_timeline.json``: ALMotion.angleInterpolation arguments, validated against Pepper's
-  limits and speed limits (tasks/motion/pepper/);
+  limits and speed limits (tasks/pepper/);
 * ``report.json``: how far the (clamped) robot is from the requested directions, per chain and
   per frame, and the error the key-frame rate causes at each measured rate (paper: 1 in 10).
 
@@ -61,7 +61,7 @@ from tasks.gesture.normalize import (
 )
 from tasks.gesture.packing import pack_steps, unpack_steps
 from tasks.motion.avatar import ROBOT_STYLE, Panel, RenderConfig, Word, render_video
-from tasks.motion.pepper import (
+from tasks.pepper import (
     KeyRateError,
     NaoqiRobot,
     RetargetConfig,
@@ -281,11 +281,10 @@ class LoadedModel:
 
 def load_registered_model(settings: Settings, kind: str, alias: str = "champion") -> LoadedModel:
     """The registry's `kind` model at `alias` (e.g. champion) or version number."""
-    import mlflow.pytorch
     from mlflow.exceptions import MlflowException
 
     from tasks.core import mlflow_store
-    from tasks.learning import registry
+    from tasks.learning import registry, served_model
 
     client = mlflow_store.configure(settings)
     name = registry.model_name(kind)
@@ -298,7 +297,7 @@ def load_registered_model(settings: Settings, kind: str, alias: str = "champion"
             f"(`gesturebot train`) or name an existing alias/version ({exc.message[:120]})"
         ) from None
     method = version.tags.get("gesturebot.method", "vector")
-    model = mlflow.pytorch.load_model(f"models:/{name}/{version.version}")
+    model = served_model.load_network(f"models:/{name}/{version.version}")
     log.info("loaded %s version %s (%s, method %s)", name, version.version, kind, method)
     return LoadedModel(model=model, kind=kind, method=method,
                        show=version.tags.get("gesturebot.show", ""), name=name,

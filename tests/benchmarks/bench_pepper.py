@@ -18,7 +18,7 @@ import numpy as np
 
 from storage_schemas.core.skeleton import SKELETON
 from tasks.gesture.normalize import normalize_vector, rotate
-from tasks.motion.pepper import INTERPOLATIONS, key_rate_error, retarget
+from tasks.pepper import INTERPOLATIONS, key_rate_error, retarget
 from tasks.sources.synth_show import SynthShowConfig, generate_truth
 
 

@@ -26,6 +26,7 @@ from storage_schemas.core.skeleton import (
     WORD_DIM,
 )
 
+WORD_MODEL_ID = "synthetic"  # the word model the samples name (write_word_model saves it)
 VOCAB = ("hello", "you", "big", "me", "what", "yes")
 SPLIT_OF_VIDEO = {"v0": "train", "v1": "train", "v2": "train", "v3": "train", "v4": "val",
                   "v5": "test"}
@@ -94,14 +95,43 @@ def make_rows(kind: str, method: str, show: str, video: str, count: int, seed: i
             "oov_mask": [False] * MAX_STEPS,
             "input_steps": None if inputs is None else inputs.ravel().tolist(),
             "target_steps": target.ravel().tolist(), "step_mask": mask,
-            "word_model_id": "synthetic",
+            "word_model_id": WORD_MODEL_ID,
         })
     return rows
 
 
+def write_word_model(settings: Settings, show: str = "tiny") -> str:
+    """Save the factory's word vectors as the word model the samples name (a served model
+    carries them); returns its folder."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from gensim.models import KeyedVectors
+
+    from storage_schemas import layout
+    from tasks.learning import word_vectors
+
+    folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, WORD_MODEL_ID))
+    if (folder / word_vectors.META_FILE).is_file():
+        return str(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    lookup = KeyedVectors(WORD_DIM)
+    lookup.add_vectors(list(VOCAB), _word_tables()[0])
+    lookup.save(str(folder / word_vectors.VECTORS_FILE))
+    meta = {"model_id": WORD_MODEL_ID, "show": show, "corpus_fingerprint": "synthetic",
+            "vocab_size": len(VOCAB), "lookup_size": len(VOCAB), "n_sentences": 0,
+            "n_tokens": 0, "train_videos": [v for v, s in SPLIT_OF_VIDEO.items() if s == "train"],
+            "n_pretrained_overlap": 0,
+            "config": dataclasses.asdict(word_vectors.WordVectorConfig())}
+    (folder / word_vectors.META_FILE).write_text(json.dumps(meta))
+    return str(folder)
+
+
 def write_samples(settings: Settings, *, show: str = "tiny", kinds=("speaking", "listening"),
                   method: str = "vector", per_video: int = 16, seed: int = 0) -> None:
-    """Write a small learnable samples table into the settings' data root."""
+    """Write a small learnable samples table (and the word model it names) into the data root."""
+    write_word_model(settings, show)
     for kind in kinds:
         for v, video in enumerate(SPLIT_OF_VIDEO):
             rows = make_rows(kind, method, show, video, per_video, seed + 100 * v)

@@ -16,6 +16,7 @@ from tasks.learning import registry
 from tasks.learning.evaluate import MEAN_POSE, MODEL, evaluate, evaluate_model
 from tasks.learning.registry import CHAMPION, promote, promote_champion, record_test_scores
 from tasks.learning.sample_sets import load_samples, predict_all
+from tasks.learning.served_model import load_network
 from tasks.learning.train import TrainConfig, model_config, pip_requirements, train, train_model
 from tests.models.factories import write_samples
 
@@ -83,7 +84,7 @@ def test_a_champion_measured_on_another_test_set_is_rescored_on_the_candidates(
     # the champion's recorded 0.0 is from another test set: it must not be compared
     test_set = load_samples(settings, "tiny", "speaking", "vector", "both")["test"]
     mlflow_store.configure(settings)
-    champion = mlflow.pytorch.load_model(trained.model_uri)
+    champion = load_network(trained.model_uri)
     expected = score(predict_all(champion, test_set), test_set.target_steps,
                      test_set.step_mask, N_KEYPOINTS).L
     assert outcome.champion_L == pytest.approx(expected) and not outcome.promoted
@@ -131,6 +132,12 @@ def test_prefect_tasks_train_evaluate_promote_and_publish_tables(settings, prefe
     artifact = Artifact.get("tiny-speaking-vector-both-test")
     assert artifact is not None and "mean pose" in str(artifact.data)
     assert Artifact.get("tiny-speaking-vector-both-table-iv") is not None
+    # the MLflow run names its Prefect flow and task runs; Prefect links to the MLflow run
+    run = mlflow_store.client(settings).get_run(trained.run_id)
+    assert run.data.tags[mlflow_store.PREFECT_TASK_RUN_ID]
+    assert run.data.tags[mlflow_store.PREFECT_FLOW_RUN_ID]
+    link = Artifact.get("mlflow-speaking-vector-both")
+    assert link is not None and f"/runs/{trained.run_id}" in str(link.data)
 
     again, _, _ = pipeline()  # same inputs, config and code: a cache hit, no new run
     assert again.run_id == trained.run_id

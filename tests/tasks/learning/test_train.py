@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import mlflow
-import mlflow.pytorch
+import mlflow.models
 import polars as pl
 import pytest
 import torch
@@ -20,6 +20,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from tasks.core import mlflow_store
 from tasks.learning.sample_sets import load_samples, predict_all, to_sample_set
+from tasks.learning.served_model import load_network
 from tasks.learning.train import (
     CHECKPOINT_FILE,
     TrainConfig,
@@ -144,8 +145,18 @@ def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(setting
     version = client.get_model_version("gesturebot-speaking", "1")
     assert version.tags["gesturebot.method"] == "vector" and version.run_id == result.run_id
     mlflow_store.configure(settings)
-    model = mlflow.pytorch.load_model(result.model_uri)
+    model = load_network(result.model_uri)
     assert isinstance(model, SpeakingModel) and model.config.hidden_size == 16
+    # a self-contained pyfunc: text in, motion + a Pepper timeline out, no data root needed
+    logged = mlflow.models.get_model_info(result.model_uri)
+    assert logged.name == "gesturebot-speaking" and logged.signature.inputs.input_names() == \
+        ["text"]
+    assert version.description.startswith("gesturebot speaking model")
+    run = client.get_run(result.run_id)
+    inputs = {next(t.value for t in d.tags if t.key == "mlflow.data.context"): d.dataset.name
+              for d in run.inputs.dataset_inputs}
+    assert inputs["train"] == "samples/tiny/speaking/vector/train" and set(inputs) == {
+        "train", "val", "test"}
     data = load_samples(settings, "tiny", "speaking", "vector", "both")
     assert predict_all(model, data["test"]).shape == (16, 7, 360)
 

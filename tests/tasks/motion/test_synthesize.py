@@ -11,9 +11,9 @@ import pytest
 from storage_schemas import io, views
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.skeleton import FRAME_DIM, MAX_STEPS, SKELETON, STEP_DIM, WORD_DIM
+from tasks import pepper
 from tasks.gesture.normalize import GlobalStats, normalize_global, normalize_vector, rotate
 from tasks.gesture.packing import pack_steps
-from tasks.motion import pepper
 from tasks.motion import synthesize as S
 
 SHOW, VIDEO, CLIP = "demo", "ep0001", "ep0001-c0001"

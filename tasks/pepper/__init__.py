@@ -35,20 +35,20 @@ nothing about the head's turn about itself, so HeadYaw stays fixed, as do KneePi
 wrists.
 """
 
-from tasks.motion.pepper.client import NaoqiRobot, Robot, RobotError
-from tasks.motion.pepper.kinematics import (
+from tasks.pepper.client import NaoqiRobot, Robot, RobotError
+from tasks.pepper.kinematics import (
     angle_between_deg,
     forward_kinematics,
     pepper_keypoints,
     torso_rotation,
 )
-from tasks.motion.pepper.retarget import (
+from tasks.pepper.retarget import (
     RetargetConfig,
     RetargetResult,
     requested_directions,
     retarget,
 )
-from tasks.motion.pepper.timeline import (
+from tasks.pepper.timeline import (
     INTERPOLATIONS,
     KeyRateError,
     Timeline,
@@ -61,7 +61,7 @@ from tasks.motion.pepper.timeline import (
     timeline_problems,
     validate_timeline,
 )
-from tasks.motion.pepper.urdf import (
+from tasks.pepper.urdf import (
     ARM_CHAINS,
     CHAIN_KEYPOINT,
     CHAINS,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from storage_schemas.core.skeleton import SKELETON
-from tasks.motion.pepper.urdf import (
+from tasks.pepper.urdf import (
     BASE_HIPS,
     ELBOW_YAW_PITCH_OFFSET,
     FOREARM_LINK,

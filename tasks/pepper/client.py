@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from storage_schemas.core.errors import GesturebotError
-from tasks.motion.pepper.timeline import Timeline
+from tasks.pepper.timeline import Timeline
 
 log = logging.getLogger(__name__)
 

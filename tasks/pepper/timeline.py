@@ -13,9 +13,9 @@ import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError, InvariantError
 from storage_schemas.core.skeleton import FPS
-from tasks.motion.pepper.kinematics import angle_between_deg, forward_kinematics
-from tasks.motion.pepper.retarget import RetargetResult
-from tasks.motion.pepper.urdf import ARM_CHAINS, CHAINS, JOINT_NAMES, PEPPER_LIMITS
+from tasks.pepper.kinematics import angle_between_deg, forward_kinematics
+from tasks.pepper.retarget import RetargetResult
+from tasks.pepper.urdf import ARM_CHAINS, CHAINS, JOINT_NAMES, PEPPER_LIMITS
 
 # ---------------------------------------------------------------------------------------------
 # Key frames and interpolation (paper VI-A: one frame in ten, then interpolate)

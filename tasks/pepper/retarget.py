@@ -11,8 +11,8 @@ import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.skeleton import N_KEYPOINTS, SKELETON
-from tasks.motion.pepper.kinematics import angle_between_deg, forward_kinematics
-from tasks.motion.pepper.urdf import (
+from tasks.pepper.kinematics import angle_between_deg, forward_kinematics
+from tasks.pepper.urdf import (
     CHAIN_KEYPOINT,
     CHAINS,
     ELBOW_YAW_PITCH_OFFSET,

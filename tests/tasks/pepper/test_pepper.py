@@ -11,8 +11,8 @@ import pytest
 
 from storage_schemas.core.errors import ConfigError, InputError, InvariantError
 from storage_schemas.core.skeleton import SKELETON
-from tasks.motion import pepper as P
-from tasks.motion.pepper.retarget import _ry, _rz
+from tasks import pepper as P
+from tasks.pepper.retarget import _ry, _rz
 
 LOWER = np.array([P.PEPPER_LIMITS[n].lower for n in P.JOINT_NAMES])
 UPPER = np.array([P.PEPPER_LIMITS[n].upper for n in P.JOINT_NAMES])
