@@ -135,11 +135,12 @@ def synthesize(
 ) -> None:
     """Avatar video + Pepper timeline from a registered model (or ground truth from the tables)."""
     from tasks.motion import synthesize as synthesis
+    from tasks.motion.scenes import build_scene
     from tasks.pepper import NaoqiRobot, TimelineConfig
 
     settings = settings_from_env()
-    scene = synthesis.build_scene(settings, text=text, listen_to=listen_to, sample=sample,
-                                  clip=clip, model=model, method=method)
+    scene = build_scene(settings, text=text, listen_to=listen_to, sample=sample, clip=clip,
+                        model=model, method=method)
     config = synthesis.SynthesisConfig(timeline=TimelineConfig(key_every=key_every),
                                        video_format="gif" if gif else "mp4")
     result = synthesis.synthesize(scene, out, config, NaoqiRobot(robot) if robot else None)

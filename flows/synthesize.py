@@ -1,5 +1,6 @@
 """Flow `synthesize`: a sentence (or a clip to listen to) -> keypoint motion from the champion
-model -> avatar video + Pepper timeline + deviation report (tasks/motion/synthesize.py).
+model -> avatar video + Pepper timeline + deviation report (tasks/motion/), logged to the model's
+MLflow run and summarised in a Prefect artifact.
 
 Output: ``<data root>/synthesis/<name>/`` (avatar.mp4, pepper_timeline.json, report.json).
 """
@@ -10,8 +11,11 @@ from prefect import flow
 
 from flows.runtime import resolve_settings
 from storage_schemas import layout
-from storage_schemas.layout import validate_id
-from tasks.motion.synthesize import SynthesisConfig, SynthesisResult, build_scene, synthesize_task
+from storage_schemas.core.vocab import LISTENING, SPEAKING
+from tasks.motion.champion import load_model
+from tasks.motion.publish import publish_synthesis
+from tasks.motion.scenes import listen_scene_task, text_scene_task
+from tasks.motion.synthesize import SynthesisConfig, SynthesisResult, synthesize_task
 
 DEFAULT_TEXT = "so tell me about the big show you did last week"
 
@@ -22,8 +26,10 @@ def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
                config: SynthesisConfig | None = None) -> SynthesisResult:
     """Speak `text` (speaking model) or reply to clip `listen_to` (listening model)."""
     settings = resolve_settings(data_root)
-    # build_scene loads the registered model and reads the tables it needs (one scene).
-    scene = build_scene(settings, text=None if listen_to else text, listen_to=listen_to,
-                        model=model)
-    out_dir = settings.local_path(layout.SYNTHESIS_DIR, validate_id(name, "synthesis name"))
-    return synthesize_task(scene, str(out_dir), config)
+    loaded = load_model(settings, LISTENING if listen_to else SPEAKING, model)
+    scene = listen_scene_task(settings, listen_to, loaded) if listen_to else \
+        text_scene_task(text or DEFAULT_TEXT, loaded)
+    out_dir = settings.local_path(layout.SYNTHESIS_DIR, layout.validate_id(name, "synthesis name"))
+    result = synthesize_task(scene, str(out_dir), config)
+    publish_synthesis(settings, scene, loaded, name, result)
+    return result

@@ -8,13 +8,25 @@ import av
 import numpy as np
 import pytest
 
+from models.seq2seq import Seq2SeqConfig
 from storage_schemas import io, views
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.skeleton import FRAME_DIM, MAX_STEPS, SKELETON, STEP_DIM, WORD_DIM
 from tasks import pepper
 from tasks.gesture.normalize import GlobalStats, normalize_global, normalize_vector, rotate
 from tasks.gesture.packing import pack_steps
+from tasks.learning.served_model import (
+    ModelCard,
+    MotionGenerator,
+    Vocabulary,
+    frames_to_vectors,
+    text_words,
+)
+from tasks.motion import scenes as SC
 from tasks.motion import synthesize as S
+from tasks.motion.avatar import Word
+from tasks.motion.champion import RegisteredModel, load_registered_model
+from tasks.motion.scene import Motion, Scene, steps_to_vectors
 
 SHOW, VIDEO, CLIP = "demo", "ep0001", "ep0001-c0001"
 
@@ -43,31 +55,31 @@ def vector_frames(k: np.ndarray) -> np.ndarray:
 def test_steps_to_vectors_drops_padding_and_inverts_packing():
     frames = vector_frames(person_coordinates(34))
     steps, mask = pack_steps(frames)
-    vectors = S.steps_to_vectors(steps.reshape(-1), mask, "vector")
+    vectors = steps_to_vectors(steps.reshape(-1), mask, "vector")
     assert vectors.shape == (34, 12, 3)  # 4 steps = 40 frames, 6 of them zero padding
     assert np.allclose(vectors.reshape(34, FRAME_DIM), frames, atol=1e-6)
     with pytest.raises(ConfigError, match="individual"):
-        S.steps_to_vectors(steps, mask, "individual")
+        steps_to_vectors(steps, mask, "individual")
     with pytest.raises(InputError, match="no motion"):
-        S.steps_to_vectors(np.zeros((MAX_STEPS, STEP_DIM)), mask, "vector")
+        steps_to_vectors(np.zeros((MAX_STEPS, STEP_DIM)), mask, "vector")
 
 
 def test_global_motion_is_denormalised_before_it_becomes_vectors():
     k = rotate(person_coordinates(20))[0]
     stats = GlobalStats(k_min=(-0.5, -0.5, -0.3), k_max=(0.6, 0.4, 0.8))
     normalized, _ = normalize_global(k, stats)
-    vectors = S.frames_to_vectors(normalized.reshape(20, FRAME_DIM), "global", stats)
+    vectors = frames_to_vectors(normalized.reshape(20, FRAME_DIM), "global", stats)
     assert np.allclose(vectors, normalize_vector(k)[0], atol=1e-6)
     with pytest.raises(InputError, match="statistics"):
-        S.frames_to_vectors(normalized.reshape(20, FRAME_DIM), "global", None)
+        frames_to_vectors(normalized.reshape(20, FRAME_DIM), "global", None)
 
 
 def test_synthesize_writes_a_video_a_valid_timeline_and_the_report(tmp_path):
     truth = vector_frames(person_coordinates(60)).reshape(60, 12, 3)
     other = vector_frames(person_coordinates(60, phase=1.0)).reshape(60, 12, 3)
-    scene = S.Scene("unit", (S.Motion("ground truth", truth),
-                             S.Motion("prediction", other, drives_robot=True)),
-                    words=(S.Word("hello", 0.0, 0.4),))
+    scene = Scene("unit", (Motion("ground truth", truth),
+                             Motion("prediction", other, drives_robot=True)),
+                    words=(Word("hello", 0.0, 0.4),))
     result = S.synthesize(scene, tmp_path / "out")
     with av.open(str(result.video)) as container:
         assert sum(1 for _ in container.decode(video=0)) == 60
@@ -96,8 +108,8 @@ class _Recorder:
 
 def test_synthesize_plays_the_timeline_on_the_robot_it_is_given(tmp_path):
     robot = _Recorder()
-    motion = S.Motion("m", vector_frames(person_coordinates(12)).reshape(12, 12, 3))
-    S.synthesize(S.Scene("r", (motion,)), tmp_path, S.SynthesisConfig(video_format="gif"), robot)
+    motion = Motion("m", vector_frames(person_coordinates(12)).reshape(12, 12, 3))
+    S.synthesize(Scene("r", (motion,)), tmp_path, S.SynthesisConfig(video_format="gif"), robot)
     assert len(robot.played) == 1 and (tmp_path / "avatar.gif").is_file()
 
 
@@ -133,8 +145,29 @@ def write_listening_sample(settings) -> np.ndarray:
     return listener.reshape(50, 12, 3)
 
 
+class _Vocabulary(Vocabulary):
+    """A vocabulary that records what it was asked to embed (every word: a vector of ones)."""
+
+    def embed(self, words):
+        self.__dict__.setdefault("calls", []).append(list(words))
+        return np.ones((len(words), WORD_DIM), np.float32), np.zeros(len(words), bool)
+
+
+def registered(network, kind: str, version: str = "1") -> RegisteredModel:
+    """A RegisteredModel around a test-double network."""
+    card = ModelCard(kind=kind, method="vector", show=SHOW,
+                     network=Seq2SeqConfig(WORD_DIM, STEP_DIM, MAX_STEPS, 16))
+    vocabulary = _Vocabulary((), np.zeros((0, WORD_DIM), np.float32),
+                             np.zeros(WORD_DIM, np.float32))
+    return RegisteredModel(MotionGenerator(network, vocabulary, card), f"gesturebot-{kind}",
+                           version)
+
+
 class _EchoModel:
     """Test double for a registered listening model: answers with the speaker's own steps."""
+
+    def eval(self):
+        return self
 
     def generate(self, words, word_mask, steps, step_mask):
         assert words.shape == (1, MAX_STEPS, WORD_DIM) and steps.shape == (1, MAX_STEPS, STEP_DIM)
@@ -144,9 +177,8 @@ class _EchoModel:
 def test_sample_scene_shows_speaker_truth_and_prediction_with_the_words(settings):
     listener = write_listening_sample(settings)
     write_words(settings)
-    fake = S.LoadedModel(model=_EchoModel(), kind="listening", method="vector", show=SHOW,
-                         name="gesturebot-listening", version="3")
-    scene = S.sample_scene(settings, f"{CLIP}-f000250", fake)
+    fake = registered(_EchoModel(), "listening", "3")
+    scene = SC.sample_scene(settings, f"{CLIP}-f000250", fake)
     titles = [m.title for m in scene.motions]
     assert titles == ["speaker (host)", "ground truth (guest)",
                       "prediction (gesturebot-listening v3)"]
@@ -155,10 +187,10 @@ def test_sample_scene_shows_speaker_truth_and_prediction_with_the_words(settings
     assert scene.robot_motion is scene.motions[2]
     assert [w.text for w in scene.words] == ["so", "big", "right"]
     assert scene.words[1].start_s == pytest.approx(0.5)  # times from the window's start
-    truth_only = S.sample_scene(settings, f"{CLIP}-f000250")
+    truth_only = SC.sample_scene(settings, f"{CLIP}-f000250")
     assert len(truth_only.motions) == 2 and truth_only.robot_motion is truth_only.motions[0]
     with pytest.raises(InputError, match="no vector sample"):
-        S.sample_scene(settings, "nope")
+        SC.sample_scene(settings, "nope")
 
 
 def write_poses_normalized(settings, n: int = 30) -> None:
@@ -177,35 +209,23 @@ def write_poses_normalized(settings, n: int = 30) -> None:
 def test_clip_scene_is_both_people_from_poses_normalized(settings):
     write_poses_normalized(settings, n=25)  # 10.0 s to 11.0 s
     write_words(settings)
-    scene = S.clip_scene(settings, CLIP)
+    scene = SC.clip_scene(settings, CLIP)
     assert [m.title for m in scene.motions] == ["speaker (host)", "listener (guest)"]
     assert all(m.vectors.shape == (25, 12, 3) for m in scene.motions)
     assert [w.text for w in scene.words] == ["so", "big"]  # "right" starts as the clip ends
     with pytest.raises(InputError, match="gesturebot build"):
-        S.clip_scene(settings, "ep0001-c9999")
+        SC.clip_scene(settings, "ep0001-c9999")
 
 
 def test_listen_scene_runs_the_model_window_by_window(settings):
     write_poses_normalized(settings, n=90)  # two windows: 70 + 20 frames
     write_words(settings)
-    fake = S.LoadedModel(model=_EchoModel(), kind="listening", method="vector", show=SHOW,
-                         name="gesturebot-listening", version="1")
-    lookup = _Lookup()
-    scene = S.listen_scene(settings, CLIP, fake, lookup)
+    fake = registered(_EchoModel(), "listening")
+    scene = SC.listen_scene(settings, CLIP, fake)
     assert [m.title for m in scene.motions][-1] == "listener (gesturebot-listening v1)"
     assert np.allclose(scene.motions[-1].vectors, scene.motions[0].vectors, atol=1e-6)
-    assert lookup.calls == [["so", "big", "right"]]  # the second window has no words to embed
-
-
-class _Lookup:
-    """Test double for embed_words.WordLookup."""
-
-    def __init__(self) -> None:
-        self.calls: list[list[str]] = []
-
-    def embed(self, words):
-        self.calls.append(list(words))
-        return np.ones((len(words), WORD_DIM), np.float32), np.zeros(len(words), bool)
+    # the second window has no words to embed
+    assert fake.generator.vocabulary.calls == [["so", "big", "right"]]
 
 
 class _ConstantSpeaker:
@@ -216,66 +236,72 @@ class _ConstantSpeaker:
 
         self.step = torch.as_tensor(step, dtype=torch.float32)
 
+    def eval(self):
+        return self
+
     def generate(self, words, word_mask):
         return self.step.expand(1, MAX_STEPS, STEP_DIM).clone()
 
 
 def test_text_scene_gives_one_step_per_word_across_windows():
     step = np.tile(vector_frames(person_coordinates(1))[0], 10)
-    fake = S.LoadedModel(model=_ConstantSpeaker(step), kind="speaking", method="vector",
-                         show=SHOW, name="gesturebot-speaking", version="2")
+    fake = registered(_ConstantSpeaker(step), "speaking", "2")
     text = "So, I think you know this is really big! Right?"
-    assert S.text_words(text)[:3] == ["so", "i", "think"]
-    lookup = _Lookup()
-    scene = S.text_scene(text, fake, lookup)
-    assert len(lookup.calls) == 2 and len(lookup.calls[0]) == 7  # 10 words: 7 + 3
+    assert text_words(text)[:3] == ["so", "i", "think"]
+    scene = SC.text_scene(text, fake)
+    calls = fake.generator.vocabulary.calls
+    assert len(calls) == 2 and len(calls[0]) == 7  # 10 words: 7 + 3
     assert scene.motions[0].vectors.shape == (100, 12, 3)
     assert scene.words[-1].end_s == pytest.approx(4.0)
     with pytest.raises(InputError, match="no words"):
-        S.text_scene("!!", fake, lookup)
+        SC.text_scene("!!", fake)
     with pytest.raises(ConfigError, match="speaking model"):
-        S.text_scene("hi", S.LoadedModel(_EchoModel(), "listening", "vector", SHOW, "x", "1"),
-                     lookup)
+        SC.text_scene("hi", registered(_EchoModel(), "listening"))
 
 
 # --- a real registered model (MLflow) and the Prefect task -----------------------------------
 
 
 @pytest.mark.slow
-def test_champion_from_the_real_registry_generates_steps(settings, monkeypatch):
+def test_champions_from_the_real_registry_served_and_legacy(settings, monkeypatch):
     # mlflow.set_tracking_uri exports MLFLOW_TRACKING_URI, which Settings.from_env would read in
     # later tests: pin it here so monkeypatch removes it again afterwards
     monkeypatch.setenv("MLFLOW_TRACKING_URI", settings.mlflow_tracking_uri)
-    import mlflow
     import mlflow.pytorch
 
     from models.seq2seq import build_model
     from tasks.core import mlflow_store
-    from tasks.learning import registry
+    from tasks.learning import registry, served_model
     from tasks.learning.train import model_config
+    from tests.models.factories import write_samples
 
     with pytest.raises(InputError, match="no registered model gesturebot-speaking@champion"):
-        S.load_registered_model(settings, "speaking")
-    model = build_model("speaking", model_config(hidden_size=16)).eval()
-    with mlflow_store.start_run(settings, SHOW, run_name="synth-test"):
-        info = mlflow.pytorch.log_model(model, name="model", serialization_format="pickle",
-                                        pip_requirements=["torch"])
-    version = registry.register_model(settings, info.model_uri, "speaking",
-                                      tags={"gesturebot.method": "vector",
-                                            "gesturebot.show": SHOW})
-    mlflow_store.client(settings).set_registered_model_alias(
-        version.name, registry.CHAMPION, version.version)
-    loaded = S.load_registered_model(settings, "speaking")
-    assert (loaded.kind, loaded.method, loaded.show) == ("speaking", "vector", SHOW)
-    mask = np.array([True, True] + [False] * 5)
-    steps = loaded.generate(np.zeros((MAX_STEPS, WORD_DIM)), mask)
-    assert steps.shape == (MAX_STEPS, STEP_DIM) and np.isfinite(steps).all()
+        load_registered_model(settings, "speaking")
+    write_samples(settings, kinds=("speaking",))  # show "tiny", its word model included
+    network = build_model("speaking", model_config(hidden_size=16)).eval()
+    generator = served_model.generator_for(settings, network, "tiny", "speaking", "vector")
+    client = mlflow_store.client(settings)
+    for served in (True, False):  # a served model, and one registered before served models
+        with mlflow_store.start_run(settings, "tiny", run_name="synth-test") as run:
+            info = served_model.log_served_model(generator, "gesturebot-speaking") if served \
+                else mlflow.pytorch.log_model(network, name="model", pip_requirements=["torch"],
+                                              serialization_format="pickle")
+        version = registry.register_model(settings, info.model_uri, "speaking", tags={
+            "gesturebot.method": "vector", "gesturebot.show": "tiny"})
+        client.set_registered_model_alias(version.name, registry.CHAMPION, version.version)
+        loaded = load_registered_model(settings, "speaking")
+        assert (loaded.kind, loaded.method, loaded.show) == ("speaking", "vector", "tiny")
+        assert loaded.version == str(version.version) and loaded.run_id == run.info.run_id
+        mask = np.array([True, True] + [False] * 5)
+        steps = loaded.generator.generate(np.zeros((MAX_STEPS, WORD_DIM)), mask)
+        assert steps.shape == (MAX_STEPS, STEP_DIM) and np.isfinite(steps).all()
+        assert loaded.generator.vocabulary.words == generator.vocabulary.words
 
 
 @pytest.mark.slow
 def test_synthesize_task_runs_under_prefect(prefect_harness, tmp_path):
-    motion = S.Motion("m", vector_frames(person_coordinates(20)).reshape(20, 12, 3))
-    result = S.synthesize_task(S.Scene("p", (motion,)), str(tmp_path))
+    motion = Motion("m", vector_frames(person_coordinates(20)).reshape(20, 12, 3))
+    result = S.synthesize_task(Scene("p", (motion,)), str(tmp_path))
     assert result.video.is_file() and result.n_frames == 20
 
 
@@ -322,7 +348,7 @@ def test_synth_show_episode_ground_truth_renders_and_retargets(settings, tmp_pat
     write_ground_truth_tables([generate_truth(config, 0)], settings)
     normalize_show("synth", settings)
     clip = views.clip_status(settings).sort("clip_index").collect().row(0, named=True)
-    scene = S.clip_scene(settings, clip["clip_id"])
+    scene = SC.clip_scene(settings, clip["clip_id"])
     result = S.synthesize(scene, tmp_path)
     with av.open(str(result.video)) as container:
         assert sum(1 for _ in container.decode(video=0)) == clip["n_frames"]
@@ -338,14 +364,13 @@ def test_synth_show_episode_ground_truth_renders_and_retargets(settings, tmp_pat
 def test_cli_text_and_listen_to_with_registered_champions_end_to_end(settings, monkeypatch,
                                                                        tmp_path):
     """Real tables, word vectors, samples and registry (untrained weights) behind the CLI."""
-    import mlflow.pytorch
     from typer.testing import CliRunner
 
     from flows.cli import app
     from models.seq2seq import build_model
     from tasks.core import mlflow_store
     from tasks.gesture.normalize import normalize_show
-    from tasks.learning import registry
+    from tasks.learning import registry, served_model
     from tasks.learning.samples import SampleConfig, build_samples
     from tasks.learning.train import model_config
     from tasks.learning.word_vectors import train_word_vectors
@@ -361,9 +386,9 @@ def test_cli_text_and_listen_to_with_registered_champions_end_to_end(settings, m
                   SampleConfig(methods=("vector",)))
     for kind in ("speaking", "listening"):
         model = build_model(kind, model_config(hidden_size=16)).eval()
+        generator = served_model.generator_for(settings, model, show, kind, "vector")
         with mlflow_store.start_run(settings, show, run_name=f"e2e-{kind}"):
-            info = mlflow.pytorch.log_model(model, name="model", serialization_format="pickle",
-                                            pip_requirements=["torch"])
+            info = served_model.log_served_model(generator, f"gesturebot-{kind}")
         version = registry.register_model(settings, info.model_uri, kind, tags={
             "gesturebot.method": "vector", "gesturebot.show": show})
         mlflow_store.client(settings).set_registered_model_alias(version.name, registry.CHAMPION,
