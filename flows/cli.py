@@ -167,8 +167,10 @@ def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:
 
 # build / train / demo: flows/commands.py (they import Prefect only when run).
 from flows.commands import register  # noqa: E402
+from flows.serve import register as register_serve  # noqa: E402
 
 register(app)
+register_serve(app)
 
 
 def main() -> None:

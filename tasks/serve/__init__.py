@@ -1,0 +1,1 @@
+"""The live gesture service: sessions, the FastAPI app, robot bridges (tasks/serve/app.py)."""

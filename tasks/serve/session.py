@@ -1,0 +1,365 @@
+"""One live conversation (the paper's future work, VI-A made real time): events in, motion out.
+
+Time is a grid of 0.4 s steps (10 frames at 25 fps, one word per step as in paper V), counted
+in seconds from the session's start. The client sends timed events as they happen:
+
+* ``{"type": "word", "who": "robot" | "human", "word": "hello", "start_s": 1.2}`` (optional
+  ``end_s``): a word the robot is about to say, or one the human said;
+* ``{"type": "keypoints", "t_s": 1.24, "keypoints": [[x, y, z] x 12]}``: the human's 12 keypoints
+  in the paper's frame (IV-D), e.g. from a webcam through the project's MediaPipe estimator;
+* ``{"type": "end"}``: the conversation is over.
+
+and receives every step ``lead_steps`` ahead of its playback time. A step is **speaking** when
+the robot has a word for it (the speaking model, one step per word, the turn's words in windows
+of 7), otherwise **listening** (the listening model over the human's words and motion of the
+current 70-frame window; a window without words is valid, listeners react to pauses too). Steps
+are produced once each, in order; the first step of a robot turn is produced as soon as its
+first word arrives, not at the next tick.
+
+Each step holds the 10 frames of 12 keypoints (avatar bone lengths) and one Pepper key frame
+(paper VI-A: one frame in ten) retargeted within Pepper's limits and rate-limited to
+`speed_fraction` of each joint's URDF velocity from the previous key, so a turn change (or any
+jump) never asks the robot to move faster than it can. Where a new window or a turn change
+restarts the model, the first `blend_frames` frames blend from the previous step's last pose.
+
+Future motion of the human is unknown when a step is produced ahead of time: the speaker's steps
+fed to the listening model hold the last keypoints received (a still neutral speaker when none
+were sent).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from storage_schemas.core.errors import GesturebotError
+from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, N_KEYPOINTS
+from tasks.gesture.normalize import vectors_to_coordinates
+from tasks.gesture.packing import pack_steps
+from tasks.learning.samples import words_in_window
+from tasks.learning.served_model import MotionGenerator, keypoints_to_features, text_words
+from tasks.pepper import JOINT_NAMES, NEUTRAL_POSE, PEPPER_LIMITS, TimelineConfig, retarget
+
+STEP_S = FRAMES_PER_STEP / FPS  # 0.4 s
+ROBOT, HUMAN = "robot", "human"
+SPEAKERS = (ROBOT, HUMAN)
+SPEAKING, LISTENING = "speaking", "listening"
+
+
+class ProtocolError(GesturebotError):
+    """A client event the session cannot use; the message says why and what to send instead."""
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Limits and behaviour of one session."""
+
+    lead_steps: int = 1  # steps produced ahead of their playback time
+    blend_frames: int = 5  # frames blended from the previous pose where the model restarts
+    keys_per_step: int = 1  # Pepper key frames per 10-frame step (paper VI-A: 1)
+    speed_fraction: float = TimelineConfig().speed_fraction  # of the URDF velocity, per joint
+    max_pending_words: int = 64  # robot words waiting for their step
+    max_word_chars: int = 40
+    max_event_lag_s: float = 30.0  # events may not be older than this behind the step grid
+    max_future_s: float = 60.0  # nor further ahead of the session clock
+
+    def __post_init__(self) -> None:
+        if self.lead_steps < 0 or not 0 <= self.blend_frames <= FRAMES_PER_STEP:
+            raise ValueError("SessionConfig: lead_steps >= 0 and 0 <= blend_frames <= 10")
+        if FRAMES_PER_STEP % self.keys_per_step:
+            raise ValueError("SessionConfig.keys_per_step must divide 10")
+
+
+@dataclass(frozen=True)
+class Word:
+    who: str
+    text: str
+    start_s: float
+    end_s: float
+
+    @property
+    def midpoint_s(self) -> float:
+        return (self.start_s + self.end_s) / 2
+
+
+@dataclass(frozen=True)
+class Step:
+    """10 frames of motion from `t0_s` and Pepper's key frame(s) for them."""
+
+    index: int
+    t0_s: float
+    mode: str  # speaking | listening
+    keypoints: np.ndarray  # (10, 12, 3) metres, belly at the origin, paper frame
+    key_times_s: np.ndarray  # (K,) session time of each Pepper key
+    key_angles: np.ndarray  # (K, J) rad, JOINT_NAMES order, within limits
+    words: tuple[str, ...]  # the words this step's model call saw (speaking: ends with its own)
+    compute_ms: float
+
+    def to_message(self, dropped: int = 0) -> dict[str, Any]:
+        return {
+            "type": "motion", "step": self.index, "t0_s": round(self.t0_s, 4), "fps": FPS,
+            "mode": self.mode, "words": list(self.words),
+            "keypoints": np.round(self.keypoints, 4).tolist(),
+            "pepper": {"times_s": np.round(self.key_times_s, 4).tolist(),
+                       "angles": np.round(self.key_angles, 5).tolist()},
+            "compute_ms": round(self.compute_ms, 3), "dropped": dropped,
+        }
+
+
+def _number(event: dict[str, Any], name: str, required: bool = True) -> float | None:
+    value = event.get(name)
+    if value is None and not required:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ProtocolError(f"{event.get('type')} event: {name!r} must be a finite number of "
+                            f"seconds, got {value!r}")
+    return float(value)
+
+
+@dataclass
+class _Window:
+    """The model window being filled: its first step and, for speaking, its words so far."""
+
+    mode: str
+    first_step: int
+    words: list[str] = field(default_factory=list)
+
+
+class Session:
+    """One conversation: `accept` events, `due` steps by the clock. Not thread-safe."""
+
+    def __init__(self, speaking: MotionGenerator, listening: MotionGenerator,
+                 config: SessionConfig | None = None) -> None:
+        if speaking.kind != SPEAKING or listening.kind != LISTENING:
+            raise ValueError("Session needs a speaking and a listening model")
+        if speaking.card.method != listening.card.method:
+            raise ValueError("the speaking and listening models use different normalisations")
+        self.speaking, self.listening = speaking, listening
+        self.config = config or SessionConfig()
+        self.next_step = 0
+        self.robot_words: deque[Word] = deque()
+        self.human_words: list[Word] = []
+        self._last_start = dict.fromkeys(SPEAKERS, -math.inf)
+        self._human_frames: dict[int, np.ndarray] = {}  # frame index -> (36,) features
+        self._last_keypoint_t = -math.inf
+        self._neutral = self._neutral_features()
+        self._window: _Window | None = None
+        self._last_vectors: np.ndarray | None = None  # (12, 3) last frame produced
+        self._pose = dict(NEUTRAL_POSE)
+        self._last_key_t = 0.0
+        self.ended = False
+
+    # --- events ------------------------------------------------------------------------------
+
+    def accept(self, event: Any, now_s: float) -> None:
+        """Validate and take one client event (a parsed JSON object); ProtocolError if bad."""
+        if not isinstance(event, dict):
+            raise ProtocolError(f"an event is a JSON object with a 'type', got "
+                                f"{type(event).__name__}")
+        kind = event.get("type")
+        if self.ended:
+            raise ProtocolError("the session has ended: open a new one")
+        if kind == "word":
+            self._accept_word(event, now_s)
+        elif kind == "keypoints":
+            self._accept_keypoints(event, now_s)
+        elif kind == "end":
+            self.ended = True
+        else:
+            raise ProtocolError(f"unknown event type {kind!r}: send 'word', 'keypoints' or 'end'")
+
+    def _check_time(self, what: str, t: float, now_s: float) -> None:
+        if t < 0:
+            raise ProtocolError(f"{what}: time {t} s is before the session started (times are "
+                                "seconds from the 'ready' message)")
+        if t > now_s + self.config.max_future_s:
+            raise ProtocolError(f"{what}: time {t:.2f} s is more than "
+                                f"{self.config.max_future_s:.0f} s ahead of the session clock "
+                                f"({now_s:.2f} s)")
+
+    def _accept_word(self, event: dict[str, Any], now_s: float) -> None:
+        who, text = event.get("who"), event.get("word")
+        if who not in SPEAKERS:
+            raise ProtocolError(f"word event: 'who' must be one of {SPEAKERS}, got {who!r}")
+        if not isinstance(text, str) or not text.strip():
+            raise ProtocolError(f"word event: 'word' must be a non-empty string, got {text!r}")
+        if len(text) > self.config.max_word_chars:
+            raise ProtocolError(f"word event: a word of {len(text)} characters is longer than "
+                                f"{self.config.max_word_chars}: send one word per event")
+        tokens = text_words(text)
+        if len(tokens) != 1:
+            raise ProtocolError(f"word event: {text!r} is not one word: send one word per event")
+        start = _number(event, "start_s")
+        end = _number(event, "end_s", required=False)
+        assert start is not None
+        self._check_time("word event", start, now_s)
+        if end is None:
+            end = start + STEP_S
+        if end < start:
+            raise ProtocolError(f"word event: end_s {end} is before start_s {start}")
+        if start < self._last_start[who]:
+            raise ProtocolError(f"word event out of order: {who} word {text!r} starts at "
+                                f"{start} s, before that speaker's previous word "
+                                f"({self._last_start[who]} s); send words in spoken order")
+        word = Word(who, tokens[0], start, end)
+        if who == ROBOT:
+            if len(self.robot_words) >= self.config.max_pending_words:
+                raise ProtocolError(f"too many robot words ahead ({len(self.robot_words)} wait "
+                                    "for their step): send them closer to when they are said")
+            self.robot_words.append(word)
+        else:
+            if start < self.next_step * STEP_S - self.config.max_event_lag_s:
+                raise ProtocolError(f"word event: {start} s is too old for this session")
+            self.human_words.append(word)
+        self._last_start[who] = start
+
+    def _accept_keypoints(self, event: dict[str, Any], now_s: float) -> None:
+        t = _number(event, "t_s")
+        assert t is not None
+        self._check_time("keypoints event", t, now_s)
+        if t <= self._last_keypoint_t:
+            raise ProtocolError(f"keypoints event out of order: t_s {t} is not after the "
+                                f"previous one ({self._last_keypoint_t})")
+        try:
+            k = np.asarray(event.get("keypoints"), dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ProtocolError("keypoints event: 'keypoints' must be 12 [x, y, z] "
+                                "triples") from None
+        if k.shape != (N_KEYPOINTS, 3) or not np.isfinite(k).all():
+            raise ProtocolError(f"keypoints event: 'keypoints' must be 12 finite [x, y, z] "
+                                f"triples (paper frame, metres), got shape {k.shape}")
+        self._last_keypoint_t = t
+        frame = int(round(t * FPS))
+        self._human_frames[frame] = keypoints_to_features(k[None], self.listening.card.method,
+                                                          self.listening.card.stats)[0]
+        oldest = int((self.next_step * STEP_S - self.config.max_event_lag_s) * FPS)
+        for stale in [f for f in self._human_frames if f < oldest]:
+            del self._human_frames[stale]
+
+    # --- steps -------------------------------------------------------------------------------
+
+    def due(self, now_s: float) -> list[Step]:
+        """Every step whose start is within `lead_steps` of `now_s`, plus the first step of a
+        robot turn whose word has arrived (first motion without waiting for the tick)."""
+        horizon = now_s + self.config.lead_steps * STEP_S
+        steps = []
+        while self.next_step * STEP_S <= horizon + 1e-9:
+            steps.append(self.produce())
+        if self._robot_word_for(self.next_step) is not None and (
+                self._window is None or self._window.mode != SPEAKING):
+            steps.append(self.produce())
+        return steps
+
+    def _robot_word_for(self, step: int) -> Word | None:
+        """The next robot word, if it is said by the end of `step`."""
+        if self.robot_words and self.robot_words[0].start_s < (step + 1) * STEP_S:
+            return self.robot_words[0]
+        return None
+
+    def produce(self) -> Step:
+        """The next step of the grid (speaking if the robot has a word for it)."""
+        started = time.perf_counter()
+        index = self.next_step
+        word = self._robot_word_for(index)
+        if word is not None:
+            self.robot_words.popleft()
+            features, words, restart = self._speaking_step(index, word)
+            mode = SPEAKING
+        else:
+            features, words, restart = self._listening_step(index)
+            mode = LISTENING
+        generator = self.speaking if mode == SPEAKING else self.listening
+        vectors = generator.vectors(features)  # (10, 12, 3)
+        vectors = self._blend(vectors) if restart else vectors
+        self._last_vectors = vectors[-1]
+        keys = np.arange(FRAMES_PER_STEP // self.config.keys_per_step - 1, FRAMES_PER_STEP,
+                         FRAMES_PER_STEP // self.config.keys_per_step)
+        key_times = index * STEP_S + (keys + 1) / FPS
+        key_angles = self._pepper_keys(vectors[keys], key_times)
+        self.next_step += 1
+        return Step(index, index * STEP_S, mode, vectors_to_coordinates(vectors), key_times,
+                    key_angles, words, (time.perf_counter() - started) * 1e3)
+
+    def _speaking_step(self, index: int, word: Word) -> tuple[np.ndarray, tuple[str, ...], bool]:
+        window = self._window
+        restart = window is None or window.mode != SPEAKING or len(window.words) >= MAX_STEPS \
+            or index != window.first_step + len(window.words)
+        if restart:
+            window = self._window = _Window(SPEAKING, index)
+        assert window is not None
+        window.words.append(word.text)
+        steps = self.speaking.window(window.words)  # (7, 360)
+        position = len(window.words) - 1
+        features = steps[position].reshape(FRAMES_PER_STEP, FRAME_DIM)
+        return features, tuple(window.words), restart
+
+    def _listening_step(self, index: int) -> tuple[np.ndarray, tuple[str, ...], bool]:
+        window = self._window
+        restart = window is None or window.mode != LISTENING or \
+            index >= window.first_step + MAX_STEPS
+        if restart:
+            window = self._window = _Window(LISTENING, index)
+        assert window is not None
+        first = window.first_step
+        n_steps = index - first + 1
+        frames = self._speaker_frames(first * FRAMES_PER_STEP, n_steps * FRAMES_PER_STEP)
+        steps, step_mask = pack_steps(frames)
+        human = [w for w in self.human_words if w.midpoint_s >= first * STEP_S]
+        chosen = words_in_window(np.array([w.midpoint_s for w in human]), first * FRAMES_PER_STEP,
+                                 n_steps)[:MAX_STEPS]
+        words = [human[i].text for i in chosen]
+        out = self.listening.window(words, steps, step_mask)  # (7, 360)
+        self.human_words = [w for w in self.human_words if w.end_s >= first * STEP_S - 1.0]
+        features = out[index - first].reshape(FRAMES_PER_STEP, FRAME_DIM)
+        return features, tuple(words), restart
+
+    def _speaker_frames(self, first_frame: int, n_frames: int) -> np.ndarray:
+        """(n, 36) the human's features; frames not received hold the previous one."""
+        out = np.empty((n_frames, FRAME_DIM), dtype=np.float32)
+        known = sorted(f for f in self._human_frames if f < first_frame + n_frames)
+        before = [f for f in known if f < first_frame]
+        last = self._human_frames[before[-1]] if before else self._neutral
+        for i in range(n_frames):
+            last = self._human_frames.get(first_frame + i, last)
+            out[i] = last
+        return out
+
+    def _neutral_features(self) -> np.ndarray:
+        rest = np.zeros((N_KEYPOINTS, 3))
+        rest[1:, 2] = 1.0  # an upright, still body
+        k = vectors_to_coordinates(rest)[None]
+        return keypoints_to_features(k, self.listening.card.method, self.listening.card.stats)[0]
+
+    def _blend(self, vectors: np.ndarray) -> np.ndarray:
+        n = self.config.blend_frames
+        if self._last_vectors is None or n == 0:
+            return vectors
+        out = vectors.copy()
+        for i in range(n):
+            a = (i + 1) / (n + 1)
+            mixed = (1 - a) * self._last_vectors + a * vectors[i]
+            norms = np.linalg.norm(mixed, axis=-1, keepdims=True)
+            out[i] = np.where(norms > 1e-9, mixed / np.maximum(norms, 1e-9), 0.0)
+        return out
+
+    def _pepper_keys(self, vectors: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Retarget the key frames from the last pose; clamp and rate-limit every joint."""
+        angles = retarget(vectors, previous=self._pose).angles  # (K, J)
+        previous_t = self._last_key_t
+        for k in range(angles.shape[0]):
+            dt = float(times[k] - previous_t)
+            for j, name in enumerate(JOINT_NAMES):
+                limit = PEPPER_LIMITS[name]
+                budget = limit.velocity * self.config.speed_fraction * dt * (1 - 1e-9)
+                last = self._pose[name]
+                value = min(max(angles[k, j], last - budget), last + budget)
+                angles[k, j] = min(max(value, limit.lower), limit.upper)
+                self._pose[name] = float(angles[k, j])
+            previous_t = float(times[k])
+        self._last_key_t = previous_t
+        return angles
