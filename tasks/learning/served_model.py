@@ -46,7 +46,7 @@ import polars as pl
 import torch
 from torch import nn
 
-from models.seq2seq import Seq2SeqConfig, build_model
+from models.seq2seq import ListeningModel, Seq2SeqConfig, SpeakingModel, build_model
 from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
@@ -261,6 +261,49 @@ class MotionGenerator:
         """One model window: <= 7 words [+ the speaker's (7, 360) steps] -> (7, 360) steps."""
         vectors, mask = self.vocabulary.window(words)
         return self.generate(vectors, mask, speaker_steps, step_mask)
+
+    def first_steps(self, words: Sequence[str], n_steps: int,
+                    speaker_steps: np.ndarray | None = None,
+                    step_mask: np.ndarray | None = None) -> np.ndarray:
+        """The first `n_steps` (n, 360) steps of `window(...)`, computing only those.
+
+        What a live session needs: step k of a window is known once its first k words (and
+        k speaker steps) are. The masked encoders' state only advances on valid elements, so
+        encoding the valid prefix alone gives the same state, and the decoder's first n steps
+        do not depend on its later ones: the result equals ``window(...)[:n_steps]``. Networks
+        other than the paper's two classes run the full window.
+        """
+        vectors, mask = self.vocabulary.window(words)
+        network = self.network
+        if type(network) not in (SpeakingModel, ListeningModel):
+            return self.generate(vectors, mask, speaker_steps, step_mask)[:n_steps]
+        n_words = int(mask.sum())
+        with torch.inference_mode():
+            config = network.config
+            if n_words:
+                w = torch.from_numpy(vectors[:n_words]).unsqueeze(0)  # (1, n_words, 360)
+                h, c = network.text_encoder(w, torch.ones(1, n_words, dtype=torch.bool))
+            else:  # no words: the encoder's zero state (it never advances on padding)
+                h = torch.zeros(config.num_layers, 1, config.hidden_size)
+                c = torch.zeros_like(h)
+            if self.kind == "listening":
+                if speaker_steps is None or step_mask is None:
+                    raise InputError("the listening model needs the speaker's steps and mask")
+                n_in = int(np.asarray(step_mask, bool).sum())
+                if n_in:
+                    s = torch.as_tensor(np.asarray(speaker_steps, np.float32).reshape(
+                        MAX_STEPS, STEP_DIM)[:n_in]).unsqueeze(0)  # (1, n_in, 360)
+                    h_k, c_k = network.keypoint_encoder(s, torch.ones(1, n_in,
+                                                                      dtype=torch.bool))
+                    h, c = h + h_k, c + c_k  # paper V: element-wise addition
+            decoder = network.decoder
+            previous = h.new_zeros(1, STEP_DIM)  # the "go" input
+            state, out = (h, c), []
+            for _ in range(n_steps):
+                top, state = decoder.lstm(previous, state)
+                previous = decoder.project(top)  # (1, 360)
+                out.append(previous)
+            return torch.cat(out).numpy()  # (n_steps, 360)
 
     def generate(self, word_vectors: np.ndarray, word_mask: np.ndarray,
                  speaker_steps: np.ndarray | None = None,

@@ -293,9 +293,8 @@ class Session:
             window = self._window = _Window(SPEAKING, index)
         assert window is not None
         window.words.append(word.text)
-        steps = self.speaking.window(window.words)  # (7, 360)
-        position = len(window.words) - 1
-        features = steps[position].reshape(FRAMES_PER_STEP, FRAME_DIM)
+        steps = self.speaking.first_steps(window.words, len(window.words))  # (k, 360)
+        features = steps[-1].reshape(FRAMES_PER_STEP, FRAME_DIM)
         return features, tuple(window.words), restart
 
     def _listening_step(self, index: int) -> tuple[np.ndarray, tuple[str, ...], bool]:
@@ -313,9 +312,9 @@ class Session:
         chosen = words_in_window(np.array([w.midpoint_s for w in human]), first * FRAMES_PER_STEP,
                                  n_steps)[:MAX_STEPS]
         words = [human[i].text for i in chosen]
-        out = self.listening.window(words, steps, step_mask)  # (7, 360)
+        out = self.listening.first_steps(words, n_steps, steps, step_mask)  # (n, 360)
         self.human_words = [w for w in self.human_words if w.end_s >= first * STEP_S - 1.0]
-        features = out[index - first].reshape(FRAMES_PER_STEP, FRAME_DIM)
+        features = out[-1].reshape(FRAMES_PER_STEP, FRAME_DIM)
         return features, tuple(words), restart
 
     def _speaker_frames(self, first_frame: int, n_frames: int) -> np.ndarray:

@@ -223,3 +223,21 @@ def test_mlflow_models_serve_answers_a_json_request_for_the_champion(settings, t
     timeline = pepper.Timeline.from_json(first["pepper_timeline"])
     pepper.validate_timeline(timeline)
     assert len(timeline.time_lists[0]) == len(pepper.key_frame_indices(20, 5))
+
+
+@pytest.mark.parametrize("kind", ["speaking", "listening"])
+def test_first_steps_equal_the_full_window_computed_only_that_far(kind):
+    generator = _generator(kind, seed=4)
+    words = ["hello", "you", "big", "zebra"]
+    speaker, mask = None, None
+    if kind == "listening":
+        from tasks.gesture.packing import pack_steps
+
+        speaker, mask = pack_steps(M.keypoints_to_features(_person(40), "vector"))
+    full = generator.window(words, speaker, mask)
+    for n in (1, 3, 4):
+        np.testing.assert_allclose(generator.first_steps(words, n, speaker, mask), full[:n],
+                                   rtol=1e-5, atol=1e-6)
+    if kind == "listening":  # a window without words (listeners react to pauses)
+        np.testing.assert_allclose(generator.first_steps([], 2, speaker, mask),
+                                   generator.window([], speaker, mask)[:2], rtol=1e-5, atol=1e-6)

@@ -1,0 +1,224 @@
+"""Load on the live service: N concurrent conversations against one `gesturebot serve` process.
+
+The service runs in its own process (uvicorn, one event loop, torch on 1 thread) with
+paper-size networks (hidden 360; random weights: the compute is what is measured, not the
+gestures), or the registry's champions with `--champion`. Each client runs a two-person
+dialogue over real loopback WebSockets: human turns send a word every 0.4 s and the human's
+keypoints at `--keypoint-fps`, robot turns a word every 0.4 s; turns change every few words.
+
+Prints `RESULT` lines:
+* `step_compute_ms_p50/p99`: the service's compute per 10-frame step (model + retargeting +
+  blending; the `compute_ms` of every step message), target <= 10 ms p99;
+* `first_motion_ms_p50/p99`: from sending the first word of a robot turn to receiving its
+  speaking step (wall clock, client side), target <= 150 ms;
+* `late_steps`: steps received after their playback time; `dropped_steps`: steps the service
+  dropped because a client read too slowly; `steps`: all steps received; `sessions`.
+
+The machine may be shared: say so when you quote the numbers. Usage:
+
+    .venv/bin/python tests/benchmarks/bench_serve.py [--sessions 50] [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+DIALOGUE = ("so tell me about the big show you did last week",
+            "i think you know it was really big and we had a lot of people there",
+            "what did you like most about it",
+            "the music and the way everyone was dancing all night")
+
+
+def paper_models():  # noqa: ANN201
+    """Paper-size speaking and listening generators with random weights and vocabulary."""
+    import torch
+
+    from models.seq2seq import build_model
+    from storage_schemas.core.skeleton import WORD_DIM
+    from tasks.learning.served_model import ModelCard, MotionGenerator, Vocabulary, text_words
+    from tasks.learning.train import model_config
+    from tasks.serve.app import Models
+
+    words = sorted({w for line in DIALOGUE for w in text_words(line)})
+    rng = np.random.default_rng(0)
+    vocabulary = Vocabulary(tuple(words), rng.normal(0, 0.3, (len(words), WORD_DIM)).astype(
+        np.float32), np.zeros(WORD_DIM, np.float32))
+    generators = {}
+    for kind in ("speaking", "listening"):
+        torch.manual_seed(0)
+        network = build_model(kind, model_config())
+        card = ModelCard(kind=kind, method="vector", show="bench", network=network.config)
+        generators[kind] = MotionGenerator(network, vocabulary, card)
+    return Models(generators["speaking"], generators["listening"], "random speaking (paper size)",
+                  "random listening (paper size)")
+
+
+def run_server(port: int, champion: bool) -> None:
+    import torch
+    import uvicorn
+
+    from tasks.serve.app import Models, ServiceConfig, create_app
+
+    torch.set_num_threads(1)
+    if champion:
+        from storage_schemas.core.settings import Settings, apply_offline_env
+        from tasks.motion.champion import load_registered_model
+
+        apply_offline_env()
+        settings = Settings.from_env()
+        s, li = (load_registered_model(settings, k) for k in ("speaking", "listening"))
+        models = Models(s.generator, li.generator, s.label, li.label)
+    else:
+        models = paper_models()
+    uvicorn.run(create_app(models, ServiceConfig()), host="127.0.0.1", port=port,
+                log_level="warning", ws_max_size=65536)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def person(n: int, seed: int) -> np.ndarray:
+    from tasks.gesture.normalize import vectors_to_coordinates
+
+    rest = np.zeros((12, 3))
+    rest[1:, 2] = 1.0
+    rng = np.random.default_rng(seed)
+    wobble = rng.normal(0, 0.2, (n, 12, 3)).cumsum(axis=0) * 0.03
+    return np.round(vectors_to_coordinates(rest[None] + wobble), 4)
+
+
+async def conversation(url: str, seconds: float, keypoint_fps: float, seed: int,
+                       stats: dict[str, list[float]]) -> None:
+    import websockets
+
+    from tasks.learning.served_model import text_words
+
+    async with websockets.connect(url, max_size=2 ** 22) as ws:
+        ready = json.loads(await ws.recv())
+        opened = time.monotonic()
+        assert ready["type"] == "ready"
+        waiting: dict[str, float] = {}  # robot turn's first word -> when it was sent
+        dropped = [0]
+
+        async def reader() -> None:
+            async for raw in ws:
+                message = json.loads(raw)
+                now = time.monotonic() - opened
+                if message["type"] != "motion":
+                    stats["errors"].append(1.0)
+                    continue
+                stats["compute_ms"].append(message["compute_ms"])
+                stats["late"].append(float(now > message["t0_s"] + 0.4))
+                dropped[0] = message["dropped"]
+                if message["mode"] == "speaking" and len(message["words"]) == 1:
+                    sent = waiting.pop(message["words"][0], None)
+                    if sent is not None:
+                        stats["first_motion_ms"].append((time.monotonic() - sent) * 1e3)
+
+        read = asyncio.create_task(reader())
+        body = person(int(seconds * 25) + 50, seed)
+        t = 0.2 + (seed % 10) * 0.04  # sessions do not all speak on the same beat
+        turn = seed % 2
+        line = seed % len(DIALOGUE)
+        frame = 0
+        while t < seconds:
+            who = "robot" if turn % 2 else "human"
+            for i, word in enumerate(text_words(DIALOGUE[line % len(DIALOGUE)])[:6]):
+                start = t + 0.4 * i
+                while time.monotonic() - opened < start:
+                    if who == "human" and keypoint_fps > 0:
+                        now = time.monotonic() - opened
+                        await ws.send(json.dumps({"type": "keypoints", "t_s": round(now, 4),
+                                                  "keypoints": body[frame].tolist()}))
+                        frame += 1
+                        await asyncio.sleep(1 / keypoint_fps)
+                    else:
+                        await asyncio.sleep(max(0.0, start - (time.monotonic() - opened)))
+                if who == "robot" and i == 0:
+                    waiting[word] = time.monotonic()
+                await ws.send(json.dumps({"type": "word", "who": who, "word": word,
+                                          "start_s": round(time.monotonic() - opened, 4)}))
+            t += 0.4 * 6 + 0.8
+            turn += 1
+            line += 1
+        await ws.send(json.dumps({"type": "end"}))
+        await asyncio.wait_for(read, timeout=30)
+        stats["dropped"].append(dropped[0])
+        stats["sessions"].append(1.0)
+
+
+async def load(url: str, sessions: int, seconds: float, keypoint_fps: float
+               ) -> dict[str, list[float]]:
+    stats: dict[str, list[float]] = {k: [] for k in ("compute_ms", "first_motion_ms", "late",
+                                                     "dropped", "errors", "sessions")}
+    await asyncio.gather(*(conversation(url, seconds, keypoint_fps, i, stats)
+                           for i in range(sessions)))
+    return stats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=50)
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--keypoint-fps", type=float, default=10.0)
+    parser.add_argument("--champion", action="store_true", help="the registry's champions")
+    parser.add_argument("--server", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.server:
+        run_server(args.server, args.champion)
+        return
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    server = subprocess.Popen([sys.executable, __file__, "--server", str(port)]
+                              + (["--champion"] if args.champion else []), env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline or server.poll() is not None:
+                    raise SystemExit("the service did not start") from None
+                time.sleep(0.3)
+        started = time.monotonic()
+        stats = asyncio.run(load(f"ws://127.0.0.1:{port}/session", args.sessions, args.seconds,
+                                 args.keypoint_fps))
+        wall = time.monotonic() - started
+    finally:
+        server.terminate()
+        server.wait(10)
+    compute = np.asarray(stats["compute_ms"])
+    first = np.asarray(stats["first_motion_ms"])
+    print(f"{args.sessions} sessions x {args.seconds:.0f} s, keypoints at "
+          f"{args.keypoint_fps:.0f} fps, {wall:.1f} s wall; load average "
+          f"{os.getloadavg()[0]:.1f}")
+    print(f"RESULT sessions={int(sum(stats['sessions']))}")
+    print(f"RESULT steps={compute.size}")
+    print(f"RESULT step_compute_ms_p50={np.percentile(compute, 50):.2f}")
+    print(f"RESULT step_compute_ms_p99={np.percentile(compute, 99):.2f}")
+    if first.size:
+        print(f"RESULT first_motion_ms_p50={np.percentile(first, 50):.1f}")
+        print(f"RESULT first_motion_ms_p99={np.percentile(first, 99):.1f}")
+    print(f"RESULT late_steps={int(sum(stats['late']))}")
+    print(f"RESULT dropped_steps={int(sum(stats['dropped']))}")
+    print(f"RESULT error_messages={len(stats['errors'])}")
+
+
+if __name__ == "__main__":
+    main()
