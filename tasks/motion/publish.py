@@ -45,7 +45,8 @@ def summary_markdown(scene: Scene, model: RegisteredModel, result: SynthesisResu
     lines = [f"# synthesize: {scene.name}", "", f"- model: {model.label} ({model.kind}, "
              f"{model.method} normalisation, show {model.show})",
              f"- words: {scene.text or '-'}", f"- frames: {result.n_frames}",
-             f"- avatar video: `{result.video}`",
+             f"- avatar video: `{result.video}`" + (" (with speech)" if result.has_speech
+                                                     else ""),
              f"- Pepper timeline: `{result.timeline}`", f"- report: `{result.report}`"]
     if published is not None:
         lines.append(f"- MLflow: [run {published.run_id[:8]}]({published.url}), artifacts "

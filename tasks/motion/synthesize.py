@@ -5,7 +5,8 @@ motions shown side by side (ground truth | prediction; speaker | listener) with 
 said. One motion drives the robot: the prediction when there is one, else the first. What is
 written to the output folder:
 
-* ``avatar.mp4`` (or ``.gif``): the panels, titled, with captions (tasks/motion/avatar.py),
+* ``avatar.mp4`` (or ``.gif``): the panels, titled, with captions (tasks/motion/avatar.py) and,
+  in the mp4, the words spoken at their times (tasks/motion/soundtrack.py),
   and a last panel drawing Pepper as the timeline moves it (joint limits and key-frame
   interpolation included), so the robot's version can be judged beside the motion it was asked
   to follow;
@@ -29,6 +30,7 @@ from storage_schemas.core.errors import ConfigError
 from tasks.gesture.normalize import vectors_to_coordinates
 from tasks.motion.avatar import ROBOT_STYLE, Panel, RenderConfig, render_video
 from tasks.motion.scene import Scene
+from tasks.motion.soundtrack import add_audio, speak_words
 from tasks.pepper import (
     KeyRateError,
     NaoqiRobot,
@@ -60,6 +62,8 @@ class SynthesisConfig:
     interpolation: str = "linear"
     # A last panel drawing Pepper as the timeline moves it (limits and key frames included).
     show_robot: bool = True
+    # The words spoken by espeak-ng at their times, as the mp4's sound (tasks/motion/soundtrack.py).
+    speech: bool = True
 
     def __post_init__(self) -> None:
         if self.video_format not in VIDEO_FORMATS:
@@ -78,6 +82,7 @@ class SynthesisResult:
     n_frames: int
     render_fps: float
     key_rate_errors: tuple[KeyRateError, ...]
+    has_speech: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -104,6 +109,10 @@ def synthesize(scene: Scene, out_dir: str | Path, config: SynthesisConfig | None
                             pepper_keypoints(robot_angles), ROBOT_STYLE))
     video = render_video(panels, out / f"{VIDEO_NAME}.{config.video_format}", config.render,
                          scene.words)
+    has_speech = config.speech and config.video_format == "mp4" and bool(scene.words)
+    if has_speech:
+        samples, rate = speak_words(scene.words, video.n_frames / config.render.fps)
+        add_audio(video.path, samples, rate)
     errors = tuple(key_rate_error(result, k, timeline_config.fps, config.interpolation)
                    for k in config.key_rates)
     report = {
@@ -129,7 +138,7 @@ def synthesize(scene: Scene, out_dir: str | Path, config: SynthesisConfig | None
         robot.play(timeline)
     return SynthesisResult(video=video.path, timeline=timeline_path, report=report_path,
                            n_frames=video.n_frames, render_fps=video.render_fps,
-                           key_rate_errors=errors)
+                           key_rate_errors=errors, has_speech=has_speech)
 
 
 # No cache on this task: its outputs are files in a folder the caller names, and a cache hit

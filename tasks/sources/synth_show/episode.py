@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.layout import validate_id
+from tasks.audio.speech import fresh_process_context
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.ground_truth import (
     TRUTH_ARRAYS,
@@ -39,7 +40,6 @@ from tasks.sources.synth_show.ground_truth import (
 )
 from tasks.sources.synth_show.media import vtt_text, write_mp4, write_wav
 from tasks.sources.synth_show.render import render_frames
-from tasks.sources.synth_show.speech import fresh_process_context
 
 log = logging.getLogger(__name__)
 

@@ -38,6 +38,12 @@ import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.vocab import ROLES
+from tasks.audio.speech import (
+    Utterance,
+    fresh_process_context,
+    speaker,
+    trim_silence,
+)
 from tasks.gesture.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
@@ -57,12 +63,6 @@ from tasks.sources.synth_show.config import (
     STREAM_STYLE,
     STREAM_VOICE,
     SynthShowConfig,
-)
-from tasks.sources.synth_show.speech import (
-    Utterance,
-    fresh_process_context,
-    speaker,
-    trim_silence,
 )
 
 TRACK_IDS = {"host": 0, "guest": 1}

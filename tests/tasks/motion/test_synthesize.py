@@ -408,3 +408,20 @@ def test_cli_text_and_listen_to_with_registered_champions_end_to_end(settings, m
     assert report["panels"][-1] == "Pepper (1/10 keys)"
     assert report["n_frames"] == clip["n_frames"]
     assert (tmp_path / "listen" / "avatar.gif").is_file()
+
+
+def test_the_mp4_speaks_the_words_at_their_times(tmp_path):
+    motion = Motion("m", vector_frames(person_coordinates(50)).reshape(50, 12, 3))
+    words = (Word("hello", 0.0, 0.4), Word("big", 1.2, 1.6))
+    result = S.synthesize(Scene("s", (motion,), words), tmp_path)
+    assert result.has_speech
+    with av.open(str(result.video)) as container:
+        assert sum(1 for _ in container.decode(video=0)) == 50  # the video is copied untouched
+    with av.open(str(result.video)) as container:
+        audio = np.concatenate([f.to_ndarray().ravel() for f in container.decode(audio=0)])
+        rate = container.streams.audio[0].rate
+    loud = np.abs(audio) > 0.02
+    assert loud[: int(0.4 * rate)].any() and loud[int(1.2 * rate): int(1.7 * rate)].any()
+    assert not loud[int(0.55 * rate): int(1.15 * rate)].any()  # silence between the words
+    silent = S.synthesize(Scene("s", (motion,)), tmp_path / "silent")
+    assert not silent.has_speech  # no words, no sound track

@@ -1,4 +1,5 @@
-"""Speech for the Synth Show: espeak-ng through ctypes, with each word's start and end time.
+"""Speech (the Synth Show's voices, the avatar video's sound): espeak-ng through ctypes, with
+each word's start and end time.
 
 `espeakng-loader` ships libespeak-ng 1.52 and its voice data (docs/design.md). In retrieval mode
 (`AUDIO_OUTPUT_RETRIEVAL`) espeak calls our callback synchronously with 16-bit samples and

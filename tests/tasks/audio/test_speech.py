@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from storage_schemas.core.errors import ConfigError, InputError
-from tasks.sources.synth_show.speech import Utterance, fresh_process_context, speaker, trim_silence
+from tasks.audio.speech import Utterance, fresh_process_context, speaker, trim_silence
 
 TEXT = "so tell me, how many dogs did you have?"
 Request = tuple[str, str, int, int]  # text, voice, rate (words/min), pitch
@@ -73,7 +73,7 @@ def test_unknown_voice_and_non_ascii_text_are_refused() -> None:
 
 
 def test_a_second_engine_in_one_process_is_refused_not_hung() -> None:
-    from tasks.sources.synth_show.speech import Speaker
+    from tasks.audio.speech import Speaker
 
     speaker()  # this process's engine
     with pytest.raises(InputError, match="use speaker"):
