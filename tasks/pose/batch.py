@@ -23,7 +23,7 @@ from typing import TypeVar
 import numpy as np
 
 from storage_schemas.core.skeleton import FPS
-from tasks.pose.decode import FrameRange, sample_frames
+from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
 
 T = TypeVar("T")
@@ -52,6 +52,13 @@ class RangeResult:
     thumbnails: np.ndarray  # (n, h, w) uint8 grey
     cpu_s: float  # CPU time the job took in its process (all threads: decode + inference)
     pid: int  # the process that ran it
+    error: str | None = None  # why the range could not be decoded (then nothing was found)
+
+    @classmethod
+    def unreadable(cls, job: RangeJob, error: VideoDecodeError) -> RangeResult:
+        """A range whose frames could not be decoded: no frames, the error kept for the verdict."""
+        return cls(job, np.zeros(0, np.int64), [], np.zeros((0, 1, THUMBNAIL_WIDTH), np.uint8),
+                   0.0, os.getpid(), str(error))
 
 
 def prefetch(items: Iterable[T], depth: int = PREFETCH_FRAMES) -> Iterator[T]:
@@ -165,11 +172,16 @@ def run_jobs(
     """Run every job (in the pool of `workers` processes when > 1); results in job order.
 
     estimate: what runs one job (a module-level function, so the workers can import it).
+    A range that cannot be decoded (VideoDecodeError) gives `RangeResult.unreadable`: one bad
+    stretch of a file costs its own clip, not the video's other clips.
     """
     if workers <= 1 or len(jobs) <= 1:
         results = []
         for job in jobs:
-            results.append(estimate(job))
+            try:
+                results.append(estimate(job))
+            except VideoDecodeError as exc:
+                results.append(RangeResult.unreadable(job, exc))
             if on_done is not None:
                 on_done(results[-1])
         return results
@@ -180,7 +192,10 @@ def run_jobs(
     futures = {pool.submit(estimate, jobs[i]): i for i in order}
     try:
         for future in as_completed(futures):
-            done[futures[future]] = future.result()
+            try:
+                done[futures[future]] = future.result()
+            except VideoDecodeError as exc:
+                done[futures[future]] = RangeResult.unreadable(jobs[futures[future]], exc)
             if on_done is not None:
                 on_done(done[futures[future]])
     except BrokenProcessPool:

@@ -49,18 +49,44 @@ class FrameRange:
                 for lo in range(self.first, self.stop, max_frames)]
 
 
-def probe_size(media_path: str) -> tuple[int, int]:
-    """(width, height) in pixels of a video's first video stream."""
+@dataclass(frozen=True)
+class VideoProbe:
+    """What the container says about a video's first video stream."""
+
+    width: int
+    height: int
+    duration_s: float | None  # None when neither the stream nor the container knows it
+
+    @property
+    def n_frames(self) -> int | None:
+        """25 fps frames whose instants fall inside the video (None: duration unknown)."""
+        return None if self.duration_s is None else len(FrameRange.of_span(0.0, self.duration_s))
+
+
+def probe_video(media_path: str) -> VideoProbe:
+    """Size and duration of a video; VideoDecodeError when it cannot be opened."""
     import av
 
     try:
         with av.open(media_path) as container:
             if not container.streams.video:
                 raise VideoDecodeError(f"{media_path} has no video stream")
-            context = container.streams.video[0].codec_context
-            return int(context.width), int(context.height)
+            stream = container.streams.video[0]
+            duration = None
+            if stream.duration is not None and stream.time_base is not None:
+                duration = float(stream.duration * stream.time_base)
+            elif container.duration is not None:
+                duration = container.duration / av.time_base
+            return VideoProbe(int(stream.codec_context.width), int(stream.codec_context.height),
+                              duration)
     except (OSError, av.FFmpegError) as exc:
         raise VideoDecodeError(f"cannot open video {media_path}: {exc}") from None
+
+
+def probe_size(media_path: str) -> tuple[int, int]:
+    """(width, height) in pixels of a video's first video stream."""
+    probe = probe_video(media_path)
+    return probe.width, probe.height
 
 
 def _size_for(width: int, height: int, max_width: int | None) -> tuple[int, int]:

@@ -2,8 +2,10 @@
 
 Each rule looks at the frames where both people were tracked and yields the fraction of frames
 that fail it for the worse of the two people; a clip is dropped by the first rule it breaks,
-in this order, and that rule's reason goes into `clips.drop_reason`:
+in this order, and that rule's reason goes into `clip_poses.drop_reason`:
 
+* "unreadable": the clip's frames could not be decoded (the stage records the decode error);
+* "too short": fewer than `min_frames` frames (one step of the models, paper V);
 * "not two people": both people tracked in fewer than `min_two_person_fraction` of the clip's
   frames (the paper discards clips without exactly two people);
 * "person too small": shoulder width below `min_shoulder_width_px` source pixels (far shots);
@@ -29,10 +31,14 @@ TOO_SMALL = "person too small"
 BACK_FACING = "back-facing"
 ARMS_MISSING = "arms missing"
 STILL_PICTURE = "still picture"
+# Judged before the rules above: a clip with fewer frames than one step of the models (paper V:
+# 10 frames) cannot give a sample; a clip whose frames could not be decoded has no poses at all.
+TOO_SHORT = "too short"
+UNREADABLE = "unreadable"
 # Every reason this stage gives: a clip dropped for one of them is a candidate again on a rerun
 # (its verdict depends on this stage's config), one dropped upstream is not.
 POSE_DROP_REASONS: tuple[str, ...] = (
-    NOT_TWO_PEOPLE, TOO_SMALL, BACK_FACING, ARMS_MISSING, STILL_PICTURE,
+    UNREADABLE, TOO_SHORT, NOT_TWO_PEOPLE, TOO_SMALL, BACK_FACING, ARMS_MISSING, STILL_PICTURE,
 )
 
 _LEFT_SHOULDER = landmark_index("left_shoulder")
@@ -52,6 +58,9 @@ def _fraction(name: str, value: float) -> None:
 class ClipFilterConfig:
     """Thresholds of the clip filters (fractions are of the clip's frames)."""
 
+    # Fewer 25 fps frames than one step of the models (paper V: 10 frames) give no sample.
+    min_frames: int = 10
+
     # Paper IV-B keeps clips with exactly two people; a few missed frames are tolerated.
     min_two_person_fraction: float = 0.9
     # youtube-gesture-dataset uses a shoulder-width threshold in pixels of 720p TED videos;
@@ -70,6 +79,8 @@ class ClipFilterConfig:
         for name in ("min_two_person_fraction", "max_small_fraction",
                      "max_back_facing_fraction", "arm_visibility", "max_arms_missing_fraction"):
             _fraction(name, getattr(self, name))
+        if self.min_frames < 1:
+            raise ConfigError(f"min_frames must be >= 1, got {self.min_frames}")
         if self.min_shoulder_width_px < 0:
             raise ConfigError(f"min_shoulder_width_px must be >= 0, got "
                               f"{self.min_shoulder_width_px}")
@@ -118,6 +129,8 @@ def judge_clip(
     def verdict(reason: str | None) -> ClipVerdict:
         return ClipVerdict(reason is None, reason, fraction, measures)
 
+    if n_frames < config.min_frames:
+        return verdict(TOO_SHORT)
     if both == 0 or fraction < config.min_two_person_fraction:
         return verdict(NOT_TWO_PEOPLE)
 

@@ -10,7 +10,9 @@ side, judge each clip (filters.py), and write
   frame), visibility, role, speaking (= the clip's speaker), track id, swap flag;
 * `clip_poses` (same partition): the verdict on every candidate clip (kept / drop_reason /
   n_frames / two_person_fraction). Candidates are the clips the speaker stage kept; `clips`
-  itself is never rewritten (one writer per table), the view `clip_status` joins the two.
+  itself is never rewritten (one writer per table), the view `clip_status` joins the two;
+* `video_poses` (same partition): the verdict on the video itself, so a video that gives no
+  training data says why (unreadable, too short, no speech, no candidate clip).
 """
 
 from __future__ import annotations
@@ -35,13 +37,16 @@ from storage_schemas import get_table, io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, N_KEYPOINTS
+from storage_schemas.video_poses import JUDGED, NO_CANDIDATE, NO_SPEECH
+from storage_schemas.video_poses import TOO_SHORT as VIDEO_TOO_SHORT
+from storage_schemas.video_poses import UNREADABLE as VIDEO_UNREADABLE
 from tasks.core.caching import stage_cache_policy
 from tasks.gesture.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
-from tasks.pose.decode import FrameRange, VideoDecodeError, probe_size
+from tasks.pose.decode import FrameRange, VideoDecodeError, VideoProbe, probe_video
 from tasks.pose.estimator import Detections, EstimatorConfig
-from tasks.pose.filters import ClipFilterConfig, ClipVerdict, judge_clip
+from tasks.pose.filters import TOO_SHORT, UNREADABLE, ClipFilterConfig, ClipVerdict, judge_clip
 from tasks.pose.person_tracks import (
     HOST_SIDES,
     HostSide,
@@ -52,6 +57,7 @@ from tasks.pose.person_tracks import (
 
 POSES = get_table("poses")
 CLIP_POSES = get_table("clip_poses")
+VIDEO_POSES = get_table("video_poses")
 SOURCE = "mediapipe"
 
 
@@ -85,8 +91,11 @@ class PoseStageResult:
 
     show: str
     video_id: str
+    verdict: str  # the video's verdict (storage_schemas.video_poses.VIDEO_VERDICTS)
+    detail: str | None  # why, in words, when no clip was judged or some were unreadable
     poses: io.WriteResult  # 0 rows when no clip was kept
     clip_poses: io.WriteResult
+    video_poses: io.WriteResult
     clips_judged: int
     clips_kept: int
     drop_reasons: dict[str, int]
@@ -222,44 +231,74 @@ def estimate_video_poses(
     host_side: HostSide = "left",
     estimate: Callable[[RangeJob], RangeResult] = estimate_range,
     progress: bool = False,
+    raise_unreadable: bool = False,
 ) -> PoseStageResult:
-    """Run the pose stage for one video and write `poses` and `clips` (see module docstring).
+    """Run the pose stage for one video and write its tables (see module docstring).
 
+    Every video gets a verdict in `video_poses`, also one with nothing to judge (no speech, no
+    kept turn, too short, unreadable), and every candidate clip one in `clip_poses`.
     estimate: the per-range estimator (MediaPipe by default; unit tests pass a fake).
+    raise_unreadable: raise VideoDecodeError instead of recording "unreadable" (the Prefect
+    task does so on all but its last attempt, since decoding can fail transiently).
     """
     if host_side not in HOST_SIDES:
         raise ConfigError(f"host_side must be one of {list(HOST_SIDES)}, got {host_side!r}")
     started, cpu_started = time.perf_counter(), time.process_time()
     media_path, _ = video_media(settings, show, video_id)
-    clips = read_clips(settings, show, video_id)
-    frame_size = probe_size(media_path)
-    model_path = str(ensure_pose_bundle(settings, config.estimator.model_path))
-
-    candidates = clips.filter(is_candidate(clips)).to_dicts()
-    chunk = max(1, round(config.chunk_s * FPS))
-    jobs: list[RangeJob] = []
-    owner: list[int] = []  # clip (position in candidates) of each job
-    for position, clip in enumerate(candidates):
-        for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
-            jobs.append(RangeJob(media_path, piece, config.estimator, model_path))
-            owner.append(position)
-    results = _run_with_progress(jobs, config.workers, estimate, progress)
+    clips = io.read("clips", settings, show=show, video_id=video_id).sort("clip_index")
+    candidates = clips.filter(is_candidate(clips)).to_dicts() if clips.height else []
+    try:
+        probe: VideoProbe | None = probe_video(media_path)
+        unreadable = None
+    except VideoDecodeError as exc:
+        if raise_unreadable:
+            raise
+        probe, unreadable = None, str(exc)
 
     judged: list[ClipPoses] = []
+    results: list[RangeResult] = []
     swaps = 0
-    for position, clip in enumerate(candidates):
-        mine = [r for r, o in zip(results, owner, strict=True) if o == position]
-        clip_poses, roles = judge_and_rows(clip, mine, frame_size, host_side, config)
-        swaps += int(roles.swap_repaired[roles.both].sum()) if clip_poses.rows is not None else 0
-        judged.append(clip_poses)
+    short = probe is not None and probe.n_frames is not None \
+        and probe.n_frames < config.filters.min_frames
+    if probe is None or short:
+        reason = UNREADABLE if probe is None else TOO_SHORT
+        judged = [ClipPoses(c["clip_id"], ClipVerdict(False, reason, 0.0, {}), 0, None)
+                  for c in candidates]
+    elif candidates:
+        chunk = max(1, round(config.chunk_s * FPS))
+        model_path = str(ensure_pose_bundle(settings, config.estimator.model_path))
+        jobs: list[RangeJob] = []
+        owner: list[int] = []  # clip (position in candidates) of each job
+        for position, clip in enumerate(candidates):
+            for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
+                jobs.append(RangeJob(media_path, piece, config.estimator, model_path))
+                owner.append(position)
+        results = _run_with_progress(jobs, config.workers, estimate, progress)
+        errors = [r.error for r in results if r.error is not None]
+        if errors and raise_unreadable:
+            raise VideoDecodeError(errors[0])
+        frame_size = (probe.width, probe.height)
+        for position, clip in enumerate(candidates):
+            mine = [r for r, o in zip(results, owner, strict=True) if o == position]
+            if any(r.error is not None for r in mine):
+                judged.append(ClipPoses(clip["clip_id"], ClipVerdict(False, UNREADABLE, 0.0, {}),
+                                        0, None))
+                continue
+            clip_poses, roles = judge_and_rows(clip, mine, frame_size, host_side, config)
+            swaps += int(roles.swap_repaired[roles.both].sum()) if clip_poses.rows is not None \
+                else 0
+            judged.append(clip_poses)
+        unreadable = errors[0] if errors else None
 
+    verdict = video_verdict(clips, judged, probe, unreadable, config.filters.min_frames)
     tables = [c.rows for c in judged if c.rows is not None]
-    poses_written, verdicts_written = write_pose_outputs(
+    poses_written, verdicts_written, video_written = write_pose_outputs(
         show, video_id, pa.concat_tables(tables) if tables else [], verdict_rows(judged),
-        settings)
+        settings, verdict)
     reasons = Counter(c.verdict.drop_reason for c in judged if not c.verdict.kept)
     return PoseStageResult(
-        show=show, video_id=video_id, poses=poses_written, clip_poses=verdicts_written,
+        show=show, video_id=video_id, verdict=verdict["verdict"], detail=verdict["detail"],
+        poses=poses_written, clip_poses=verdicts_written, video_poses=video_written,
         clips_judged=len(judged), clips_kept=sum(c.verdict.kept for c in judged),
         drop_reasons=dict(sorted(reasons.items())),
         frames_decoded=sum(len(r.frames) for r in results),
@@ -270,6 +309,40 @@ def estimate_video_poses(
     )
 
 
+def video_verdict(clips: pl.DataFrame, judged: list[ClipPoses], probe: VideoProbe | None,
+                  unreadable: str | None, min_frames: int) -> dict[str, Any]:
+    """The `video_poses` row (partition columns out): what this stage made of the video.
+
+    The first that applies: unreadable (the file, or every candidate clip, cannot be decoded),
+    too short (fewer frames than one step of the models), no speech (the speaker stage wrote
+    no turn), no candidate clip (it dropped every turn), else its clips were judged.
+    """
+    n_frames = 0 if probe is None else int(probe.n_frames or 0)
+    kept = sum(c.verdict.kept for c in judged)
+    row = {"n_frames": n_frames, "clips_judged": len(judged), "clips_kept": kept,
+           "frames_written": sum(c.n_frames for c in judged)}
+    bad = [c for c in judged if c.verdict.drop_reason == UNREADABLE]
+    if probe is None or (judged and len(bad) == len(judged)):
+        return {"verdict": VIDEO_UNREADABLE, "detail": unreadable, **row}
+    if probe.n_frames is not None and probe.n_frames < min_frames:
+        return {"verdict": VIDEO_TOO_SHORT, "detail": (
+            f"{probe.duration_s:.2f} s long: {probe.n_frames} frame(s) at {FPS:g} fps, fewer "
+            f"than one step of the models ({min_frames} frames)"), **row}
+    if clips.height == 0:
+        return {"verdict": NO_SPEECH, "detail": (
+            "the speaker stage found no speech turn in this video (its clips partition is "
+            "empty; if segment_speakers has not run on it, run it first)"), **row}
+    if not judged:
+        reasons = Counter(clips.get_column("drop_reason").fill_null("?").to_list())
+        listed = ", ".join(f"{n} {r!r}" for r, n in sorted(reasons.items()))
+        return {"verdict": NO_CANDIDATE, "detail": (
+            f"the speaker stage dropped all {clips.height} clip(s): {listed}"), **row}
+    detail = None
+    if bad:
+        detail = f"{len(bad)} of {len(judged)} clip(s) unreadable: {unreadable}"
+    return {"verdict": JUDGED, "detail": detail, **row}
+
+
 def verdict_rows(judged: list[ClipPoses]) -> list[dict[str, Any]]:
     """The `clip_poses` rows (partition columns out) of the judged clips."""
     return [{"clip_id": c.clip_id, "kept": c.verdict.kept, "drop_reason": c.verdict.drop_reason,
@@ -278,16 +351,26 @@ def verdict_rows(judged: list[ClipPoses]) -> list[dict[str, Any]]:
 
 
 def write_pose_outputs(show: str, video_id: str, poses: pa.Table | list, verdicts: Any,
-                       settings: Settings) -> tuple[io.WriteResult, io.WriteResult]:
-    """The one writer of `poses` and `clip_poses`: replace one video's frames and verdicts.
+                       settings: Settings, video: dict[str, Any] | None = None
+                       ) -> tuple[io.WriteResult, io.WriteResult, io.WriteResult]:
+    """The one writer of `poses`, `clip_poses` and `video_poses`: one video's frames and verdicts.
 
     The Synth Show's ground-truth mode writes its known poses through here too. A video with
     no kept clip gets an empty `poses` partition (an earlier run's rows are removed).
+    video: the `video_poses` row; None = "clips judged", counted from `verdicts` and `poses`.
     """
+    if video is None:
+        listed = verdicts.to_pylist() if isinstance(verdicts, pa.Table) else list(verdicts)
+        frames = sum(int(v["n_frames"]) for v in listed)
+        video = {"verdict": JUDGED, "detail": None, "n_frames": frames,
+                 "clips_judged": len(listed), "clips_kept": sum(bool(v["kept"]) for v in listed),
+                 "frames_written": frames}
     poses_written = io.write_partition(POSES, poses, settings, show=show, video_id=video_id)
     verdicts_written = io.write_partition(CLIP_POSES, verdicts, settings, show=show,
                                           video_id=video_id)
-    return poses_written, verdicts_written
+    video_written = io.write_partition(VIDEO_POSES, [video], settings, show=show,
+                                       video_id=video_id)
+    return poses_written, verdicts_written, video_written
 
 
 def _run_with_progress(jobs: list[RangeJob], workers: int,
@@ -338,12 +421,22 @@ def estimate_poses(
     host_side: HostSide = "left",
     progress: bool = False,
 ) -> PoseStageResult:
-    """Stage: poses of both people in one video's candidate clips; clips kept or dropped."""
-    result = estimate_video_poses(show, video_id, settings, config, host_side, progress=progress)
-    get_run_logger().info(
-        "%s/%s: %d/%d clips kept (dropped: %s), %d frames decoded, %d frames written, "
+    """Stage: poses of both people in one video's candidate clips; clips kept or dropped.
+
+    A video that cannot be decoded is retried (decoding can fail transiently); on the last
+    attempt it is recorded as "unreadable" instead, so one bad file never fails the build.
+    """
+    context = TaskRunContext.get()
+    last_attempt = context is None or context.task_run.run_count > context.task.retries
+    result = estimate_video_poses(show, video_id, settings, config, host_side, progress=progress,
+                                  raise_unreadable=not last_attempt)
+    logger = get_run_logger()
+    if result.detail is not None:
+        logger.warning("%s/%s: %s: %s", show, video_id, result.verdict, result.detail)
+    logger.info(
+        "%s/%s: %s, %d/%d clips kept (dropped: %s), %d frames decoded, %d frames written, "
         "%d swaps repaired, %.1f s (%.1f frames/s, %.0f ms CPU per frame)", show, video_id,
-        result.clips_kept, result.clips_judged, result.drop_reasons or "none",
+        result.verdict, result.clips_kept, result.clips_judged, result.drop_reasons or "none",
         result.frames_decoded, result.frames_written, result.swaps_repaired, result.seconds,
         result.frames_decoded / max(result.seconds, 1e-9),
         1000 * result.cpu_s / max(result.frames_decoded, 1),

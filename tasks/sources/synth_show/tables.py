@@ -163,8 +163,8 @@ def write_ground_truth_tables(
         video = truth.video_id
         written["clips"].append(write_clips(name, video, clip_rows(truth, name), settings))
         written["words"].append(write_words(name, video, word_rows(truth, name), settings))
-        poses, verdicts = write_pose_outputs(name, video, pose_table(truth, name),
-                                             clip_pose_rows(truth), settings)
+        poses, verdicts, _ = write_pose_outputs(name, video, pose_table(truth, name),
+                                                clip_pose_rows(truth), settings)
         written["poses"].append(poses)
         written["clip_poses"].append(verdicts)
     return written

@@ -57,3 +57,12 @@ def fake_estimate(job: RangeJob) -> RangeResult:
 def dying_estimate(job: RangeJob) -> RangeResult:
     """A worker that dies mid-job (killed, out of memory)."""
     os._exit(3)
+
+
+def fake_estimate_failing_after(job: RangeJob) -> RangeResult:
+    """fake_estimate, but a range starting in frames 50-99 cannot be decoded (a damaged stretch)."""
+    from tasks.pose.decode import VideoDecodeError
+
+    if 50 <= job.frames.first < 100:
+        raise VideoDecodeError(f"{job.media_path}: decoding failed near frame 50")
+    return fake_estimate(job)

@@ -37,7 +37,11 @@ def test_not_two_people() -> None:
     assert judge_clip(50, lm, vis, MOVING, SIZE,
                       ClipFilterConfig(min_two_person_fraction=0.8)).kept
     empty = judge_clip(0, lm[:0], vis[:0], MOVING[:0], SIZE, CONFIG)
-    assert empty.drop_reason == filters.NOT_TWO_PEOPLE and empty.two_person_fraction == 0.0
+    assert empty.drop_reason == filters.TOO_SHORT and empty.two_person_fraction == 0.0
+    # fewer frames than one step of the models (10) come before every other rule
+    assert judge_clip(9, lm[:9], vis[:9], MOVING[:9], SIZE, CONFIG).drop_reason == \
+        filters.TOO_SHORT
+    assert judge_clip(9, lm[:9], vis[:9], MOVING[:9], SIZE, ClipFilterConfig(min_frames=5)).kept
 
 
 def test_person_too_small() -> None:

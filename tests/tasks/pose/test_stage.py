@@ -114,3 +114,80 @@ def test_only_decode_errors_are_retried() -> None:
 
     assert _retry_on_decode_error(None, None, Failed(data=VideoDecodeError("truncated")))
     assert not _retry_on_decode_error(None, None, Failed(data=InputError("no clips")))
+
+
+# --- a verdict for every video and clip -------------------------------------------------------
+
+def _verdict(settings: Settings, video_id: str = "vid") -> dict:
+    rows = io.read("video_poses", settings, show="show", video_id=video_id)
+    assert rows.height == 1
+    return rows.row(0, named=True)
+
+
+def test_a_video_without_speech_gets_a_verdict(settings: Settings, tmp_path: Path) -> None:
+    media = write_video(tmp_path / "quiet.mp4",
+                        (np.zeros((72, 128, 3), np.uint8) for _ in range(50)), 25)
+    register_video(settings, "show", "vid", media, [])  # the speaker stage found no turn
+    result = run(settings)
+    assert (result.verdict, result.clips_judged) == ("no speech", 0)
+    row = _verdict(settings)
+    assert row["verdict"] == "no speech" and "no speech turn" in row["detail"]
+    assert row["n_frames"] == 50 and row["clips_judged"] == 0
+    assert io.read("clip_poses", settings, show="show", video_id="vid").height == 0
+    assert io.read("poses", settings, show="show", video_id="vid").height == 0
+
+
+def test_a_video_whose_turns_were_all_dropped(settings: Settings, video: str) -> None:
+    clips = read_clips(settings, "show", "vid").with_columns(
+        pl.lit(False).alias("kept"), pl.lit("a third voice").alias("drop_reason"))
+    io.write_partition("clips", clips, settings, show="show", video_id="vid")
+    result = run(settings)
+    assert result.verdict == "no candidate clip"
+    assert _verdict(settings)["detail"] == "the speaker stage dropped all 3 clip(s): " \
+                                           "3 'a third voice'"
+
+
+def test_a_one_frame_video_is_too_short(settings: Settings, tmp_path: Path) -> None:
+    media = write_video(tmp_path / "one.mp4", iter([np.zeros((72, 128, 3), np.uint8)]), 25)
+    register_video(settings, "show", "vid", media, [(0.0, 0.04, "host")])
+    result = run(settings)
+    assert result.verdict == "too short" and result.frames_decoded == 0
+    row = _verdict(settings)
+    assert row["n_frames"] == 1 and "1 frame(s)" in row["detail"]
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid")
+    assert verdicts["drop_reason"].to_list() == ["too short"]
+
+
+def test_a_clip_shorter_than_one_step_is_too_short(settings: Settings, video: str) -> None:
+    register_video(settings, "show", "vid", Path(io.read("videos", settings, show="show")
+                                                 ["media_path"][0]),
+                   [(0.0, 2.0, "host"), (2.0, 2.2, "guest")])
+    result = run(settings)
+    assert result.verdict == "clips judged" and result.drop_reasons == {"too short": 1}
+
+
+def test_an_unreadable_video_gets_a_verdict(settings: Settings, tmp_path: Path) -> None:
+    from tasks.pose.decode import VideoDecodeError
+
+    good = write_video(tmp_path / "good.mp4", (np.zeros((72, 128, 3), np.uint8) for _ in range(50)))
+    register_video(settings, "show", "vid", good, [(0.0, 1.0, "host"), (1.0, 2.0, "guest")])
+    good.write_bytes(b"this is not a video any more")  # corrupted after the download
+    with pytest.raises(VideoDecodeError):
+        estimate_video_poses("show", "vid", settings, CONFIG, "left", estimate=fake_estimate,
+                             raise_unreadable=True)
+    result = run(settings)
+    assert result.verdict == "unreadable"
+    row = _verdict(settings)
+    assert "cannot open video" in row["detail"] and row["n_frames"] == 0
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid")
+    assert verdicts["drop_reason"].to_list() == ["unreadable", "unreadable"]
+
+
+def test_one_undecodable_range_costs_only_its_clip(settings: Settings, video: str) -> None:
+    from tests.tasks.pose.fakes import fake_estimate_failing_after
+
+    result = estimate_video_poses("show", "vid", settings, CONFIG, "left",
+                                  estimate=fake_estimate_failing_after)
+    assert result.verdict == "clips judged"
+    assert result.drop_reasons == {"not two people": 1, "unreadable": 1}  # c0002 has 1 person
+    assert "1 of 3 clip(s) unreadable" in _verdict(settings)["detail"]
