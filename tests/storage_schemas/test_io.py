@@ -67,7 +67,7 @@ def test_each_column_invariant_rejects_a_bad_row(
 ) -> None:
     spec = TABLES[name]
     rows = valid_rows(spec)
-    rows[1][column] = bad
+    rows[-1][column] = bad  # the last row (a one-row-per-partition table has one)
     with pytest.raises((InvariantError, SchemaError)) as info:
         io.write_partition(spec, rows, settings, **partition_of(spec))
     text = str(info.value)
