@@ -33,11 +33,12 @@ from tasks.pose.stage import remove_pose_outputs
 REMOVERS: dict[str, Callable[[str, str, Settings], int]] = {
     "samples": remove_samples,
     "poses_normalized": remove_normalized,
-    "poses+clip_poses": remove_pose_outputs,
+    "poses+clip_poses+video_poses": remove_pose_outputs,
     "words": remove_words,
     "clips": remove_clips,
 }
-PER_VIDEO_TABLES = ("clips", "words", "clip_poses", "poses", "poses_normalized", "samples")
+PER_VIDEO_TABLES = ("clips", "words", "clip_poses", "video_poses", "poses", "poses_normalized",
+                    "samples")
 
 
 @dataclass(frozen=True)
