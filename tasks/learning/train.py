@@ -30,8 +30,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,6 +53,7 @@ from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD
 from tasks.core import mlflow_store
 from tasks.core.caching import canonical, stage_cache
 from tasks.learning import registry
+from tasks.learning.determinism import deterministic, seeded_global_rng
 from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
 
 log = logging.getLogger(__name__)
@@ -155,23 +155,9 @@ class FitResult:
     resumed_from: int  # epochs already done when this call started (0: fresh)
 
 
-@contextmanager
-def deterministic(num_threads: int) -> Iterator[None]:
-    """Deterministic torch algorithms and `num_threads` threads inside the block (restored)."""
-    previous = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(num_threads)
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous[0])
-        torch.set_num_threads(previous[1])
-
-
 def seeded_model(kind: str, config: TrainConfig) -> nn.Module:
-    """A fresh model initialised from `config.seed` without touching the global RNG."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
+    """A fresh model initialised from `config.seed`; the global RNG is left as it was."""
+    with seeded_global_rng(config.seed):
         return build_model(kind, config.model)
 
 
