@@ -29,6 +29,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 from prefect import get_run_logger, task
+from prefect.context import TaskRunContext
 
 from storage_schemas import get_table, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
