@@ -53,7 +53,8 @@ def test_the_project_keeps_every_contract(tmp_path: Path) -> None:
      "storage_schemas.core is the leaf"),
     ("tasks/gesture/normalize.py", "import tasks.learning.samples  # noqa",
      "tasks/ is layered as the pipeline"),
-    ("tasks/audio/speakers.py", "import flows.runtime  # noqa", "tasks imports no flows"),
+    ("tasks/audio/speakers/stage.py", "import flows.runtime  # noqa",
+     "tasks imports no flows"),
 ])
 def test_a_forbidden_import_breaks_its_contract(tmp_path: Path, module: str, statement: str,
                                                 contract: str) -> None:

@@ -1,0 +1,71 @@
+"""Speaker-change segmentation: cut a video's audio at every change of speaker (paper IV-A).
+
+silero-vad finds speech, resemblyzer embeds sliding windows of it at each window length (two by
+default), spectral clustering splits each length's windows into two voices, the lengths' votes
+are averaged (a long window that straddles a change of speaker, by the short windows' verdict,
+keeps no vote), a two-state Viterbi pass smooths the labels in time, and each change of speaker
+is cut in the deepest pause near it. The host is the cluster closest to the host's
+enrollment embedding; windows close to neither voice are a third voice ("other") and their clips
+are dropped with a reason. docs/design.md "Speaker change" has the measured study behind the
+choices.
+
+The package, one job per module:
+
+- `config`: `SegmentationConfig`, the manifest's `[segmentation]` settings;
+- `embedders`: the VAD and speaker-embedder interfaces and their real models;
+- `speech`: speech regions, embedding windows, pauses;
+- `clustering`: voices from windows, the host named, labels smoothed in time;
+- `turns`: labelled frames grouped into turns and cut in pauses;
+- `enrollment`: the host's voice from an enrollment sample;
+- `segment`: the whole method on one signal (`segment_audio`);
+- `stage`: the Prefect task `segment_speakers` and the `clips` rows;
+- `scoring`: label accuracy and boundary precision/recall against a reference.
+"""
+
+from tasks.audio.speakers.clustering import (
+    WindowScores,
+    cluster_two_voices,
+    frame_labels,
+    overlap_add,
+    pure_windows,
+    score_windows,
+    viterbi_two_states,
+)
+from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
+from tasks.audio.speakers.embedders import (
+    ResemblyzerEmbedder,
+    SileroVAD,
+    SpeakerEmbedder,
+    SpeakerModels,
+    VoiceActivityDetector,
+    shared_models,
+)
+from tasks.audio.speakers.enrollment import embed_enrollment, load_enrollment
+from tasks.audio.speakers.scoring import (
+    ReferenceTurn,
+    SegmentationScore,
+    read_rttm,
+    reference_changes,
+    score_segmentation,
+)
+from tasks.audio.speakers.segment import segment_audio
+from tasks.audio.speakers.speech import quietest_point, speech_regions, window_spans
+from tasks.audio.speakers.stage import (
+    DROP_OTHER,
+    clip_id,
+    clip_rows,
+    segment_speakers,
+    segment_video,
+    write_clips,
+)
+from tasks.audio.speakers.turns import Turn, turns_from_frames
+
+__all__ = [
+    "DROP_OTHER", "SAMPLE_RATE", "ReferenceTurn", "ResemblyzerEmbedder", "SegmentationConfig",
+    "SegmentationScore", "SileroVAD", "SpeakerEmbedder", "SpeakerModels", "Turn",
+    "VoiceActivityDetector", "WindowScores", "clip_id", "clip_rows", "cluster_two_voices",
+    "embed_enrollment", "frame_labels", "load_enrollment", "overlap_add", "pure_windows",
+    "quietest_point", "read_rttm", "reference_changes", "score_segmentation", "score_windows",
+    "segment_audio", "segment_speakers", "segment_video", "shared_models", "speech_regions",
+    "turns_from_frames", "viterbi_two_states", "window_spans", "write_clips",
+]

@@ -1,0 +1,95 @@
+"""Settings of speaker segmentation (paper IV-A): the manifest's `[segmentation]` table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from storage_schemas.core.errors import ConfigError
+
+SAMPLE_RATE = 16_000
+
+
+@dataclass(frozen=True)
+class SegmentationConfig:
+    """How audio is cut into speaker turns (manifest `[segmentation]`)."""
+
+    # silero-vad speech probability threshold; 0.5 is silero's own default.
+    vad_threshold: float = 0.5
+    # Embedding window lengths, scored together: a 1.6 s window (resemblyzer's training length)
+    # tells voices apart best, a 1.0 s one places changes more precisely and still separates
+    # sub-second turns ("Hello?"). On the real sample, two scales beat either alone
+    # (tests/benchmarks/bench_speakers.py). The shortest length votes everywhere; a longer
+    # window only where the shorter ones inside it agree on the voice (`pure_windows`).
+    windows_s: tuple[float, ...] = (1.0, 1.6)
+    # Window step.
+    hop_s: float = 0.2
+    # Resolution of the smoothed labels; windows' scores are overlap-added onto this grid.
+    frame_s: float = 0.05
+    # Cost of switching speaker in the Viterbi pass, in cosine-similarity margin x frames.
+    switch_penalty: float = 0.2
+    # A cut is moved to the quietest point within this distance of the label change.
+    pause_search_s: float = 0.3
+    # A voice (refined cluster centroid) at least this similar to the enrollment is the host's.
+    # When both voices pass (a monologue) or neither does (host absent) the video has one voice.
+    # Measured on the real sample and the Synth Show: the host's own voice 0.91-0.97, the other
+    # speaker's 0.57-0.82; 0.86 sits in the middle of the gap.
+    host_match: float = 0.86
+    # Speech whose similarity to both voices is below this is a third voice ("other").
+    other_threshold: float = 0.5
+    # Clips shorter than this are kept in the table but dropped (too short to learn a gesture).
+    min_clip_s: float = 1.0
+    # Longer turns are split at their deepest pause so one clip never exceeds this.
+    max_clip_s: float = 20.0
+    # Windows clustered at most (an even subsample of longer videos; all are scored).
+    max_cluster_windows: int = 2000
+    # Threads for torch inside one task; parallelism comes from running videos side by side.
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "windows_s", tuple(float(w) for w in self.windows_s))
+        problems = []
+        if not 0 < self.vad_threshold < 1:
+            problems.append(f"vad_threshold={self.vad_threshold} must lie in (0, 1)")
+        if not self.windows_s or not all(0.3 <= w <= 3.0 for w in self.windows_s):
+            problems.append(f"windows_s={list(self.windows_s)}: one or more lengths in "
+                            "[0.3, 3.0] seconds")
+        if not 0 < self.hop_s <= min(self.windows_s or (0,)):
+            problems.append(f"hop_s={self.hop_s} must lie in (0, shortest window]")
+        if not 0 < self.frame_s <= self.hop_s:
+            problems.append(f"frame_s={self.frame_s} must lie in (0, hop_s]")
+        if self.switch_penalty < 0:
+            problems.append(f"switch_penalty={self.switch_penalty} must be >= 0")
+        if self.pause_search_s < 0:
+            problems.append(f"pause_search_s={self.pause_search_s} must be >= 0")
+        if not -1 <= self.host_match <= 1:
+            problems.append(f"host_match={self.host_match} must lie in [-1, 1]")
+        if not -1 <= self.other_threshold <= 1:
+            problems.append(f"other_threshold={self.other_threshold} must lie in [-1, 1]")
+        if self.min_clip_s < 0 or self.max_clip_s <= self.min_clip_s:
+            problems.append(
+                f"min_clip_s={self.min_clip_s}, max_clip_s={self.max_clip_s}: need "
+                "0 <= min_clip_s < max_clip_s"
+            )
+        if self.max_cluster_windows < 10:
+            problems.append(f"max_cluster_windows={self.max_cluster_windows} must be >= 10")
+        if self.torch_threads < 1:
+            problems.append(f"torch_threads={self.torch_threads} must be >= 1")
+        if problems:
+            raise ConfigError("segmentation config: " + "; ".join(problems))
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, object], where: str) -> SegmentationConfig:
+        """Build from a manifest table; unknown keys are an error naming `where`."""
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown segmentation settings {unknown}; known: {sorted(known)}"
+            )
+        values = dict(values)
+        if isinstance(values.get("windows_s"), list):
+            values["windows_s"] = tuple(values["windows_s"])  # type: ignore[arg-type]
+        try:
+            return cls(**values)  # type: ignore[arg-type]
+        except (TypeError, ConfigError) as exc:
+            raise ConfigError(f"{where}: {exc}") from None

@@ -1,0 +1,160 @@
+"""The voice-activity detector and the speaker embedder behind small interfaces (paper IV-A).
+
+docs/architecture.md rule 9: the real models are the default, fakes serve unit tests only.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
+from tasks.audio.speakers.speech import window_spans
+
+
+class VoiceActivityDetector(Protocol):
+    frame_s: float
+
+    def speech_probability(self, wav: np.ndarray) -> np.ndarray:
+        """(T,) probability of speech for consecutive frames of `frame_s` seconds."""
+        ...
+
+
+class SpeakerEmbedder(Protocol):
+    def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
+        """(N, D) L2-normalised embeddings of wav[start:end] for spans (N, 2) in samples."""
+        ...
+
+
+class SileroVAD:
+    """silero-vad (shipped inside the silero-vad wheel), run over the whole signal at once."""
+
+    frame_s = 512 / SAMPLE_RATE  # silero's fixed chunk at 16 kHz
+
+    def __init__(self) -> None:
+        from silero_vad import load_silero_vad
+
+        self._model = load_silero_vad()
+
+    def speech_probability(self, wav: np.ndarray) -> np.ndarray:
+        import torch
+
+        self._model.reset_states()
+        with torch.inference_mode():
+            probs = self._model.audio_forward(torch.from_numpy(wav)[None], SAMPLE_RATE)
+        return probs[0].numpy().astype(np.float32)
+
+
+class ResemblyzerEmbedder:
+    """resemblyzer's GE2E voice encoder (weights ship in the wheel) on batched windows.
+
+    The mel spectrogram is computed once for the whole signal with torch (librosa's numba path
+    costs seconds on first use) using resemblyzer's parameters: 25 ms Hann window, 10 ms step,
+    40 mel bands of the power spectrum.
+    """
+
+    MEL_STEP = 160  # samples per mel frame (10 ms)
+
+    def __init__(self) -> None:
+        import librosa
+        import torch
+        from resemblyzer import VoiceEncoder
+        from resemblyzer import hparams as hp
+
+        self._encoder = VoiceEncoder("cpu", verbose=False)
+        self._n_fft = int(SAMPLE_RATE * hp.mel_window_length / 1000)
+        self._fbank = torch.from_numpy(
+            librosa.filters.mel(sr=SAMPLE_RATE, n_fft=self._n_fft, n_mels=hp.mel_n_channels)
+        ).float()
+        self._window = torch.hann_window(self._n_fft)
+        self._target_dbfs = hp.audio_norm_target_dBFS
+
+    # Frames per STFT block: a long video's full complex spectrogram would need ~10 MB per
+    # minute; blocks keep the peak small and give the same frames as one centred STFT.
+    MEL_BLOCK_FRAMES = 6000
+
+    def mel(self, wav: np.ndarray):
+        import torch
+
+        half = self._n_fft // 2
+        padded = torch.from_numpy(np.pad(wav, (half, half)))  # = center=True, constant padding
+        n_frames = len(wav) // self.MEL_STEP + 1
+        blocks = []
+        for first in range(0, n_frames, self.MEL_BLOCK_FRAMES):
+            last = min(first + self.MEL_BLOCK_FRAMES, n_frames)
+            chunk = padded[first * self.MEL_STEP:(last - 1) * self.MEL_STEP + self._n_fft]
+            spec = torch.stft(chunk, self._n_fft, self.MEL_STEP, window=self._window,
+                              center=False, return_complex=True)
+            blocks.append((self._fbank @ spec.abs() ** 2).T)
+        return torch.cat(blocks).contiguous()  # (frames, 40)
+
+    def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
+        import torch
+
+        if len(spans) == 0:
+            return np.zeros((0, 256), np.float32)
+        # resemblyzer normalises every utterance to -30 dBFS; one gain for the whole signal,
+        # measured on the windows to embed so silence does not inflate it.
+        speech = np.concatenate([wav[s:e] for s, e in spans[:: max(1, len(spans) // 64)]])
+        rms = float(np.sqrt(np.mean(speech.astype(np.float64) ** 2))) or 1e-9
+        gain = 10 ** ((self._target_dbfs - 20 * np.log10(rms)) / 20)
+        mel = self.mel((wav * gain).astype(np.float32))
+        frames = np.clip(np.round(spans / self.MEL_STEP).astype(int), 0, len(mel))
+        lengths = frames[:, 1] - frames[:, 0]
+        out = np.zeros((len(spans), 256), np.float32)
+        # An LSTM's output after k frames is the final state of the k-frame window with the
+        # same start: a short window that starts where a long one does costs nothing extra.
+        longest: dict[int, int] = {}
+        for (start, _), length in zip(frames, lengths, strict=True):
+            longest[start] = max(longest.get(start, 0), length)
+        encoder = self._encoder
+        with torch.inference_mode():
+            for length in sorted(set(longest.values())):
+                if length <= 0:
+                    continue
+                starts = [st for st, n in longest.items() if n == length]
+                batch = torch.stack([mel[st:st + length] for st in starts])  # (B, T, 40)
+                hidden, _ = encoder.lstm(batch)  # (B, T, 256): last layer's state per frame
+                row = {st: k for k, st in enumerate(starts)}
+                idx = [i for i, st in enumerate(frames[:, 0]) if st in row and lengths[i] > 0]
+                states = hidden[[row[frames[i, 0]] for i in idx],
+                                [int(lengths[i]) - 1 for i in idx]]  # (N, 256)
+                raw = encoder.relu(encoder.linear(states))
+                out[idx] = (raw / torch.norm(raw, dim=1, keepdim=True)).numpy()
+        return out
+
+
+@dataclass
+class SpeakerModels:
+    """The VAD and embedder, loaded once and shared by every video of a build."""
+
+    vad: VoiceActivityDetector
+    embedder: SpeakerEmbedder
+
+    @classmethod
+    def load(cls) -> SpeakerModels:
+        return cls(vad=SileroVAD(), embedder=ResemblyzerEmbedder())
+
+
+_THREAD = threading.local()
+
+
+def shared_models() -> SpeakerModels:
+    """This thread's VAD and embedder (silero keeps state between calls: one per thread)."""
+    if getattr(_THREAD, "models", None) is None:
+        _THREAD.models = SpeakerModels.load()
+    return _THREAD.models
+
+
+def embed_scales(wav: np.ndarray, regions: np.ndarray, models: SpeakerModels,
+                  config: SegmentationConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(spans_s, embeddings) per window length, embedded in one call (shared LSTM prefixes)."""
+    spans = [window_spans(regions, w, config.hop_s) for w in config.windows_s]
+    every = np.concatenate(spans)
+    embeddings = models.embedder.embed_windows(wav, np.round(every * SAMPLE_RATE).astype(int))
+    bounds = np.cumsum([0] + [len(x) for x in spans])
+    return [(x, embeddings[lo:hi]) for x, lo, hi in zip(spans, bounds[:-1], bounds[1:],
+                                                         strict=True)]

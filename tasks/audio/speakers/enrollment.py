@@ -1,0 +1,48 @@
+"""The host's voice from an enrollment sample (a file, a decoded video, or a span of one)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from storage_schemas.core.errors import InputError
+from tasks.audio.speakers.clustering import unit
+from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
+from tasks.audio.speakers.embedders import SpeakerModels, embed_scales
+from tasks.audio.speakers.speech import speech_regions
+
+
+def load_enrollment(path: str | Path, span: tuple[float, float] | None) -> np.ndarray:
+    """16 kHz samples of the host's enrollment: an audio/video file or decoded .npy, or a span."""
+    from tasks.audio.decode import decode_audio_file
+
+    path = Path(path)
+    if path.suffix == ".npy":
+        if not path.is_file():
+            raise InputError(f"host enrollment {path} does not exist; decode its video first")
+        samples = np.load(path, mmap_mode="r")
+        if span is not None:
+            samples = samples[int(span[0] * SAMPLE_RATE):int(span[1] * SAMPLE_RATE)]
+        wav = np.asarray(samples, dtype=np.float32)
+    else:
+        wav = decode_audio_file(path, start_s=span[0] if span else None,
+                                end_s=span[1] if span else None).samples
+    if len(wav) < SAMPLE_RATE:
+        raise InputError(f"host enrollment {path} {span or ''} holds {len(wav) / SAMPLE_RATE:.2f}"
+                         " s of audio; give at least 1 s (10-20 s of the host alone is best)")
+    return wav
+
+
+def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
+                     config: SegmentationConfig) -> np.ndarray:
+    """(D,) the host's voice: mean embedding of the speech windows of an enrollment sample."""
+    prob = models.vad.speech_probability(wav)
+    regions = speech_regions(prob, models.vad.frame_s, config.vad_threshold)
+    if len(regions) == 0:
+        raise InputError(
+            "host enrollment audio contains no speech (silero-vad found none): give a span or "
+            "file where the host is talking"
+        )
+    means = [e.mean(axis=0) for _, e in embed_scales(wav, regions, models, config)]
+    return unit(np.mean([unit(m) for m in means], axis=0))
