@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -10,9 +11,10 @@ from pathlib import Path
 import polars as pl
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
-from storage_schemas import TABLES, io, views
+from storage_schemas import TABLES, docs, io, views
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings, apply_offline_env
 
@@ -36,38 +38,100 @@ def settings_from_env() -> Settings:
     return Settings.from_env()
 
 
+@app.callback()
+def options(
+    data_root: str | None = typer.Option(
+        None, "--data-root", help="data root for this command: a folder or s3://bucket/prefix "
+        "(default: $GESTUREBOT_DATA, else ./data)"),
+) -> None:
+    """gesturebot: conversational body gestures for avatars and robots."""
+    if data_root:
+        # The one environment variable every stage, flow and worker process reads the data
+        # root from (storage_schemas.core.settings.Settings.from_env): set for this command.
+        os.environ["GESTUREBOT_DATA"] = data_root
+
+
+def _is_terminal() -> bool:
+    return sys.stdout.isatty()
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def print_table(title: str, header: list[str], rows: list[list[str]]) -> None:
+    """A rich table on a terminal; Markdown when stdout is a pipe or a file (never squeezed)."""
+    if not _is_terminal():
+        sys.stdout.write(f"## {title}\n\n{_markdown(header, rows)}\n")
+        return
+    console.print(f"\n[bold]{escape(title)}[/]", highlight=False)
+    view = Table()
+    for name in header:
+        view.add_column(name, overflow="fold")
+    for row in rows:
+        view.add_row(*(escape(c) for c in row))
+    console.print(view)
+
+
 @app.command()
 def tables(
     schema: bool = typer.Option(True, "--schema/--no-schema", help="print each table's columns"),
+    columns: bool = typer.Option(
+        False, "--columns", help="every column of every table and view: type, unit, meaning"),
+    name: str | None = typer.Argument(None, help="only this table or view"),
 ) -> None:
-    """List every table: rows, partitions and schema."""
+    """List every table: rows, partitions, version and schema (--columns: meanings and units)."""
+    if columns:
+        try:
+            documented = docs.column_docs(name)
+        except KeyError as exc:
+            fail(str(exc.args[0]))
+            return
+        for relation in dict.fromkeys(d.relation for d in documented):
+            spec = TABLES.get(relation) or views.VIEW_SPECS[relation]
+            kind = "table" if relation in TABLES else "view"
+            print_table(f"{relation} ({kind}): {spec.doc}",
+                        ["column", "type", "unit", "null", "meaning"],
+                        [[d.name, d.type, d.unit, "yes" if d.nullable else "", d.meaning]
+                         for d in documented if d.relation == relation])
+        return
     settings = settings_from_env()
-    view = Table(title=f"tables under {settings.data_root}")
-    view.add_column("table", no_wrap=True)
-    view.add_column("rows", justify="right")
-    view.add_column("partitions", justify="right")
-    view.add_column("version", justify="right")
-    view.add_column("partitioned by")
-    view.add_column("key")
-    for name, spec in TABLES.items():
+    rows = []
+    for table, spec in TABLES.items():
+        if name is not None and table != name:
+            continue
         version = io.table_version(spec, settings)
-        rows = io.scan(spec, settings).select(pl.len()).collect().item()
-        view.add_row(name, str(rows), str(len(io.partitions(spec, settings))),
+        count = io.scan(spec, settings).select(pl.len()).collect().item()
+        rows.append([table, str(count), str(len(io.partitions(spec, settings))),
                      "-" if version is None else str(version),
-                     "/".join(spec.partition_by) or "-", ", ".join(spec.primary_key))
-    console.print(view)
+                     "/".join(spec.partition_by) or "-", ", ".join(spec.primary_key)])
+    if name is not None and not rows:
+        fail(f"unknown table {name!r}; known tables: {', '.join(TABLES)}")
+    print_table(f"tables under {settings.data_root}",
+                ["table", "rows", "partitions", "version", "partitioned by", "key"], rows)
     if not schema:
         return
-    for name, spec in TABLES.items():
-        console.print(f"\n[bold]{name}[/]: {spec.doc}", highlight=False)
-        for column in spec.columns:
-            null = "" if column.nullable else " not null"
-            console.print(f"  {column.name}: {column.type}{null}", highlight=False)
+    for table, spec in TABLES.items():
+        if name is not None and table != name:
+            continue
+        print_table(f"{table}: {spec.doc}", ["column", "type", "unit", "null"],
+                    [[c.name, docs.type_name(c), c.unit or "", "yes" if c.nullable else ""]
+                     for c in spec.columns])
+    if name is None:
+        console.print("views: " + ", ".join(views.VIEW_SPECS) + " (gesturebot tables --columns)",
+                      highlight=False, markup=False)
 
 
 class OutputFormat(StrEnum):
+    auto = "auto"
     table = "table"
     csv = "csv"
+    markdown = "markdown"
     json = "json"
     parquet = "parquet"
 
@@ -75,7 +139,9 @@ class OutputFormat(StrEnum):
 @app.command()
 def query(
     sql: str = typer.Argument(..., help="polars SQL; every table and view by its name"),
-    format: OutputFormat = typer.Option(OutputFormat.table, "--format", "-f"),
+    format: OutputFormat = typer.Option(
+        OutputFormat.auto, "--format", "-f",
+        help="auto: a table on a terminal, CSV when piped or redirected"),
     output: Path | None = typer.Option(None, "--output", "-o", help="write to FILE"),
     limit: int = typer.Option(50, help="rows shown in table format (files get all rows)"),
 ) -> None:
@@ -83,8 +149,8 @@ def query(
     settings = settings_from_env()
     # Each table is read at its current committed version: a build committing meanwhile is
     # not seen half-way. Views (clip_status) are derived from the same snapshots.
-    frames = {name: io.scan(spec, settings) for name, spec in TABLES.items()}
-    context = pl.SQLContext({**frames, **{name: view(settings)
+    frames = {name: _indexable(io.scan(spec, settings)) for name, spec in TABLES.items()}
+    context = pl.SQLContext({**frames, **{name: _indexable(view(settings))
                                           for name, view in views.VIEWS.items()}})
     try:
         result = context.execute(sql, eager=True)
@@ -95,14 +161,20 @@ def query(
         return
     if format is OutputFormat.parquet and output is None:
         fail("--format parquet needs --output FILE")
+    if format is OutputFormat.auto:
+        format = OutputFormat.table if output is None and _is_terminal() else OutputFormat.csv
     if format is OutputFormat.table:
         if output is not None:
-            fail("--output needs --format csv, json or parquet")
+            fail("--output needs --format csv, markdown, json or parquet")
         with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
             console.print(str(result), highlight=False, soft_wrap=True)
         return
     if format is OutputFormat.csv:
         text = _flatten_nested(result).write_csv()
+    elif format is OutputFormat.markdown:
+        flat = _flatten_nested(result)
+        text = _markdown(flat.columns, [["" if v is None else str(v) for v in row]
+                                        for row in flat.iter_rows()])
     elif format is OutputFormat.json:
         text = result.write_json()
     else:
@@ -152,6 +224,13 @@ def synthesize(
                       highlight=False)
 
 
+def _indexable(frame: pl.LazyFrame) -> pl.LazyFrame:
+    """Fixed-size arrays as lists, so SQL subscripts work: `keypoints_3d[3 * k + a + 1]`
+    (1-based, as in every SQL dialect; polars SQL indexes lists only)."""
+    arrays = {c: t.inner for c, t in frame.collect_schema().items() if isinstance(t, pl.Array)}
+    return frame.with_columns(pl.col(c).cast(pl.List(inner)) for c, inner in arrays.items())
+
+
 def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:
     """CSV has no lists: list/array columns become JSON arrays in one text cell."""
     nested = [c for c, t in frame.schema.items() if isinstance(t, pl.List | pl.Array)]
@@ -170,9 +249,27 @@ from flows.commands import register  # noqa: E402
 register(app)
 
 
+def hoist_data_root(argv: list[str]) -> list[str]:
+    """`--data-root X` may follow the command (`gesturebot query ... --data-root X`): it is the
+    app-wide option, so move it in front of the command where typer expects it."""
+    rest, front, i = [], [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--data-root" and i + 1 < len(argv):
+            front += argv[i:i + 2]
+            i += 2
+            continue
+        if arg.startswith("--data-root="):
+            front.append(arg)
+        else:
+            rest.append(arg)
+        i += 1
+    return [*front, *rest]
+
+
 def main() -> None:
     try:
-        app()
+        app(args=hoist_data_root(sys.argv[1:]))
     except GesturebotError as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False)
         sys.exit(1)

@@ -1,4 +1,4 @@
-"""`gesturebot build | train | demo`: run a flow in this process (no server or worker needed).
+"""`gesturebot build | train | evaluate | retrain | demo`: a flow in this process (no worker).
 
 Prefect runs the flow against `PREFECT_API_URL` when it is set (the local server: the run shows
 in its UI) and an ephemeral API otherwise. `--task-runner dask` runs the tasks on a Dask
@@ -74,6 +74,45 @@ def train(
                      show=show, methods=tuple(method), learning_target=learning_target))
 
 
+def evaluate(
+    show: str = typer.Argument(..., help="show name (the `show` partition of the tables)"),
+    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
+    learning_target: str = typer.Option("both", help="host | guest | both"),
+    task_runner: TaskRunnerKind = RUNNER_OPTION,
+    dask_address: str | None = ADDRESS_OPTION,
+    workers: int = WORKERS_OPTION,
+) -> None:
+    """Run the evaluate flow: test-split scores beside the baselines, the paper's Tables I-IV.
+
+    Models already trained with these settings are reused (training is cached); missing ones
+    are trained first.
+    """
+    from flows.evaluate import evaluate as evaluate_flow
+    from flows.runtime import resolve_settings, run_flow
+
+    settings = resolve_settings()
+    _report(run_flow(evaluate_flow, settings, _runner(task_runner, dask_address, workers),
+                     show=show, methods=tuple(method), learning_target=learning_target))
+
+
+def retrain(
+    manifest: Path = typer.Argument(..., help="show manifest, e.g. infra/shows/synth.toml"),
+    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
+    learning_target: str = typer.Option("both", help="host | guest | both"),
+    task_runner: TaskRunnerKind = RUNNER_OPTION,
+    dask_address: str | None = ADDRESS_OPTION,
+    workers: int = WORKERS_OPTION,
+) -> None:
+    """Run the retrain flow: incremental build, train, evaluate, promote only models that win."""
+    from flows.retrain import retrain as retrain_flow
+    from flows.runtime import resolve_settings, run_flow
+
+    settings = resolve_settings()
+    _report(run_flow(retrain_flow, settings, _runner(task_runner, dask_address, workers),
+                     manifest=str(manifest), methods=tuple(method),
+                     learning_target=learning_target))
+
+
 def demo() -> None:
     """The end-to-end demo on a generated Synth Show (same as `make demo`)."""
     from flows.demo import main
@@ -83,5 +122,5 @@ def demo() -> None:
 
 def register(app: typer.Typer) -> None:
     """Add the pipeline commands to the `gesturebot` CLI."""
-    for command in (build, train, demo):
+    for command in (build, train, evaluate, retrain, demo):
         app.command()(command)

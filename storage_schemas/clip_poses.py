@@ -8,22 +8,23 @@ the same writer): one row per clip the speaker stage kept. `clips` is never rewr
 import polars as pl
 import pyarrow as pa
 
-from storage_schemas.table import Column, TableSpec, rule
+from storage_schemas.table import NO_UNIT, Column, TableSpec, rule
 
 TABLE = TableSpec(
     name="clip_poses",
     doc="The pose stage's verdict per judged clip: kept or the first broken filter rule.",
     columns=(
-        Column("show", pa.string()),
-        Column("video_id", pa.string()),
-        Column("clip_id", pa.string(), doc="the judged clip (clips.clip_id)"),
-        Column("kept", pa.bool_(), doc="both people usable: the clip's frames are in `poses`"),
+        Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
+        Column("video_id", pa.string(), doc="the clip's video (videos.video_id)", unit=NO_UNIT),
+        Column("clip_id", pa.string(), doc="the judged clip (clips.clip_id)", unit=NO_UNIT),
+        Column("kept", pa.bool_(), doc="both people usable: the clip's frames are in `poses`",
+               unit=NO_UNIT),
         Column("drop_reason", pa.string(), nullable=True,
-               doc="the first pose filter the clip broke (tasks/pose/filters.py)"),
+               doc="the first pose filter the clip broke (tasks/pose/filters.py)", unit=NO_UNIT),
         Column("n_frames", pa.int32(), bounds=(0, None),
-               doc="frames with both people written to `poses` (0 when dropped)"),
+               doc="frames with both people written to `poses` (0 when dropped)", unit="frames"),
         Column("two_person_fraction", pa.float32(), bounds=(0, 1),
-               doc="fraction of the clip's frames where both people were tracked"),
+               doc="fraction of the clip's frames where both people were tracked", unit="0-1"),
     ),
     primary_key=("clip_id",),
     partition_by=("show", "video_id"),

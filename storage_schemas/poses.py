@@ -4,7 +4,7 @@ import pyarrow as pa
 
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.core.vocab import ROLES
-from storage_schemas.table import Column, TableSpec, increasing, keypoints
+from storage_schemas.table import NO_UNIT, Column, TableSpec, increasing, keypoints
 
 SOURCES = ("mediapipe", "ground_truth")
 
@@ -15,23 +15,35 @@ TABLE = TableSpec(
         "coordinates (x, y per keypoint), 3D in metres in the paper's frame (z up), visibility."
     ),
     columns=(
-        Column("show", pa.string()),
-        Column("video_id", pa.string()),
-        Column("clip_id", pa.string()),
-        Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video"),
-        Column("time_s", pa.float64(), bounds=(0, None)),
-        Column("role", pa.string(), choices=ROLES),
-        Column("track_id", pa.int32(), doc="tracker identity within the clip"),
-        Column("speaking", pa.bool_(), doc="this person is the clip's speaker"),
+        Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
+        Column("video_id", pa.string(), doc="the frame's video (videos.video_id)", unit=NO_UNIT),
+        Column("clip_id", pa.string(), doc="the clip the frame belongs to (clips.clip_id)",
+               unit=NO_UNIT),
+        Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video",
+               unit="frames"),
+        Column("time_s", pa.float64(), bounds=(0, None),
+               doc="frame / 25 fps: time from the start of the video", unit="s"),
+        Column("role", pa.string(), choices=ROLES, doc="whose keypoints: host | guest",
+               unit=NO_UNIT),
+        Column("track_id", pa.int32(), doc="tracker identity within the clip", unit=NO_UNIT),
+        Column("speaking", pa.bool_(), doc="this person is the clip's speaker", unit=NO_UNIT),
         Column("keypoints_2d", keypoints(2 * N_KEYPOINTS),
-               doc="(12, 2) row-major, x / width and y / height (a joint off screen falls "
-                   "slightly outside [0, 1]; its visibility is low)"),
+               doc="(12, 2) row-major in SKELETON order, x / width and y / height (a joint off "
+                   "screen falls slightly outside [0, 1]; its visibility is low); by name in "
+                   "the view `pose_keypoints`",
+               unit="image fraction"),
         Column("keypoints_3d", keypoints(3 * N_KEYPOINTS),
-               doc="(12, 3) row-major, metres, the paper's frame (z up); source mediapipe: "
-                   "hip-centred world landmarks (x, z, -y)"),
-        Column("visibility", keypoints(N_KEYPOINTS), bounds=(0, 1)),
-        Column("swap_repaired", pa.bool_(), doc="tracker swapped identities back in this frame"),
-        Column("source", pa.string(), choices=SOURCES),
+               doc="(12, 3) row-major in SKELETON order, the paper's frame (z up); source "
+                   "mediapipe: hip-centred world landmarks (x, z, -y); by name in the view "
+                   "`pose_keypoints`",
+               unit="m"),
+        Column("visibility", keypoints(N_KEYPOINTS), bounds=(0, 1),
+               doc="(12,) per keypoint, MediaPipe's visibility (a derived keypoint: the "
+                   "minimum of its sources)", unit="0-1"),
+        Column("swap_repaired", pa.bool_(), doc="tracker swapped identities back in this frame",
+               unit=NO_UNIT),
+        Column("source", pa.string(), choices=SOURCES,
+               doc="mediapipe (pose stage) | ground_truth (Synth Show fast mode)", unit=NO_UNIT),
     ),
     primary_key=("clip_id", "role", "frame"),
     partition_by=("show", "video_id"),

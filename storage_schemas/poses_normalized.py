@@ -4,26 +4,40 @@ import pyarrow as pa
 
 from storage_schemas.core.skeleton import FRAME_DIM
 from storage_schemas.core.vocab import METHODS, ROLES
-from storage_schemas.table import Column, TableSpec, increasing, keypoints
+from storage_schemas.table import NO_UNIT, Column, TableSpec, increasing, keypoints
 
 TABLE = TableSpec(
     name="poses_normalized",
     doc="36-D features per frame and person for each normalisation method; `valid` + `flags`.",
     columns=(
-        Column("method", pa.string(), choices=METHODS),
-        Column("show", pa.string()),
-        Column("video_id", pa.string()),
-        Column("clip_id", pa.string()),
-        Column("frame", pa.int32(), bounds=(0, None)),
-        Column("time_s", pa.float64(), bounds=(0, None)),
-        Column("role", pa.string(), choices=ROLES),
-        Column("speaking", pa.bool_()),
-        Column("features", keypoints(FRAME_DIM), doc="(12, 3) row-major, flattened"),
-        Column("theta", pa.float32(), doc="rotation angle about z (rad), paper eq. 1"),
-        Column("valid", pa.bool_(), doc="false when the frame is degenerate (see flags)"),
+        Column("method", pa.string(), choices=METHODS,
+               doc="normalisation (paper IV-E): individual | global | vector", unit=NO_UNIT),
+        Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
+        Column("video_id", pa.string(), doc="the frame's video (videos.video_id)", unit=NO_UNIT),
+        Column("clip_id", pa.string(), doc="the clip the frame belongs to (clips.clip_id)",
+               unit=NO_UNIT),
+        Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video",
+               unit="frames"),
+        Column("time_s", pa.float64(), bounds=(0, None),
+               doc="frame / 25 fps: time from the start of the video", unit="s"),
+        Column("role", pa.string(), choices=ROLES, doc="whose keypoints: host | guest",
+               unit=NO_UNIT),
+        Column("speaking", pa.bool_(), doc="this person is the clip's speaker", unit=NO_UNIT),
+        Column("features", keypoints(FRAME_DIM),
+               doc="(12, 3) row-major in SKELETON order, flattened: individual/global scaled "
+                   "per axis into [0, 1] (global: val/test may leave it), vector: unit vector "
+                   "from the parent keypoint (belly 0); by name in `pose_features`",
+               unit="dimensionless"),
+        Column("theta", pa.float32(), doc="rotation angle about z applied (paper eq. 1)",
+               unit="rad"),
+        Column("valid", pa.bool_(), doc="false when the frame is degenerate (see flags)",
+               unit=NO_UNIT),
         Column("flags", pa.int32(),
-               doc="bit mask of degeneracy reasons (tasks.gesture.normalize.Flag)"),
-        Column("stats_id", pa.string(), nullable=True, doc="normalization_stats row (global)"),
+               doc="bit mask of degeneracy reasons (tasks.gesture.normalize.Flag: 1 NON_FINITE, "
+                   "2 COINCIDENT_SHOULDERS, 4 ZERO_LENGTH_BONE, 8 ZERO_RANGE, 16 LOW_VISIBILITY)",
+               unit="bit mask"),
+        Column("stats_id", pa.string(), nullable=True,
+               doc="normalization_stats row used (global method; null otherwise)", unit=NO_UNIT),
     ),
     primary_key=("method", "clip_id", "role", "frame"),
     partition_by=("method", "show", "video_id"),

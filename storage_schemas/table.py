@@ -18,9 +18,19 @@ from storage_schemas.core.errors import SchemaError
 SAMPLE_ROWS = 3  # offending rows quoted in an error message
 
 
+# The unit of a column that is not a quantity (an id, a label, a flag, a path, text).
+NO_UNIT = "-"
+
+
 @dataclass(frozen=True)
 class Column:
-    """One declared column. `choices` and `bounds` become invariants automatically."""
+    """One declared column. `choices` and `bounds` become invariants automatically.
+
+    `doc` says what the column means and `unit` what its numbers are measured in ("s", "m",
+    "frames", "rad", a fraction "0-1", ...; `NO_UNIT` for ids, labels, flags and text). Both are
+    required of every column (tests/storage_schemas/test_table_docs.py) and published in
+    docs/tables.md and `gesturebot tables --columns`.
+    """
 
     name: str
     type: pa.DataType
@@ -28,6 +38,7 @@ class Column:
     doc: str = ""
     choices: tuple[str, ...] | None = None
     bounds: tuple[float | None, float | None] | None = None  # inclusive [lo, hi]
+    unit: str | None = None
 
     @property
     def field(self) -> pa.Field:

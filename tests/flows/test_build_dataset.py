@@ -100,3 +100,46 @@ def test_a_changed_setting_recomputes_only_what_depends_on_it(
     assert {s for (stage, _), s in seen.items() if stage in (*PER_VIDEO, "normalize_poses",
                                                              "train_word_vectors")} == {"Cached"}
     assert seen[("build_samples", "tiny")] == "Completed"
+
+
+def _readme_queries() -> list[list[str]]:
+    """Every `gesturebot query ...` line of the README, as argv (a trailing `| cmd` dropped)."""
+    import shlex
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    lines = [line.strip() for line in readme.splitlines()]
+    found = []
+    for line in lines:
+        words = shlex.split(line, comments=True) if "gesturebot query" in line else []
+        if words and words[0].endswith("gesturebot") and words[1] == "query":
+            found.append(words[1:words.index("|")] if "|" in words else words[1:])
+    return found
+
+
+def test_every_readme_query_returns_rows_on_a_built_show(
+        prefect_harness, shared: Settings, root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+
+    import polars as pl
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    queries = _readme_queries()
+    assert len(queries) >= 6, queries
+    monkeypatch.setenv("GESTUREBOT_DATA", shared.data_root)
+    runner = CliRunner()
+    for argv in queries:
+        if "--output" in argv:  # a file: written into the test's folder, then read back
+            out = root / "readme-query.parquet"
+            at = argv.index("--output") + 1
+            argv = [*argv[:at], str(out), *argv[at + 1:]]
+            result = runner.invoke(app, argv)
+            assert result.exit_code == 0, (argv, result.output)
+            assert pl.read_parquet(out).height > 0, argv
+            continue
+        plain = [a for i, a in enumerate(argv) if a not in ("--format", "-f")
+                 and (i == 0 or argv[i - 1] not in ("--format", "-f"))]
+        result = runner.invoke(app, [*plain, "--format", "json"])
+        assert result.exit_code == 0, (argv, result.output)
+        assert json.loads(result.stdout), f"no rows: {' '.join(argv)}"
