@@ -371,8 +371,9 @@ def write_pose_outputs(show: str, video_id: str, poses: pa.Table | list, verdict
 
 def remove_pose_outputs(show: str, video_id: str, settings: Settings) -> int:
     """Remove a withdrawn video's frames and verdicts (one commit per table); rows removed."""
-    return sum(io.delete_where(table, settings, show=show, video_id=video_id)
-               for table in (POSES, CLIP_POSES, VIDEO_POSES))
+    return (io.delete_where(POSES, settings, show=show, video_id=video_id)
+            + io.delete_where(CLIP_POSES, settings, show=show, video_id=video_id)
+            + io.delete_where(VIDEO_POSES, settings, show=show, video_id=video_id))
 
 
 def _run_with_progress(jobs: list[RangeJob], workers: int,
