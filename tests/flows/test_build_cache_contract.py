@@ -13,6 +13,7 @@ from pathlib import Path
 
 import polars as pl
 import pytest
+from polars.testing import assert_frame_equal
 
 from flows.build_dataset import BuildSummary, build_dataset
 from flows.runtime import run_flow
@@ -59,15 +60,25 @@ def snapshot(settings: Settings) -> dict[str, pl.DataFrame]:
     for name, spec in TABLES.items():
         frame = io.read(name, settings)
         frame = frame.drop([c for c in frame.columns if c in WALL_CLOCK])
-        key = [c for c in (*spec.partition_by, *spec.primary_key) if c in frame.columns]
+        key = [c for c in dict.fromkeys((*spec.partition_by, *spec.primary_key))
+               if c in frame.columns]
         out[name] = frame.sort(key) if key else frame
     return out
 
 
 def assert_same_tables(before: dict[str, pl.DataFrame], after: dict[str, pl.DataFrame],
                        tables: tuple[str, ...] | None = None) -> None:
+    """Same rows; floats within 1e-5 relative (a re-estimated video's keypoints may differ in
+    their last bits: the pose model's threaded kernels need not sum in the same order)."""
     for name in tables or tuple(before):
-        assert after[name].equals(before[name]), f"table {name} differs after the rebuild"
+        assert after[name].height == before[name].height, (
+            f"table {name}: {after[name].height} rows after the rebuild, "
+            f"{before[name].height} before")
+        try:
+            assert_frame_equal(after[name], before[name], check_exact=False, rel_tol=1e-5,
+                               abs_tol=1e-6)
+        except AssertionError as exc:
+            raise AssertionError(f"table {name} differs after the rebuild: {exc}") from None
 
 
 def ran(seen: dict[tuple[str, str], str]) -> set[tuple[str, str]]:
