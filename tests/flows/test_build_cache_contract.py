@@ -54,12 +54,13 @@ def build(settings: Settings, manifest: Path) -> dict[tuple[str, str], str]:
     return {(o.stage, o.item): o.state for o in summary.outcomes}
 
 
-def snapshot(settings: Settings) -> dict[str, pl.DataFrame]:
-    """Every table's rows in a canonical order, wall-clock columns left out."""
+def snapshot(settings: Settings, leave_out: frozenset[str] = frozenset()
+             ) -> dict[str, pl.DataFrame]:
+    """Every table's rows in a canonical order, wall-clock columns (and `leave_out`) left out."""
     out = {}
     for name, spec in TABLES.items():
         frame = io.read(name, settings)
-        frame = frame.drop([c for c in frame.columns if c in WALL_CLOCK])
+        frame = frame.drop([c for c in frame.columns if c in WALL_CLOCK | leave_out])
         key = [c for c in dict.fromkeys((*spec.partition_by, *spec.primary_key))
                if c in frame.columns]
         out[name] = frame.sort(key) if key else frame

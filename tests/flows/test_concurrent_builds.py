@@ -43,4 +43,7 @@ def test_two_concurrent_builds_of_one_show_leave_the_tables_of_one_build(
     once = Settings(data_root=str(tmp_path / "once"))
     state = run_flow(build_dataset, once, manifest=str(manifest))
     assert state.is_completed(), state.message
-    assert_same_tables(snapshot(once), snapshot(twice))
+    # Two data roots render their own episode files: compare what the pipeline made of them, not
+    # the encoder's bytes.
+    media = frozenset({"sha256", "size_bytes"})
+    assert_same_tables(snapshot(once, media), snapshot(twice, media))
