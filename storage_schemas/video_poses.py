@@ -9,7 +9,7 @@ the models, or its media could not be decoded. Per-clip verdicts are in `clip_po
 import polars as pl
 import pyarrow as pa
 
-from storage_schemas.table import Column, TableSpec, rule
+from storage_schemas.table import NO_UNIT, Column, TableSpec, rule
 
 # What the pose stage made of a video (first that applies, in this order).
 UNREADABLE = "unreadable"  # the media file cannot be opened or decoded
@@ -23,19 +23,22 @@ TABLE = TableSpec(
     name="video_poses",
     doc="The pose stage's verdict per video: its clips judged, or why there was nothing to judge.",
     columns=(
-        Column("show", pa.string()),
-        Column("video_id", pa.string()),
+        Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
+        Column("video_id", pa.string(), doc="the judged video (videos.video_id)", unit=NO_UNIT),
         Column("verdict", pa.string(), choices=VIDEO_VERDICTS,
-               doc="clips judged | unreadable | too short | no speech | no candidate clip"),
+               doc="clips judged | unreadable | too short | no speech | no candidate clip",
+               unit=NO_UNIT),
         Column("detail", pa.string(), nullable=True,
-               doc="what was seen, in words (the decode error, the duration, the drop reasons)"),
+               doc="what was seen, in words (the decode error, the duration, the drop reasons)",
+               unit=NO_UNIT),
         Column("n_frames", pa.int32(), bounds=(0, None),
-               doc="25 fps frames of the video (0 when unreadable)"),
+               doc="25 fps frames of the video (0 when unreadable)", unit="frames"),
         Column("clips_judged", pa.int32(), bounds=(0, None),
-               doc="rows this video has in clip_poses"),
-        Column("clips_kept", pa.int32(), bounds=(0, None)),
+               doc="rows this video has in clip_poses", unit="count"),
+        Column("clips_kept", pa.int32(), bounds=(0, None),
+               doc="of those, clips kept (clip_poses.kept)", unit="count"),
         Column("frames_written", pa.int32(), bounds=(0, None),
-               doc="frames with both people written to `poses`"),
+               doc="frames with both people written to `poses`", unit="frames"),
     ),
     primary_key=("video_id",),
     partition_by=("show", "video_id"),
