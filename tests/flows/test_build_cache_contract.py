@@ -27,6 +27,7 @@ pytestmark = pytest.mark.slow
 VIDEOS = ("tiny-7-e000", "tiny-7-e001")
 PER_VIDEO = ("decode_audio", "segment_speakers", "transcribe", "estimate_poses")
 SHOW_LEVEL = ("normalize_poses", "train_word_vectors", "build_samples")
+PER_VIDEO_TABLES = ("videos", "clips", "words", "clip_poses", "poses")
 # Columns written at build time (not content): left out when comparing tables.
 WALL_CLOCK = {"created_at", "ingested_at"}
 
@@ -129,7 +130,9 @@ def test_editing_a_module_reruns_exactly_the_stages_that_import_it(
     seen = build(shared, manifest)
     # splits decides train/val/test: the statistics, the word vectors and the samples
     assert ran(seen) == {(stage, "tiny") for stage in SHOW_LEVEL}
-    assert_same_tables(built, snapshot(shared))
+    # The per-video tables are untouched. (The statistics and word model ids name their code,
+    # so the show-level tables now carry new ids; undoing the edit brings the old ones back.)
+    assert_same_tables(built, snapshot(shared), PER_VIDEO_TABLES)
 
 
 def test_a_code_change_with_the_same_output_leaves_the_tables_identical(
