@@ -173,7 +173,7 @@ def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest:
 
 def test_a_video_withdrawn_from_the_manifest_leaves_every_table(
         built, shared: Settings, root: Path) -> None:
-    assert VIDEOS[1] in set(io.read("samples", shared, show="tiny").get_column("video_id"))
+    assert VIDEOS[1] in set(io.read("clips", shared, show="tiny").get_column("video_id"))
     fewer = tiny_manifest(root / "tiny-one.toml", episodes=1)  # episode e001 taken out
     seen = build(shared, fewer)
     assert (("decode_audio", VIDEOS[1])) not in seen
