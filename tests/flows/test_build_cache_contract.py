@@ -177,7 +177,8 @@ def test_a_video_withdrawn_from_the_manifest_leaves_every_table(
     fewer = tiny_manifest(root / "tiny-one.toml", episodes=1)  # episode e001 taken out
     seen = build(shared, fewer)
     assert (("decode_audio", VIDEOS[1])) not in seen
-    for name in ("clips", "words", "clip_poses", "poses", "poses_normalized", "samples"):
+    for name in ("clips", "words", "clip_poses", "video_poses", "poses", "poses_normalized",
+                 "samples"):
         left = set(io.read(name, shared, show="tiny").get_column("video_id"))
         assert left == {VIDEOS[0]}, (name, left)
     assert seen[("build_samples", "tiny")] == "Completed"
