@@ -9,7 +9,8 @@ two runs' cache records race. So `build-dataset` holds the show's build slot for
   on one machine, also `gesturebot build` runs that each start their own ephemeral Prefect API;
 - a **Prefect global concurrency limit** `build-dataset-<show>` of 1 slot: serialises builds
   that share a Prefect server (deployment runs on several workers and machines, S3 data roots,
-  where no lock file is taken). Its lease expires if the holder dies.
+  where no lock file is taken). Its lease (60 s, renewed while the build runs) expires if the
+  holder dies.
 
 The second build waits (logging who holds the slot) up to `wait_s`, then refuses with
 `ShowBusy` naming the holder.
@@ -37,6 +38,7 @@ log = logging.getLogger(__name__)
 
 LOCKS_DIR = "locks"
 POLL_S = 0.5
+LEASE_S = 60.0
 
 
 class ShowBusy(GesturebotError):
@@ -114,7 +116,10 @@ def _prefect_slot(show: str, wait_s: float | None,
     with get_client(sync_client=True) as client, suppress(ObjectAlreadyExists):
         client.upsert_global_concurrency_limit_by_name(name, limit=1)
     try:
-        with concurrency(name, occupy=1, timeout_seconds=wait_s, strict=True):
+        # A 60 s lease, renewed while the build runs: a build whose process died frees the
+        # slot within a minute.
+        with concurrency(name, occupy=1, timeout_seconds=wait_s, strict=True,
+                         lease_duration=LEASE_S):
             yield
     except TimeoutError:
         raise ShowBusy(
