@@ -17,12 +17,13 @@ from typing import Any
 from prefect import flow, unmapped
 
 from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, show_slot
 from storage_schemas.core.errors import ConfigError, GesturebotError
 from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio
 from tasks.audio.speakers import segment_speakers
 from tasks.audio.transcripts import transcribe
+from tasks.core.naming import flow_run_name
 from tasks.gesture.normalize import NormalizeConfig, normalize_poses
 from tasks.learning.samples import SampleConfig, build_samples_task
 from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
@@ -102,13 +103,21 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> li
             *outcomes("build_samples", [show], [samples])]
 
 
-@flow(name="build-dataset", task_runner=default_task_runner())
+@flow(name="build-dataset", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def build_dataset(manifest: str, data_root: str | None = None,
                   configs: ShowConfigs = DEFAULT_CONFIGS,
                   fail_on_branch_error: bool = True) -> BuildSummary:
     """Build every table of one show manifest; the summary artifact lists each branch."""
     settings = resolve_settings(data_root)
     show = ShowManifest.load(manifest)
+    # One build of a show at a time (a scheduled and a manual run wait for each other).
+    with show_slot(show.name):
+        return _build(show, settings, configs, fail_on_branch_error)
+
+
+def _build(show: ShowManifest, settings: Settings, configs: ShowConfigs,
+           fail_on_branch_error: bool) -> BuildSummary:
+    """The body of `build_dataset`, run while the show's build slot is held."""
     name = show.name
 
     # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.

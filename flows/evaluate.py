@@ -14,6 +14,7 @@ from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
+from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig, EvaluationResult, evaluate_model, report_evaluation
 from tasks.learning.train import TrainConfig, TrainResult
 
@@ -33,7 +34,7 @@ def evaluate_models(settings: Settings, show: str, trained: list[TrainResult],
     return results, records
 
 
-@flow(name="evaluate", task_runner=default_task_runner())
+@flow(name="evaluate", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def evaluate(show: str = "synth", data_root: str | None = None,
              kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
              learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,

@@ -15,12 +15,13 @@ from flows.reporting import outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.vocab import KINDS
+from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig
 from tasks.learning.registry import PromotionResult, promote_champion
 from tasks.learning.train import TrainConfig
 
 
-@flow(name="retrain", task_runner=default_task_runner())
+@flow(name="retrain", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def retrain(manifest: str, data_root: str | None = None,
             configs: ShowConfigs = DEFAULT_CONFIGS,
             kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,

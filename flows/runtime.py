@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +33,9 @@ from storage_schemas.core.settings import OFFLINE_ENV, Settings, apply_offline_e
 
 TASK_RUNNERS = ("threads", "dask")
 DEFAULT_API_URL = "http://127.0.0.1:4200/api"
+# One build of a show at a time: a Prefect global concurrency limit per show (limit 1).
+SHOW_LIMIT_PREFIX = "gesturebot-build-"
+SHOW_SLOT_LEASE_S = 300  # renewed while the build runs; a crashed build frees it after this
 
 
 @dataclass(frozen=True)
@@ -158,3 +161,44 @@ def run_flow(flow: Flow[..., Any], settings: Settings, runner: RunnerConfig | No
     parameters.setdefault("data_root", settings.data_root)
     with flow_environment(settings):
         return configured(**parameters, return_state=True)
+
+
+def show_limit_name(show: str) -> str:
+    """The Prefect global concurrency limit that serialises the builds of `show`."""
+    return f"{SHOW_LIMIT_PREFIX}{show}"
+
+
+def ensure_show_limit(show: str) -> str:
+    """Create the show's concurrency limit (1 slot) unless it exists; a limit a user changed
+    (`prefect gcl update gesturebot-build-<show> --limit 2`) is left as it is."""
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.actions import GlobalConcurrencyLimitCreate
+    from prefect.exceptions import ObjectAlreadyExists
+
+    name = show_limit_name(show)
+    with get_client(sync_client=True) as client, suppress(ObjectAlreadyExists):
+        client.create_global_concurrency_limit(GlobalConcurrencyLimitCreate(name=name, limit=1))
+    return name
+
+
+@contextmanager
+def show_slot(show: str, timeout_s: float | None = None) -> Iterator[None]:
+    """Hold the show's build slot: a second build of the same show waits here until the first
+    ends (on one Prefect API: a server, or the one ephemeral API of a process). The wait is
+    logged and visible in the UI under Concurrency."""
+    import logging
+
+    from prefect.concurrency.sync import concurrency
+    from prefect.exceptions import MissingContextError
+    from prefect.logging import get_run_logger
+
+    name = ensure_show_limit(show)
+    try:
+        logger: logging.Logger | logging.LoggerAdapter = get_run_logger()
+    except MissingContextError:
+        logger = logging.getLogger("gesturebot")
+    logger.info("show %s: taking the build slot %r (another build of this show waits)", show,
+                name)
+    with concurrency(name, occupy=1, timeout_seconds=timeout_s, strict=True,
+                     lease_duration=SHOW_SLOT_LEASE_S):
+        yield

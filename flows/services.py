@@ -79,15 +79,52 @@ def worker(
     _exec([*argv, "--run-once"] if run_once else argv, service_env())
 
 
+def ensure_work_pool(pool: str = WORK_POOL) -> bool:
+    """Create the `process` work pool unless it exists (True when it was created).
+
+    `make deploy` may run before any worker has started (the README's order): the pool is made
+    here with the process worker's default job template, as `prefect work-pool create --type
+    process` would, and an existing pool (and its settings) is left untouched.
+    """
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.actions import WorkPoolCreate
+    from prefect.exceptions import ObjectAlreadyExists, ObjectNotFound
+    from prefect.workers.process import ProcessWorker
+
+    with get_client(sync_client=True) as client:
+        try:
+            client.read_work_pool(pool)
+            return False
+        except ObjectNotFound:
+            pass
+        try:
+            client.create_work_pool(WorkPoolCreate(
+                name=pool, type=ProcessWorker.type,
+                base_job_template=ProcessWorker.get_default_base_job_template()))
+        except ObjectAlreadyExists:  # created meanwhile by a worker or another deploy
+            return False
+    return True
+
+
 @app.command()
 def deploy(
     name: list[str] = typer.Option([], help="deploy only these (e.g. build-dataset/synth)"),
+    pool: str = typer.Option(WORK_POOL, help="work pool (created as type `process` if absent)"),
 ) -> None:
-    """Register the deployments of infra/prefect.yaml with the Prefect server."""
+    """Register the deployments of infra/prefect.yaml with the Prefect server.
+
+    The work pool is created first when it does not exist yet. The deployments hold no path of
+    this machine: each worker runs the flows of the gesturebot installed beside it
+    (flows/deployment_steps.py).
+    """
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    env = service_env()
+    with temporary_settings({PREFECT_API_URL: env["PREFECT_API_URL"]}):
+        created = ensure_work_pool(pool)
+    typer.echo(f"work pool {pool!r}: {'created' if created else 'exists'}")
     argv = [_executable("prefect"), "--no-prompt", "deploy", "--prefect-file", str(PREFECT_FILE)]
     selection = [arg for n in name for arg in ("--name", n)] or ["--all"]
-    env = service_env()
-    env["GESTUREBOT_REPO"] = str(REPO_ROOT)
     _exec([*argv, *selection], env)
 
 

@@ -11,12 +11,13 @@ from prefect import flow
 from flows.runtime import resolve_settings
 from storage_schemas import layout
 from storage_schemas.layout import validate_id
+from tasks.core.naming import flow_run_name
 from tasks.motion.synthesize import SynthesisConfig, SynthesisResult, build_scene, synthesize_task
 
 DEFAULT_TEXT = "so tell me about the big show you did last week"
 
 
-@flow(name="synthesize")
+@flow(name="synthesize", flow_run_name=flow_run_name)
 def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
                name: str = "text", model: str = "champion", data_root: str | None = None,
                config: SynthesisConfig | None = None) -> SynthesisResult:

@@ -15,6 +15,7 @@ from flows.reporting import Outcome, outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
+from tasks.core.naming import flow_run_name
 from tasks.learning.train import TrainConfig, TrainResult, train_model
 
 DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare
@@ -33,7 +34,7 @@ def train_models(settings: Settings, show: str, kinds: tuple[str, ...], methods:
     return results, records
 
 
-@flow(name="train", task_runner=default_task_runner())
+@flow(name="train", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def train(show: str = "synth", data_root: str | None = None,
           kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
           learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG

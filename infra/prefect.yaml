@@ -9,13 +9,13 @@
 name: gesturebot
 prefect-version: 3.9.4
 
-# The flow code is this checkout: a process worker runs each flow run in the repository root.
-# GESTUREBOT_REPO is set by `python -m flows.services deploy` (resolved when deploying).
+# Portable: no path of the deploying machine is stored. Each worker runs the flows of the
+# gesturebot installed in its own environment (module entrypoints below); the pull step changes
+# into that installation's project folder, where the manifests (infra/shows/) live.
 build: null
 push: null
 pull:
-  - prefect.deployments.steps.set_working_directory:
-      directory: "{{ $GESTUREBOT_REPO }}"
+  - flows.deployment_steps.use_installed_project: {}
 
 definitions:
   work_pool: &pool
@@ -26,21 +26,21 @@ definitions:
 deployments:
   # One dataset build per example show (manifests in infra/shows/).
   - name: ellen
-    entrypoint: flows/build_dataset.py:build_dataset
+    entrypoint: flows.build_dataset.build_dataset
     description: Build every table for The Ellen Show example (downloads from YouTube).
     tags: [dataset, ellen]
     parameters:
       manifest: infra/shows/ellen.toml
     work_pool: *pool
   - name: fallon
-    entrypoint: flows/build_dataset.py:build_dataset
+    entrypoint: flows.build_dataset.build_dataset
     description: Build every table for The Tonight Show example (downloads from YouTube).
     tags: [dataset, fallon]
     parameters:
       manifest: infra/shows/fallon.toml
     work_pool: *pool
   - name: synth
-    entrypoint: flows/build_dataset.py:build_dataset
+    entrypoint: flows.build_dataset.build_dataset
     description: Build every table for the generated Synth Show (offline).
     tags: [dataset, synth]
     parameters:
@@ -48,26 +48,26 @@ deployments:
     work_pool: *pool
 
   - name: default
-    entrypoint: flows/train.py:train
+    entrypoint: flows.train.train
     description: Train the listening and speaking models on the samples table.
     tags: [train]
     work_pool: *pool
 
   - name: default
-    entrypoint: flows/evaluate.py:evaluate
+    entrypoint: flows.evaluate.evaluate
     description: Train (cached) and evaluate the models of one show's settings; log the paper's tables to MLflow.
     tags: [evaluate]
     work_pool: *pool
 
   - name: default
-    entrypoint: flows/synthesize.py:synthesize
+    entrypoint: flows.synthesize.synthesize
     description: Text (+ speaker motion) -> keypoints -> avatar video and Pepper timeline.
     tags: [synthesize]
     work_pool: *pool
 
   # Weekly: incremental build of the Synth Show, train, evaluate, promote only when better.
   - name: weekly
-    entrypoint: flows/retrain.py:retrain
+    entrypoint: flows.retrain.retrain
     description: Incremental build + train + evaluate; promotes the champion only when better.
     tags: [retrain]
     parameters:

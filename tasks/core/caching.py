@@ -58,6 +58,7 @@ from prefect.cache_policies import CachePolicy
 from prefect.context import TaskRunContext
 
 from storage_schemas.core.errors import ConfigError, InputError
+from tasks.core.naming import stage_run_name
 
 _CHUNK = 1 << 20
 # Hash of a file keyed by (path, size, mtime_ns): videos are hashed once per process, not on
@@ -218,5 +219,9 @@ def stage_cache_policy(
 
 
 def stage_cache(**kwargs: Any) -> dict[str, Any]:
-    """Decorator options for a stage task: `@task(**stage_cache(tables=...))` (see module doc)."""
-    return {"cache_policy": stage_cache_policy(**kwargs), "persist_result": True}
+    """Decorator options for a stage task: `@task(**stage_cache(tables=...))` (see module doc).
+
+    Also names each run after its show/video/model (`estimate_poses[synth/synth-0-e000]`).
+    """
+    return {"cache_policy": stage_cache_policy(**kwargs), "persist_result": True,
+            "task_run_name": stage_run_name}

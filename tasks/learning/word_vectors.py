@@ -53,6 +53,7 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import WORD_DIM
 from tasks.core.caching import file_sha256, stage_cache_policy
+from tasks.core.naming import stage_run_name
 from tasks.core.splits import SplitConfig, split_of
 
 log = logging.getLogger(__name__)
@@ -406,7 +407,8 @@ class PretrainedContent(CachePolicy):
 
 
 @task(name="train_word_vectors", retries=2, retry_delay_seconds=[1, 10], persist_result=True,
-      cache_policy=stage_cache_policy(tables={"words": ("show",)}) + PretrainedContent())
+      cache_policy=stage_cache_policy(tables={"words": ("show",)}) + PretrainedContent(),
+      task_run_name=stage_run_name)
 def train_word_vectors_task(
     settings: Settings, show: str, config: WordVectorConfig = WordVectorConfig()
 ) -> WordModel:

@@ -25,6 +25,7 @@ from prefect.tasks import exponential_backoff
 
 from storage_schemas import io
 from storage_schemas.core.settings import Settings
+from tasks.core.naming import stage_run_name
 from tasks.sources.listing import collection_video_id, plan_sources
 from tasks.sources.local import ingest_local
 from tasks.sources.manifest import ShowManifest, Source
@@ -51,7 +52,7 @@ def _transient_failure(task: Any, task_run: Any, state: Any) -> bool:
     return False
 
 
-@task(name="download", retries=DOWNLOAD_RETRIES,
+@task(name="download", retries=DOWNLOAD_RETRIES, task_run_name=stage_run_name,
       retry_delay_seconds=exponential_backoff(backoff_factor=10), retry_jitter_factor=0.5,
       retry_condition_fn=_transient_failure,
       # No Prefect cache record: a recorded failure must be retried by the next build, and a

@@ -102,6 +102,38 @@ def test_a_changed_setting_recomputes_only_what_depends_on_it(
     assert seen[("build_samples", "tiny")] == "Completed"
 
 
+def test_a_second_build_of_the_same_show_waits_for_the_first(
+        prefect_harness, shared: Settings, root: Path) -> None:
+    import datetime as dt
+    import threading
+    import time
+
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
+
+    from flows.runtime import show_slot
+
+    finished: dict[str, object] = {}
+
+    def second_build() -> None:
+        finished["state"] = run_flow(build_dataset, shared, manifest=str(root / "tiny2.toml"))
+
+    with show_slot("tiny"):  # a first build of the show holds the slot
+        waiting = threading.Thread(target=second_build)
+        waiting.start()
+        time.sleep(8)
+        assert waiting.is_alive()
+        released = dt.datetime.now(dt.UTC)
+    waiting.join(600)
+    state = finished["state"]
+    assert state.is_completed(), state.message
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(
+            id=FlowRunFilterId(any_=[state.state_details.flow_run_id])))
+    assert runs, "the second build ran no task"
+    assert min(r.created for r in runs) >= released, "a task started while the slot was held"
+
+
 def _readme_queries() -> list[list[str]]:
     """Every `gesturebot query ...` line of the README, as argv (a trailing `| cmd` dropped)."""
     import shlex

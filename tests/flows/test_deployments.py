@@ -49,6 +49,15 @@ with get_client(sync_client=True) as client:
     return [tuple(x) for x in json.loads(_python(code, env).strip().splitlines()[-1])]
 
 
+def _flow_run_name(flow_run_id: str, env: dict[str, str]) -> str:
+    code = f"""
+from prefect.client.orchestration import get_client
+with get_client(sync_client=True) as client:
+    print(client.read_flow_run("{flow_run_id}").name)
+"""
+    return _python(code, env).strip().splitlines()[-1]
+
+
 @pytest.fixture(scope="module")
 def deployed(prefect_server: PrefectServer, tmp_path_factory: pytest.TempPathFactory
              ) -> Iterator[tuple[dict[str, str], Settings, Path]]:
@@ -58,11 +67,31 @@ def deployed(prefect_server: PrefectServer, tmp_path_factory: pytest.TempPathFac
     manifest = tiny_manifest(root / "tiny.toml", episodes=1)
     env = {**prefect_server.env, "GESTUREBOT_DATA": settings.data_root,
            "PREFECT_RESULTS_LOCAL_STORAGE_PATH": f"{settings.data_root}/prefect-results"}
-    prefect_server.cli("work-pool", "create", POOL, "--type", "process", "--overwrite", env=env)
-    result = subprocess.run([sys.executable, "-m", "flows.services", "deploy"], cwd=REPO_ROOT,
-                            env=env, capture_output=True, text=True, timeout=300, check=False)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    # The README's order: deploy before any worker ever ran; the pool does not exist yet.
+    assert prefect_server.cli("work-pool", "inspect", POOL, env=env, check=False).returncode != 0
+    for attempt in ("created", "exists"):  # idempotent: a second deploy changes nothing
+        result = subprocess.run([sys.executable, "-m", "flows.services", "deploy"],
+                                cwd=REPO_ROOT, env=env, capture_output=True, text=True,
+                                timeout=300, check=False)
+        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+        assert f"work pool '{POOL}': {attempt}" in result.stdout
     yield env, settings, manifest
+
+
+def test_deployments_hold_no_path_of_the_deploying_machine(
+        prefect_server: PrefectServer, deployed) -> None:
+    env, _, _ = deployed
+    code = """
+import json
+from prefect.client.orchestration import get_client
+with get_client(sync_client=True) as client:
+    d = client.read_deployment_by_name("build-dataset/synth")
+    print(json.dumps({"entrypoint": d.entrypoint, "pull": d.pull_steps, "path": d.path}))
+"""
+    deployment = json.loads(_python(code, env).strip().splitlines()[-1])
+    assert deployment["entrypoint"] == "flows.build_dataset.build_dataset"
+    assert deployment["pull"] == [{"flows.deployment_steps.use_installed_project": {}}]
+    assert str(REPO_ROOT) not in json.dumps(deployment)
 
 
 def run_deployment(server: PrefectServer, env: dict[str, str], manifest: Path,
@@ -109,8 +138,14 @@ def test_deployment_run_builds_the_tables_and_a_rerun_is_all_cache_hits(
     # Stages with a cache policy; download/list_sources/write_videos/generate_synth_show check
     # their files themselves on every run (by design: a deleted file must be fetched again).
     stage_runs = [(name, s) for name, s in states if name.startswith(CACHED_STAGES)]
-    assert {name.rsplit("-", 1)[0] for name, _ in stage_runs} == set(CACHED_STAGES)
+    assert {name.split("[")[0] for name, _ in stage_runs} == set(CACHED_STAGES)
     assert all(s == "Cached" for _, s in stage_runs), stage_runs
+    # Runs are named after what they work on: the show and the video.
+    names = {name for name, _ in states}
+    assert "estimate_poses[tiny/tiny-7-e000]" in names, names
+    assert "build_samples[tiny]" in names, names
+    assert "download[tiny/tiny-7-e000]" in names, names
+    assert _flow_run_name(second, env).startswith("tiny-"), _flow_run_name(second, env)
     assert {name: io.read(name, settings, show="tiny").height for name in counts} == counts
 
 

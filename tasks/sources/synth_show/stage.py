@@ -16,6 +16,7 @@ from prefect.cache_policies import NO_CACHE
 from storage_schemas.core.settings import Settings
 from storage_schemas.layout import synth_dir
 from tasks.core.caching import stage_cache
+from tasks.core.naming import stage_run_name
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.episode import EpisodeFiles, generate_show
 from tasks.sources.synth_show.tables import write_show_ground_truth
@@ -29,7 +30,8 @@ def show_folder(config: SynthShowConfig, settings: Settings) -> Path:
     return Path(synth_dir(settings, config.show))
 
 
-@task(name="generate_synth_show", retries=1, retry_delay_seconds=[5], cache_policy=NO_CACHE)
+@task(name="generate_synth_show", retries=1, retry_delay_seconds=[5], cache_policy=NO_CACHE,
+      task_run_name=stage_run_name)
 def generate_synth_show(config: SynthShowConfig, settings: Settings, workers: int = 2
                         ) -> list[EpisodeFiles]:
     """Render (or find cached) every episode of the show under <data root>/synth/<show>/."""
