@@ -42,7 +42,6 @@ import numpy as np
 import torch
 from prefect import task
 from torch import Tensor, nn
-from tqdm.auto import tqdm
 
 from models.losses import seq2seq_loss
 from models.metrics import score
@@ -53,6 +52,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD_DIM
 from tasks.core import mlflow_store
 from tasks.core.caching import canonical, stage_cache
+from tasks.core.progress import Progress
 from tasks.learning import registry
 from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
 
@@ -90,7 +90,7 @@ class TrainConfig:
     # 20 tiny epochs took 12-28 s with 2 threads on 2 loaded cores, 1.6-3.8 s with 1).
     num_threads: int = 1
     eval_batch_size: int = 1024
-    progress: bool = True  # tqdm bar over epochs
+    progress: bool = True  # epochs in the run log + a Prefect progress artifact
     resume: bool = True  # continue from a checkpoint with the same run key
 
     def __post_init__(self) -> None:
@@ -226,8 +226,10 @@ def fit(
     resumed_from = len(history)
     stopped = bool(history) and bad_epochs >= config.patience
 
-    bar = tqdm(total=config.max_epochs, initial=resumed_from, desc=f"train {model.KIND}",
-               unit="epoch", disable=not config.progress, leave=False)
+    # Epochs in the run log and a progress artifact (tasks/core/progress.py), not a terminal
+    # bar: two trainings on one worker stay readable, and the UI shows how far each is.
+    progress = Progress(f"train {model.KIND}", total=config.max_epochs, unit="epochs",
+                        done=resumed_from) if config.progress else None
     with deterministic(config.num_threads):
         for epoch in range(resumed_from + 1, config.max_epochs + 1):
             if stopped:
@@ -275,9 +277,12 @@ def fit(
                     "best_epoch": best_epoch, "bad_epochs": bad_epochs,
                     "best_state": best_state,
                 })
-            bar.update(1)
-            bar.set_postfix(loss=f"{train_loss:.4f}", val_L=f"{val_L:.4f}")
-    bar.close()
+            if progress is not None:
+                progress.advance(1, f"epoch {epoch}: train_loss {train_loss:.4f}, val_L "
+                                    f"{val_L:.4f}, best {best_value:.4f} at epoch {best_epoch}"
+                                    + ("; early stop" if stopped else ""))
+    if progress is not None:
+        progress.close()
     return FitResult(history, best_epoch, best_state, stopped, resumed_from)
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from storage_schemas.core.skeleton import FPS
 from tasks.pose.decode import FrameRange, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
+from tasks.pose.native_log import filtered_native_stderr
 
 T = TypeVar("T")
 
@@ -110,7 +111,9 @@ def estimate_range(job: RangeJob) -> RangeResult:
     detections: list[Detections] = []
     thumbnails: list[np.ndarray] = []
     decoded = sample_frames(job.media_path, job.frames, max_width=job.estimator.inference_width)
-    with MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
+    # MediaPipe/LiteRT write ~45 informational lines per landmarker to fd 2 (native_log.py).
+    with filtered_native_stderr(), \
+            MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
         for frame, rgb in prefetch(decoded):
             indices.append(frame)
             detections.append(estimator.estimate(rgb, timestamp_ms(frame)))

@@ -36,6 +36,8 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, N_KEYPOINTS
 from tasks.core.caching import stage_cache_policy
+from tasks.core.naming import stage_run_name
+from tasks.core.progress import Progress
 from tasks.gesture.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
@@ -243,7 +245,8 @@ def estimate_video_poses(
         for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
             jobs.append(RangeJob(media_path, piece, config.estimator, model_path))
             owner.append(position)
-    results = _run_with_progress(jobs, config.workers, estimate, progress)
+    results = _run_with_progress(jobs, config.workers, estimate, progress,
+                                 f"poses {video_id}")
 
     judged: list[ClipPoses] = []
     swaps = 0
@@ -292,14 +295,22 @@ def write_pose_outputs(show: str, video_id: str, poses: pa.Table | list, verdict
 
 def _run_with_progress(jobs: list[RangeJob], workers: int,
                        estimate: Callable[[RangeJob], RangeResult],
-                       progress: bool) -> list[RangeResult]:
-    if not progress:
-        return run_jobs(jobs, workers, estimate=estimate)
-    from tqdm import tqdm
+                       progress: bool, what: str) -> list[RangeResult]:
+    """Run the jobs, reporting frames done in the run log and a Prefect progress artifact
+    (tasks/core/progress.py); `progress` adds a terminal bar for interactive use."""
+    total = sum(len(j.frames) for j in jobs)
+    with Progress(what, total=total, unit="frames") as reported:
+        if not progress:
+            return run_jobs(jobs, workers, estimate=estimate,
+                            on_done=lambda r: reported.advance(len(r.job.frames)))
+        from tqdm import tqdm
 
-    with tqdm(total=sum(len(j.frames) for j in jobs), unit="frame", desc="poses") as bar:
-        return run_jobs(jobs, workers, on_done=lambda r: bar.update(len(r.job.frames)),
-                        estimate=estimate)
+        with tqdm(total=total, unit="frame", desc="poses") as bar:
+            def done(result: RangeResult) -> None:
+                bar.update(len(result.job.frames))
+                reported.advance(len(result.job.frames))
+
+            return run_jobs(jobs, workers, on_done=done, estimate=estimate)
 
 
 # --- the Prefect task -------------------------------------------------------------------------
@@ -329,7 +340,7 @@ def _retry_on_decode_error(task_: Any, run: Any, state: Any) -> bool:
 @task(name="estimate_poses", retries=2, retry_delay_seconds=[2, 10],
       retry_condition_fn=_retry_on_decode_error,
       cache_policy=stage_cache_policy(code=_CODE, exclude=("progress",)) + PoseInputs(),
-      persist_result=True)
+      persist_result=True, task_run_name=stage_run_name)
 def estimate_poses(
     show: str,
     video_id: str,

@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.layout import validate_id
+from tasks.core.progress import Progress
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.ground_truth import (
     TRUTH_ARRAYS,
@@ -114,6 +115,12 @@ def _rendered(truth: EpisodeTruth, pool: ProcessPoolExecutor | None, workers: in
         yield from frames
 
 
+def _counted(frames: Iterator[np.ndarray], progress: Progress) -> Iterator[np.ndarray]:
+    for frame in frames:
+        progress.advance(1)
+        yield frame
+
+
 def episode_files(config: SynthShowConfig, index: int, out_dir: Path) -> EpisodeFiles:
     """Where episode `index` of `config` lives under the show folder `out_dir`."""
     video_id = config.video_id(index)
@@ -138,14 +145,18 @@ def generate_episode(config: SynthShowConfig, index: int, out_dir: Path, workers
     temp_vtt = files.captions.with_name(f".tmp-{files.captions.name}")
     temp_vtt.write_text(vtt_text(truth.words))
     temp_vtt.replace(files.captions)
+    # Frames rendered, in the run log and a Prefect progress artifact (tasks/core/progress.py).
+    progress = Progress(f"render {files.video_id}", total=truth.n_frames, unit="frames")
     if workers == 0 or _pool is not None:
-        frames = _rendered(truth, _pool, max(workers, 1))
+        frames = _counted(_rendered(truth, _pool, max(workers, 1)), progress)
         write_mp4(files.video, frames, truth.audio, truth.sample_rate, truth.fps,
                   config.width, config.height, config.crf)
     else:
         with ProcessPoolExecutor(workers, mp_context=fresh_process_context()) as pool:
-            write_mp4(files.video, _rendered(truth, pool, workers), truth.audio,
-                      truth.sample_rate, truth.fps, config.width, config.height, config.crf)
+            write_mp4(files.video, _counted(_rendered(truth, pool, workers), progress),
+                      truth.audio, truth.sample_rate, truth.fps, config.width, config.height,
+                      config.crf)
+    progress.close()
     record = {
         "video_id": files.video_id, "show": config.show, "index": index,
         "config_hash": files.config_hash, "n_frames": truth.n_frames,
