@@ -17,7 +17,12 @@ from typing import Any
 from prefect import flow, unmapped
 
 from flows.reporting import Outcome, failed, outcomes, publish_summary, row_outcomes
-from flows.runtime import default_task_runner, resolve_settings, show_slot
+from flows.runtime import (
+    default_task_runner,
+    resolve_settings,
+    results_under_data_root,
+    show_slot,
+)
 from storage_schemas.core.errors import ConfigError, GesturebotError
 from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio
@@ -111,7 +116,7 @@ def build_dataset(manifest: str, data_root: str | None = None,
     settings = resolve_settings(data_root)
     show = ShowManifest.load(manifest)
     # One build of a show at a time (a scheduled and a manual run wait for each other).
-    with show_slot(show.name):
+    with show_slot(show.name), results_under_data_root(settings):
         return _build(show, settings, configs, fail_on_branch_error)
 
 

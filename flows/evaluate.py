@@ -10,7 +10,7 @@ from __future__ import annotations
 from prefect import flow
 
 from flows.reporting import Outcome, outcomes, publish_summary
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
@@ -41,7 +41,8 @@ def evaluate(show: str = "synth", data_root: str | None = None,
              eval_config: EvalConfig = DEFAULT_EVAL) -> list[EvaluationResult]:
     """Evaluate the show's models (training any that are missing) on the test split."""
     settings = resolve_settings(data_root)
-    trained, records = train_models(settings, show, kinds, methods, learning_target, config)
-    results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
-    publish_summary("evaluate", [*records, *more], settings)
-    return results
+    with results_under_data_root(settings):
+        trained, records = train_models(settings, show, kinds, methods, learning_target, config)
+        results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
+        publish_summary("evaluate", [*records, *more], settings)
+        return results

@@ -12,7 +12,7 @@ from prefect import flow
 from flows.build_dataset import DEFAULT_CONFIGS, ShowConfigs, build_dataset
 from flows.evaluate import DEFAULT_EVAL, evaluate_models
 from flows.reporting import outcomes, publish_summary
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.vocab import KINDS
 from tasks.core.naming import flow_run_name
@@ -29,17 +29,18 @@ def retrain(manifest: str, data_root: str | None = None,
             eval_config: EvalConfig = DEFAULT_EVAL) -> list[PromotionResult]:
     """Build the show incrementally, train, evaluate, and promote only the models that win."""
     settings = resolve_settings(data_root)
-    # A failed video must not stop the retraining: its branch is in the build's summary.
-    built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
-    trained, records = train_models(settings, built.show, kinds, methods, learning_target,
-                                    config)
-    models = [t for t in trained if t]
-    evaluated, more = evaluate_models(settings, built.show, models, eval_config)
-    # Only evaluated models have a test score to compare with the champion.
-    promotions = [promote_champion.submit(settings, e.model_name, e.model_version)
-                  for e in evaluated]
-    records += [*more, *outcomes("promote_champion",
-                                 [f"{e.model_name}/v{e.model_version}" for e in evaluated],
-                                 promotions)]
-    publish_summary("retrain", [*built.outcomes, *records], settings)
-    return [f.result() for f in promotions if f.state.is_completed()]
+    with results_under_data_root(settings):
+        # A failed video must not stop the retraining: its branch is in the build's summary.
+        built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
+        trained, records = train_models(settings, built.show, kinds, methods, learning_target,
+                                        config)
+        models = [t for t in trained if t]
+        evaluated, more = evaluate_models(settings, built.show, models, eval_config)
+        # Only evaluated models have a test score to compare with the champion.
+        promotions = [promote_champion.submit(settings, e.model_name, e.model_version)
+                      for e in evaluated]
+        records += [*more, *outcomes("promote_champion",
+                                     [f"{e.model_name}/v{e.model_version}" for e in evaluated],
+                                     promotions)]
+        publish_summary("retrain", [*built.outcomes, *records], settings)
+        return [f.result() for f in promotions if f.state.is_completed()]

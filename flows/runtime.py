@@ -202,3 +202,30 @@ def show_slot(show: str, timeout_s: float | None = None) -> Iterator[None]:
     with concurrency(name, occupy=1, timeout_seconds=timeout_s, strict=True,
                      lease_duration=SHOW_SLOT_LEASE_S):
         yield
+
+
+@contextmanager
+def results_under_data_root(settings: Settings) -> Iterator[None]:
+    """Task results and cache records of this flow run go under its data root.
+
+    A deployment run takes `data_root` as a parameter, but Prefect fixes the run's result
+    storage when the run starts, from the worker's environment. Inside this context the flow
+    run's result store points at `<data root>/prefect-results` instead (a copy of Prefect's own
+    context with only the storage changed, as Prefect's `model_copy` of contexts is meant for),
+    so every task submitted here persists and finds its cache records beside the data they
+    describe, whichever worker runs it.
+    """
+    from prefect.context import FlowRunContext
+    from prefect.filesystems import LocalFileSystem
+
+    context = FlowRunContext.get()
+    target = layout.prefect_results_dir(settings)
+    store = context.result_store if context is not None else None
+    current = getattr(getattr(store, "result_storage", None), "basepath", None)
+    if context is None or store is None or current == target:
+        yield
+        return
+    moved = store.model_copy(update={"result_storage": LocalFileSystem(basepath=target),
+                                     "metadata_storage": None})
+    with context.model_copy(update={"result_store": moved}):
+        yield

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from prefect import flow
 
-from flows.runtime import resolve_settings
+from flows.runtime import resolve_settings, results_under_data_root
 from storage_schemas import layout
 from storage_schemas.layout import validate_id
 from tasks.core.naming import flow_run_name
@@ -27,4 +27,5 @@ def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
     scene = build_scene(settings, text=None if listen_to else text, listen_to=listen_to,
                         model=model)
     out_dir = settings.local_path(layout.SYNTHESIS_DIR, validate_id(name, "synthesis name"))
-    return synthesize_task(scene, str(out_dir), config)
+    with results_under_data_root(settings):
+        return synthesize_task(scene, str(out_dir), config)

@@ -12,7 +12,7 @@ from itertools import product
 from prefect import flow
 
 from flows.reporting import Outcome, outcomes, publish_summary
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
 from tasks.core.naming import flow_run_name
@@ -41,6 +41,7 @@ def train(show: str = "synth", data_root: str | None = None,
           ) -> list[TrainResult]:
     """Train listening and speaking models of one show; returns the models that trained."""
     settings = resolve_settings(data_root)
-    results, records = train_models(settings, show, kinds, methods, learning_target, config)
-    publish_summary("train", records, settings)
-    return [r for r in results if r is not None]
+    with results_under_data_root(settings):
+        results, records = train_models(settings, show, kinds, methods, learning_target, config)
+        publish_summary("train", records, settings)
+        return [r for r in results if r is not None]

@@ -95,12 +95,13 @@ with get_client(sync_client=True) as client:
 
 
 def run_deployment(server: PrefectServer, env: dict[str, str], manifest: Path,
-                   log: Path) -> tuple[str, str]:
+                   log: Path, data_root: Path | None = None) -> tuple[str, str]:
     """Start a worker, `prefect deployment run build-dataset/synth --watch`; (state, run id)."""
     worker = server.start_worker(POOL, env, log)
+    extra = ["--param", f"data_root={data_root}"] if data_root else []
     try:
         result = server.cli("deployment", "run", "build-dataset/synth", "--watch",
-                            "--param", f"manifest={manifest}", env=env, timeout=900,
+                            "--param", f"manifest={manifest}", *extra, env=env, timeout=900,
                             check=False)
     finally:
         stop(worker)
@@ -160,15 +161,17 @@ def test_retrain_schedule_is_visible_in_deployment_inspect(prefect_server: Prefe
 def test_a_worker_killed_mid_build_then_rerun_completes_cleanly(
         prefect_server: PrefectServer, deployed, tmp_path: Path) -> None:
     env, settings, manifest = deployed
-    # A fresh data root so the build has real work to do when the worker dies.
+    # A fresh data root so the build has real work to do when the worker dies. It is given as
+    # the run's `data_root` parameter (the worker's environment keeps its own data root):
+    # tables, media and Prefect's results and cache records must all follow the parameter.
     root = tmp_path / "data"
-    env = {**env, "GESTUREBOT_DATA": str(root),
-           "PREFECT_RESULTS_LOCAL_STORAGE_PATH": f"{root}/prefect-results"}
     killed = Settings(data_root=str(root))
+    worker_results = Path(settings.data_root, "prefect-results")
+    before = sorted(p.name for p in worker_results.rglob("*"))
     worker = prefect_server.start_worker(POOL, env, tmp_path / "killed.log")
     try:
         prefect_server.cli("deployment", "run", "build-dataset/synth", "--param",
-                           f"manifest={manifest}", env=env)
+                           f"manifest={manifest}", "--param", f"data_root={root}", env=env)
         deadline = time.monotonic() + 600
         while time.monotonic() < deadline and not io.partitions("clips", killed):
             assert worker.poll() is None, (tmp_path / "killed.log").read_text()[-3000:]
@@ -181,8 +184,10 @@ def test_a_worker_killed_mid_build_then_rerun_completes_cleanly(
 
         os.killpg(worker.pid, signal.SIGKILL)
         worker.wait(10)
-    state, _ = run_deployment(prefect_server, env, manifest, tmp_path / "rerun.log")
+    state, _ = run_deployment(prefect_server, env, manifest, tmp_path / "rerun.log", root)
     assert state == "Completed", state
     assert_tables_clean(killed)
     assert io.read("poses", killed, show="tiny").height > 0
     assert io.read("poses", killed).select("clip_id", "role", "frame").is_unique().all()
+    assert any((root / "prefect-results").iterdir()), "results did not follow data_root"
+    assert sorted(p.name for p in worker_results.rglob("*")) == before
