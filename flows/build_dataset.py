@@ -33,6 +33,7 @@ from tasks.gesture.normalize import NormalizeConfig, normalize_poses
 from tasks.learning.samples import SampleConfig, build_samples_task
 from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
 from tasks.pose.stage import PoseStageConfig, estimate_poses
+from tasks.report.dataset import dataset_report
 from tasks.sources.download import download, list_sources, synth_source, write_videos
 from tasks.sources.listing import unique_sources
 from tasks.sources.manifest import ShowManifest, Source, enrollment_input
@@ -167,6 +168,8 @@ def _build(show: ShowManifest, settings: Settings, configs: ShowConfigs,
 
     # Show level: statistics, word vectors and samples over every partition of the show.
     records += build_show_tables(name, settings, configs)
+    # The dataset report (HTML with pictures), linked from an artifact on this run.
+    records += outcomes("dataset_report", [name], [dataset_report.submit(name, settings)])
     counts = publish_summary("build-dataset", records, settings)
     summary = BuildSummary(name, tuple(records), counts)
     if fail_on_branch_error and summary.failed:

@@ -134,6 +134,41 @@ def test_a_second_build_of_the_same_show_waits_for_the_first(
     assert min(r.created for r in runs) >= released, "a task started while the slot was held"
 
 
+def test_the_dataset_report_renders_in_a_headless_browser(
+        prefect_harness, shared: Settings) -> None:
+    """Every build writes the report; with an avatar video in the data root it shows it too.
+
+    Opened in real headless Chromium: no console or page error, no failed request, every
+    image decoded, the avatar video loaded and playing.
+    """
+    import polars as pl
+
+    from storage_schemas import layout, views
+    from tasks.motion import synthesize as synthesis
+    from tasks.report.dataset import report_dir, write_dataset_report
+    from tests.browser import check_page
+
+    index = report_dir(shared, "tiny") / "index.html"
+    assert index.is_file(), "build-dataset wrote no report"
+    clip = views.clip_status(shared).filter(pl.col("usable")).collect()["clip_id"][0]
+    scene = synthesis.build_scene(shared, clip=clip, model="none", method="vector")
+    synthesis.synthesize(scene, shared.local_path(layout.SYNTHESIS_DIR, "report-test"),
+                         synthesis.SynthesisConfig())
+    result = write_dataset_report("tiny", shared)
+    assert result.has_avatar and result.videos == 2
+
+    page = check_page(Path(result.path).as_uri())
+    assert page["status"] in (0, 200, None)
+    assert page["consoleErrors"] == [] and page["pageErrors"] == [] and page["failed"] == []
+    assert len(page["images"]) >= 4, page["images"]  # per video: quality figure + thumbnails
+    assert all(i["complete"] and i["width"] > 0 for i in page["images"]), page["images"]
+    assert any(i["src"].startswith("thumb-") for i in page["images"])
+    assert page["svgs"] == 2  # one speaker timeline per video
+    [video] = page["videos"]
+    assert video["readyState"] >= 2 and video["width"] > 0 and video["error"] is None, video
+    assert video["duration"] > 1.0 and video["played"] is True, video
+
+
 def _readme_queries() -> list[list[str]]:
     """Every `gesturebot query ...` line of the README, as argv (a trailing `| cmd` dropped)."""
     import shlex

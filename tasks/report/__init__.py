@@ -1,0 +1,1 @@
+"""The dataset report: one HTML page per show with pictures of what the build kept and why."""
