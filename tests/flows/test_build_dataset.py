@@ -104,6 +104,7 @@ def test_a_changed_setting_recomputes_only_what_depends_on_it(
 
 def test_a_second_build_of_the_same_show_waits_for_the_first(
         prefect_harness, shared: Settings, root: Path) -> None:
+    import contextvars
     import datetime as dt
     import threading
     import time
@@ -119,7 +120,8 @@ def test_a_second_build_of_the_same_show_waits_for_the_first(
         finished["state"] = run_flow(build_dataset, shared, manifest=str(root / "tiny2.toml"))
 
     with show_slot("tiny"):  # a first build of the show holds the slot
-        waiting = threading.Thread(target=second_build)
+        # The thread sees the same Prefect API (the harness's settings live in contextvars).
+        waiting = threading.Thread(target=contextvars.copy_context().run, args=(second_build,))
         waiting.start()
         time.sleep(8)
         assert waiting.is_alive()
