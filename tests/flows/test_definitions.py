@@ -20,15 +20,16 @@ DEPLOYMENTS = yaml.safe_load(PREFECT_FILE.read_text())["deployments"]
 
 
 def _flow(entrypoint: str):
-    path, name = entrypoint.split(":")
-    module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
-    return getattr(module, name)
+    """A module-path entrypoint (`flows.train.train`): portable, no file path of any machine."""
+    assert ":" not in entrypoint and "/" not in entrypoint, entrypoint
+    module, name = entrypoint.rsplit(".", 1)
+    return getattr(importlib.import_module(module), name)
 
 
 def test_every_example_show_has_a_build_deployment_with_its_manifest() -> None:
     shows = {p.stem for p in (REPO_ROOT / "infra" / "shows").glob("*.toml")}
     builds = {d["name"]: d for d in DEPLOYMENTS
-              if d["entrypoint"] == "flows/build_dataset.py:build_dataset"}
+              if d["entrypoint"] == "flows.build_dataset.build_dataset"}
     assert set(builds) == shows >= {"ellen", "fallon", "synth"}
     for name, deployment in builds.items():
         manifest = REPO_ROOT / deployment["parameters"]["manifest"]
@@ -39,7 +40,7 @@ def test_every_example_show_has_a_build_deployment_with_its_manifest() -> None:
 def test_every_entrypoint_is_a_flow_and_retrain_is_scheduled() -> None:
     names = {_flow(d["entrypoint"]).name for d in DEPLOYMENTS}
     assert names == {"build-dataset", "train", "evaluate", "synthesize", "retrain"}
-    (retrain,) = [d for d in DEPLOYMENTS if d["entrypoint"].endswith(":retrain")]
+    (retrain,) = [d for d in DEPLOYMENTS if d["entrypoint"].endswith(".retrain")]
     assert retrain["schedules"][0]["cron"] == "0 3 * * 0"
 
 
