@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import importlib.metadata
 import json
 import logging
 import os
@@ -38,12 +39,10 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import gensim
 import numpy as np
 import polars as pl
-from gensim.models import KeyedVectors, Word2Vec
 from prefect import get_run_logger, task
 from prefect.cache_policies import CachePolicy
 from prefect.context import TaskRunContext
@@ -55,6 +54,10 @@ from storage_schemas.core.skeleton import WORD_DIM
 from tasks.core.caching import file_sha256, stage_cache_policy
 from tasks.core.naming import stage_run_name
 from tasks.core.splits import SplitConfig, split_of
+
+GENSIM_VERSION = importlib.metadata.version("gensim")  # in model ids, without importing it
+if TYPE_CHECKING:  # gensim (with scipy) costs ~1.5 s to import: only where a model is made
+    from gensim.models import KeyedVectors, Word2Vec
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +187,8 @@ def corpus_fingerprint(sentences: Sequence[Sequence[str]]) -> str:
 
 def load_pretrained(path: str | Path) -> KeyedVectors:
     """User-supplied vectors (word2vec text/binary or gensim .kv); they must be 360-D."""
+    from gensim.models import KeyedVectors
+
     source = Path(path)
     if not source.is_file():
         raise InputError(
@@ -215,6 +220,8 @@ def fit_word2vec(
     pretrained: KeyedVectors | None = None,
 ) -> tuple[Word2Vec, KeyedVectors, int]:
     """Train CBOW on `sentences`: (model, lookup table, words initialised from `pretrained`)."""
+    from gensim.models import KeyedVectors, Word2Vec
+
     if not sentences:
         raise InputError(
             "no words in the training split to train word vectors on: check that the show's "
@@ -263,7 +270,7 @@ def model_id_for(corpus: str, config: WordVectorConfig, pretrained_sha: str | No
     """Content id of a word model: corpus, config, pretrained file, gensim and this code."""
     payload = json.dumps(
         {"corpus": corpus, "config": asdict(config) | {"pretrained_path": None},
-         "pretrained_sha256": pretrained_sha, "gensim": gensim.__version__,
+         "pretrained_sha256": pretrained_sha, "gensim": GENSIM_VERSION,
          "code": CODE_VERSION},
         sort_keys=True,
     )
@@ -335,7 +342,7 @@ def train_word_vectors(
         "n_sentences": len(sentences), "n_tokens": sum(len(s) for s in sentences),
         "train_videos": list(train_videos), "n_pretrained_overlap": overlap,
         "pretrained_sha256": pretrained_sha, "config": asdict(config),
-        "gensim": gensim.__version__, "code_version": CODE_VERSION,
+        "gensim": GENSIM_VERSION, "code_version": CODE_VERSION,
         "created_at": dt.datetime.now(dt.UTC).isoformat(),
     }
     save_word_model(folder, model, lookup, meta)
@@ -346,6 +353,8 @@ def train_word_vectors(
 
 def load_word_lookup(word_model: WordModel) -> WordLookup:
     """The model's lookup table with its out-of-vocabulary vector."""
+    from gensim.models import KeyedVectors
+
     path = Path(word_model.path) / VECTORS_FILE
     if not path.is_file():
         raise InputError(
