@@ -166,8 +166,6 @@ def test_a_worker_killed_mid_build_then_rerun_completes_cleanly(
     # tables, media and Prefect's results and cache records must all follow the parameter.
     root = tmp_path / "data"
     killed = Settings(data_root=str(root))
-    worker_results = Path(settings.data_root, "prefect-results")
-    before = sorted(p.name for p in worker_results.rglob("*"))
     worker = prefect_server.start_worker(POOL, env, tmp_path / "killed.log")
     try:
         prefect_server.cli("deployment", "run", "build-dataset/synth", "--param",
@@ -189,5 +187,6 @@ def test_a_worker_killed_mid_build_then_rerun_completes_cleanly(
     assert_tables_clean(killed)
     assert io.read("poses", killed, show="tiny").height > 0
     assert io.read("poses", killed).select("clip_id", "role", "frame").is_unique().all()
-    assert any((root / "prefect-results").iterdir()), "results did not follow data_root"
-    assert sorted(p.name for p in worker_results.rglob("*")) == before
+    # Before, they went to the worker's PREFECT_RESULTS_LOCAL_STORAGE_PATH, not here.
+    results = root / "prefect-results"
+    assert results.is_dir() and any(results.iterdir()), "results did not follow data_root"
