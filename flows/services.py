@@ -46,7 +46,9 @@ def _executable(name: str) -> str:
 
 
 def _exec(argv: list[str], env: dict[str, str]) -> None:
-    os.chdir(REPO_ROOT)  # prefect.yaml entrypoints and flow imports are relative to the repo
+    os.chdir(REPO_ROOT)  # prefect.yaml and the manifests it names are relative to the repo
+    sys.stdout.flush()  # exec replaces the process: what was printed must be out first
+    sys.stderr.flush()
     os.execvpe(argv[0], argv, env)
 
 
