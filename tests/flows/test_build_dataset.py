@@ -125,7 +125,7 @@ def test_a_second_build_of_the_same_show_waits_for_the_first(
         waiting.start()
         time.sleep(8)
         assert waiting.is_alive()
-        released = dt.datetime.now(dt.UTC)
+        released = dt.datetime.now(dt.UTC)  # the slot is freed after this instant
     waiting.join(600)
     state = finished["state"]
     assert state.is_completed(), state.message
