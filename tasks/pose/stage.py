@@ -39,6 +39,7 @@ from storage_schemas.video_poses import JUDGED, NO_CANDIDATE, NO_SPEECH
 from storage_schemas.video_poses import TOO_SHORT as VIDEO_TOO_SHORT
 from storage_schemas.video_poses import UNREADABLE as VIDEO_UNREADABLE
 from tasks.core.caching import stage_cache
+from tasks.core.progress import Progress
 from tasks.gesture.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
@@ -269,7 +270,8 @@ def estimate_video_poses(
             for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
                 jobs.append(RangeJob(media_path, piece, config.estimator, model_path))
                 owner.append(position)
-        results = _run_with_progress(jobs, config.workers, estimate, progress)
+        results = _run_with_progress(jobs, config.workers, estimate, progress,
+                                     f"poses {video_id}")
         errors = [r.error for r in results if r.error is not None]
         if errors and raise_unreadable:
             raise VideoDecodeError(errors[0])
@@ -378,14 +380,22 @@ def remove_pose_outputs(show: str, video_id: str, settings: Settings) -> int:
 
 def _run_with_progress(jobs: list[RangeJob], workers: int,
                        estimate: Callable[[RangeJob], RangeResult],
-                       progress: bool) -> list[RangeResult]:
-    if not progress:
-        return run_jobs(jobs, workers, estimate=estimate)
-    from tqdm import tqdm
+                       progress: bool, what: str) -> list[RangeResult]:
+    """Run the jobs, reporting frames done in the run log and a Prefect progress artifact
+    (tasks/core/progress.py); `progress` adds a terminal bar for interactive use."""
+    total = sum(len(j.frames) for j in jobs)
+    with Progress(what, total=total, unit="frames") as reported:
+        if not progress:
+            return run_jobs(jobs, workers, estimate=estimate,
+                            on_done=lambda r: reported.advance(len(r.job.frames)))
+        from tqdm import tqdm
 
-    with tqdm(total=sum(len(j.frames) for j in jobs), unit="frame", desc="poses") as bar:
-        return run_jobs(jobs, workers, on_done=lambda r: bar.update(len(r.job.frames)),
-                        estimate=estimate)
+        with tqdm(total=total, unit="frame", desc="poses") as bar:
+            def done(result: RangeResult) -> None:
+                bar.update(len(result.job.frames))
+                reported.advance(len(result.job.frames))
+
+            return run_jobs(jobs, workers, on_done=done, estimate=estimate)
 
 
 # --- the Prefect task -------------------------------------------------------------------------
