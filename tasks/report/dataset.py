@@ -38,6 +38,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS, SKELETON
 from storage_schemas.core.vocab import GUEST, HOST
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +68,11 @@ class ReportResult:
     videos: int
     images: int
     has_avatar: bool
+
+    def stale_reason(self, settings: Settings) -> str | None:
+        """The cache contract (tasks/core/caching.py): a deleted report is written again."""
+        index = report_dir(settings, self.show) / "index.html"
+        return None if index.is_file() else f"dataset report {index} is missing"
 
 
 def report_dir(settings: Settings, show: str) -> Path:
@@ -314,7 +320,7 @@ def write_dataset_report(show: str, settings: Settings,
 # --- the Prefect task -------------------------------------------------------------------------
 
 
-@task(name="dataset_report", retries=1, retry_delay_seconds=[5],
+@task(name="dataset_report", retries=1, retry_delay_seconds=[5], retry_condition_fn=transient_only,
       **stage_cache(tables={t: ("show",) for t in ("videos", "clips", "words", "clip_poses",
                                                    "poses")}))
 def dataset_report(show: str, settings: Settings,
