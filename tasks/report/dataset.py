@@ -233,6 +233,57 @@ def _people(poses: pl.DataFrame, clip_id: str, frame: int) -> dict[str, np.ndarr
             for r in rows.iter_rows(named=True)}
 
 
+def _video_section(settings: Settings, show: str, video: dict, status: pl.DataFrame,
+                   out: Path, config: ReportConfig) -> tuple[str, int]:
+    """One video's section of the page and how many pictures it wrote."""
+    images = 0
+    video_id = video["video_id"]
+    vid = html.escape(video_id)
+    mine = status.filter(pl.col("video_id") == video_id).sort("clip_index")
+    ok = video["status"] == "ok"
+    verdict = ('<span class="ok">ok</span>' if ok else
+               f'<span class="failed">failed: {html.escape(video["error"] or "")}</span>')
+    part = [f'<h2 id="{vid}">{vid}</h2>',
+            f"<p>{html.escape(video['title'] or '')} &middot; {verdict} &middot; "
+            f"{(video['duration_s'] or 0):.1f} s &middot; {mine.height} clips, "
+            f"{int(mine['usable'].sum()) if mine.height else 0} usable</p>"]
+    if mine.height:
+        part.append(timeline_svg(mine, video["duration_s"] or 0.0))
+        reasons = _reasons(mine)
+        part.append(_table(["stage", "drop reason", "clips"], reasons) if reasons
+                    else "<p>No clip dropped.</p>")
+    poses = io.read("poses", settings, show=show, video_id=video_id)
+    if mine.filter(pl.col("pose_kept").is_not_null()).height:
+        visibility = {} if poses.height == 0 else dict(
+            poses.group_by("clip_id").agg(pl.col("visibility").arr.mean().mean())
+            .iter_rows())
+        figure = out / f"quality-{video_id}.png"
+        quality_figure(mine, visibility, figure)
+        images += 1
+        part.append(f'<p><img src="{html.escape(figure.name)}" alt="pose quality of '
+                    f'{vid}"></p>')
+    media = _media_path(settings, video["media_path"]) if ok else None
+    kept = mine.filter(pl.col("usable"))
+    thumbs = []
+    if media and poses.height:
+        step = max(1, kept.height // max(config.thumbnails_per_video, 1))
+        for clip in kept[::step].head(config.thumbnails_per_video).iter_rows(named=True):
+            frames = poses.filter(pl.col("clip_id") == clip["clip_id"])["frame"].sort()
+            if frames.is_empty():
+                continue
+            frame = int(frames[len(frames) // 2])
+            name = f"thumb-{clip['clip_id']}-{frame:06d}.jpg"
+            if write_thumbnail(media, frame, _people(poses, clip["clip_id"], frame),
+                               out / name, config.thumbnail_width):
+                images += 1
+                thumbs.append(f'<img src="{html.escape(name)}" width="'
+                              f'{config.thumbnail_width // 2}" alt="{html.escape(name)}" '
+                              f'title="{html.escape(clip["clip_id"])}, frame {frame}">')
+    if thumbs:
+        part.append('<div class="thumbs">' + "".join(thumbs) + "</div>")
+    return "\n".join(part), images
+
+
 def write_dataset_report(show: str, settings: Settings,
                          config: ReportConfig = ReportConfig()) -> ReportResult:
     """Write `<data root>/reports/<show>/index.html` and its pictures (module docstring)."""
@@ -245,53 +296,21 @@ def write_dataset_report(show: str, settings: Settings,
     images = 0
     sections = []
     for video in videos.iter_rows(named=True):
-        video_id = video["video_id"]
-        vid = html.escape(video_id)
-        mine = status.filter(pl.col("video_id") == video_id).sort("clip_index")
-        ok = video["status"] == "ok"
-        verdict = ('<span class="ok">ok</span>' if ok else
-                   f'<span class="failed">failed: {html.escape(video["error"] or "")}</span>')
-        part = [f'<h2 id="{vid}">{vid}</h2>',
-                f"<p>{html.escape(video['title'] or '')} &middot; {verdict} &middot; "
-                f"{(video['duration_s'] or 0):.1f} s &middot; {mine.height} clips, "
-                f"{int(mine['usable'].sum()) if mine.height else 0} usable</p>"]
-        if mine.height:
-            part.append(timeline_svg(mine, video["duration_s"] or 0.0))
-            reasons = _reasons(mine)
-            part.append(_table(["stage", "drop reason", "clips"], reasons) if reasons
-                        else "<p>No clip dropped.</p>")
-        poses = io.read("poses", settings, show=show, video_id=video_id)
-        if mine.filter(pl.col("pose_kept").is_not_null()).height:
-            visibility = {} if poses.height == 0 else dict(
-                poses.group_by("clip_id").agg(pl.col("visibility").arr.mean().mean())
-                .iter_rows())
-            figure = out / f"quality-{video_id}.png"
-            quality_figure(mine, visibility, figure)
-            images += 1
-            part.append(f'<p><img src="{html.escape(figure.name)}" alt="pose quality of '
-                        f'{vid}"></p>')
-        media = _media_path(settings, video["media_path"]) if ok else None
-        kept = mine.filter(pl.col("usable"))
-        thumbs = []
-        if media and poses.height:
-            step = max(1, kept.height // max(config.thumbnails_per_video, 1))
-            for clip in kept[::step].head(config.thumbnails_per_video).iter_rows(named=True):
-                frames = poses.filter(pl.col("clip_id") == clip["clip_id"])["frame"].sort()
-                if frames.is_empty():
-                    continue
-                frame = int(frames[len(frames) // 2])
-                name = f"thumb-{clip['clip_id']}-{frame:06d}.jpg"
-                if write_thumbnail(media, frame, _people(poses, clip["clip_id"], frame),
-                                   out / name, config.thumbnail_width):
-                    images += 1
-                    thumbs.append(f'<img src="{html.escape(name)}" width="'
-                                  f'{config.thumbnail_width // 2}" alt="{html.escape(name)}" '
-                                  f'title="{html.escape(clip["clip_id"])}, frame {frame}">')
-        if thumbs:
-            part.append('<div class="thumbs">' + "".join(thumbs) + "</div>")
-        sections.append("\n".join(part))
+        try:
+            section, pictured = _video_section(settings, show, video, status, out, config)
+        except Exception as exc:  # noqa: BLE001 - a picture that fails never fails the build
+            log.warning("dataset report %s: video %s not pictured: %s", show, video["video_id"],
+                        exc)
+            section, pictured = (f'<h2>{html.escape(video["video_id"])}</h2><p class="failed">'
+                                 f"could not draw this video: {html.escape(str(exc))}</p>"), 0
+        images += pictured
+        sections.append(section)
 
-    avatar = avatar_preview(settings, out)
+    try:
+        avatar = avatar_preview(settings, out)
+    except Exception as exc:  # noqa: BLE001 - the preview never fails the build
+        log.warning("dataset report %s: no avatar preview: %s", show, exc)
+        avatar = None
     legend = "".join(f'<span style="background:{c}"></span>{r}' for r, c in COLOURS.items())
     counts = [["videos", videos.height], ["failed videos",
                                          int((videos["status"] != "ok").sum()) if videos.height

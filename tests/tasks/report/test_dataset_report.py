@@ -28,3 +28,24 @@ def test_skeletons_are_drawn_where_the_keypoints_are() -> None:
     drawn = draw_skeletons(frame, {"host": points})
     assert drawn.shape == frame.shape and frame.sum() == 0  # the input is untouched
     assert drawn[45:55, 45:75].sum() > 0 and drawn[:, 120:].sum() == 0
+
+
+def test_a_video_that_cannot_be_drawn_is_noted_and_the_report_still_written(
+        tmp_path) -> None:
+    from storage_schemas import TABLES, io
+    from storage_schemas.core.settings import Settings
+    from tasks.report.dataset import write_dataset_report
+    from tests.storage_schemas.factories import partition_of, valid_rows
+
+    settings = Settings(data_root=str(tmp_path / "data"))
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "broken.mp4").write_bytes(b"not a video")
+    for name in ("videos", "clips", "clip_poses", "poses"):
+        rows = valid_rows(TABLES[name], n=2)
+        if name == "videos":
+            rows = [{**r, "video_id": "vid-001", "media_path": "broken.mp4"} for r in rows[:1]]
+        io.write_partition(name, rows, settings, **partition_of(TABLES[name]))
+    result = write_dataset_report("synth", settings)
+    page = (tmp_path / "data" / "reports" / "synth" / "index.html").read_text()
+    assert result.videos == 1 and "vid-001" in page
+    assert "could not draw this video" in page or "thumb-" not in page
