@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import html
 import logging
+import os
 import re
 from dataclasses import dataclass
 from fractions import Fraction
@@ -178,7 +179,7 @@ def avatar_preview(settings: Settings, out: Path) -> Path | None:
     source, target = candidates[-1], out / "avatar.webm"
     if target.exists() and target.stat().st_mtime >= source.stat().st_mtime:
         return target
-    temp = out / ".tmp-avatar.webm"
+    temp = out / f".tmp-{os.getpid()}-avatar.webm"
     with av.open(str(source)) as reader, av.open(str(temp), "w", format="webm") as writer:
         video = reader.streams.video[0]
         rate = Fraction(video.average_rate or 25)
@@ -326,7 +327,7 @@ def write_dataset_report(show: str, settings: Settings,
             f'<p class="legend">Timeline:{legend} (faded: dropped)</p>'
             f"<h2>Avatar preview</h2>{avatar_html}" + "".join(sections) + "</body></html>")
     index = out / "index.html"
-    temp = out / ".tmp-index.html"
+    temp = out / f".tmp-{os.getpid()}-index.html"
     temp.write_text(page, encoding="utf-8")
     temp.replace(index)
     if avatar is None:
