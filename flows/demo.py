@@ -48,6 +48,7 @@ from tasks.learning.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDI
 from tasks.learning.registry import PromotionResult  # noqa: E402
 from tasks.learning.train import TrainConfig  # noqa: E402
 from tasks.motion.synthesize import SynthesisResult  # noqa: E402
+from tasks.report.dataset import ReportResult, dataset_report  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
 from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
 
@@ -140,6 +141,7 @@ max_duration_s = {high} }}
 class DemoResult:
     promotions: tuple[PromotionResult, ...]
     synthesis: SynthesisResult
+    report: ReportResult | None = None
 
 
 @flow(name="demo")
@@ -151,7 +153,9 @@ def demo(manifest: str, fast_show: SynthShowConfig | None, text: str,
         write_synth_ground_truth(fast_show, settings)
     promotions = retrain(manifest, data_root, config=train)
     synthesis = synthesize(text=text, name="demo", data_root=data_root)
-    return DemoResult(tuple(promotions), synthesis)
+    # The build's dataset report again, now with the synthesized avatar as its preview.
+    report = dataset_report.with_options(refresh_cache=True)(SHOW, settings)
+    return DemoResult(tuple(promotions), synthesis, report)
 
 
 def write_manifest(config: DemoConfig, settings: Settings) -> Path:
@@ -186,6 +190,8 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
     console.print(f"rendered episodes:   {synth_dir(settings, SHOW)}")
     console.print(f"synthesized avatar:  {result.synthesis.video}")
     console.print(f"Pepper timeline:     {result.synthesis.timeline}")
+    if result.report is not None:
+        console.print(f"dataset report:      {result.report.path}")
     console.print("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
                   "as n from clips group by speaker\"")
     console.print(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "
