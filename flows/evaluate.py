@@ -10,10 +10,11 @@ from __future__ import annotations
 from prefect import flow
 
 from flows.reporting import Outcome, outcomes, publish_summary, raise_if_failed
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
+from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig, EvaluationResult, evaluate_model, report_evaluation
 from tasks.learning.train import TrainConfig, TrainResult
 
@@ -33,15 +34,16 @@ def evaluate_models(settings: Settings, show: str, trained: list[TrainResult],
     return results, records
 
 
-@flow(name="evaluate", task_runner=default_task_runner())
+@flow(name="evaluate", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def evaluate(show: str = "synth", data_root: str | None = None,
              kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
              learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,
              eval_config: EvalConfig = DEFAULT_EVAL) -> list[EvaluationResult]:
     """Evaluate the show's models (training any that are missing) on the test split."""
     settings = resolve_settings(data_root)
-    trained, records = train_models(settings, show, kinds, methods, learning_target, config)
-    results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
-    publish_summary("evaluate", [*records, *more], settings, show=show)
-    raise_if_failed("evaluate", [*records, *more])
-    return results
+    with results_under_data_root(settings):
+        trained, records = train_models(settings, show, kinds, methods, learning_target, config)
+        results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
+        publish_summary("evaluate", [*records, *more], settings, show=show)
+        raise_if_failed("evaluate", [*records, *more])
+        return results

@@ -12,15 +12,16 @@ from prefect import flow
 from flows.build_dataset import DEFAULT_CONFIGS, ShowConfigs, build_dataset
 from flows.evaluate import DEFAULT_EVAL, evaluate_models
 from flows.reporting import outcomes, publish_summary, raise_if_failed
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.vocab import KINDS
+from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig
 from tasks.learning.registry import PromotionResult, promote_champion
 from tasks.learning.train import TrainConfig
 
 
-@flow(name="retrain", task_runner=default_task_runner())
+@flow(name="retrain", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def retrain(manifest: str, data_root: str | None = None,
             configs: ShowConfigs = DEFAULT_CONFIGS,
             kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
@@ -28,20 +29,21 @@ def retrain(manifest: str, data_root: str | None = None,
             eval_config: EvalConfig = DEFAULT_EVAL) -> list[PromotionResult]:
     """Build the show incrementally, train, evaluate, and promote only the models that win."""
     settings = resolve_settings(data_root)
-    # A failed video must not stop the retraining: its branch is in the build's summary.
-    built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
-    trained, records = train_models(settings, built.show, kinds, methods, learning_target,
-                                    config)
-    models = [t for t in trained if t]
-    evaluated, more = evaluate_models(settings, built.show, models, eval_config)
-    # Only evaluated models have a test score to compare with the champion.
-    promotions = [promote_champion.submit(settings, e.model_name, e.model_version)
-                  for e in evaluated]
-    records += [*more, *outcomes("promote_champion",
-                                 [f"{e.model_name}/v{e.model_version}" for e in evaluated],
-                                 promotions)]
-    publish_summary("retrain", [*built.outcomes, *records], settings, show=built.show)
-    # Failed when any branch failed (a video, a training, an evaluation): promotions that
-    # happened are kept, and the summary lists every branch.
-    raise_if_failed("retrain", [*built.outcomes, *records])
-    return [f.result() for f in promotions if f.state.is_completed()]
+    with results_under_data_root(settings):
+        # A failed video must not stop the retraining: its branch is in the build's summary.
+        built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
+        trained, records = train_models(settings, built.show, kinds, methods, learning_target,
+                                        config)
+        models = [t for t in trained if t]
+        evaluated, more = evaluate_models(settings, built.show, models, eval_config)
+        # Only evaluated models have a test score to compare with the champion.
+        promotions = [promote_champion.submit(settings, e.model_name, e.model_version)
+                      for e in evaluated]
+        records += [*more, *outcomes("promote_champion",
+                                     [f"{e.model_name}/v{e.model_version}" for e in evaluated],
+                                     promotions)]
+        publish_summary("retrain", [*built.outcomes, *records], settings, show=built.show)
+        # Failed when any branch failed (a video, a training, an evaluation): promotions that
+        # happened are kept, and the summary lists every branch.
+        raise_if_failed("retrain", [*built.outcomes, *records])
+        return [f.result() for f in promotions if f.state.is_completed()]

@@ -62,6 +62,7 @@ from prefect.context import TaskRunContext
 from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
+from tasks.core.naming import stage_run_name
 
 log = logging.getLogger(__name__)
 
@@ -478,5 +479,9 @@ def stage_cache_policy(
 
 
 def stage_cache(**kwargs: Any) -> dict[str, Any]:
-    """Decorator options for a stage task: `@task(**stage_cache(tables=...))` (module doc)."""
-    return {"cache_policy": stage_cache_policy(**kwargs), "persist_result": True}
+    """Decorator options for a stage task: `@task(**stage_cache(tables=...))` (module doc).
+
+    Also names each run after its show/video/model (`estimate_poses[synth/synth-0-e000]`).
+    """
+    return {"cache_policy": stage_cache_policy(**kwargs), "persist_result": True,
+            "task_run_name": stage_run_name}
