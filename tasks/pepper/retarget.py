@@ -285,11 +285,14 @@ def _pick(exact: float, previous: float, costs: tuple[float, float],
 
 
 def retarget(vectors: np.ndarray, config: RetargetConfig | None = None,
-             previous: Mapping[str, float] | None = None) -> RetargetResult:
+             previous: Mapping[str, float] | None = None,
+             deviation: bool = True) -> RetargetResult:
     """Vector-normalised keypoints (T, 12, 3), paper frame -> Pepper angles and a deviation report.
 
     `previous` is the pose before the first frame (default NEUTRAL_POSE): what undefined angles
-    hold and what the shoulder tie-break stays close to.
+    hold and what the shoulder tie-break stays close to. `deviation=False` skips the report's
+    forward kinematics (a third of the cost of one frame; the live service's keys need only the
+    angles): `deviation_deg` is then NaN.
     """
     config = config or RetargetConfig()
     requested = requested_directions(_check_vectors(vectors))
@@ -358,6 +361,7 @@ def retarget(vectors: np.ndarray, config: RetargetConfig | None = None,
         for name, value in flags_h.items():
             held[t, index[name]] = value
         prev = pose
-    deviation = angle_between_deg(forward_kinematics(angles), requested)
-    return RetargetResult(angles=angles, deviation_deg=deviation, clamped=clamped, held=held,
+    report = angle_between_deg(forward_kinematics(angles), requested) if deviation else \
+        np.full(requested.shape[:2], np.nan)
+    return RetargetResult(angles=angles, deviation_deg=report, clamped=clamped, held=held,
                           requested=requested)

@@ -348,7 +348,7 @@ class Session:
 
     def _pepper_keys(self, vectors: np.ndarray, times: np.ndarray) -> np.ndarray:
         """Retarget the key frames from the last pose; clamp and rate-limit every joint."""
-        angles = retarget(vectors, previous=self._pose).angles  # (K, J)
+        angles = retarget(vectors, previous=self._pose, deviation=False).angles  # (K, J)
         previous_t = self._last_key_t
         for k in range(angles.shape[0]):
             dt = float(times[k] - previous_t)

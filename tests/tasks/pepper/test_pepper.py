@@ -314,3 +314,11 @@ def test_timeline_angles_pass_through_the_keys_from_time_zero():
     per_frame = P.timeline_angles(timeline, 40)
     keys = P.key_frame_indices(40, 10)
     assert np.allclose(per_frame[keys], np.array(timeline.angle_lists).T)
+
+
+def test_retarget_without_the_deviation_report_gives_the_same_angles():
+    rng = np.random.default_rng(3)
+    vectors = rng.normal(0, 1, (5, 12, 3))
+    full, fast = P.retarget(vectors), P.retarget(vectors, deviation=False)
+    np.testing.assert_array_equal(full.angles, fast.angles)
+    assert np.isnan(fast.deviation_deg).all() and np.isfinite(full.deviation_deg).any()
