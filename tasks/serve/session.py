@@ -146,6 +146,7 @@ class Session:
         self.human_words: list[Word] = []
         self._last_start = dict.fromkeys(SPEAKERS, -math.inf)
         self._human_frames: dict[int, np.ndarray] = {}  # frame index -> (36,) features
+        self._pending_frames: dict[int, np.ndarray] = {}  # frame index -> (12, 3) keypoints
         self._last_keypoint_t = -math.inf
         self._neutral = self._neutral_features()
         self._window: _Window | None = None
@@ -234,9 +235,19 @@ class Session:
             raise ProtocolError(f"keypoints event: 'keypoints' must be 12 finite [x, y, z] "
                                 f"triples (paper frame, metres), got shape {k.shape}")
         self._last_keypoint_t = t
-        frame = int(round(t * FPS))
-        self._human_frames[frame] = keypoints_to_features(k[None], self.listening.card.method,
-                                                          self.listening.card.stats)[0]
+        # normalised in one batch when a step needs them (cheaper than one call per frame)
+        self._pending_frames[int(round(t * FPS))] = k
+        if len(self._pending_frames) > self.config.max_event_lag_s * FPS:
+            self._normalize_pending()
+
+    def _normalize_pending(self) -> None:
+        if self._pending_frames:
+            frames = sorted(self._pending_frames)
+            features = keypoints_to_features(np.stack([self._pending_frames[f] for f in frames]),
+                                             self.listening.card.method,
+                                             self.listening.card.stats)
+            self._human_frames.update(zip(frames, features, strict=True))
+            self._pending_frames.clear()
         oldest = int((self.next_step * STEP_S - self.config.max_event_lag_s) * FPS)
         for stale in [f for f in self._human_frames if f < oldest]:
             del self._human_frames[stale]
@@ -319,6 +330,7 @@ class Session:
 
     def _speaker_frames(self, first_frame: int, n_frames: int) -> np.ndarray:
         """(n, 36) the human's features; frames not received hold the previous one."""
+        self._normalize_pending()
         out = np.empty((n_frames, FRAME_DIM), dtype=np.float32)
         known = sorted(f for f in self._human_frames if f < first_frame + n_frames)
         before = [f for f in known if f < first_frame]
