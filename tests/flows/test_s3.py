@@ -20,16 +20,16 @@ def s3_settings(moto_s3: S3Server, request: pytest.FixtureRequest) -> Settings:
 
 def test_every_table_round_trips_on_s3(s3_settings: Settings) -> None:
     for name, spec in TABLES.items():
-        rows = valid_rows(name, 3)
+        rows = valid_rows(name, 3)  # one row where the key lies inside the partition
         result = io.write_partition(name, rows, s3_settings, **partition_of(spec))
-        assert result.rows == 3
+        assert result.rows == len(rows) >= 1
         assert io.partitions(name, s3_settings) == [partition_of(spec)]
         assert result.fingerprint == io.fingerprint(name, s3_settings)
         frame = io.read(name, s3_settings)
-        assert frame.height == 3
+        assert frame.height == len(rows)
         assert frame.columns == spec.column_names
         for key, value in partition_of(spec).items():
-            assert frame.get_column(key).to_list() == [value] * 3
+            assert frame.get_column(key).to_list() == [value] * len(rows)
 
 
 def test_rewrite_replaces_the_partition_and_changes_the_fingerprint(s3_settings: Settings) -> None:
