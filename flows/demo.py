@@ -61,6 +61,9 @@ FAST_SEED_OFFSET = 2
 # Test-split L of the baselines logged by tasks/learning/evaluate.py, printed beside each model's L.
 BASELINE_METRICS = {f"test_L_{name}": PREDICTOR_LABELS[name]
                     for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
+# The baselines whose FGD is printed beside each model's (tasks/learning/evaluate.py).
+DISTRIBUTION_BASELINES = {name: PREDICTOR_LABELS[name]
+                          for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
 # The paper's lr 0.01 with the demo's few epochs left the speaking model at the mean-pose
 # baseline (test L 2.07 vs 2.05); 0.001 beat it clearly in the models study (1.85 vs 2.18).
 DEMO_LEARNING_RATE = 0.001
@@ -164,6 +167,27 @@ def write_manifest(config: DemoConfig, settings: Settings) -> Path:
     return path
 
 
+def print_distribution(console: Console, name: str, metrics: dict[str, float]) -> None:
+    """FGD and diversity beside L, and RESULT lines for the README (models/distribution.py)."""
+    if "test_fgd" not in metrics:
+        return
+    baselines = ", ".join(f"{label} {metrics[f'test_fgd_{key}']:.3f}"
+                          for key, label in DISTRIBUTION_BASELINES.items()
+                          if f"test_fgd_{key}" in metrics)
+    console.print(f"  FGD {metrics['test_fgd']:.3f} (baselines: {baselines}); diversity "
+                  f"{metrics['test_diversity']:.3f} (truth "
+                  f"{metrics.get('test_diversity_ground_truth', float('nan')):.3f}); speed "
+                  f"{metrics['test_speed_mean']:.3f} (truth "
+                  f"{metrics.get('test_speed_mean_ground_truth', float('nan')):.3f})",
+                  highlight=False)
+    kind = name.removeprefix("gesturebot-")
+    for key in ("test_L", "test_L_mean_pose", "test_L_nearest_neighbour", "test_L_mimicry",
+                "test_fgd", "test_fgd_mean_pose", "test_fgd_nearest_neighbour",
+                "test_fgd_mimicry", "test_diversity", "test_diversity_ground_truth"):
+        if key in metrics:
+            console.print(f"RESULT {kind}_{key}={metrics[key]:.4f}", highlight=False)
+
+
 def print_summary(settings: Settings, result: DemoResult, seconds: float) -> None:
     console = Console()
     rows = Table(title=f"tables under {settings.data_root}")
@@ -183,6 +207,7 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
         console.print(f"{promotion.name} v{promotion.version}: test L "
                       f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
                       f"({promotion.reason})", highlight=False)
+        print_distribution(console, promotion.name, metrics)
     console.print(f"rendered episodes:   {synth_dir(settings, SHOW)}")
     console.print(f"synthesized avatar:  {result.synthesis.video}")
     console.print(f"Pepper timeline:     {result.synthesis.timeline}")

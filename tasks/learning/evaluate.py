@@ -35,11 +35,13 @@ import torch
 from prefect import task
 from torch import Tensor
 
+from models.distribution import DistributionScores, distribution_scores
+from models.fgd import features
 from models.metrics import Scores, keypoint_view, score
 from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
-from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON
+from storage_schemas.core.skeleton import FPS, MAX_STEPS, N_KEYPOINTS, SKELETON
 from storage_schemas.core.vocab import (
     BOTH,
     GLOBAL,
@@ -54,7 +56,9 @@ from storage_schemas.core.vocab import (
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
 from tasks.learning import registry
-from tasks.learning.sample_sets import SampleSet, load_samples, predict_all
+from tasks.learning.determinism import deterministic
+from tasks.learning.fgd import FgdAutoencoder, FgdConfig, load_or_fit_autoencoder
+from tasks.learning.sample_sets import SampleSet, load_samples, mirror_steps, predict_all
 from tasks.learning.train import TrainResult
 
 log = logging.getLogger(__name__)
@@ -63,8 +67,14 @@ MODEL = "seq2seq"
 MEAN_POSE = "mean_pose"
 NEAREST_NEIGHBOUR = "nearest_neighbour"
 MIMICRY = "mimicry"
+TRUTH = "ground_truth"
 PREDICTOR_LABELS = {MODEL: "seq2seq (ours)", MEAN_POSE: "mean pose",
-                    NEAREST_NEIGHBOUR: "nearest neighbour", MIMICRY: "mimicry (mirrored)"}
+                    NEAREST_NEIGHBOUR: "nearest neighbour", MIMICRY: "mimicry (mirrored)",
+                    TRUTH: "ground truth"}
+# The distribution metrics (models/distribution.py) in table order: name -> column label.
+DISTRIBUTION_COLUMNS = {"fgd": "FGD", "diversity": "diversity", "speed_mean": "speed",
+                        "speed_w1": "speed W1", "acceleration_mean": "accel",
+                        "acceleration_w1": "accel W1"}
 # Which run fills a table cell when several could: the paper's main setting first.
 TARGET_PREFERENCE = (HOST, BOTH, GUEST)
 METHOD_PREFERENCE = (VECTOR, GLOBAL, INDIVIDUAL)
@@ -77,6 +87,7 @@ class EvalConfig:
     examples: int = 3  # test samples drawn in the predicted-vs-true plot
     batch_size: int = 1024
     neighbour_chunk: int = 512  # test rows per distance matrix (bounds memory)
+    fgd: FgdConfig = field(default_factory=FgdConfig)  # the FGD autoencoder (tasks/learning/fgd.py)
 
     def __post_init__(self) -> None:
         if self.examples < 0 or self.batch_size < 1 or self.neighbour_chunk < 1:
@@ -98,6 +109,9 @@ class EvaluationResult:
     test_fingerprint: str
     test_samples: int
     scores: dict[str, Scores] = field(default_factory=dict)  # predictor -> scores
+    # predictor -> FGD, diversity, motion statistics; TRUTH holds the test truth's own values
+    distribution: dict[str, DistributionScores] = field(default_factory=dict)
+    fgd_key: str = ""  # which FGD autoencoder measured `distribution`
 
     @property
     def beats_mean_pose(self) -> bool:
@@ -124,19 +138,6 @@ def nearest_neighbour_baseline(train_set: SampleSet, test_set: SampleSet,
     return train_set.target_steps[torch.cat(picks)]
 
 
-def mirror_steps(steps: Tensor, method: str) -> Tensor:
-    """Mirror image of (N, T, S) steps in the normalised representation `method`."""
-    if method not in METHODS:
-        raise ConfigError(f"method {method!r} is unknown: use one of {list(METHODS)}")
-    keypoints = keypoint_view(steps, N_KEYPOINTS)  # (N, T, 10, 12, 3)
-    keypoints = keypoints[..., SKELETON.mirror_indices, :].clone()
-    present = keypoints.flatten(-2).abs().sum(-1, keepdim=True) > 0  # (N, T, 10, 1)
-    x = keypoints[..., 0]
-    x_mirrored = -x if method == "vector" else 1.0 - x
-    keypoints[..., 0] = torch.where(present, x_mirrored, x)
-    return keypoints.reshape(steps.shape)
-
-
 def mimicry_baseline(test_set: SampleSet, method: str) -> Tensor:
     """The speaker's own steps mirrored (listening only): (N, T, S)."""
     if test_set.input_steps is None:
@@ -158,10 +159,24 @@ def score_predictors(model: torch.nn.Module, train_set: SampleSet, test_set: Sam
     return predictions
 
 
+def _distribution_cells(result: EvaluationResult, predictor: str) -> dict[str, float]:
+    found = result.distribution.get(predictor)
+    values = found.as_dict() if found else {}
+    return {label: values.get(name, float("nan")) for name, label in DISTRIBUTION_COLUMNS.items()}
+
+
 def summary_rows(result: EvaluationResult) -> list[dict[str, Any]]:
-    return [{"predictor": PREDICTOR_LABELS[name], "L": s.L, "S_c": s.S_c,
-             "samples": s.samples, "undefined_S_c": s.undefined_cosines}
+    """One row per predictor: L, S_c and the distribution metrics; last the truth's own
+    diversity and motion statistics (L 0, S_c 1, FGD 0 by definition) as the reference."""
+    rows = [{"predictor": PREDICTOR_LABELS[name], "L": s.L, "S_c": s.S_c,
+             **_distribution_cells(result, name), "samples": s.samples,
+             "undefined_S_c": s.undefined_cosines}
             for name, s in result.scores.items()]
+    if TRUTH in result.distribution:
+        rows.append({"predictor": PREDICTOR_LABELS[TRUTH], "L": 0.0, "S_c": 1.0,
+                     **_distribution_cells(result, TRUTH), "samples": result.test_samples,
+                     "undefined_S_c": 0})
+    return rows
 
 
 def keypoint_rows(result: EvaluationResult) -> list[dict[str, Any]]:
@@ -251,23 +266,27 @@ def evaluate(settings: Settings, trained: TrainResult,
                          "videos; add videos or change SplitConfig")
     mlflow_store.configure(settings)
     model = mlflow.pytorch.load_model(trained.model_uri)
-    predictions = score_predictors(model, splits["train"], test_set, trained.method, config)
-    result = EvaluationResult(
-        run_id=trained.run_id, show=trained.show, kind=trained.kind, method=trained.method,
-        learning_target=trained.learning_target, model_name=trained.model_name,
-        model_version=trained.model_version, test_fingerprint=test_set.fingerprint(),
-        test_samples=len(test_set),
-        scores={name: score(p, test_set.target_steps, test_set.step_mask, N_KEYPOINTS)
-                for name, p in predictions.items()},
-    )
+    autoencoder = load_or_fit_autoencoder(settings, trained.show, splits["train"],
+                                          splits["val"], config.fgd)
+    # The fit's thread count: CPU kernels split their float sums by thread count, so the
+    # same model scored with other threads differs in the last bits (tasks/learning/train.py).
+    with deterministic(trained.config.num_threads):
+        predictions = score_predictors(model, splits["train"], test_set, trained.method, config)
+        result = EvaluationResult(
+            run_id=trained.run_id, show=trained.show, kind=trained.kind, method=trained.method,
+            learning_target=trained.learning_target, model_name=trained.model_name,
+            model_version=trained.model_version, test_fingerprint=test_set.fingerprint(),
+            test_samples=len(test_set),
+            scores={name: score(p, test_set.target_steps, test_set.step_mask, N_KEYPOINTS)
+                    for name, p in predictions.items()},
+            distribution=score_distributions(predictions, test_set, autoencoder),
+            fgd_key=autoencoder.key,
+        )
     with mlflow_store.start_run(settings, trained.show, run_id=trained.run_id):
-        metrics = {}
-        for name, s in result.scores.items():
-            suffix = "" if name == MODEL else f"_{name}"
-            metrics[f"test_L{suffix}"] = s.L
-            metrics[f"test_S_c{suffix}"] = s.S_c
-        mlflow.log_metrics(metrics)
+        mlflow.log_metrics(test_metrics(result))
         mlflow.log_param("test_fingerprint", result.test_fingerprint)
+        mlflow.log_params({"fgd_autoencoder_key": autoencoder.key,
+                           "fgd_autoencoder_path": autoencoder.path})
         mlflow_store.log_table(summary_rows(result), "test_summary",
                            f"Test L and S_c beside baselines ({result.test_samples} samples)")
         mlflow_store.log_table(keypoint_rows(result), "table_iv_per_keypoint_vector",
@@ -276,10 +295,37 @@ def evaluate(settings: Settings, trained: TrainResult,
         if config.examples:
             _log_figure(_plot_examples(predictions[MODEL], test_set, result, config.examples),
                         "plots/predicted_vs_true.png")
+    model_fgd, mean_fgd = result.distribution[MODEL].fgd, result.distribution[MEAN_POSE].fgd
     registry.record_test_scores(settings, trained.model_name, trained.model_version,
                                 result.test_fingerprint, result.scores[MODEL].L,
-                                result.scores[MEAN_POSE].L)
+                                result.scores[MEAN_POSE].L, model_fgd, mean_fgd, result.fgd_key)
     return result
+
+
+def score_distributions(predictions: Mapping[str, Tensor], test_set: SampleSet,
+                        autoencoder: FgdAutoencoder) -> dict[str, DistributionScores]:
+    """FGD, diversity and motion statistics of every predictor, and of the truth itself."""
+    mask, truth = test_set.step_mask, test_set.target_steps
+    true_features = features(autoencoder.model, truth, mask)
+    scored = {**predictions, TRUTH: truth}
+    return {name: distribution_scores(p, truth, mask, features(autoencoder.model, p, mask),
+                                      true_features, N_KEYPOINTS, FPS)
+            for name, p in scored.items()}
+
+
+def test_metrics(result: EvaluationResult) -> dict[str, float]:
+    """The MLflow metrics of an evaluation: test_<metric> for the model, test_<metric>_<predictor>
+    for each baseline and the truth (test_L, test_S_c, test_fgd, test_diversity, ...)."""
+    metrics = {}
+    for name in dict.fromkeys([*result.scores, *result.distribution]):
+        suffix = "" if name == MODEL else f"_{name}"
+        if name in result.scores:
+            metrics[f"test_L{suffix}"] = result.scores[name].L
+            metrics[f"test_S_c{suffix}"] = result.scores[name].S_c
+        if name in result.distribution:
+            for metric, value in result.distribution[name].as_dict().items():
+                metrics[f"test_{metric}{suffix}"] = value
+    return {k: v for k, v in metrics.items() if v == v}  # NaN (undefined) is not logged
 
 
 # --------------------------------------------------------------------------------------------
@@ -362,8 +408,25 @@ def table_keypoint_vectors(results: Sequence[EvaluationResult]) -> list[dict[str
     return rows
 
 
+def table_distribution(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
+    """Beyond the paper: L, S_c, FGD, diversity and motion statistics of every predictor and
+    the truth, per show and model (the paper's setting preferred, as in Table IV)."""
+    rows = []
+    for show in dict.fromkeys(r.show for r in results):
+        for kind in KINDS:
+            runs = [r for r in results if r.show == show and r.kind == kind]
+            by_target = _pick(runs, TARGET_PREFERENCE, "learning_target")
+            if by_target is None:
+                continue
+            run = _pick([r for r in runs if r.learning_target == by_target.learning_target],
+                        METHOD_PREFERENCE, "method")
+            for row in summary_rows(run):
+                rows.append({"dataset": show, "model": kind, "method": run.method, **row})
+    return rows
+
+
 def build_tables(results: Sequence[EvaluationResult]) -> dict[str, tuple[str, list[dict]]]:
-    """The paper's four tables: name -> (title, rows)."""
+    """The paper's four tables and the distribution table: name -> (title, rows)."""
     return {
         "table_i_L_by_method": ("Table I: normalisation methods by L (lower is better)",
                                 table_methods(results, "L")),
@@ -373,6 +436,8 @@ def build_tables(results: Sequence[EvaluationResult]) -> dict[str, tuple[str, li
                                       table_learning_targets(results)),
         "table_iv_per_keypoint_vector": ("Table IV: evaluation per keypoint vector",
                                          table_keypoint_vectors(results)),
+        "table_v_distribution": ("Table V (beyond the paper): FGD, diversity and motion "
+                                 "statistics beside L and S_c", table_distribution(results)),
     }
 
 

@@ -12,6 +12,14 @@ candidate beats the current champion in L (eq. 4) on the SAME test set:
   recorded fingerprint) and that L is compared;
 - a champion trained on another normalisation method reads another representation: it
   cannot be scored on the candidate's test set, so it is kept unless `force` is set.
+
+The gate (`ChampionGate`) declares one primary metric, L (eq. 4, the default) or FGD (the
+Fréchet Gesture Distance, models/distribution.py), which must be lower than the champion's, and
+guards that must hold as well: the candidate beats the mean-pose baseline on its own test set
+in L (and, when asked, in FGD: a model no better than standing still must not drive a robot),
+and the metric that is not
+primary may be at most `max_secondary_ratio` times the champion's on the same test set (a
+lower L bought with a collapsed, motionless output is refused).
 """
 
 from __future__ import annotations
@@ -40,6 +48,38 @@ CHAMPION = "champion"
 TEST_L = "gesturebot.test_L"
 TEST_L_MEAN_POSE = "gesturebot.test_L_mean_pose"
 TEST_FINGERPRINT = "gesturebot.test_fingerprint"
+TEST_FGD = "gesturebot.test_fgd"
+TEST_FGD_MEAN_POSE = "gesturebot.test_fgd_mean_pose"
+FGD_KEY = "gesturebot.fgd_key"  # the autoencoder that measured TEST_FGD
+PRIMARY_TAGS = {"L": TEST_L, "fgd": TEST_FGD}
+MEAN_POSE_TAGS = {TEST_L: TEST_L_MEAN_POSE, TEST_FGD: TEST_FGD_MEAN_POSE}
+
+
+@dataclass(frozen=True)
+class ChampionGate:
+    """What a candidate needs to become the champion (see the module docstring)."""
+
+    primary: str = "L"  # "L" | "fgd": lower than the champion's on the same test set
+    # Guards on the candidate's own test set: metric < ratio x the mean pose's (None: off).
+    max_L_vs_mean_pose: float | None = 1.0
+    # Off by default: on a show where the truth barely moves (a calm listener) the mean pose
+    # can sit closer to the truth's feature distribution than any moving model.
+    max_fgd_vs_mean_pose: float | None = None
+    # The metric that is not primary, against the champion on the same test set (None: off).
+    max_secondary_ratio: float | None = 1.1
+
+    def __post_init__(self) -> None:
+        if self.primary not in PRIMARY_TAGS:
+            raise ConfigError(f"ChampionGate.primary {self.primary!r} is unknown: use one of "
+                              f"{sorted(PRIMARY_TAGS)}")
+        for name in ("max_L_vs_mean_pose", "max_fgd_vs_mean_pose", "max_secondary_ratio"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ConfigError(f"ChampionGate.{name} must be > 0 or None, got {value}")
+
+    @property
+    def secondary(self) -> str:
+        return "fgd" if self.primary == "L" else "L"
 
 
 def model_name(kind: str) -> str:
@@ -58,11 +98,18 @@ def register_model(settings: Settings, model_uri: str, kind: str,
 
 
 def record_test_scores(settings: Settings, name: str, version: str, test_fingerprint: str,
-                       test_L: float, test_L_mean_pose: float) -> None:
-    """Tag a version with its test L and which test set it was measured on."""
+                       test_L: float, test_L_mean_pose: float, test_fgd: float | None = None,
+                       test_fgd_mean_pose: float | None = None, fgd_key: str | None = None
+                       ) -> None:
+    """Tag a version with its test L (and FGD) and which test set it was measured on."""
     client = mlflow_store.client(settings)
-    for key, value in ((TEST_FINGERPRINT, test_fingerprint), (TEST_L, repr(test_L)),
-                       (TEST_L_MEAN_POSE, repr(test_L_mean_pose))):
+    values = {TEST_FINGERPRINT: test_fingerprint, TEST_L: repr(test_L),
+              TEST_L_MEAN_POSE: repr(test_L_mean_pose)}
+    if test_fgd is not None and test_fgd_mean_pose is not None:
+        values |= {TEST_FGD: repr(test_fgd), TEST_FGD_MEAN_POSE: repr(test_fgd_mean_pose)}
+    if fgd_key:
+        values[FGD_KEY] = fgd_key
+    for key, value in values.items():
         client.set_model_version_tag(name, version, key, value)
 
 
@@ -77,6 +124,8 @@ class PromotionResult:
     candidate_L: float
     champion_version: str | None  # the champion before the decision
     champion_L: float | None  # on the candidate's test set
+    primary: str = "L"  # the gate's primary metric
+    failed_guards: tuple[str, ...] = ()
 
 
 def _champion(client, name: str) -> ModelVersion | None:
@@ -86,11 +135,14 @@ def _champion(client, name: str) -> ModelVersion | None:
         return None
 
 
-def _test_L_on_candidate_set(settings: Settings, champion: ModelVersion,
-                             candidate: ModelVersion) -> float:
-    """L of the champion model on the candidate's test set (reloaded and checked)."""
+def _scores_on_candidate_set(settings: Settings, champion: ModelVersion,
+                             candidate: ModelVersion, with_fgd: bool) -> dict[str, float]:
+    """L (and FGD) of the champion model on the candidate's test set (reloaded and checked)."""
     import mlflow.pytorch
 
+    from models.distribution import frechet_distance, gaussian_statistics
+    from models.fgd import features
+    from tasks.learning.fgd import load_autoencoder
 
     tags = candidate.tags
     test_set = load_samples(settings, tags["gesturebot.show"], tags["gesturebot.kind"],
@@ -101,57 +153,104 @@ def _test_L_on_candidate_set(settings: Settings, champion: ModelVersion,
             "was evaluated; evaluate it again (evaluate_model) before promoting")
     mlflow_store.configure(settings)
     model = mlflow.pytorch.load_model(f"models:/{champion.name}/{champion.version}")
-    return score(predict_all(model, test_set), test_set.target_steps, test_set.step_mask,
-                 N_KEYPOINTS).L
+    pred = predict_all(model, test_set)
+    scores = {TEST_L: score(pred, test_set.target_steps, test_set.step_mask, N_KEYPOINTS).L}
+    if with_fgd and FGD_KEY in tags:
+        autoencoder = load_autoencoder(settings, tags[FGD_KEY])
+        truth = features(autoencoder, test_set.target_steps, test_set.step_mask)
+        scores[TEST_FGD] = frechet_distance(
+            *gaussian_statistics(truth),
+            *gaussian_statistics(features(autoencoder, pred, test_set.step_mask)))
+    return scores
 
 
-def promote(settings: Settings, name: str, version: str, *, force: bool = False) -> \
-        PromotionResult:
-    """Move `champion` to `version` if it beats the current champion on the same test set."""
+def _recorded(version: ModelVersion, tag: str) -> float | None:
+    return float(version.tags[tag]) if tag in version.tags else None
+
+
+def _baseline_guards(candidate: ModelVersion, gate: ChampionGate) -> list[str]:
+    """The mean-pose guards the candidate fails on its own test set."""
+    failed = []
+    for tag, ratio, label in ((TEST_L, gate.max_L_vs_mean_pose, "L"),
+                              (TEST_FGD, gate.max_fgd_vs_mean_pose, "FGD")):
+        value, baseline = _recorded(candidate, tag), _recorded(candidate, MEAN_POSE_TAGS[tag])
+        if ratio is None or value is None or baseline is None:
+            continue  # versions evaluated before FGD existed carry no FGD tags
+        if not value < ratio * baseline:
+            failed.append(f"{label} {value:.4f} not below {ratio:g} x the mean pose's "
+                          f"{baseline:.4f}")
+    return failed
+
+
+def promote(settings: Settings, name: str, version: str, *, force: bool = False,
+            gate: ChampionGate | None = None) -> PromotionResult:
+    """Move `champion` to `version` if it passes the gate against the current champion."""
+    gate = gate or ChampionGate()
     client = mlflow_store.client(settings)
     candidate = client.get_model_version(name, version)
-    if TEST_L not in candidate.tags or TEST_FINGERPRINT not in candidate.tags:
-        raise InputError(f"{name} version {version} has no test score: evaluate it first "
-                         "(evaluate_model) so it can be compared with the champion")
+    primary_tag, secondary_tag = PRIMARY_TAGS[gate.primary], PRIMARY_TAGS[gate.secondary]
+    if primary_tag not in candidate.tags or TEST_FINGERPRINT not in candidate.tags:
+        raise InputError(f"{name} version {version} has no test {gate.primary}: evaluate it "
+                         "first (evaluate_model) so it can be compared with the champion")
     candidate_L = float(candidate.tags[TEST_L])
+    candidate_value = float(candidate.tags[primary_tag])
+    failed = _baseline_guards(candidate, gate)
     champion = _champion(client, name)
     champion_L: float | None = None
+    wins = False
     if champion is None:
-        promoted, reason = True, "no champion yet"
+        wins, reason = True, "no champion yet"
     elif champion.version == candidate.version:
-        promoted, reason, champion_L = False, "already the champion", candidate_L
+        reason, champion_L = "already the champion", candidate_L
+        failed = []
     elif champion.tags.get("gesturebot.method") != candidate.tags.get("gesturebot.method"):
-        promoted = force
         reason = (f"champion v{champion.version} uses method "
                   f"{champion.tags.get('gesturebot.method')!r}, the candidate "
-                  f"{candidate.tags.get('gesturebot.method')!r}: not comparable on one test set"
-                  + ("; promoted because force=True" if force else "; kept the champion"))
+                  f"{candidate.tags.get('gesturebot.method')!r}: not comparable on one test set")
     else:
         same_set = champion.tags.get(TEST_FINGERPRINT) == candidate.tags[TEST_FINGERPRINT]
-        champion_L = (float(champion.tags[TEST_L]) if same_set and TEST_L in champion.tags
-                      else _test_L_on_candidate_set(settings, champion, candidate))
-        wins = candidate_L < champion_L
-        promoted = wins or force
+        needed = (primary_tag, secondary_tag) if gate.max_secondary_ratio else (primary_tag,)
+        theirs = {tag: _recorded(champion, tag) for tag in needed} if same_set else {}
+        if not same_set or any(v is None for v in theirs.values()):
+            theirs = _scores_on_candidate_set(settings, champion, candidate,
+                                              with_fgd=TEST_FGD in needed)
+        champion_L = theirs.get(TEST_L)
+        champion_value = theirs.get(primary_tag)
+        wins = champion_value is None or candidate_value < champion_value
         where = "recorded" if same_set else "re-scored on the candidate's test set"
-        reason = (f"candidate L {candidate_L:.4f} vs champion v{champion.version} L "
-                  f"{champion_L:.4f} ({where}): " + ("better" if wins else "not better")
-                  + ("; promoted because force=True" if force and not wins else ""))
+        shown = "nan" if champion_value is None else f"{champion_value:.4f}"
+        reason = (f"candidate {gate.primary} {candidate_value:.4f} vs champion "
+                  f"v{champion.version} {gate.primary} {shown} ({where}): "
+                  + ("better" if wins else "not better"))
+        ours, other = _recorded(candidate, secondary_tag), theirs.get(secondary_tag)
+        if gate.max_secondary_ratio and ours is not None and other is not None \
+                and not ours <= gate.max_secondary_ratio * other:
+            failed.append(f"{gate.secondary} {ours:.4f} above {gate.max_secondary_ratio:g} x "
+                          f"the champion's {other:.4f}")
+    promoted = (wins and not failed) or (force and reason != "already the champion")
+    if failed:
+        reason += "; guard failed: " + "; ".join(failed)
+    if promoted and (not wins or failed):
+        reason += "; promoted because force=True"
+    elif not promoted and reason.startswith("champion v"):
+        reason += "; kept the champion"
     if promoted:
         client.set_registered_model_alias(name, CHAMPION, version)
     client.set_model_version_tag(name, version, "gesturebot.promotion", reason[:5000])
     log.info("%s v%s: %s (%s)", name, version, "promoted" if promoted else "not promoted",
              reason)
     return PromotionResult(name, str(version), promoted, reason, candidate_L,
-                           None if champion is None else str(champion.version), champion_L)
+                           None if champion is None else str(champion.version), champion_L,
+                           gate.primary, tuple(failed))
 
 
 @task(name="promote_champion", retries=2, retry_delay_seconds=[1, 5])
-def promote_champion(settings: Settings, name: str, version: str,
-                     force: bool = False) -> PromotionResult:
-    """Move the `champion` alias to `version` only if it wins on the same test set."""
+def promote_champion(settings: Settings, name: str, version: str, force: bool = False,
+                     gate: ChampionGate | None = None) -> PromotionResult:
+    """Move the `champion` alias to `version` only if it passes the gate (primary + guards)."""
     from prefect import get_run_logger
 
-    result = promote(settings, name, version, force=force)
+    result = promote(settings, name, version, force=force, gate=gate)
     get_run_logger().info("%s v%s %s: %s", name, version,
                           "is the new champion" if result.promoted else "not promoted",
                           result.reason)

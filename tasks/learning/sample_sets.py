@@ -14,11 +14,12 @@ import polars as pl
 import torch
 from torch import Tensor, nn
 
+from models.metrics import keypoint_view
 from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
-from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
-from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, SPLITS
+from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON, STEP_DIM, WORD_DIM
+from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, SPLITS, VECTOR
 from tasks.learning.samples import select_learning_target
 
 
@@ -116,13 +117,58 @@ def load_samples(
     return splits
 
 
-def predict(model: nn.Module, batch: SampleSet) -> Tensor:
-    """The model's steps (B, T, S) for a batch, with the inputs its kind takes."""
+def mirror_steps(steps: Tensor, method: str) -> Tensor:
+    """Mirror image of (N, T, S) steps in the normalised representation `method`.
+
+    Both people are in their own rotated body frame (paper IV-D), so a mirror image swaps every
+    left_*/right_* keypoint and reflects x: -x for vector normalisation, 1 - x for
+    individual/global (coordinates in [0, 1]). All-zero frames (padding) stay zero.
+    """
+    if method not in METHODS:
+        raise ConfigError(f"method {method!r} is unknown: use one of {list(METHODS)}")
+    keypoints = keypoint_view(steps, N_KEYPOINTS)  # (N, T, 10, 12, 3)
+    keypoints = keypoints[..., SKELETON.mirror_indices, :].clone()
+    present = keypoints.flatten(-2).abs().sum(-1, keepdim=True) > 0  # (N, T, 10, 1)
+    x = keypoints[..., 0]
+    x_mirrored = -x if method == VECTOR else 1.0 - x
+    keypoints[..., 0] = torch.where(present, x_mirrored, x)
+    return keypoints.reshape(steps.shape)
+
+
+def mirrored(samples: SampleSet, method: str) -> SampleSet:
+    """The samples' mirror images (left/right swapped): the same words, mirrored motion."""
+    return SampleSet(
+        tuple(f"{i}~mirror" for i in samples.sample_ids), samples.word_vectors,
+        samples.word_mask,
+        None if samples.input_steps is None else mirror_steps(samples.input_steps, method),
+        samples.step_mask, mirror_steps(samples.target_steps, method))
+
+
+def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
+    """`first` followed by `second`."""
+    def cat(a: Tensor | None, b: Tensor | None) -> Tensor | None:
+        return None if a is None or b is None else torch.cat([a, b])
+
+    return SampleSet(first.sample_ids + second.sample_ids,
+                     cat(first.word_vectors, second.word_vectors),
+                     cat(first.word_mask, second.word_mask),
+                     cat(first.input_steps, second.input_steps),
+                     cat(first.step_mask, second.step_mask),
+                     cat(first.target_steps, second.target_steps))
+
+
+def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -> Tensor:
+    """The model's steps (B, T, S) for a batch, with the inputs its kind takes.
+
+    `teacher` (B, T) bool: scheduled sampling in training (models.seq2seq.KeypointDecoder).
+    """
+    extra = {} if teacher is None else {"targets": batch.target_steps, "teacher": teacher}
     if model.KIND == "listening":
         if batch.input_steps is None:
             raise InputError("a listening model needs the speaker's input_steps")
-        return model(batch.word_vectors, batch.word_mask, batch.input_steps, batch.step_mask)
-    return model(batch.word_vectors, batch.word_mask)
+        return model(batch.word_vectors, batch.word_mask, batch.input_steps, batch.step_mask,
+                     **extra)
+    return model(batch.word_vectors, batch.word_mask, **extra)
 
 
 @torch.inference_mode()

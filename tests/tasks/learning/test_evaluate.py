@@ -17,6 +17,7 @@ from tasks.learning.evaluate import (
     MIMICRY,
     MODEL,
     NEAREST_NEIGHBOUR,
+    TRUTH,
     EvaluationResult,
     build_tables,
     evaluate,
@@ -24,7 +25,9 @@ from tasks.learning.evaluate import (
     mirror_steps,
     nearest_neighbour_baseline,
     report,
+    summary_rows,
 )
+from tasks.learning.fgd import FgdConfig
 from tasks.learning.sample_sets import load_samples
 from tasks.learning.train import TrainConfig, model_config, train
 from tests.models.factories import make_rows, write_samples
@@ -128,6 +131,50 @@ def test_evaluation_is_logged_to_the_training_run_and_the_version(evaluated):
     assert version.tags["gesturebot.test_fingerprint"] == result.test_fingerprint
 
 
+def test_distribution_metrics_sit_beside_L_for_the_model_the_baselines_and_the_truth(
+        evaluated):
+    settings, results = evaluated
+    trained, result = results["listening"]
+    assert set(result.distribution) == {MODEL, MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY, TRUTH}
+    truth, mean_pose = result.distribution[TRUTH], result.distribution[MEAN_POSE]
+    assert truth.fgd == pytest.approx(0.0, abs=1e-6) and truth.motion.speed_w1 == 0
+    # the mean pose never moves and is one window repeated
+    assert mean_pose.diversity == pytest.approx(0.0, abs=1e-5)
+    assert mean_pose.motion.speed_mean == 0
+    assert mean_pose.motion.speed_w1 == pytest.approx(truth.motion.speed_mean, rel=0.05)
+    # mimicry is the exact truth on this data: the same features, so FGD 0
+    assert result.distribution[MIMICRY].fgd == pytest.approx(0.0, abs=1e-4)
+    assert result.distribution[MODEL].fgd < mean_pose.fgd
+    rows = {row["predictor"]: row for row in summary_rows(result)}
+    assert rows["ground truth"]["FGD"] == pytest.approx(0.0, abs=1e-6)
+    assert rows["mean pose"]["diversity"] == pytest.approx(0.0, abs=1e-5)
+    assert {"FGD", "diversity", "speed", "speed W1", "accel", "accel W1"} <= set(rows["mean pose"])
+
+    client = mlflow_store.client(settings)
+    metrics = client.get_run(trained.run_id).data.metrics
+    assert metrics["test_fgd"] == pytest.approx(result.distribution[MODEL].fgd)
+    assert metrics["test_fgd_mean_pose"] == pytest.approx(mean_pose.fgd)
+    assert metrics["test_diversity_ground_truth"] == pytest.approx(truth.diversity)
+    version = client.get_model_version(trained.model_name, trained.model_version)
+    assert float(version.tags["gesturebot.test_fgd"]) == pytest.approx(
+        result.distribution[MODEL].fgd)
+    assert version.tags["gesturebot.fgd_key"] == result.fgd_key
+
+    # the autoencoder was fitted on the training split once, logged as its own run, cached
+    runs = client.search_runs([client.get_run(trained.run_id).info.experiment_id],
+                              "tags.`gesturebot.fgd_key` = '" + result.fgd_key + "'")
+    assert len(runs) == 1 and runs[0].data.params["train_windows"] == "64"
+    assert [m.step for m in client.get_metric_history(runs[0].info.run_id, "train_loss")] == \
+        list(range(1, FgdConfig().epochs + 1))
+    history = client.get_metric_history(runs[0].info.run_id, "train_loss")
+    assert history[-1].value < 0.5 * history[0].value  # it learned to reconstruct
+    again = evaluate(settings, trained)
+    assert again.fgd_key == result.fgd_key
+    assert again.distribution[MODEL].fgd == result.distribution[MODEL].fgd
+    assert len(client.search_runs([runs[0].info.experiment_id],
+                                  "tags.`gesturebot.fgd_key` = '" + result.fgd_key + "'")) == 1
+
+
 def test_evaluation_refuses_samples_that_changed_since_training(evaluated):
     settings, results = evaluated
     trained, _ = results["speaking"]
@@ -153,6 +200,13 @@ def test_report_logs_the_four_tables_in_the_papers_layout(evaluated):
     table_iv = outcome.tables["table_iv_per_keypoint_vector"]
     assert len(table_iv) == 2 * len(SKELETON)
     assert table_iv[0]["keypoint vector"] == "belly (the center)"
+    table_v = outcome.tables["table_v_distribution"]
+    listening = [r for r in table_v if r["model"] == "listening"]
+    assert [r["predictor"] for r in listening] == ["seq2seq (ours)", "mean pose",
+                                                   "nearest neighbour", "mimicry (mirrored)",
+                                                   "ground truth"]
+    assert listening[0]["FGD"] == pytest.approx(results["listening"][1].distribution[MODEL].fgd)
+    assert "| FGD |" in outcome.markdown
     artifacts = {a.path for a in mlflow_store.client(settings).list_artifacts(outcome.run_id,
                                                                           "tables")}
     assert {f"tables/{name}.{ext}" for name in outcome.tables for ext in ("md", "csv")} \
@@ -178,3 +232,5 @@ def test_tables_pick_the_papers_setting_for_each_cell():
     assert (row["host"], row["guest"], row["both"]) == (0.3, 0.5, 0.6)
     assert {r["method"] for r in tables["table_iv_per_keypoint_vector"]} == {"vector"}
     assert {r["learning target"] for r in tables["table_iv_per_keypoint_vector"]} == {"host"}
+    # results without distribution metrics (an older evaluation) show n/a, never a number
+    assert math.isnan(tables["table_v_distribution"][0]["FGD"])

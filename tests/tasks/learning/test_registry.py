@@ -9,12 +9,18 @@ import torch
 
 from models import SpeakingModel
 from models.metrics import score
-from storage_schemas.core.errors import InputError
+from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from tasks.core import mlflow_store
 from tasks.learning import registry
 from tasks.learning.evaluate import MEAN_POSE, MODEL, evaluate, evaluate_model
-from tasks.learning.registry import CHAMPION, promote, promote_champion, record_test_scores
+from tasks.learning.registry import (
+    CHAMPION,
+    ChampionGate,
+    promote,
+    promote_champion,
+    record_test_scores,
+)
 from tasks.learning.sample_sets import load_samples, predict_all
 from tasks.learning.train import TrainConfig, model_config, pip_requirements, train, train_model
 from tests.models.factories import write_samples
@@ -22,6 +28,9 @@ from tests.models.factories import write_samples
 TINY = TrainConfig(model=model_config(hidden_size=8), max_epochs=3, patience=50,
                    batch_size=32, progress=False)
 NAME = "gesturebot-speaking"
+# The fixture's 3-epoch model is no better than the mean pose: these tests are about the
+# comparison with the champion, so the mean-pose guard is off (tested on its own below).
+NO_BASELINE_GUARD = ChampionGate(max_L_vs_mean_pose=None)
 
 
 @pytest.fixture
@@ -46,13 +55,13 @@ def _new_version(settings, method: str = "vector", seed: int = 1) -> str:
 
 def test_champion_moves_only_when_the_candidate_wins_and_loads_by_alias(settings, evaluated):
     trained, result = evaluated
-    first = promote(settings, NAME, trained.model_version)
+    first = promote(settings, NAME, trained.model_version, gate=NO_BASELINE_GUARD)
     assert first.promoted and first.reason == "no champion yet"
 
     fingerprint, best_L = result.test_fingerprint, result.scores["seq2seq"].L
     worse = _new_version(settings)
     record_test_scores(settings, NAME, worse, fingerprint, best_L + 1.0, 9.0)
-    kept = promote(settings, NAME, worse)
+    kept = promote(settings, NAME, worse, gate=NO_BASELINE_GUARD)
     assert not kept.promoted and kept.champion_version == trained.model_version
     assert kept.champion_L == pytest.approx(best_L) and "not better" in kept.reason
     client = mlflow_store.client(settings)
@@ -61,7 +70,7 @@ def test_champion_moves_only_when_the_candidate_wins_and_loads_by_alias(settings
 
     better = _new_version(settings, seed=2)
     record_test_scores(settings, NAME, better, fingerprint, best_L / 2, 9.0)
-    assert promote(settings, NAME, better).promoted
+    assert promote(settings, NAME, better, gate=NO_BASELINE_GUARD).promoted
     assert str(client.get_model_version_by_alias(NAME, CHAMPION).version) == better
 
     mlflow_store.configure(settings)
@@ -75,11 +84,11 @@ def test_champion_moves_only_when_the_candidate_wins_and_loads_by_alias(settings
 def test_a_champion_measured_on_another_test_set_is_rescored_on_the_candidates(
         settings, evaluated):
     trained, result = evaluated
-    assert promote(settings, NAME, trained.model_version).promoted
+    assert promote(settings, NAME, trained.model_version, gate=NO_BASELINE_GUARD).promoted
     record_test_scores(settings, NAME, trained.model_version, "an older test set", 0.0, 9.0)
     candidate = _new_version(settings)
     record_test_scores(settings, NAME, candidate, result.test_fingerprint, 1e9, 9.0)
-    outcome = promote(settings, NAME, candidate)
+    outcome = promote(settings, NAME, candidate, gate=NO_BASELINE_GUARD)
     # the champion's recorded 0.0 is from another test set: it must not be compared
     test_set = load_samples(settings, "tiny", "speaking", "vector", "both")["test"]
     mlflow_store.configure(settings)
@@ -92,12 +101,46 @@ def test_a_champion_measured_on_another_test_set_is_rescored_on_the_candidates(
 
 def test_a_champion_of_another_method_is_kept_unless_forced(settings, evaluated):
     trained, result = evaluated
-    assert promote(settings, NAME, trained.model_version).promoted
+    assert promote(settings, NAME, trained.model_version, gate=NO_BASELINE_GUARD).promoted
     candidate = _new_version(settings, method="global")
     record_test_scores(settings, NAME, candidate, "global test set", 0.001, 9.0)
-    outcome = promote(settings, NAME, candidate)
+    outcome = promote(settings, NAME, candidate, gate=NO_BASELINE_GUARD)
     assert not outcome.promoted and "not comparable" in outcome.reason
-    assert promote(settings, NAME, candidate, force=True).promoted
+    assert promote(settings, NAME, candidate, force=True, gate=NO_BASELINE_GUARD).promoted
+
+
+def test_the_gate_refuses_a_model_no_better_than_standing_still(settings, evaluated):
+    trained, result = evaluated
+    mean_L = result.scores[MEAN_POSE].L
+    record_test_scores(settings, NAME, trained.model_version, result.test_fingerprint,
+                       mean_L * 1.01, mean_L, 1.0, 2.0, result.fgd_key)
+    refused = promote(settings, NAME, trained.model_version)
+    assert not refused.promoted and "not below 1 x the mean pose" in refused.reason
+    assert refused.failed_guards and refused.failed_guards[0].startswith("L ")
+    fgd_guard = ChampionGate(max_L_vs_mean_pose=None, max_fgd_vs_mean_pose=0.4)
+    assert "FGD 1.0000 not below" in promote(settings, NAME, trained.model_version,
+                                             gate=fgd_guard).reason
+    forced = promote(settings, NAME, trained.model_version, force=True)
+    assert forced.promoted and "promoted because force=True" in forced.reason
+
+
+def test_the_secondary_metric_guards_a_win_in_the_primary(settings, evaluated):
+    trained, result = evaluated
+    fingerprint = result.test_fingerprint
+    record_test_scores(settings, NAME, trained.model_version, fingerprint, 1.0, 9.0, 1.0, 9.0)
+    assert promote(settings, NAME, trained.model_version).promoted
+    collapsed = _new_version(settings)  # lower L, but a far worse motion distribution
+    record_test_scores(settings, NAME, collapsed, fingerprint, 0.9, 9.0, 2.0, 9.0)
+    outcome = promote(settings, NAME, collapsed)
+    assert not outcome.promoted and "better; guard failed: fgd 2.0000 above 1.1" in outcome.reason
+    by_fgd = ChampionGate(primary="fgd")
+    moving = _new_version(settings, seed=3)  # lower FGD, L within 10% of the champion's
+    record_test_scores(settings, NAME, moving, fingerprint, 1.05, 9.0, 0.5, 9.0)
+    assert not promote(settings, NAME, moving).promoted  # not better in L
+    chosen = promote(settings, NAME, moving, gate=by_fgd)
+    assert chosen.promoted and chosen.primary == "fgd" and "candidate fgd 0.5000" in chosen.reason
+    with pytest.raises(ConfigError, match="primary"):
+        ChampionGate(primary="S_c")
 
 
 def test_an_unevaluated_version_cannot_be_promoted(settings):
@@ -118,7 +161,7 @@ def test_prefect_tasks_train_evaluate_promote_and_publish_tables(settings, prefe
         trained = train_model(settings, "tiny", "speaking", "vector", "both", TINY)
         result = evaluate_model(settings, trained)
         return trained, result, promote_champion(settings, trained.model_name,
-                                                 trained.model_version)
+                                                 trained.model_version, gate=NO_BASELINE_GUARD)
 
     trained, result, promotion = pipeline()
     assert promotion.promoted
