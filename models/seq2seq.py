@@ -46,12 +46,21 @@ class Seq2SeqConfig:
     hidden_size: int = 360
     # The paper uses one LSTM layer per encoder/decoder.
     num_layers: int = 1
+    # Beyond the paper (off = the paper's model). Attention over the words: each decoder step
+    # also reads a softmax-weighted sum of the text encoder's per-word outputs (dot-product
+    # attention, as in the speaking model of Yoon et al. 2019), so a gesture can follow the
+    # word that triggers it instead of one sentence summary.
+    attention: bool = False
+    # Dropout on the decoder's inputs and outputs in training (0: none, the paper).
+    dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"Seq2SeqConfig.{name} must be a positive integer, got {value!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"Seq2SeqConfig.dropout must be in [0, 1), got {self.dropout!r}")
 
 
 class _CellStack(nn.Module):
@@ -99,7 +108,11 @@ class _MaskedEncoder(nn.Module):
 
     def forward(self, x: Tensor, mask: Tensor) -> State:
         """x (B, T, D), mask (B, T) bool, valid elements first (tail padding) -> (h, c),
-        each (N, B, H).
+        each (N, B, H)."""
+        return self.encode(x, mask)[1]
+
+    def encode(self, x: Tensor, mask: Tensor) -> tuple[Tensor, State]:
+        """Like forward, plus the top layer's output at every element (B, T, H).
 
         The state only advances on valid elements, so padding never enters it; a sequence
         with no valid element (a window without words) keeps the zero state and contributes
@@ -124,7 +137,7 @@ class _MaskedEncoder(nn.Module):
             inputs = torch.stack(outputs, dim=1)  # (B, T, H)
             hs.append(h)
             cs.append(c)
-        return torch.stack(hs), torch.stack(cs)  # (N, B, H) each
+        return inputs, (torch.stack(hs), torch.stack(cs))  # (B, T, H), (N, B, H) each
 
 
 class TextEncoder(_MaskedEncoder):
@@ -147,21 +160,45 @@ class KeypointDecoder(nn.Module):
     def __init__(self, config: Seq2SeqConfig) -> None:
         super().__init__()
         self.config = config
-        self.lstm = _CellStack(config.step_dim, config)
+        extra = config.hidden_size if config.attention else 0  # the attention context
+        self.lstm = _CellStack(config.step_dim + extra, config)
         self.project = nn.Linear(config.hidden_size, config.step_dim)
 
-    def forward(self, state: State) -> Tensor:
+    def _drop(self, x: Tensor) -> Tensor:
+        # Functional, so models pickled before dropout existed still load and run.
+        return F.dropout(x, self.config.dropout, self.training) if self.config.dropout else x
+
+    def _context(self, h_top: Tensor, memory: Tensor, memory_mask: Tensor) -> Tensor:
+        """Dot-product attention of h_top (B, H) over memory (B, T, H) -> context (B, H);
+        zero where a sequence has no valid element."""
+        scores = torch.einsum("bh,bth->bt", h_top, memory) / self.config.hidden_size ** 0.5
+        scores = scores.masked_fill(~memory_mask, float("-inf"))  # (B, T)
+        weights = torch.softmax(scores, dim=1).nan_to_num(0.0)  # all-masked rows -> 0
+        return torch.einsum("bt,bth->bh", weights, memory)
+
+    def forward(self, state: State, memory: Tensor | None = None,
+                memory_mask: Tensor | None = None, targets: Tensor | None = None,
+                teacher: Tensor | None = None) -> Tensor:
         """(h, c) each (N, B, H) -> predicted steps (B, T, S).
 
         Step 1 starts from `state` with an all-zero "go" input; step t > 1 takes the
-        prediction of step t - 1 as its input.
+        prediction of step t - 1 as its input. With attention, `memory` (B, T_w, H) and
+        `memory_mask` (B, T_w) are the text encoder's per-word outputs. Scheduled sampling
+        (Bengio et al. 2015; training only): where `teacher` (B, T) is True, step t takes the
+        true step t - 1 from `targets` (B, T, S) instead of its own prediction.
         """
         h = state[0]
         previous = h.new_zeros(h.shape[1], self.config.step_dim)  # (B, S) go input
         outputs = []
-        for _ in range(self.config.max_steps):
-            out, state = self.lstm(previous, state)  # (B, H)
-            previous = self.project(out)  # (B, S)
+        for t in range(self.config.max_steps):
+            if teacher is not None and targets is not None and t > 0:
+                previous = torch.where(teacher[:, t, None], targets[:, t - 1], previous)
+            step_input = self._drop(previous)  # (B, S)
+            if self.config.attention:
+                context = self._context(state[0][-1], memory, memory_mask)  # (B, H)
+                step_input = torch.cat([step_input, context], dim=1)  # (B, S + H)
+            out, state = self.lstm(step_input, state)  # (B, H)
+            previous = self.project(self._drop(out))  # (B, S)
             outputs.append(previous)
         return torch.stack(outputs, dim=1)  # (B, T, S)
 
@@ -177,9 +214,12 @@ class SpeakingModel(nn.Module):
         self.text_encoder = TextEncoder(config)
         self.decoder = KeypointDecoder(config)
 
-    def forward(self, word_vectors: Tensor, word_mask: Tensor) -> Tensor:
-        """word_vectors (B, T, W), word_mask (B, T) bool -> steps (B, T, S)."""
-        return self.decoder(self.text_encoder(word_vectors, word_mask))
+    def forward(self, word_vectors: Tensor, word_mask: Tensor, targets: Tensor | None = None,
+                teacher: Tensor | None = None) -> Tensor:
+        """word_vectors (B, T, W), word_mask (B, T) bool -> steps (B, T, S); `targets` and
+        `teacher` (B, T) only for scheduled sampling in training (KeypointDecoder)."""
+        memory, state = self.text_encoder.encode(word_vectors, word_mask)  # (B, T, H), (N, B, H)
+        return self.decoder(state, memory, word_mask, targets, teacher)
 
     @torch.inference_mode()
     def generate(self, word_vectors: Tensor, word_mask: Tensor) -> Tensor:
@@ -201,14 +241,16 @@ class ListeningModel(nn.Module):
         self.decoder = KeypointDecoder(config)
 
     def forward(
-        self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor
+        self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
+        targets: Tensor | None = None, teacher: Tensor | None = None,
     ) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T), input_steps (B, T, S), step_mask (B, T)
-        -> listener's steps (B, T, S)."""
-        h_text, c_text = self.text_encoder(word_vectors, word_mask)  # (N, B, H) each
+        -> listener's steps (B, T, S); `targets`/`teacher` as in SpeakingModel."""
+        memory, (h_text, c_text) = self.text_encoder.encode(word_vectors, word_mask)
         h_keys, c_keys = self.keypoint_encoder(input_steps, step_mask)  # (N, B, H) each
         # Paper V: "they are fused by element-wise addition and passed into the decoder".
-        return self.decoder((h_text + h_keys, c_text + c_keys))
+        return self.decoder((h_text + h_keys, c_text + c_keys), memory, word_mask, targets,
+                            teacher)
 
     @torch.inference_mode()
     def generate(

@@ -54,19 +54,30 @@ from tasks.core import mlflow_store
 from tasks.core.caching import canonical, stage_cache
 from tasks.learning import registry
 from tasks.learning.determinism import deterministic, seeded_global_rng
-from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
+from tasks.learning.sample_sets import (
+    SampleSet,
+    check_choices,
+    concatenated,
+    load_samples,
+    mirrored,
+    predict,
+    predict_all,
+)
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "last.pt"
 # The code whose change must not resume an old checkpoint (nor hit an old cache entry).
-CODE_MODULES = ("tasks.learning.train", "models.seq2seq", "models.losses", "models.metrics")
+CODE_MODULES = ("tasks.learning.train", "tasks.learning.sample_sets", "models.seq2seq",
+                "models.losses", "models.metrics")
 
 
-def model_config(hidden_size: int = 360, num_layers: int = 1) -> Seq2SeqConfig:
+def model_config(hidden_size: int = 360, num_layers: int = 1, attention: bool = False,
+                 dropout: float = 0.0) -> Seq2SeqConfig:
     """The seq2seq sizes for gesturebot's samples (paper V: 360-D words and steps, 7 steps)."""
     return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=STEP_DIM, max_steps=MAX_STEPS,
-                         hidden_size=hidden_size, num_layers=num_layers)
+                         hidden_size=hidden_size, num_layers=num_layers, attention=attention,
+                         dropout=dropout)
 
 
 @dataclass(frozen=True)
@@ -85,6 +96,14 @@ class TrainConfig:
     # gradient spikes seen in early epochs. None disables it.
     grad_clip_norm: float | None = 5.0
     seed: int = 0
+    # Beyond the paper (defaults = the paper's training). Scheduled sampling (Bengio et al.
+    # 2015): in epoch e each decoder step takes the TRUE previous step with probability
+    # teacher_forcing x (1 - (e - 1) / teacher_forcing_epochs), else its own prediction, so
+    # early epochs learn the motion and later ones the free-running generation the robot runs.
+    teacher_forcing: float = 0.0
+    teacher_forcing_epochs: int = 50
+    # Add every training sample's left/right mirror image (same words, mirrored motion).
+    mirror_augment: bool = False
     # Intra-op threads while fitting. 1 by default: these small LSTM products gain little
     # from more, and on busy cores OpenMP threads spin-wait for each other (measured here:
     # 20 tiny epochs took 12-28 s with 2 threads on 2 loaded cores, 1.6-3.8 s with 1).
@@ -100,12 +119,21 @@ class TrainConfig:
         for name in ("batch_size", "max_epochs", "patience", "eval_batch_size", "num_threads"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.teacher_forcing <= 1.0:
+            problems.append(f"teacher_forcing must be in [0, 1], got {self.teacher_forcing}")
+        if self.teacher_forcing_epochs < 1:
+            problems.append("teacher_forcing_epochs must be >= 1, got "
+                            f"{self.teacher_forcing_epochs}")
         if self.min_delta < 0:
             problems.append(f"min_delta must be >= 0, got {self.min_delta}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             problems.append(f"grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
         if problems:
             raise ConfigError("TrainConfig: " + "; ".join(problems))
+
+    def teacher_probability(self, epoch: int) -> float:
+        """Scheduled sampling's probability of feeding the true previous step in `epoch`."""
+        return self.teacher_forcing * max(0.0, 1.0 - (epoch - 1) / self.teacher_forcing_epochs)
 
     def run_key_fields(self) -> dict[str, Any]:
         """The fields that change the trained model (progress/resume do not)."""
@@ -221,10 +249,16 @@ def fit(
             started = time.perf_counter()
             model.train()
             total = 0.0
+            teaching = config.teacher_probability(epoch)
+            # Seeded per epoch: a resumed fit draws the same teacher masks.
+            coin = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
             for index in torch.randperm(len(train_set), generator=generator).split(
                     config.batch_size):
                 batch = train_set.take(index)
-                loss = seq2seq_loss(predict(model, batch), batch.target_steps, batch.step_mask)
+                teacher = (torch.rand(batch.step_mask.shape, generator=coin) < teaching
+                           if teaching > 0 else None)
+                loss = seq2seq_loss(predict(model, batch, teacher), batch.target_steps,
+                                    batch.step_mask)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 loss = loss.detach()
@@ -351,7 +385,12 @@ def train(
 
         model = seeded_model(kind, config)
         meta = {"key": key, "run_id": run_id}
-        fitted = fit(model, splits["train"], splits["val"], config, checkpoint,
+        train_set = splits["train"]
+        if config.mirror_augment:
+            train_set = concatenated(train_set, mirrored(train_set, method))
+        if saved is None:
+            mlflow.log_param("train_samples_fitted", len(train_set))
+        fitted = fit(model, train_set, splits["val"], config, checkpoint,
                      on_epoch=log_epoch, meta=meta)
         model.load_state_dict(fitted.best_state)
         best = fitted.history[fitted.best_epoch - 1]

@@ -8,6 +8,7 @@ import torch
 from models import (
     KeypointDecoder,
     ListeningModel,
+    Seq2SeqConfig,
     SpeakingModel,
     TextEncoder,
     build_model,
@@ -73,7 +74,8 @@ def test_listening_fuses_the_two_encoder_states_by_addition():
     mask = _mask([5, 2])
     seen = {}
     original = model.decoder.forward
-    model.decoder.forward = lambda state: seen.setdefault("state", state) and original(state)
+    model.decoder.forward = lambda state, *rest: (seen.setdefault("state", state)
+                                                  and original(state, *rest))
     model(words, mask, steps, mask)
     h_text, c_text = model.text_encoder(words, mask)
     h_keys, c_keys = model.keypoint_encoder(steps, mask)
@@ -139,3 +141,63 @@ def test_a_tiny_dataset_is_overfit_to_near_zero_loss(kind):
         loss.backward()
         optimizer.step()
     assert loss.item() < 0.03 * first, (first, loss.item())
+
+
+ATTENTION = Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, hidden_size=16,
+                          attention=True)
+
+
+def test_attention_reads_the_word_that_matters_and_ignores_padding():
+    torch.manual_seed(0)
+    model = SpeakingModel(ATTENTION)
+    words, _ = _inputs(2)
+    mask = _mask([3, 7])
+    out = model(words, mask)
+    assert out.shape == (2, 7, 360)
+    padded = words.clone()
+    padded[0, 3:] = 9.0  # padding never enters the encoder state nor the attention
+    torch.testing.assert_close(model(padded, mask), out)
+    decoder = model.decoder
+    memory = torch.randn(2, 7, 16)
+    h_top = memory[:, 2] * 10  # strongly aligned with word 3
+    context = decoder._context(h_top, memory, torch.ones(2, 7, dtype=torch.bool))
+    torch.testing.assert_close(context, memory[:, 2], atol=1e-3, rtol=0)
+    no_words = decoder._context(h_top, memory, torch.zeros(2, 7, dtype=torch.bool))
+    assert torch.count_nonzero(no_words) == 0  # a window without words: zero context
+    listening = ListeningModel(ATTENTION)
+    assert listening(words, mask, torch.rand(2, 7, 360), mask).shape == (2, 7, 360)
+
+
+def test_scheduled_sampling_feeds_the_true_previous_step_where_the_teacher_says_so():
+    torch.manual_seed(0)
+    decoder = KeypointDecoder(SMALL)
+    inputs = []
+    decoder.lstm.cells[0].register_forward_hook(
+        lambda module, args, output: inputs.append(args[0].clone()))
+    state = (torch.randn(1, 2, 16), torch.randn(1, 2, 16))
+    targets = torch.rand(2, 7, 360)
+    teacher = torch.zeros(2, 7, dtype=torch.bool)
+    teacher[0, 3] = True  # sample 0, step 4 gets the true step 3
+    out = decoder(state, targets=targets, teacher=teacher)
+    torch.testing.assert_close(inputs[3][0], targets[0, 2])
+    torch.testing.assert_close(inputs[3][1], out[1, 2])  # the other sample runs free
+    torch.testing.assert_close(inputs[4][0], out[0, 3])
+
+
+def test_dropout_acts_in_training_only_and_the_paper_config_is_unchanged():
+    config = Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, hidden_size=16,
+                           dropout=0.5)
+    torch.manual_seed(0)
+    model = SpeakingModel(config)
+    words, _ = _inputs(2)
+    mask = _mask([7, 7])
+    model.eval()
+    torch.testing.assert_close(model(words, mask), model(words, mask))
+    model.train()
+    assert not torch.equal(model(words, mask), model(words, mask))
+    with pytest.raises(ValueError, match="dropout"):
+        Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, dropout=1.0)
+    paper = sum(p.numel() for p in SpeakingModel(paper_sized()).parameters())
+    with_attention = sum(p.numel() for p in SpeakingModel(
+        Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, attention=True)).parameters())
+    assert with_attention - paper == 4 * 360 * 360  # only the decoder's wider input

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -19,7 +20,7 @@ from models import SpeakingModel
 from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from tasks.core import mlflow_store
-from tasks.learning.sample_sets import load_samples, predict_all, to_sample_set
+from tasks.learning.sample_sets import load_samples, mirrored, predict_all, to_sample_set
 from tasks.learning.train import (
     CHECKPOINT_FILE,
     TrainConfig,
@@ -92,6 +93,32 @@ def test_early_stopping_keeps_the_best_epoch(settings):
     result = fit(seeded_model("speaking", config), data["train"], data["val"], config)
     # min_delta 10 is never met after epoch 1: stop after `patience` more epochs
     assert result.stopped_early and len(result.history) == 3 and result.best_epoch == 1
+
+
+def test_scheduled_sampling_decays_and_is_reproducible(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")
+    taught = dataclasses.replace(SMALL, teacher_forcing=1.0, teacher_forcing_epochs=2)
+    assert [taught.teacher_probability(e) for e in (1, 2, 3, 9)] == [1.0, 0.5, 0.0, 0.0]
+    runs = [fit(seeded_model("speaking", c), data["train"], data["val"], c).history
+            for c in (taught, taught, SMALL)]
+    assert [r.train_loss for r in runs[0]] == [r.train_loss for r in runs[1]]
+    assert runs[0][0].train_loss != runs[2][0].train_loss  # the teacher changed epoch 1
+    with pytest.raises(ConfigError, match="teacher_forcing"):
+        TrainConfig(teacher_forcing=1.5)
+
+
+def test_mirror_augmentation_doubles_the_training_samples(settings):
+    write_samples(settings, kinds=("listening",), per_video=4)
+    config = dataclasses.replace(SMALL, mirror_augment=True, max_epochs=2)
+    result = train(settings, "tiny", "listening", "vector", "both", config)
+    params = mlflow_store.client(settings).get_run(result.run_id).data.params
+    assert params["train_samples"] == "16" and params["train_samples_fitted"] == "32"
+    data = load_samples(settings, "tiny", "listening", "vector", "both")
+    mirrored_set = mirrored(data["train"], "vector")
+    assert mirrored_set.sample_ids[0].endswith("~mirror")
+    torch.testing.assert_close(mirrored(mirrored_set, "vector").target_steps,
+                               data["train"].target_steps)
 
 
 def test_fit_resumes_after_a_crash_bit_identical_to_an_uninterrupted_run(settings, tmp_path):

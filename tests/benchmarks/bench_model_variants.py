@@ -1,0 +1,92 @@
+"""Compare model variants (configs of the same `train` task) on one show's samples in one table.
+
+Each variant is a `TrainConfig` of `tasks.learning.train.train`; every run is tracked in MLflow
+like any other training, evaluated by `tasks.learning.evaluate.evaluate` (L, S_c, FGD,
+diversity, speed) beside the baselines on the same test set, and printed as one Markdown table
+plus `RESULT <kind>_<variant>_<metric>=...` lines. The paper's model is the `paper` row.
+
+Needs a data root whose samples are built (e.g. the one `make demo` wrote):
+
+    GESTUREBOT_DATA=data .venv/bin/python tests/benchmarks/bench_model_variants.py \
+        [--kind speaking] [--variants paper,attention,...] [--epochs 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+from storage_schemas.core.settings import Settings
+from tasks.learning.evaluate import MEAN_POSE, MODEL, NEAREST_NEIGHBOUR, TRUTH, evaluate
+from tasks.learning.train import TrainConfig, model_config, train
+
+# The demo's training (lr 0.001; the paper's 0.01 stalled at the mean pose in few epochs).
+BASE = TrainConfig(learning_rate=0.001, progress=False)
+VARIANTS = {
+    "paper": BASE,
+    "attention": dataclasses.replace(BASE, model=model_config(attention=True)),
+    "scheduled_sampling": dataclasses.replace(BASE, teacher_forcing=1.0,
+                                              teacher_forcing_epochs=30),
+    "attention_ss": dataclasses.replace(BASE, model=model_config(attention=True),
+                                        teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "attention_ss_dropout": dataclasses.replace(
+        BASE, model=model_config(attention=True, dropout=0.2), teacher_forcing=1.0,
+        teacher_forcing_epochs=30),
+    "attention_ss_mirror": dataclasses.replace(BASE, model=model_config(attention=True),
+                                               teacher_forcing=1.0, teacher_forcing_epochs=30,
+                                               mirror_augment=True),
+    "small_attention_ss": dataclasses.replace(BASE, model=model_config(hidden_size=128,
+                                                                       attention=True),
+                                              teacher_forcing=1.0, teacher_forcing_epochs=30),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--show", default="synth")
+    parser.add_argument("--kind", default="speaking")
+    parser.add_argument("--method", default="vector")
+    parser.add_argument("--target", default="both")
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--epochs", type=int, default=150)
+    args = parser.parse_args()
+    settings = Settings.from_env()
+    rows = []
+    for name in args.variants.split(","):
+        config = dataclasses.replace(VARIANTS[name], max_epochs=args.epochs)
+        started = time.monotonic()
+        trained = train(settings, args.show, args.kind, args.method, args.target, config)
+        result = evaluate(settings, trained)
+        model, dist = result.scores[MODEL], result.distribution
+        rows.append({"variant": name, "L": model.L, "S_c": model.S_c, "FGD": dist[MODEL].fgd,
+                     "diversity": dist[MODEL].diversity,
+                     "speed": dist[MODEL].motion.speed_mean,
+                     "epochs": int(trained.metrics["epochs"]),
+                     "minutes": (time.monotonic() - started) / 60})
+        for key in ("L", "FGD", "diversity"):
+            print(f"RESULT {args.kind}_{name}_{key}={rows[-1][key]:.4f}", flush=True)
+    mean, nearest = result.scores[MEAN_POSE].L, result.scores[NEAREST_NEIGHBOUR].L
+    print(f"RESULT {args.kind}_mean_pose_L={mean:.4f}")
+    print(f"RESULT {args.kind}_nearest_neighbour_L={nearest:.4f}")
+    print(f"RESULT {args.kind}_mean_pose_FGD={dist[MEAN_POSE].fgd:.4f}")
+    print(f"RESULT {args.kind}_nearest_neighbour_FGD={dist[NEAREST_NEIGHBOUR].fgd:.4f}")
+    best_baseline = min(mean, nearest)
+    print(f"\n{args.show} {args.kind} ({args.method}, target {args.target}, "
+          f"{result.test_samples} test windows); truth diversity {dist[TRUTH].diversity:.3f}, "
+          f"speed {dist[TRUTH].motion.speed_mean:.3f}\n")
+    print("| variant | test L | vs best baseline | S_c | FGD | diversity | speed | epochs | min |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for row in rows:
+        print(f"| {row['variant']} | {row['L']:.4f} | {100 * (row['L'] / best_baseline - 1):+.1f}% "
+              f"| {row['S_c']:.4f} | {row['FGD']:.3f} | {row['diversity']:.3f} | "
+              f"{row['speed']:.3f} | {row['epochs']} | {row['minutes']:.1f} |")
+    print(f"| mean pose | {mean:.4f} | | | {dist[MEAN_POSE].fgd:.3f} | "
+          f"{dist[MEAN_POSE].diversity:.3f} | 0 | | |")
+    print(f"| nearest neighbour | {nearest:.4f} | | | {dist[NEAREST_NEIGHBOUR].fgd:.3f} | "
+          f"{dist[NEAREST_NEIGHBOUR].diversity:.3f} | "
+          f"{dist[NEAREST_NEIGHBOUR].motion.speed_mean:.3f} | | |")
+
+
+if __name__ == "__main__":
+    main()
