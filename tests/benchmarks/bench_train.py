@@ -5,6 +5,8 @@ batch 64, eq. (3) loss, gradient clipping; best epoch of `--epochs`, validation 
 `RESULT train_samples_per_s=...` (listening, the larger model), `RESULT generate_ms_<kind>=...`
 and last `RESULT generate_ms=...`: the median latency of one 7-step generation of the
 listening model for one window (batch 1), the robot's real-time path (target < 5 ms).
+The same two numbers for the speaking variant with attention over the words and scheduled
+sampling (`..._speaking_attention`): the paper's model is "before", the variant "after".
 The machine may be shared: say so when you quote the numbers. Usage:
 
     .venv/bin/python tests/benchmarks/bench_train.py [--samples 640] [--epochs 3] [--threads 1]
@@ -13,6 +15,7 @@ The machine may be shared: say so when you quote the numbers. Usage:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
@@ -64,6 +67,13 @@ def main() -> None:
         results[f"train_samples_per_s_{kind}"] = max(r.samples_per_s for r in history)
         torch.set_num_threads(args.threads)
         results[f"generate_ms_{kind}"] = generation_ms(model, samples, args.repeats)
+    variant = dataclasses.replace(config, model=model_config(attention=True),
+                                  teacher_forcing=1.0, teacher_forcing_epochs=30)
+    model = seeded_model("speaking", variant)
+    history = fit(model, samples, None, variant).history
+    results["train_samples_per_s_speaking_attention"] = max(r.samples_per_s for r in history)
+    torch.set_num_threads(args.threads)
+    results["generate_ms_speaking_attention"] = generation_ms(model, samples, args.repeats)
     params = sum(p.numel() for p in seeded_model("listening", config).parameters())
     print(f"# paper-size models: hidden {config.model.hidden_size}, listening "
           f"{params / 1e6:.2f} M parameters, {args.threads} thread(s), "
@@ -71,9 +81,13 @@ def main() -> None:
     for kind in ("speaking", "listening"):
         print(f"RESULT train_samples_per_s_{kind}={results[f'train_samples_per_s_{kind}']:.0f}"
               " samples/s")
+    print("RESULT train_samples_per_s_speaking_attention="
+          f"{results['train_samples_per_s_speaking_attention']:.0f} samples/s")
     print(f"RESULT train_samples_per_s={results['train_samples_per_s_listening']:.0f} samples/s")
     for kind in ("speaking", "listening"):
         print(f"RESULT generate_ms_{kind}={results[f'generate_ms_{kind}']:.2f} ms")
+    print("RESULT generate_ms_speaking_attention="
+          f"{results['generate_ms_speaking_attention']:.2f} ms")
     print(f"RESULT generate_ms={results['generate_ms_listening']:.2f} ms")
 
 
