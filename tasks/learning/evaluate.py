@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mlflow
-import mlflow.pytorch
 import torch
 from prefect import task
 from torch import Tensor
@@ -55,7 +54,7 @@ from storage_schemas.core.vocab import (
 )
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
-from tasks.learning import registry
+from tasks.learning import registry, served_model
 from tasks.learning.determinism import deterministic
 from tasks.learning.fgd import FgdAutoencoder, FgdConfig, load_or_fit_autoencoder
 from tasks.learning.sample_sets import SampleSet, load_samples, mirror_steps, predict_all
@@ -265,7 +264,7 @@ def evaluate(settings: Settings, trained: TrainResult,
                          f"{trained.method}/{trained.learning_target}: the split has too few "
                          "videos; add videos or change SplitConfig")
     mlflow_store.configure(settings)
-    model = mlflow.pytorch.load_model(trained.model_uri)
+    model = served_model.load_network(trained.model_uri)
     autoencoder = load_or_fit_autoencoder(settings, trained.show, splits["train"],
                                           splits["val"], config.fgd)
     # The fit's thread count: CPU kernels split their float sums by thread count, so the
