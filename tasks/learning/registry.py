@@ -39,6 +39,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.core.vocab import KINDS
 from tasks.core import mlflow_store
+from tasks.core.retries import transient_only
 from tasks.learning import served_model
 from tasks.learning.sample_sets import load_samples, predict_all
 
@@ -260,7 +261,8 @@ def promote(settings: Settings, name: str, version: str, *, force: bool = False,
                            gate.primary, tuple(failed))
 
 
-@task(name="promote_champion", retries=2, retry_delay_seconds=[1, 5])
+@task(name="promote_champion", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 5])
 def promote_champion(settings: Settings, name: str, version: str, force: bool = False,
                      gate: ChampionGate | None = None) -> PromotionResult:
     """Move the `champion` alias to `version` only if it passes the gate (primary + guards)."""
