@@ -271,11 +271,13 @@ class MotionGenerator:
         k speaker steps) are. The masked encoders' state only advances on valid elements, so
         encoding the valid prefix alone gives the same state, and the decoder's first n steps
         do not depend on its later ones: the result equals ``window(...)[:n_steps]``. Networks
-        other than the paper's two classes run the full window.
+        other than the paper's two classes, and variants that attend over every word of the
+        window (`Seq2SeqConfig.attention`), run the full window.
         """
         vectors, mask = self.vocabulary.window(words)
         network = self.network
-        if type(network) not in (SpeakingModel, ListeningModel):
+        if type(network) not in (SpeakingModel, ListeningModel) or getattr(
+                network.config, "attention", False):
             return self.generate(vectors, mask, speaker_steps, step_mask)[:n_steps]
         n_words = int(mask.sum())
         with torch.inference_mode():
