@@ -6,13 +6,16 @@ import json
 import sys
 from enum import StrEnum
 from pathlib import Path
+from typing import TextIO
 
 import polars as pl
+import pyarrow as pa
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from storage_schemas import TABLES, io, views
+from storage_schemas import TABLES, io
+from storage_schemas import query as sandbox
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings, apply_offline_env
 
@@ -74,46 +77,99 @@ class OutputFormat(StrEnum):
 
 @app.command()
 def query(
-    sql: str = typer.Argument(..., help="polars SQL; every table and view by its name"),
+    sql: str = typer.Argument(
+        ..., help="one read-only SELECT (DuckDB SQL); every table and view by its name"),
     format: OutputFormat = typer.Option(OutputFormat.table, "--format", "-f"),
     output: Path | None = typer.Option(None, "--output", "-o", help="write to FILE"),
     limit: int = typer.Option(50, help="rows shown in table format (files get all rows)"),
+    memory_limit: str = typer.Option(
+        sandbox.DEFAULT_MEMORY_LIMIT, "--memory-limit",
+        help="DuckDB memory limit; a query needing more spills to disk, then fails cleanly"),
 ) -> None:
-    """Run SQL over all tables, e.g. `gesturebot query "select count(*) as n from poses"`."""
+    """Run read-only SQL over all tables, e.g. `gesturebot query "select count(*) from poses"`.
+
+    Only SELECT/WITH statements over the tables and views run; statements that write and
+    functions that read files or URLs are refused (storage_schemas/query.py).
+    """
     settings = settings_from_env()
-    # Each table is read at its current committed version: a build committing meanwhile is
-    # not seen half-way. Views (clip_status) are derived from the same snapshots.
-    frames = {name: io.scan(spec, settings) for name, spec in TABLES.items()}
-    context = pl.SQLContext({**frames, **{name: view(settings)
-                                          for name, view in views.VIEWS.items()}})
-    try:
-        result = context.execute(sql, eager=True)
-    except Exception as exc:  # polars raises several types for bad SQL; all become one line
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        fail(f"query failed: {first} (tables: {', '.join(TABLES)}; views: "
-             f"{', '.join(views.VIEWS)})")
-        return
     if format is OutputFormat.parquet and output is None:
         fail("--format parquet needs --output FILE")
-    if format is OutputFormat.table:
-        if output is not None:
-            fail("--output needs --format csv, json or parquet")
-        with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
-            console.print(str(result), highlight=False, soft_wrap=True)
-        return
-    if format is OutputFormat.csv:
-        text = _flatten_nested(result).write_csv()
-    elif format is OutputFormat.json:
-        text = result.write_json()
-    else:
-        result.write_parquet(output)
-        err.print(f"wrote {result.height} rows to {output}")
-        return
-    if output is None:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
-    else:
-        output.write_text(text)
-        err.print(f"wrote {result.height} rows to {output}")
+    if format is OutputFormat.table and output is not None:
+        fail("--output needs --format csv, json or parquet")
+    if output is not None and output.is_dir():
+        fail(f"--output {output} is a folder; give a file name")
+    try:
+        with sandbox.run_read_only(sql, settings, memory_limit=memory_limit) as batches:
+            if format is OutputFormat.table:
+                _print_table(batches, limit)
+            elif output is None:
+                _write_text(batches, format, sys.stdout)
+            else:
+                written = _write_file(batches, format, output)
+                err.print(f"wrote {written} rows to {output}", highlight=False, markup=False)
+    except sandbox.QueryError as exc:
+        fail(str(exc))
+
+
+def _print_table(batches: sandbox.Result, limit: int) -> None:
+    shown: list[pa.RecordBatch] = []
+    rows, more = 0, False
+    for batch in batches:
+        if rows >= limit:
+            more = more or batch.num_rows > 0
+            break
+        shown.append(batch.slice(0, limit - rows))
+        more = batch.num_rows > limit - rows
+        rows += min(batch.num_rows, limit - rows)
+    frame = pl.from_arrow(pa.Table.from_batches(shown, schema=batches.schema))
+    with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
+        console.print(str(frame), highlight=False, soft_wrap=True, markup=False)
+    if more:
+        err.print(f"(first {limit} rows shown: --limit N for more, or --format csv|json|parquet "
+                  "for all)", highlight=False, markup=False)
+
+
+def _write_text(batches: sandbox.Result, format: OutputFormat, out: TextIO) -> int:
+    """CSV (header once) or one JSON array of row objects, written batch by batch."""
+    rows = 0
+    first = True
+    if format is OutputFormat.json:
+        out.write("[")
+    for batch in batches:
+        frame = pl.from_arrow(pa.Table.from_batches([batch], schema=batches.schema))
+        if format is OutputFormat.csv:
+            if frame.height or first:
+                out.write(_flatten_nested(frame).write_csv(include_header=first))
+                first = False
+        elif frame.height:
+            lines = frame.write_ndjson().splitlines()
+            out.write(("" if first else ",") + ",".join(lines))
+            first = False
+        rows += frame.height
+    if format is OutputFormat.csv and first:  # no batch at all: still the header
+        out.write(_flatten_nested(pl.from_arrow(batches.schema.empty_table())).write_csv())
+    if format is OutputFormat.json:
+        out.write("]\n")
+    out.flush()
+    return rows
+
+
+def _write_file(batches: sandbox.Result, format: OutputFormat, output: Path) -> int:
+    import pyarrow.parquet as pq
+
+    try:
+        if format is not OutputFormat.parquet:
+            with output.open("w") as handle:
+                return _write_text(batches, format, handle)
+        rows = 0
+        with pq.ParquetWriter(output, batches.schema) as writer:
+            for batch in batches:
+                writer.write_batch(batch)
+                rows += batch.num_rows
+        return rows
+    except OSError as exc:
+        fail(f"cannot write {output}: {exc.strerror or exc}")
+        return 0
 
 
 @app.command()

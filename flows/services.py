@@ -94,7 +94,10 @@ def deploy(
 @app.command()
 def mlflow(port: int = typer.Option(5000, help="port on 127.0.0.1")) -> None:
     """MLflow UI/tracking server over the data root's embedded store and artifact root."""
+    from tasks.core.mlflow_store import ensure_store
+
     settings = resolve_settings()
+    ensure_store(settings)  # the embedded store made safely (kill -9), before the server opens it
     argv = [_executable("mlflow"), "server", "--host", HOST, "--port", str(port),
             "--backend-store-uri", str(settings.mlflow_tracking_uri),
             "--default-artifact-root", str(settings.mlflow_artifact_root), "--workers", "1"]

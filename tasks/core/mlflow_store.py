@@ -8,31 +8,128 @@
 
 Other stages call `start_run(settings, show, ...)` and log through the fluent `mlflow` API
 inside it; `client(settings)` gives an `MlflowClient` bound to the same stores.
+
+The embedded SQLite store is created safely (`ensure_store`): MLflow builds a new database
+with a series of migrations, and a process killed half-way used to leave a database every
+later run refused (`table _alembic_tmp_latest_metrics already exists`). Here the first set-up
+runs under a file lock, in a temporary file renamed into place when complete, so the store is
+either absent or whole; a half-made database left by an older version (no runs in it) is moved
+aside and made again.
 """
 
 from __future__ import annotations
 
 import csv
 import io as stdio
+import logging
 import math
+import os
+import sqlite3
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, is_dataclass
+from pathlib import Path
 from typing import Any
+from urllib.parse import unquote, urlparse
 
 import mlflow
 from mlflow import MlflowClient
 
 from storage_schemas import layout
+from storage_schemas.core.errors import StorageError
 from storage_schemas.core.settings import Settings, apply_offline_env
+
+log = logging.getLogger(__name__)
 
 EXPERIMENT_PREFIX = "gesturebot"
 PARAM_VALUE_LIMIT = 6000  # MLflow's maximum length of a parameter value
+STORE_LOCK_TIMEOUT_S = 600.0  # another process creating the store waits this long at most
+_READY: set[Path] = set()  # stores this process has checked or created
+
+
+def sqlite_path(tracking_uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` tracking URI; None for any other store."""
+    # SQLAlchemy's form: sqlite:///relative/path or sqlite:////absolute/path
+    if not tracking_uri.startswith("sqlite:///"):
+        return None
+    location = unquote(urlparse(tracking_uri).path.removeprefix("/"))
+    if location in ("", ":memory:"):
+        return None
+    return Path(location).absolute()
+
+
+def _temporary(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def _tables(db: sqlite3.Connection) -> set[str]:
+    return {row[0] for row in db.execute("select name from sqlite_master where type='table'")}
+
+
+def _incomplete(path: Path) -> bool:
+    """True for a database an interrupted first set-up left: not at MLflow's schema head, or
+    holding alembic's temporary tables, and without any run (so nothing is lost by redoing it).
+    """
+    from mlflow.store.db.utils import _get_latest_schema_revision
+
+    db = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
+    try:
+        tables = _tables(db)
+        version = (db.execute("select version_num from alembic_version").fetchone()
+                   if "alembic_version" in tables else None)
+        runs = db.execute("select count(*) from runs").fetchone()[0] if "runs" in tables else 0
+    except sqlite3.DatabaseError:  # not even a database: a file cut short
+        return True
+    finally:
+        db.close()
+    broken = (version is None or version[0] != _get_latest_schema_revision()
+              or any(t.startswith("_alembic_tmp") for t in tables))
+    return broken and runs == 0
+
+
+def ensure_store(settings: Settings) -> None:
+    """Create the embedded SQLite tracking store once, safely under concurrency and kill -9.
+
+    Other stores (a tracking server, Postgres) are MLflow's to manage and are left alone.
+    """
+    path = sqlite_path(settings.mlflow_tracking_uri or "")
+    if path is None or path in _READY:
+        return
+    from filelock import FileLock, Timeout
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with FileLock(str(path.with_name(path.name + ".lock")), timeout=STORE_LOCK_TIMEOUT_S):
+            # The lock holder died (kill -9): its temporary database is garbage.
+            for stale in path.parent.glob(f".{path.name}.tmp-*"):
+                stale.unlink(missing_ok=True)
+            if path.exists() and _incomplete(path):
+                aside = path.with_name(f"{path.name}.incomplete-{int(time.time())}")
+                os.replace(path, aside)
+                log.warning("MLflow store %s was left half-made by an interrupted set-up (no "
+                            "runs in it); moved to %s and made again", path, aside)
+            if not path.exists():
+                temporary = _temporary(path)
+                log.info("creating the MLflow store %s", path)
+                store = SqlAlchemyStore(f"sqlite:///{temporary}", settings.mlflow_artifact_root)
+                store.engine.dispose()
+                with open(temporary, "rb+") as handle:
+                    os.fsync(handle.fileno())
+                os.replace(temporary, path)
+    except Timeout:
+        raise StorageError(
+            f"MLflow store {path}: another process has been creating it for over "
+            f"{STORE_LOCK_TIMEOUT_S:.0f} s; if none is running, delete "
+            f"{path.name}.lock beside it and rerun") from None
+    _READY.add(path)
 
 
 def configure(settings: Settings) -> MlflowClient:
     """Point the process's MLflow tracking and registry at `settings`; return a client."""
     apply_offline_env()
+    ensure_store(settings)
     mlflow.set_tracking_uri(settings.mlflow_tracking_uri)
     mlflow.set_registry_uri(settings.mlflow_tracking_uri)
     return client(settings)
@@ -41,6 +138,7 @@ def configure(settings: Settings) -> MlflowClient:
 def client(settings: Settings) -> MlflowClient:
     """An `MlflowClient` on the tracking/registry store of `settings`."""
     apply_offline_env()
+    ensure_store(settings)
     return MlflowClient(tracking_uri=settings.mlflow_tracking_uri,
                         registry_uri=settings.mlflow_tracking_uri)
 
