@@ -11,9 +11,8 @@ from typing import TextIO
 import polars as pl
 import pyarrow as pa
 import typer
-from rich.console import Console
-from rich.table import Table
 
+from flows import console
 from storage_schemas import TABLES, io
 from storage_schemas import query as sandbox
 from storage_schemas.core.errors import GesturebotError
@@ -24,13 +23,11 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-console = Console()
-err = Console(stderr=True)
 
 
 def fail(message: str) -> None:
     """One clear line on stderr and a non-zero exit, no traceback."""
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    console.error(message)
     raise typer.Exit(code=1)
 
 
@@ -45,27 +42,24 @@ def tables(
 ) -> None:
     """List every table: rows, partitions and schema."""
     settings = settings_from_env()
-    view = Table(title=f"tables under {settings.data_root}")
-    view.add_column("table", no_wrap=True)
-    view.add_column("rows", justify="right")
-    view.add_column("partitions", justify="right")
-    view.add_column("version", justify="right")
-    view.add_column("partitioned by")
-    view.add_column("key")
+    view = console.table(f"tables under {settings.data_root}", [
+        ("table", {"no_wrap": True}), ("rows", {"justify": "right"}),
+        ("partitions", {"justify": "right"}), ("version", {"justify": "right"}),
+        ("partitioned by", {}), ("key", {})])
     for name, spec in TABLES.items():
         version = io.table_version(spec, settings)
         rows = io.scan(spec, settings).select(pl.len()).collect().item()
-        view.add_row(name, str(rows), str(len(io.partitions(spec, settings))),
-                     "-" if version is None else str(version),
-                     "/".join(spec.partition_by) or "-", ", ".join(spec.primary_key))
-    console.print(view)
+        console.add_row(view, name, rows, len(io.partitions(spec, settings)),
+                        "-" if version is None else version,
+                        "/".join(spec.partition_by) or "-", ", ".join(spec.primary_key))
+    console.show(view)
     if not schema:
         return
     for name, spec in TABLES.items():
-        console.print(f"\n[bold]{name}[/]: {spec.doc}", highlight=False)
+        console.say("\n", (name, "bold"), f": {spec.doc}")
         for column in spec.columns:
             null = "" if column.nullable else " not null"
-            console.print(f"  {column.name}: {column.type}{null}", highlight=False)
+            console.say(f"  {column.name}: {column.type}{null}")
 
 
 class OutputFormat(StrEnum):
@@ -106,7 +100,7 @@ def query(
                 _write_text(batches, format, sys.stdout)
             else:
                 written = _write_file(batches, format, output)
-                err.print(f"wrote {written} rows to {output}", highlight=False, markup=False)
+                console.note(f"wrote {written} rows to {output}")
     except sandbox.QueryError as exc:
         fail(str(exc))
 
@@ -123,10 +117,10 @@ def _print_table(batches: sandbox.Result, limit: int) -> None:
         rows += min(batch.num_rows, limit - rows)
     frame = pl.from_arrow(pa.Table.from_batches(shown, schema=batches.schema))
     with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
-        console.print(str(frame), highlight=False, soft_wrap=True, markup=False)
+        console.say(str(frame))
     if more:
-        err.print(f"(first {limit} rows shown: --limit N for more, or --format csv|json|parquet "
-                  "for all)", highlight=False, markup=False)
+        console.note(f"(first {limit} rows shown: --limit N for more, or --format "
+                     "csv|json|parquet for all)")
 
 
 def _write_text(batches: sandbox.Result, format: OutputFormat, out: TextIO) -> int:
@@ -199,13 +193,12 @@ def synthesize(
     config = synthesis.SynthesisConfig(timeline=TimelineConfig(key_every=key_every),
                                        video_format="gif" if gif else "mp4")
     result = synthesis.synthesize(scene, out, config, NaoqiRobot(robot) if robot else None)
-    console.print(f"avatar: {result.video} ({result.n_frames} frames, "
-                  f"{result.render_fps:.0f} frames/s drawn)\ntimeline: {result.timeline}\n"
-                  f"report: {result.report}", highlight=False)
+    console.say(f"avatar: {result.video} ({result.n_frames} frames, "
+                f"{result.render_fps:.0f} frames/s drawn)\ntimeline: {result.timeline}\n"
+                f"report: {result.report}")
     for error in result.key_rate_errors:
-        console.print(f"key frames 1/{error.key_every}: arm error vs every frame "
-                      f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max",
-                      highlight=False)
+        console.say(f"key frames 1/{error.key_every}: arm error vs every frame "
+                    f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max")
 
 
 def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:
@@ -230,7 +223,7 @@ def main() -> None:
     try:
         app()
     except GesturebotError as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False)
+        console.error(exc)
         sys.exit(1)
 
 

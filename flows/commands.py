@@ -11,9 +11,8 @@ from enum import StrEnum
 from pathlib import Path
 
 import typer
-from rich.console import Console
 
-console = Console()
+from flows import console
 
 
 class TaskRunnerKind(StrEnum):
@@ -36,9 +35,9 @@ def _runner(kind: TaskRunnerKind, address: str | None, workers: int):  # noqa: A
 
 def _report(state) -> None:  # noqa: ANN001 - a Prefect State
     if state.is_completed():
-        console.print(f"[green]{state.name}[/]")
+        console.say((state.name, "green"))
         return
-    console.print(f"[bold red]{state.name}:[/] {state.message}", soft_wrap=True)
+    console.error(f"{state.name}: {state.message}")
     raise typer.Exit(code=1)
 
 

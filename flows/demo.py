@@ -33,9 +33,8 @@ from storage_schemas.core.settings import apply_offline_env
 apply_offline_env()
 
 from prefect import flow  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
 
+from flows import console  # noqa: E402
 from flows.reporting import table_counts  # noqa: E402
 from flows.retrain import retrain  # noqa: E402
 from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
@@ -165,13 +164,11 @@ def write_manifest(config: DemoConfig, settings: Settings) -> Path:
 
 
 def print_summary(settings: Settings, result: DemoResult, seconds: float) -> None:
-    console = Console()
-    rows = Table(title=f"tables under {settings.data_root}")
-    rows.add_column("table")
-    rows.add_column("rows", justify="right")
+    rows = console.table(f"tables under {settings.data_root}",
+                         [("table", {}), ("rows", {"justify": "right"})])
     for name, count in table_counts(settings).items():
-        rows.add_row(name, str(count))
-    console.print(rows)
+        console.add_row(rows, name, count)
+    console.show(rows)
     registry = mlflow_store.client(settings)
     for promotion in result.promotions:
         verdict = "promoted to champion" if promotion.promoted else "not promoted"
@@ -180,17 +177,17 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
         baselines = ", ".join(
             f"{label} {metrics[key]:.4f}" for key, label in BASELINE_METRICS.items()
             if key in metrics)
-        console.print(f"{promotion.name} v{promotion.version}: test L "
-                      f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
-                      f"({promotion.reason})", highlight=False)
-    console.print(f"rendered episodes:   {synth_dir(settings, SHOW)}")
-    console.print(f"synthesized avatar:  {result.synthesis.video}")
-    console.print(f"Pepper timeline:     {result.synthesis.timeline}")
-    console.print("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
-                  "as n from clips group by speaker\"")
-    console.print(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "
-                  ".venv/bin/python -m flows.services mlflow   # http://127.0.0.1:5000")
-    console.print(f"[bold green]demo finished in {seconds / 60:.1f} min[/]")
+        console.say(f"{promotion.name} v{promotion.version}: test L "
+                    f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
+                    f"({promotion.reason})")
+    console.say(f"rendered episodes:   {synth_dir(settings, SHOW)}")
+    console.say(f"synthesized avatar:  {result.synthesis.video}")
+    console.say(f"Pepper timeline:     {result.synthesis.timeline}")
+    console.say("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
+                "as n from clips group by speaker\"")
+    console.say(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "
+                ".venv/bin/python -m flows.services mlflow   # http://127.0.0.1:5000")
+    console.say((f"demo finished in {seconds / 60:.1f} min", "bold green"))
 
 
 def main() -> None:
@@ -204,7 +201,7 @@ def main() -> None:
                      fast_show=config.fast_show() if config.fast_episodes else None,
                      text=config.text, train=train)
     if not state.is_completed():
-        Console(stderr=True).print(f"[bold red]demo failed:[/] {state.message}")
+        console.note(("demo failed: ", "bold red"), str(state.message))
         sys.exit(1)
     print_summary(settings, state.result(), time.monotonic() - started)
 
