@@ -29,7 +29,12 @@ from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_tas
 from tasks.pose.stage import PoseStageConfig, estimate_poses
 from tasks.sources.download import download, list_sources, synth_source, write_videos
 from tasks.sources.listing import unique_sources
-from tasks.sources.manifest import ShowManifest, Source, enrollment_input
+from tasks.sources.manifest import (
+    ShowManifest,
+    Source,
+    check_enrollment_video,
+    enrollment_input,
+)
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.synth_show.stage import generate_synth_show
 from tasks.sources.ytdlp import DownloadConfig
@@ -113,6 +118,8 @@ def build_dataset(manifest: str, data_root: str | None = None,
 
     # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.
     singles, listing_failures = list_sources(show, configs.download)
+    if not listing_failures:  # a channel's videos are known now: the enrollment must be one
+        check_enrollment_video(show.enrollment, singles, f"{show.path} [host_enrollment]")
     generated = [generate_synth_show(synth_config(name, s.options), settings)
                  for s in show.sources if s.kind == "synth"]
     episodes = {e.video_id: e for batch in generated for e in batch}

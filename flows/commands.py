@@ -50,7 +50,10 @@ def build(
     """Run the build-dataset flow for one show manifest."""
     from flows.build_dataset import build_dataset
     from flows.runtime import resolve_settings, run_flow
+    from tasks.sources.manifest import ShowManifest
 
+    # A broken manifest is one clear error now, before any Prefect or network start-up.
+    ShowManifest.load(manifest)
     settings = resolve_settings()
     _report(run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
                      manifest=str(manifest)))

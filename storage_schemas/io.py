@@ -242,7 +242,9 @@ def _partition_values(spec: TableSpec, partition: Mapping[str, str]) -> dict[str
             f"table {spec.name}: partition {dict(partition)} must give exactly "
             f"{list(spec.partition_by)} in that order"
         )
-    return {k: layout.validate_id(v, k) for k, v in partition.items()}
+    # A show name has the shorter limit of every id built from it (layout.SHOW_NAME_MAX).
+    return {k: layout.validate_show_name(v, k) if k == "show" else layout.validate_id(v, k)
+            for k, v in partition.items()}
 
 
 def _files(delta: Any, equals: Mapping[str, str]) -> list[tuple[str, int, int]]:

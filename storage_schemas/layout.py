@@ -18,6 +18,7 @@ from __future__ import annotations
 import re
 from pathlib import Path, PurePosixPath
 
+from storage_schemas.core import vocab
 from storage_schemas.core.errors import InvalidIdError
 from storage_schemas.core.settings import Settings
 
@@ -34,6 +35,24 @@ TEMP_PREFIX = ".tmp-"
 # Safe path component: letters, digits, '.', '_', '-', not starting with '.' ('..', hidden
 # files) and at most 128 characters. YouTube ids ([A-Za-z0-9_-]{11}) fit.
 _ID_RE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}")
+
+
+ID_MAX = 128
+RUN_KEY_CHARS = 12  # hex digits of a training's run key (tasks.learning.train.run_key)
+# The longest id made from a show name is a training's checkpoint folder,
+# `<show>-<kind>-<method>-<learning target>-<run key>`: a show name may take what is left.
+SHOW_NAME_MAX = ID_MAX - RUN_KEY_CHARS - 4 - max(map(len, vocab.KINDS)) \
+    - max(map(len, vocab.METHODS)) - max(map(len, vocab.LEARNING_TARGETS))
+
+
+def validate_show_name(value: object, what: str = "show name") -> str:
+    """A show name: a safe id of at most SHOW_NAME_MAX characters (so every id built on it fits)."""
+    text = validate_id(value, what)
+    if len(text) > SHOW_NAME_MAX:
+        raise InvalidIdError(
+            f"{what} {text!r} is {len(text)} characters long: at most {SHOW_NAME_MAX} (ids "
+            f"built from it, such as training checkpoints, must stay within {ID_MAX})")
+    return text
 
 
 def validate_id(value: object, what: str = "id") -> str:

@@ -104,20 +104,11 @@ class SegmentationConfig:
 
     @classmethod
     def from_mapping(cls, values: dict[str, object], where: str) -> SegmentationConfig:
-        """Build from a manifest table; unknown keys are an error naming `where`."""
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"{where}: unknown segmentation settings {unknown}; known: {sorted(known)}"
-            )
-        values = dict(values)
-        if isinstance(values.get("windows_s"), list):
-            values["windows_s"] = tuple(values["windows_s"])  # type: ignore[arg-type]
-        try:
-            return cls(**values)  # type: ignore[arg-type]
-        except (TypeError, ConfigError) as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+        """Build from a manifest table, strictly (tasks.core.config_fields): unknown keys and
+        values of the wrong type are errors naming `where` and the field."""
+        from tasks.core.config_fields import from_table
+
+        return from_table(cls, values, where)
 
 
 # --------------------------------------------------------------------------------------------

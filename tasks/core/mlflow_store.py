@@ -144,7 +144,7 @@ def client(settings: Settings) -> MlflowClient:
 
 
 def experiment_name(show: str) -> str:
-    return f"{EXPERIMENT_PREFIX}/{layout.validate_id(show, 'show')}"
+    return f"{EXPERIMENT_PREFIX}/{layout.validate_show_name(show, 'show')}"
 
 
 def ensure_experiment(settings: Settings, show: str) -> str:

@@ -294,7 +294,8 @@ def run_key(show: str, kind: str, method: str, learning_target: str, config: Tra
     payload = {"show": show, "kind": kind, "method": method, "target": learning_target,
                "config": config.run_key_fields(), "data": dataset_fingerprint,
                "code": _code_version()}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+    digest = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+    return digest[:layout.RUN_KEY_CHARS]
 
 
 def pip_requirements() -> list[str]:

@@ -48,6 +48,7 @@ from urllib.parse import parse_qs, unquote, urlparse
 from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from tasks.audio.speakers import SegmentationConfig
+from tasks.core.config_fields import from_table, value_of
 
 log = logging.getLogger(__name__)
 
@@ -140,26 +141,22 @@ class ShowManifest:
     duplicates: tuple[str, ...] = ()
 
     @classmethod
-    def load(cls, path: str | Path) -> ShowManifest:
+    def load(cls, path: str | Path, check_files: bool = True) -> ShowManifest:
+        """Read and validate a manifest. `check_files=False` skips checking that files it
+        names exist on this machine (to inspect a manifest written for another one)."""
         path = Path(path).resolve()
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"show manifest {path} does not exist; manifests live in "
-                              "infra/shows/<show>.toml") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"show manifest {path}: not valid TOML ({exc})") from None
-        return cls.from_dict(data, path)
+        return cls.from_dict(read_toml(path, "show manifest"), path, check_files)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], path: Path) -> ShowManifest:
+    def from_dict(cls, data: dict[str, Any], path: Path,
+                  check_files: bool = True) -> ShowManifest:
         where = str(path)
         _only_keys(data, ("show", "host_enrollment", "segmentation", "filters", "sources"), where)
         show = _table(data, "show", where, required=True)
         _only_keys(show, ("name", "title", "host", "host_side"), f"{where} [show]")
         name = _string(show, "name", f"{where} [show]")
         try:
-            layout.validate_id(name, "show name")
+            layout.validate_show_name(name, "show name")
         except InvalidIdError as exc:
             raise ConfigError(f"{where} [show] name: {exc}") from None
         host_side = _string(show, "host_side", f"{where} [show]")
@@ -168,8 +165,8 @@ class ShowManifest:
                               f"{list(HOST_SIDES)} (the side of the screen the host sits on)")
         enrollment = _enrollment(_table(data, "host_enrollment", where, required=True),
                                  path.parent, f"{where} [host_enrollment]")
-        segmentation = SegmentationConfig.from_mapping(
-            _table(data, "segmentation", where), f"{where} [segmentation]")
+        segmentation = from_table(SegmentationConfig, _table(data, "segmentation", where),
+                                  f"{where} [segmentation]")
         filters = _filters(_table(data, "filters", where), f"{where} [filters]")
         raw_sources = data.get("sources")
         if not isinstance(raw_sources, list) or not raw_sources:
@@ -180,6 +177,7 @@ class ShowManifest:
         for i, entry in enumerate(raw_sources):
             sources.extend(_sources(entry, path.parent, f"{where} [[sources]] #{i + 1}"))
         sources, duplicates = _unique_sources(sources, where)
+        _check_enrollment(enrollment, sources, f"{where} [host_enrollment]", check_files)
         return cls(path=path, name=name, title=str(show.get("title", name)),
                    host=_string(show, "host", f"{where} [show]"), host_side=host_side,
                    enrollment=enrollment, segmentation=segmentation, filters=filters,
@@ -195,6 +193,66 @@ class ShowManifest:
                 "record or cut ~10 s of the host talking alone and put it there"
             )
         return self.enrollment.file
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file's tables; every way it can be unreadable is a ConfigError naming the file."""
+    hint = "manifests live in infra/shows/<show>.toml" if what == "show manifest" else \
+        "give the path of a TOML file"
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {path} does not exist; {hint}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} {path} is a folder, not a file; {hint}") from None
+    except PermissionError:
+        raise ConfigError(f"{what} {path} cannot be read (permission denied); make it "
+                          "readable or copy it") from None
+    except OSError as exc:
+        raise ConfigError(f"{what} {path} cannot be read ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} {path}: not a text file (byte {exc.start} is not UTF-8); "
+                          "a manifest is UTF-8 TOML text") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} {path}: not valid TOML ({exc})") from None
+
+
+def _check_enrollment(enrollment: HostEnrollment, sources: Sequence[Source], where: str,
+                      check_files: bool = True) -> None:
+    """What the enrollment refers to exists, checked before any download or decode."""
+    if check_files and enrollment.file is not None and not enrollment.file.is_file():
+        raise ConfigError(
+            f"{where} file: {enrollment.file} does not exist (paths are relative to the "
+            "manifest); record or cut ~10 s of the host talking alone and put it there")
+    synth = [s for s in sources if s.kind == "synth"]
+    if enrollment.generated:
+        if not synth:
+            raise ConfigError(f"{where} generated: `generated = true` takes the host's voice "
+                              "from the Synth Show generator, but there is no `synth` source; "
+                              "add [[sources]] synth = { episodes = 4 } or give `file` / "
+                              "`video` instead")
+        others = [s.location for s in sources if s.kind != "synth"]
+        if others:
+            raise ConfigError(f"{where} generated: only Synth Show episodes carry a generated "
+                              f"host sample, and {others[:3]} are not; give `file` or `video` "
+                              "for a show with other sources")
+    if enrollment.video is not None and not any(s.is_collection for s in sources):
+        # Every video id is known without any network call: the enrollment must be one of them.
+        check_enrollment_video(enrollment, sources, where)
+
+
+def check_enrollment_video(enrollment: HostEnrollment, sources: Sequence[Source],
+                           where: str) -> None:
+    """A `video` enrollment names one of the show's videos (once the video ids are known)."""
+    ids = [s.video_id for s in sources if s.video_id is not None]
+    if enrollment.video is not None and enrollment.video not in ids:
+        shown = ", ".join(repr(i) for i in ids[:5]) + (", ..." if len(ids) > 5 else "")
+        raise ConfigError(f"{where} video: {enrollment.video!r} is not one of the show's "
+                          f"videos ({shown or 'none'}); write the id of one of them")
 
 
 def _only_keys(table: dict[str, Any], allowed: tuple[str, ...], where: str) -> None:
@@ -230,12 +288,8 @@ def _strings(value: Any, where: str) -> list[str]:
 
 
 def _number(table: dict[str, Any], key: str, where: str) -> float | None:
-    value = table.get(key)
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{where} {key}={value!r}: must be a number (seconds)")
-    return float(value)
+    """A finite number of seconds, or None when absent (true/false, text, inf are refused)."""
+    return value_of(float | None, table.get(key), f"{where} {key}")
 
 
 def _enrollment(table: dict[str, Any], base: Path, where: str) -> HostEnrollment:
@@ -284,10 +338,7 @@ def _date(table: dict[str, Any], key: str, where: str) -> dt.date | None:
 def _filters(table: dict[str, Any], where: str) -> Filters:
     _only_keys(table, ("max_videos", "date_after", "date_before", "min_duration_s",
                        "max_duration_s"), where)
-    max_videos = table.get("max_videos")
-    if max_videos is not None and (isinstance(max_videos, bool) or not isinstance(max_videos,
-                                                                                  int)):
-        raise ConfigError(f"{where} max_videos={max_videos!r}: must be a whole number")
+    max_videos = value_of(int | None, table.get("max_videos"), f"{where} max_videos")
     try:
         return Filters(max_videos=max_videos, date_after=_date(table, "date_after", where),
                        date_before=_date(table, "date_before", where),

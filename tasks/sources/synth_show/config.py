@@ -11,7 +11,7 @@ import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from storage_schemas.core.skeleton import FPS
-from storage_schemas.layout import validate_id
+from storage_schemas.layout import validate_id, validate_show_name
 
 # Bump when a change to the generator changes its output for the same config: every cached
 # episode is then regenerated (its stored config hash no longer matches).
@@ -61,7 +61,7 @@ class SynthShowConfig:
 
     def __post_init__(self) -> None:
         try:
-            validate_id(self.show, "show")
+            validate_show_name(self.show, "show")
         except InvalidIdError as exc:
             raise ConfigError(f"SynthShowConfig.show: {exc}") from None
         problems = []

@@ -35,7 +35,8 @@ def write(tmp_path: Path, text: str) -> Path:
     ("fallon", "https://www.youtube.com/@fallontonight"),
 ])
 def test_real_show_manifests_use_the_channel_and_a_filter(show: str, channel: str) -> None:
-    manifest = ShowManifest.load(SHOWS / f"{show}.toml")
+    # The host's recording is the user's to make: it is not in the repository.
+    manifest = ShowManifest.load(SHOWS / f"{show}.toml", check_files=False)
     assert manifest.name == show
     assert [(s.kind, s.location) for s in manifest.sources] == [("channel", channel)]
     assert manifest.filters.max_videos and manifest.filters.date_after
@@ -75,7 +76,7 @@ playlist = "https://www.youtube.com/playlist?list=PL123"
 [[sources]]
 files = "videos/*.mp4"
 """)
-    m = ShowManifest.load(path)
+    m = ShowManifest.load(path, check_files=False)
     assert m.segmentation.min_clip_s == 0.5 and m.segmentation.windows_s == (1.2,)
     assert m.filters.date_after == dt.date(2019, 1, 1)
     assert m.filters.date_before == dt.date(2019, 12, 31)
