@@ -32,7 +32,8 @@ def test_every_example_show_has_a_build_deployment_with_its_manifest() -> None:
     assert set(builds) == shows >= {"ellen", "fallon", "synth"}
     for name, deployment in builds.items():
         manifest = REPO_ROOT / deployment["parameters"]["manifest"]
-        assert ShowManifest.load(manifest).name  # the manifest parses
+        # the manifest parses (the host recordings of real shows are the user's to make)
+        assert ShowManifest.load(manifest, check_files=False).name
         assert deployment["work_pool"]["name"] == "gesturebot", name
 
 
