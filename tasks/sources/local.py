@@ -7,7 +7,7 @@ from typing import Any
 
 from storage_schemas.core.errors import InputError
 from tasks.core.caching import file_sha256
-from tasks.sources.manifest import Source
+from tasks.sources.source import Source
 from tasks.sources.video_rows import failed_row, ok_row
 
 

@@ -8,8 +8,8 @@ from typing import Any
 
 from storage_schemas.videos import TABLE as VIDEOS
 from tasks.audio.captions import caption_format
-from tasks.sources.manifest import Source
 from tasks.sources.probe import probe_media
+from tasks.sources.source import Source
 
 # How each kind of manifest source is recorded in `videos.source_kind`.
 SOURCE_KINDS = {"youtube": "youtube", "playlist": "youtube", "channel": "youtube",

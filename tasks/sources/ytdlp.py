@@ -32,7 +32,7 @@ from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from tasks.core.caching import file_sha256
-from tasks.sources.manifest import Source
+from tasks.sources.source import Source
 from tasks.sources.video_rows import ok_row
 
 log = logging.getLogger(__name__)
