@@ -23,10 +23,11 @@ from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio
 from tasks.audio.speakers import segment_speakers
 from tasks.audio.transcripts import transcribe
-from tasks.gesture.normalize import NormalizeConfig, normalize_poses
-from tasks.learning.samples import SampleConfig, build_samples_task
-from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
-from tasks.pose.stage import PoseStageConfig, estimate_poses
+from tasks.gesture.normalize import normalize_poses
+from tasks.learning.samples import build_samples_task
+from tasks.learning.word_vectors import train_word_vectors_task
+from tasks.pose.stage import estimate_poses
+from tasks.sources.build_config import BuildConfig
 from tasks.sources.download import download, list_sources, synth_source, write_videos
 from tasks.sources.listing import unique_sources
 from tasks.sources.manifest import (
@@ -37,21 +38,6 @@ from tasks.sources.manifest import (
 )
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.synth_show.stage import generate_synth_show
-from tasks.sources.ytdlp import DownloadConfig
-
-
-@dataclass(frozen=True)
-class ShowConfigs:
-    """Configs of the stages a manifest does not set (each stage validates its own)."""
-
-    download: DownloadConfig = DownloadConfig()
-    pose: PoseStageConfig = PoseStageConfig()
-    normalize: NormalizeConfig = NormalizeConfig()
-    word_vectors: WordVectorConfig = WordVectorConfig()
-    samples: SampleConfig = SampleConfig()
-
-
-DEFAULT_CONFIGS = ShowConfigs()
 
 
 @dataclass(frozen=True)
@@ -91,14 +77,14 @@ def synth_sources(episodes: Sequence[EpisodeFiles]) -> list[Source]:
     return [synth_source(e.video_id, e.video, e.captions) for e in episodes]
 
 
-def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
+def build_show_tables(show: str, settings: Settings, configs: BuildConfig) -> list[Outcome]:
     """normalize_poses -> train_word_vectors -> build_samples for one show.
 
     Called after every per-video branch has finished (`outcomes` waits for them), so a failed
     video does not block the show: these stages use whatever partitions were written.
     """
     # One split for the statistics and the samples: global min/max come from training videos.
-    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.samples.split)
+    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.split)
     vectors = train_word_vectors_task.submit(settings, show, configs.word_vectors)
     samples = build_samples_task.submit(settings, show, vectors, configs.samples,
                                         wait_for=[normalized])
@@ -109,12 +95,17 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> li
 
 @flow(name="build-dataset", task_runner=default_task_runner())
 def build_dataset(manifest: str, data_root: str | None = None,
-                  configs: ShowConfigs = DEFAULT_CONFIGS,
+                  overrides: list[str] | None = None,
                   fail_on_branch_error: bool = True) -> BuildSummary:
-    """Build every table of one show manifest; the summary artifact lists each branch."""
+    """Build every table of one show manifest; the summary artifact lists each branch.
+
+    Every stage setting comes from the manifest (`BuildConfig`), with `overrides`
+    (`["pose.workers=1"]`, as `gesturebot build --set`) applied over it.
+    """
     settings = resolve_settings(data_root)
-    show = ShowManifest.load(manifest)
+    show = ShowManifest.load(manifest, overrides=overrides or ())
     name = show.name
+    configs = show.config
 
     # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.
     singles, listing_failures = list_sources(show, configs.download)
@@ -145,8 +136,9 @@ def build_dataset(manifest: str, data_root: str | None = None,
     clips = [segment_speakers.submit(name, r["video_id"], audio[r["video_id"]].audio_path,
                                      path, span, show.segmentation, settings)
              for r, (path, span) in zip(decoded, enrollments, strict=True)]
+    asr = configs.asr if configs.asr.backend is not None else None
     words = [transcribe.submit(name, r["video_id"], c, r["captions_path"],
-                               r["captions_format"], settings,
+                               r["captions_format"], settings, asr=asr,
                                audio_path=audio[r["video_id"]].audio_path)
              for r, c in zip(decoded, clips, strict=True)]
     # Poses read the video's clips (segment_speakers' output) and write their own tables.

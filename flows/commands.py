@@ -46,17 +46,29 @@ def build(
     task_runner: TaskRunnerKind = RUNNER_OPTION,
     dask_address: str | None = ADDRESS_OPTION,
     workers: int = WORKERS_OPTION,
+    set_: list[str] = typer.Option(
+        [], "--set", help="override a manifest setting: --set pose.workers=1 (repeatable)"),
+    print_config: bool = typer.Option(
+        False, "--print-config", help="print every stage setting of this build and stop"),
 ) -> None:
     """Run the build-dataset flow for one show manifest."""
-    from flows.build_dataset import build_dataset
-    from flows.runtime import resolve_settings, run_flow
     from tasks.sources.manifest import ShowManifest
 
-    # A broken manifest is one clear error now, before any Prefect or network start-up.
-    ShowManifest.load(manifest)
+    # A broken manifest or --set is one clear error now, before any Prefect or network start.
+    show = ShowManifest.load(manifest, overrides=set_)
+    if print_config:
+        console.say(f"# gesturebot build config of show {show.name!r}: {show.path}"
+                    + (f" with --set {' '.join(set_)}" if set_ else "")
+                    + "\n# (the manifest's sections over the defaults; a manifest takes any "
+                    "of these)\n")
+        console.say(show.config.to_toml())
+        return
+    from flows.build_dataset import build_dataset
+    from flows.runtime import resolve_settings, run_flow
+
     settings = resolve_settings()
     _report(run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
-                     manifest=str(manifest)))
+                     manifest=str(manifest), overrides=list(set_)))
 
 
 def train(

@@ -20,14 +20,13 @@ GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
 from __future__ import annotations
 
 import logging
-import os
 import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from storage_schemas.core.settings import apply_offline_env
+from storage_schemas.core.settings import apply_offline_env, env
 
 # Before Prefect or MLflow is imported: no telemetry, no analytics (docs/design.md).
 apply_offline_env()
@@ -45,8 +44,8 @@ from storage_schemas.layout import synth_dir  # noqa: E402
 from tasks.core import mlflow_store  # noqa: E402
 from tasks.learning.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
 from tasks.learning.registry import PromotionResult  # noqa: E402
-from tasks.learning.train import TrainConfig  # noqa: E402
 from tasks.motion.synthesize import SynthesisResult  # noqa: E402
+from tasks.sources.build_config import RECOMMENDED_LEARNING_RATE  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
 from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
 
@@ -62,7 +61,8 @@ BASELINE_METRICS = {f"test_L_{name}": PREDICTOR_LABELS[name]
                     for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
 # The paper's lr 0.01 with the demo's few epochs left the speaking model at the mean-pose
 # baseline (test L 2.07 vs 2.05); 0.001 beat it clearly in the models study (1.85 vs 2.18).
-DEMO_LEARNING_RATE = 0.001
+# It is the README's recommended rate, every build's default (tasks/sources/build_config.py).
+DEMO_LEARNING_RATE = RECOMMENDED_LEARNING_RATE
 
 
 @dataclass(frozen=True)
@@ -91,14 +91,15 @@ class DemoConfig:
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> DemoConfig:
-        env = os.environ if environ is None else environ
         try:
             return cls(
-                rendered_episodes=int(env.get("GESTUREBOT_DEMO_EPISODES", cls.rendered_episodes)),
-                episode_s=float(env.get("GESTUREBOT_DEMO_EPISODE_S", cls.episode_s)),
-                fast_episodes=int(env.get("GESTUREBOT_DEMO_FAST_EPISODES", cls.fast_episodes)),
-                max_epochs=int(env.get("GESTUREBOT_DEMO_EPOCHS", cls.max_epochs)),
-                text=env.get("GESTUREBOT_DEMO_TEXT", cls.text),
+                rendered_episodes=int(env("GESTUREBOT_DEMO_EPISODES", environ)
+                                      or cls.rendered_episodes),
+                episode_s=float(env("GESTUREBOT_DEMO_EPISODE_S", environ) or cls.episode_s),
+                fast_episodes=int(env("GESTUREBOT_DEMO_FAST_EPISODES", environ)
+                                  or cls.fast_episodes),
+                max_epochs=int(env("GESTUREBOT_DEMO_EPOCHS", environ) or cls.max_epochs),
+                text=env("GESTUREBOT_DEMO_TEXT", environ) or cls.text,
             )
         except ValueError as exc:
             raise ConfigError(f"demo settings: {exc} (GESTUREBOT_DEMO_* take numbers)") from None
@@ -129,6 +130,11 @@ generated = true
 min_clip_s = 1.0
 max_clip_s = 20.0
 
+[train]
+learning_rate = {DEMO_LEARNING_RATE}
+max_epochs = {self.max_epochs}
+progress = false
+
 [[sources]]
 synth = {{ episodes = {self.rendered_episodes}, seed = {self.seed}, min_duration_s = {low}, \
 max_duration_s = {high} }}
@@ -143,12 +149,15 @@ class DemoResult:
 
 @flow(name="demo")
 def demo(manifest: str, fast_show: SynthShowConfig | None, text: str,
-         train: TrainConfig, data_root: str | None = None) -> DemoResult:
-    """Fast-mode ground truth, then retrain (build + train + evaluate + promote), synthesize."""
+         data_root: str | None = None) -> DemoResult:
+    """Fast-mode ground truth, then retrain (build + train + evaluate + promote), synthesize.
+
+    Every build and training setting is in the demo's manifest, as for any show.
+    """
     settings = resolve_settings(data_root)
     if fast_show is not None:
         write_synth_ground_truth(fast_show, settings)
-    promotions = retrain(manifest, data_root, config=train)
+    promotions = retrain(manifest, data_root)
     synthesis = synthesize(text=text, name="demo", data_root=data_root)
     return DemoResult(tuple(promotions), synthesis)
 
@@ -195,11 +204,9 @@ def main() -> None:
     config = DemoConfig.from_env()
     settings = resolve_settings()
     manifest = write_manifest(config, settings)
-    train = TrainConfig(max_epochs=config.max_epochs, learning_rate=DEMO_LEARNING_RATE,
-                        progress=False)
     state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
                      fast_show=config.fast_show() if config.fast_episodes else None,
-                     text=config.text, train=train)
+                     text=config.text)
     if not state.is_completed():
         console.note(("demo failed: ", "bold red"), str(state.message))
         sys.exit(1)

@@ -9,27 +9,31 @@ from __future__ import annotations
 
 from prefect import flow
 
-from flows.build_dataset import DEFAULT_CONFIGS, ShowConfigs, build_dataset
+from flows.build_dataset import build_dataset
 from flows.evaluate import DEFAULT_EVAL, evaluate_models
 from flows.reporting import outcomes, publish_summary
 from flows.runtime import default_task_runner, resolve_settings
-from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
+from flows.train import DEFAULT_METHODS, train_models
 from storage_schemas.core.vocab import KINDS
 from tasks.learning.evaluate import EvalConfig
 from tasks.learning.registry import PromotionResult, promote_champion
-from tasks.learning.train import TrainConfig
+from tasks.sources.manifest import ShowManifest
 
 
 @flow(name="retrain", task_runner=default_task_runner())
-def retrain(manifest: str, data_root: str | None = None,
-            configs: ShowConfigs = DEFAULT_CONFIGS,
+def retrain(manifest: str, data_root: str | None = None, overrides: list[str] | None = None,
             kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
-            learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,
+            learning_target: str = "both",
             eval_config: EvalConfig = DEFAULT_EVAL) -> list[PromotionResult]:
-    """Build the show incrementally, train, evaluate, and promote only the models that win."""
+    """Build the show incrementally, train, evaluate, and promote only the models that win.
+
+    The training settings are the manifest's `[train]` (the README's recommended ones where
+    it says nothing), with `overrides` applied, as for the build.
+    """
     settings = resolve_settings(data_root)
+    config = ShowManifest.load(manifest, overrides=overrides or ()).config.train
     # A failed video must not stop the retraining: its branch is in the build's summary.
-    built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
+    built = build_dataset(manifest, data_root, overrides, fail_on_branch_error=False)
     trained, records = train_models(settings, built.show, kinds, methods, learning_target,
                                     config)
     models = [t for t in trained if t]

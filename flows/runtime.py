@@ -29,7 +29,7 @@ from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
 from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError
-from storage_schemas.core.settings import OFFLINE_ENV, Settings, apply_offline_env
+from storage_schemas.core.settings import OFFLINE_ENV, Settings, apply_offline_env, env
 
 TASK_RUNNERS = ("threads", "dask")
 DEFAULT_API_URL = "http://127.0.0.1:4200/api"
@@ -61,12 +61,14 @@ class RunnerConfig:
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> RunnerConfig:
-        env = os.environ if environ is None else environ
-        address = env.get("GESTUREBOT_DASK_ADDRESS") or None
+        address = env("GESTUREBOT_DASK_ADDRESS", environ)
+        workers = env("GESTUREBOT_WORKERS", environ) or "2"
+        if not workers.isdigit():
+            raise ConfigError(f"GESTUREBOT_WORKERS={workers!r}: write a whole number >= 1")
         return cls(
-            kind=env.get("GESTUREBOT_TASK_RUNNER", "dask" if address else "threads"),
+            kind=env("GESTUREBOT_TASK_RUNNER", environ) or ("dask" if address else "threads"),
             address=address,
-            workers=int(env.get("GESTUREBOT_WORKERS", "2")),
+            workers=int(workers),
         )
 
 
@@ -105,16 +107,7 @@ def default_task_runner() -> TaskRunner:
 def resolve_settings(data_root: str | None = None) -> Settings:
     """Settings from the environment, with the data root overridden when a flow is given one."""
     apply_offline_env()
-    settings = Settings.from_env()
-    if data_root is None or data_root == settings.data_root:
-        return settings
-    return Settings(
-        data_root=data_root,
-        mlflow_tracking_uri=os.environ.get("MLFLOW_TRACKING_URI") or None,
-        mlflow_artifact_root=os.environ.get("GESTUREBOT_MLFLOW_ARTIFACTS") or None,
-        s3_endpoint_url=settings.s3_endpoint_url,
-        storage_options=settings.storage_options,
-    )
+    return Settings.from_env(data_root=data_root)
 
 
 def prefect_result_settings(settings: Settings) -> dict[Any, Any]:

@@ -16,9 +16,11 @@ from flows.runtime import default_task_runner, resolve_settings
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
 from tasks.learning.train import TrainConfig, TrainResult, train_model
+from tasks.sources.build_config import RECOMMENDED_TRAIN
 
 DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare
-DEFAULT_CONFIG = TrainConfig()
+# The README's recommended settings (tasks/sources/build_config.py), as in every build.
+DEFAULT_CONFIG = RECOMMENDED_TRAIN
 
 
 def train_models(settings: Settings, show: str, kinds: tuple[str, ...], methods: tuple[str, ...],

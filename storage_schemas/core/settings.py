@@ -1,13 +1,15 @@
 """Settings: the data root, MLflow and Prefect locations, offline-safe defaults, in one place.
 
-Every stage receives a `Settings` object explicitly (docs/architecture.md, rule 3);
-`Settings.from_env()` is
-the one place that maps the environment to concrete values.
+Every stage receives a `Settings` object explicitly (docs/architecture.md, rule 3). This module
+is the one place that reads the environment: `ENV_VARS` declares every variable gesturebot
+reads (its default and meaning; the README's "Settings" table lists the same), and `env(name)`
+is how any module reads one. `Settings.from_env()` maps them to concrete locations.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +25,38 @@ OFFLINE_ENV: dict[str, str] = {
     "HF_HUB_OFFLINE": "1",
     "TRANSFORMERS_OFFLINE": "1",
 }
+
+
+# Every environment variable gesturebot reads: name -> (default, meaning). Stage settings
+# are not here: they live in each show's manifest (tasks/sources/build_config.py).
+ENV_VARS: dict[str, tuple[str | None, str]] = {
+    "GESTUREBOT_DATA": ("data", "data root (a folder or s3://bucket/prefix)"),
+    "MLFLOW_TRACKING_URI": (None, "MLflow tracking store (default sqlite:///<data root>/"
+                                  "mlflow.db)"),
+    "GESTUREBOT_MLFLOW_ARTIFACTS": (None, "MLflow artifact location (default <data root>/mlruns)"),
+    "GESTUREBOT_S3_ENDPOINT_URL": (None, "S3-compatible endpoint (MinIO, moto)"),
+    "AWS_ENDPOINT_URL": (None, "the same, as the AWS tools name it (GESTUREBOT_S3_... wins)"),
+    "GESTUREBOT_CACHE": ("~/.cache/gesturebot",
+                         "the offline pose bundle and its source wheel, shared by data roots"),
+    "GESTUREBOT_TASK_RUNNER": (None, "threads (default) or dask (prefect-dask)"),
+    "GESTUREBOT_DASK_ADDRESS": (None, "an existing Dask scheduler (implies dask)"),
+    "GESTUREBOT_WORKERS": ("2", "task-runner threads, or LocalCluster worker processes"),
+    "GESTUREBOT_DEMO_EPISODES": ("2", "make demo: rendered Synth Show episodes"),
+    "GESTUREBOT_DEMO_EPISODE_S": ("20", "make demo: length of a rendered episode (s)"),
+    "GESTUREBOT_DEMO_FAST_EPISODES": ("60", "make demo: ground-truth (fast mode) episodes"),
+    "GESTUREBOT_DEMO_EPOCHS": ("150", "make demo: most training epochs"),
+    "GESTUREBOT_DEMO_TEXT": (None, "make demo: the sentence the avatar says"),
+}
+
+
+def env(name: str, environ: Mapping[str, str] | None = None) -> str | None:
+    """The value of a declared environment variable (empty counts as unset), else its default."""
+    if name not in ENV_VARS:
+        raise KeyError(f"environment variable {name} is not declared in "
+                       "storage_schemas.core.settings.ENV_VARS (declare and document it)")
+    source = os.environ if environ is None else environ
+    value = source.get(name)
+    return value if value else ENV_VARS[name][0]
 
 
 def apply_offline_env(environ: dict[str, str] | None = None) -> None:
@@ -83,16 +117,17 @@ class Settings:
         return base.joinpath(*parts)
 
     @classmethod
-    def from_env(cls, environ: dict[str, str] | None = None) -> Settings:
-        env = os.environ if environ is None else environ
-        endpoint = env.get("GESTUREBOT_S3_ENDPOINT_URL") or env.get("AWS_ENDPOINT_URL")
+    def from_env(cls, environ: Mapping[str, str] | None = None,
+                 data_root: str | None = None) -> Settings:
+        """Settings from the environment; `data_root` (a flow's parameter) wins over it."""
+        endpoint = env("GESTUREBOT_S3_ENDPOINT_URL", environ) or env("AWS_ENDPOINT_URL", environ)
         options: dict[str, str] = {}
         if endpoint:
             options["endpoint_url"] = endpoint
         return cls(
-            data_root=env.get("GESTUREBOT_DATA", "data"),
-            mlflow_tracking_uri=env.get("MLFLOW_TRACKING_URI") or None,
-            mlflow_artifact_root=env.get("GESTUREBOT_MLFLOW_ARTIFACTS") or None,
+            data_root=data_root or env("GESTUREBOT_DATA", environ) or "data",
+            mlflow_tracking_uri=env("MLFLOW_TRACKING_URI", environ),
+            mlflow_artifact_root=env("GESTUREBOT_MLFLOW_ARTIFACTS", environ),
             s3_endpoint_url=endpoint,
             storage_options=options,
         )

@@ -29,6 +29,9 @@ T = TypeVar("T")
 
 
 def _type_name(kind: Any) -> str:
+    inner, nullable = _optional(kind)
+    if nullable:
+        return f"{_type_name(inner)} (or unset)"
     if kind is float:
         return "a number"
     if kind is int:

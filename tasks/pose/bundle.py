@@ -31,7 +31,7 @@ from types import ModuleType
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
-from storage_schemas.core.settings import Settings
+from storage_schemas.core.settings import Settings, env
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +69,7 @@ LANDMARK_OUTPUTS = ("landmarks", "pose_flag", "segmentation", "heatmap", "world_
 
 def cache_dir(environ: dict[str, str] | None = None) -> Path:
     """The shared model cache: $GESTUREBOT_CACHE, else ~/.cache/gesturebot."""
-    env = os.environ if environ is None else environ
-    return Path(env.get(CACHE_ENV) or DEFAULT_CACHE).expanduser().resolve()
+    return Path(env(CACHE_ENV, environ) or DEFAULT_CACHE).expanduser().resolve()
 
 
 def sha256_of(path: Path) -> str:

@@ -33,6 +33,7 @@ list of strings.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import glob
 import hashlib
@@ -48,7 +49,9 @@ from urllib.parse import parse_qs, unquote, urlparse
 from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from tasks.audio.speakers import SegmentationConfig
-from tasks.core.config_fields import from_table, value_of
+from tasks.core.config_fields import value_of
+from tasks.sources.build_config import SECTIONS, BuildConfig
+from tasks.sources.source import Source
 
 log = logging.getLogger(__name__)
 
@@ -110,21 +113,6 @@ class Filters:
 
 
 @dataclass(frozen=True)
-class Source:
-    """One video to fetch or ingest, or a collection (playlist/channel/synth) that expands."""
-
-    kind: str  # youtube | url | playlist | channel | local | synth
-    location: str  # id, url, absolute file path, or "synth"
-    video_id: str | None = None  # known before any network call for youtube/url/local
-    captions: Path | None = None  # sidecar captions of a local file
-    options: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
-
-    @property
-    def is_collection(self) -> bool:
-        return self.kind in ("playlist", "channel", "synth")
-
-
-@dataclass(frozen=True)
 class ShowManifest:
     """A validated show manifest; `sources` are expanded (globs resolved, ids derived)."""
 
@@ -134,24 +122,34 @@ class ShowManifest:
     host: str
     host_side: str
     enrollment: HostEnrollment
-    segmentation: SegmentationConfig
     filters: Filters
     sources: tuple[Source, ...]
+    # Every stage setting: the manifest's stage sections over the defaults (build_config.py).
+    config: BuildConfig = field(default_factory=BuildConfig)
     # Entries left out because an earlier one gives the same video (reported, not an error).
     duplicates: tuple[str, ...] = ()
 
+    @property
+    def segmentation(self) -> SegmentationConfig:
+        return self.config.segmentation
+
     @classmethod
-    def load(cls, path: str | Path, check_files: bool = True) -> ShowManifest:
-        """Read and validate a manifest. `check_files=False` skips checking that files it
+    def load(cls, path: str | Path, check_files: bool = True,
+             overrides: Sequence[str] = ()) -> ShowManifest:
+        """Read and validate a manifest; `overrides` are `--set section.field=value` strings
+        applied over its stage settings. `check_files=False` skips checking that files it
         names exist on this machine (to inspect a manifest written for another one)."""
         path = Path(path).resolve()
-        return cls.from_dict(read_toml(path, "show manifest"), path, check_files)
+        manifest = cls.from_dict(read_toml(path, "show manifest"), path, check_files)
+        if not overrides:
+            return manifest
+        return dataclasses.replace(manifest, config=manifest.config.with_overrides(overrides))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], path: Path,
                   check_files: bool = True) -> ShowManifest:
         where = str(path)
-        _only_keys(data, ("show", "host_enrollment", "segmentation", "filters", "sources"), where)
+        _only_keys(data, ("show", "host_enrollment", "filters", "sources", *SECTIONS), where)
         show = _table(data, "show", where, required=True)
         _only_keys(show, ("name", "title", "host", "host_side"), f"{where} [show]")
         name = _string(show, "name", f"{where} [show]")
@@ -165,8 +163,7 @@ class ShowManifest:
                               f"{list(HOST_SIDES)} (the side of the screen the host sits on)")
         enrollment = _enrollment(_table(data, "host_enrollment", where, required=True),
                                  path.parent, f"{where} [host_enrollment]")
-        segmentation = from_table(SegmentationConfig, _table(data, "segmentation", where),
-                                  f"{where} [segmentation]")
+        config = BuildConfig.from_tables(data, where, base_dir=path.parent)
         filters = _filters(_table(data, "filters", where), f"{where} [filters]")
         raw_sources = data.get("sources")
         if not isinstance(raw_sources, list) or not raw_sources:
@@ -180,8 +177,8 @@ class ShowManifest:
         _check_enrollment(enrollment, sources, f"{where} [host_enrollment]", check_files)
         return cls(path=path, name=name, title=str(show.get("title", name)),
                    host=_string(show, "host", f"{where} [show]"), host_side=host_side,
-                   enrollment=enrollment, segmentation=segmentation, filters=filters,
-                   sources=tuple(sources), duplicates=tuple(duplicates))
+                   enrollment=enrollment, filters=filters, sources=tuple(sources),
+                   config=config, duplicates=tuple(duplicates))
 
     def enrollment_file(self) -> Path:
         """The enrollment audio file, checked to exist (file form only)."""

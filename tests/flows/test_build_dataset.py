@@ -7,12 +7,11 @@ The tests share one data root and run in order (each builds on the previous one'
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from flows.build_dataset import BuildSummary, ShowConfigs, build_dataset, synth_config
+from flows.build_dataset import BuildSummary, build_dataset, synth_config
 from flows.runtime import RunnerConfig, run_flow
 from storage_schemas import TABLES, io
 from storage_schemas.core.errors import ConfigError
@@ -38,8 +37,8 @@ def shared(root: Path) -> Settings:
 
 
 def build(settings: Settings, manifest: Path, runner: RunnerConfig | None = None,
-          configs: ShowConfigs | None = None) -> BuildSummary:
-    params = {"configs": configs} if configs else {}
+          overrides: list[str] | None = None) -> BuildSummary:
+    params = {"overrides": overrides} if overrides else {}
     state = run_flow(build_dataset, settings, runner, manifest=str(manifest), **params)
     assert state.is_completed(), state.message
     return state.result()
@@ -93,9 +92,8 @@ def test_a_new_video_on_a_dask_cluster_computes_only_its_branch(
 def test_a_changed_setting_recomputes_only_what_depends_on_it(
         prefect_harness, shared: Settings, root: Path) -> None:
     manifest = root / "tiny2.toml"
-    configs = ShowConfigs()
-    changed = replace(configs, samples=replace(configs.samples, stride_frames=35))
-    summary = build(shared, manifest, configs=changed)
+    # As `gesturebot build --set samples.stride_frames=35` passes it.
+    summary = build(shared, manifest, overrides=["samples.stride_frames=35"])
     seen = states(summary)
     assert {s for (stage, _), s in seen.items() if stage in (*PER_VIDEO, "normalize_poses",
                                                              "train_word_vectors")} == {"Cached"}
