@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -13,6 +14,7 @@ import pyarrow as pa
 import typer
 
 from flows import console
+from flows.supervision import INTERRUPTED_EXIT, Interrupted
 from storage_schemas import TABLES, io
 from storage_schemas import query as sandbox
 from storage_schemas.core.errors import GesturebotError
@@ -222,9 +224,18 @@ register(app)
 def main() -> None:
     try:
         app()
+    except Interrupted as exc:
+        console.error(exc)
+        # Not sys.exit: that would wait for the interrupted tasks' threads to finish.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(INTERRUPTED_EXIT)
     except GesturebotError as exc:
         console.error(exc)
         sys.exit(1)
+    except KeyboardInterrupt:  # Ctrl-C outside a flow run (start-up, a query)
+        console.error("interrupted")
+        sys.exit(INTERRUPTED_EXIT)
 
 
 if __name__ == "__main__":

@@ -65,10 +65,13 @@ def build(
         return
     from flows.build_dataset import build_dataset
     from flows.runtime import resolve_settings, run_flow
+    from flows.supervision import interruptible
 
     settings = resolve_settings()
-    _report(run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
-                     manifest=str(manifest), overrides=list(set_)))
+    with interruptible():
+        state = run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
+                         manifest=str(manifest), overrides=list(set_))
+    _report(state)
 
 
 def train(
@@ -81,11 +84,14 @@ def train(
 ) -> None:
     """Run the train flow: listening and speaking models for one show."""
     from flows.runtime import resolve_settings, run_flow
+    from flows.supervision import interruptible
     from flows.train import train as train_flow
 
     settings = resolve_settings()
-    _report(run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
-                     show=show, methods=tuple(method), learning_target=learning_target))
+    with interruptible():
+        state = run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
+                         show=show, methods=tuple(method), learning_target=learning_target)
+    _report(state)
 
 
 def demo() -> None:

@@ -20,6 +20,7 @@ GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 from collections.abc import Mapping
@@ -37,6 +38,7 @@ from flows import console  # noqa: E402
 from flows.reporting import table_counts  # noqa: E402
 from flows.retrain import retrain  # noqa: E402
 from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
+from flows.supervision import INTERRUPTED_EXIT, Interrupted, interruptible  # noqa: E402
 from flows.synthesize import DEFAULT_TEXT, synthesize  # noqa: E402
 from storage_schemas.core.errors import ConfigError  # noqa: E402
 from storage_schemas.core.settings import Settings  # noqa: E402
@@ -204,9 +206,15 @@ def main() -> None:
     config = DemoConfig.from_env()
     settings = resolve_settings()
     manifest = write_manifest(config, settings)
-    state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
-                     fast_show=config.fast_show() if config.fast_episodes else None,
-                     text=config.text)
+    try:
+        with interruptible():
+            state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
+                             fast_show=config.fast_show() if config.fast_episodes else None,
+                             text=config.text)
+    except Interrupted as exc:
+        console.error(exc)
+        sys.stderr.flush()
+        os._exit(INTERRUPTED_EXIT)  # not sys.exit: it would wait for the interrupted tasks
     if not state.is_completed():
         console.note(("demo failed: ", "bold red"), str(state.message))
         sys.exit(1)

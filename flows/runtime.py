@@ -147,7 +147,10 @@ def run_flow(flow: Flow[..., Any], settings: Settings, runner: RunnerConfig | No
     Every gesturebot flow takes `data_root`; it is filled from `settings`. Returns the flow's
     final State (never raises on a failed run: callers report it).
     """
+    from flows.supervision import prefect_api
+
     configured = flow.with_options(task_runner=make_task_runner(runner or RunnerConfig()))
     parameters.setdefault("data_root", settings.data_root)
-    with flow_environment(settings):
+    # No PREFECT_API_URL: a temporary API server that this process supervises (supervision.py).
+    with flow_environment(settings), prefect_api():
         return configured(**parameters, return_state=True)
