@@ -38,7 +38,7 @@ def error(message: object) -> None:
 
 def table(title: str, columns: list[tuple[str, dict]]) -> Table:
     """A rich table whose title and headers are plain text (fill it with `add_row`)."""
-    view = Table(title=Text(title))
+    view = Table(title=Text(title) if title else None)
     for name, options in columns:
         view.add_column(Text(name), **options)
     return view

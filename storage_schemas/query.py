@@ -168,9 +168,13 @@ def temp_directory(settings: Settings) -> Path:
 
 
 def _frame(name: str, settings: Settings):  # noqa: ANN202 - a polars LazyFrame
-    if name in TABLES:
-        return io.scan(TABLES[name], settings)
-    return views.VIEWS[name](settings)
+    import polars as pl
+
+    frame = io.scan(TABLES[name], settings) if name in TABLES else views.VIEWS[name](settings)
+    # Fixed-size arrays as lists: `keypoints_3d[3 * k + a + 1]` subscripts (1-based) work on
+    # both, and lists are what every Arrow consumer of a result reads.
+    arrays = {c: t.inner for c, t in frame.collect_schema().items() if isinstance(t, pl.Array)}
+    return frame.with_columns(pl.col(c).cast(pl.List(inner)) for c, inner in arrays.items())
 
 
 @contextmanager

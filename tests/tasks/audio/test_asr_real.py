@@ -29,7 +29,7 @@ SENTENCE = ("Thank you all for coming to the show tonight. My guest is a famous 
 
 @pytest.fixture(scope="module")
 def speech() -> tuple[np.ndarray, list[tuple[str, float]]]:
-    from tasks.sources.synth_show.speech import speaker
+    from tasks.audio.speech import speaker
 
     spoken = speaker().say(SENTENCE, "en-us")
     samples = resample_poly(spoken.samples, 16_000, spoken.sample_rate).astype(np.float32)
