@@ -188,12 +188,26 @@ def test_shipped_manifests_and_the_demo_train_with_the_recommended_rate(tmp_path
     assert demo.config.train.max_epochs == 9 and demo.config.train.progress is False
 
 
+def _is_environ(node: ast.AST) -> bool:
+    return isinstance(node, ast.Attribute) and node.attr == "environ" and \
+        isinstance(node.value, ast.Name) and node.value.id == "os"
+
+
 def _reads_environment(tree: ast.AST) -> list[int]:
-    lines = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute) and node.attr in ("environ", "getenv") and \
-                isinstance(node.value, ast.Name) and node.value.id == "os":
-            lines.append(node.lineno)
+    """Lines that read a variable: os.getenv(...), os.environ.get(...), os.environ[...] read,
+    `... in os.environ`. Setting a variable or handing the whole environment to a child
+    process is not reading a setting."""
+    def reads(node: ast.AST) -> bool:
+        getenv = isinstance(node, ast.Attribute) and node.attr == "getenv" and \
+            isinstance(node.value, ast.Name) and node.value.id == "os"
+        method = isinstance(node, ast.Attribute) and _is_environ(node.value) and \
+            node.attr in ("get", "pop", "setdefault", "items", "keys", "values")
+        item = isinstance(node, ast.Subscript) and _is_environ(node.value) and \
+            isinstance(node.ctx, ast.Load)
+        member = isinstance(node, ast.Compare) and any(_is_environ(c) for c in node.comparators)
+        return getenv or method or item or member
+
+    lines = [node.lineno for node in ast.walk(tree) if reads(node)]
     return lines
 
 
@@ -204,11 +218,7 @@ def test_environment_is_read_in_one_place_and_every_variable_is_documented() -> 
             found = _reads_environment(ast.parse(path.read_text()))
             if found:
                 readers[str(path.relative_to(REPO_ROOT))] = found
-    # settings.py reads; runtime/services hand the whole environment on to child processes.
-    allowed = {"storage_schemas/core/settings.py", "flows/runtime.py", "flows/services.py"}
-    assert set(readers) <= allowed, readers
-    runtime = (REPO_ROOT / "flows" / "runtime.py").read_text()
-    assert "os.environ.get" not in runtime and "os.getenv" not in runtime
+    assert set(readers) <= {"storage_schemas/core/settings.py"}, readers
     readme = (REPO_ROOT / "README.md").read_text()
     for name in ENV_VARS:
         assert f"`{name}`" in readme, f"{name} is not in the README's Settings table"
