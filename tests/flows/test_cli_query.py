@@ -165,7 +165,8 @@ def test_empty_results_keep_their_columns(env: Settings, tmp_path: Path) -> None
 
 
 def test_table_format_says_when_rows_are_left_out(env: Settings) -> None:
-    result = runner.invoke(app, ["query", "select * from range(100)", "--limit", "5"])
+    result = runner.invoke(app, ["query", "select * from range(100)", "--limit", "5",
+                                 "-f", "table"])
     assert result.exit_code == 0, result.output
     assert "first 5 rows shown" in result.output
 
