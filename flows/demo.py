@@ -47,6 +47,7 @@ from tasks.core import mlflow_store  # noqa: E402
 from tasks.learning.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
 from tasks.learning.registry import PromotionResult  # noqa: E402
 from tasks.motion.synthesize import SynthesisResult  # noqa: E402
+from tasks.report.dataset import ReportResult, dataset_report  # noqa: E402
 from tasks.sources.build_config import RECOMMENDED_LEARNING_RATE  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
 from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
@@ -147,6 +148,7 @@ max_duration_s = {high} }}
 class DemoResult:
     promotions: tuple[PromotionResult, ...]
     synthesis: SynthesisResult
+    report: ReportResult | None = None
 
 
 @flow(name="demo")
@@ -161,7 +163,9 @@ def demo(manifest: str, fast_show: SynthShowConfig | None, text: str,
         write_synth_ground_truth(fast_show, settings)
     promotions = retrain(manifest, data_root)
     synthesis = synthesize(text=text, name="demo", data_root=data_root)
-    return DemoResult(tuple(promotions), synthesis)
+    # The build's dataset report again, now with the synthesized avatar as its preview.
+    report = dataset_report.with_options(refresh_cache=True)(SHOW, settings)
+    return DemoResult(tuple(promotions), synthesis, report)
 
 
 def write_manifest(config: DemoConfig, settings: Settings) -> Path:
@@ -194,6 +198,8 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
     console.say(f"rendered episodes:   {synth_dir(settings, SHOW)}")
     console.say(f"synthesized avatar:  {result.synthesis.video}")
     console.say(f"Pepper timeline:     {result.synthesis.timeline}")
+    if result.report is not None:
+        console.say(f"dataset report:      {result.report.path}")
     console.say("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
                 "as n from clips group by speaker\"")
     console.say(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "

@@ -35,7 +35,6 @@ from prefect import task
 from torch import Tensor
 
 from models.metrics import Scores, keypoint_view, score
-from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON
@@ -52,7 +51,8 @@ from storage_schemas.core.vocab import (
 )
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
-from tasks.learning import registry, served_model
+from tasks.core.retries import transient_only
+from tasks.learning import lineage, registry, served_model
 from tasks.learning.sample_sets import SampleSet, load_samples, predict_all
 from tasks.learning.train import TrainResult
 
@@ -235,14 +235,13 @@ def evaluate(settings: Settings, trained: TrainResult,
     import matplotlib
 
     matplotlib.use("Agg")
+    # Exactly the samples the model was trained on (its lineage), whatever the table holds now.
+    if trained.lineage is None:
+        raise InputError(f"{trained.model_uri} records no lineage (trained before it was "
+                         "recorded): retrain it before evaluating (train_model)")
+    lineage.require_available(settings, trained.lineage, trained.model_uri)
     splits = load_samples(settings, trained.show, trained.kind, trained.method,
-                          trained.learning_target)
-    current = io.fingerprint("samples", settings, method=trained.method, kind=trained.kind,
-                             show=trained.show)
-    if current != trained.dataset_fingerprint:
-        raise InputError(
-            f"samples for {trained.show}/{trained.kind}/{trained.method} changed since run "
-            f"{trained.run_id} was trained: retrain before evaluating (train_model)")
+                          trained.learning_target, version=trained.lineage.samples_version)
     test_set = splits["test"]
     if not len(test_set):
         raise InputError(f"samples: no test samples for {trained.show}/{trained.kind}/"
@@ -415,8 +414,9 @@ def _prefect_rows(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             for row in rows]
 
 
-@task(name="evaluate_model", retries=1, retry_delay_seconds=5,
-      **stage_cache(code=("models.metrics", "tasks.learning.train")))
+@task(name="evaluate_model", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=5,
+      **stage_cache())
 def evaluate_model(settings: Settings, trained: TrainResult,
                    config: EvalConfig = EvalConfig()) -> EvaluationResult:
     """Test-split L / S_c of one trained model beside the baselines (MLflow + Prefect tables)."""
@@ -435,8 +435,9 @@ def evaluate_model(settings: Settings, trained: TrainResult,
     return result
 
 
-@task(name="report_evaluation", retries=1, retry_delay_seconds=5,
-      **stage_cache(code=("models.metrics", "tasks.core.mlflow_store")))
+@task(name="report_evaluation", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=5,
+      **stage_cache())
 def report_evaluation(settings: Settings, show: str,
                       results: list[EvaluationResult]) -> ReportResult:
     """The paper's Tables I-IV over the given evaluations (MLflow + Prefect table artifacts)."""

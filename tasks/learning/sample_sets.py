@@ -19,7 +19,11 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
 from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, SPLITS
+from tasks.core.splits import SplitConfig, videos_needed
 from tasks.learning.samples import select_learning_target
+
+# The samples' default split (build_samples' SampleConfig.split): for the refusal's advice.
+SPLIT = SplitConfig()
 
 
 @dataclass(frozen=True)
@@ -97,11 +101,15 @@ def to_sample_set(frame: pl.DataFrame, kind: str) -> SampleSet:
 
 
 def load_samples(
-    settings: Settings, show: str, kind: str, method: str, learning_target: str
+    settings: Settings, show: str, kind: str, method: str, learning_target: str,
+    version: int | None = None,
 ) -> dict[str, SampleSet]:
-    """The train/val/test samples of one show, kind, method and learning target, by split."""
+    """The train/val/test samples of one show, kind, method and learning target, by split.
+
+    `version`: the `samples` table as of that version (a model's lineage); None: the current.
+    """
     check_choices(kind, method, learning_target)
-    frame = io.scan("samples", settings).filter(
+    frame = io.scan("samples", settings, version=version).filter(
         (pl.col("show") == show) & (pl.col("kind") == kind) & (pl.col("method") == method)
     )
     rows = select_learning_target(frame, learning_target).sort("sample_id").collect()
@@ -113,6 +121,19 @@ def load_samples(
             f"learning_target={learning_target!r} ({rows.height} rows in other splits): run "
             "build_samples for this show first"
         )
+    empty = [split for split in SPLITS if not len(splits[split])]
+    if empty:
+        # Refused before training: a model with no validation (early stopping, model choice)
+        # or no test samples (the paper's tables) cannot be judged.
+        videos = {split: rows.filter(pl.col("split") == split).get_column("video_id")
+                  .n_unique() for split in SPLITS}
+        raise InputError(
+            f"samples of show={show!r}, kind={kind!r}, method={method!r}: the "
+            f"{' and '.join(empty)} split(s) are empty (videos per split: {videos}). Videos "
+            "are split by a hash of "
+            f"their id (default fractions {SPLIT.train}/{SPLIT.val}/{SPLIT.test}), so a show "
+            f"needs about {videos_needed(SPLIT)} usable videos for validation and test to both "
+            "get one (90% chance); add videos to the manifest or change the SplitConfig")
     return splits
 
 

@@ -54,6 +54,7 @@ from tasks.audio.speakers.stage import (
     DROP_OTHER,
     clip_id,
     clip_rows,
+    remove_clips,
     segment_speakers,
     segment_video,
     write_clips,
@@ -65,7 +66,8 @@ __all__ = [
     "SegmentationScore", "SileroVAD", "SpeakerEmbedder", "SpeakerModels", "Turn",
     "VoiceActivityDetector", "WindowScores", "clip_id", "clip_rows", "cluster_two_voices",
     "embed_enrollment", "frame_labels", "load_enrollment", "overlap_add", "pure_windows",
-    "quietest_point", "read_rttm", "reference_changes", "score_segmentation", "score_windows",
+    "quietest_point", "read_rttm", "reference_changes", "remove_clips", "score_segmentation",
+    "score_windows",
     "segment_audio", "segment_speakers", "segment_video", "shared_models", "speech_regions",
     "turns_from_frames", "viterbi_two_states", "window_spans", "write_clips",
 ]
