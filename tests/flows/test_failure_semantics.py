@@ -20,6 +20,8 @@ from storage_schemas.core.settings import Settings
 from tasks.core.retries import is_transient
 from tasks.learning.sample_sets import load_samples
 from tasks.learning.train import TrainConfig, model_config
+from tasks.sources.build_config import BuildConfig
+from tests.flows.conftest import tiny_manifest
 from tests.models.factories import write_samples
 
 TINY = TrainConfig(model=model_config(hidden_size=8), max_epochs=2, patience=50, batch_size=16,
@@ -55,7 +57,7 @@ def test_retrain_with_a_failed_evaluation_is_failed(prefect_harness, settings: S
     write_samples(settings, kinds=("speaking",), per_video=4)
 
     @flow(name="build-dataset")
-    def built(manifest: str, data_root: str | None = None, configs=None,
+    def built(manifest: str, data_root: str | None = None, overrides=None,
               fail_on_branch_error: bool = True) -> BuildSummary:
         return BuildSummary("tiny", (), {})  # the samples above stand for the build
 
@@ -64,8 +66,12 @@ def test_retrain_with_a_failed_evaluation_is_failed(prefect_harness, settings: S
 
     monkeypatch.setattr(retrain_module, "build_dataset", built)
     monkeypatch.setattr(evaluate_module, "evaluate", broken)
-    state = run_flow(retrain_module.retrain, settings, manifest=str(tmp_path / "unused.toml"),
-                     kinds=("speaking",), methods=("vector",), config=TINY)
+    # The training settings come from the manifest's [train], as for every retrain.
+    manifest = tiny_manifest(tmp_path / "tiny.toml", episodes=1)
+    printed = BuildConfig(train=TINY).to_toml()
+    manifest.write_text(manifest.read_text() + printed[printed.index("[train]"):])
+    state = run_flow(retrain_module.retrain, settings, manifest=str(manifest),
+                     kinds=("speaking",), methods=("vector",))
     assert state.is_failed(), state
     assert "evaluate_model[speaking/vector/both]" in state.message
     # trained and registered before the evaluation failed; nothing was promoted
