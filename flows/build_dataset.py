@@ -32,31 +32,17 @@ from tasks.audio.speakers import segment_speakers
 from tasks.audio.transcripts import transcribe
 from tasks.core.locks import show_build_slot
 from tasks.core.naming import flow_run_name
-from tasks.gesture.normalize import NormalizeConfig, normalize_poses
-from tasks.learning.samples import SampleConfig, build_samples_task, count_usable_clips
-from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
-from tasks.pose.stage import PoseStageConfig, estimate_poses
+from tasks.gesture.normalize import normalize_poses
+from tasks.learning.samples import build_samples_task, count_usable_clips
+from tasks.learning.word_vectors import train_word_vectors_task
+from tasks.pose.stage import estimate_poses
 from tasks.report.dataset import dataset_report
+from tasks.sources.build_config import BuildConfig
 from tasks.sources.download import download, list_sources, write_videos
-from tasks.sources.manifest import ShowManifest
+from tasks.sources.manifest import ShowManifest, check_enrollment_video
 from tasks.sources.plan import load_manifest, merge_sources, plan_videos, synth_configs
 from tasks.sources.synth_show.stage import generate_synth_show
 from tasks.sources.withdraw import withdraw_videos
-from tasks.sources.ytdlp import DownloadConfig
-
-
-@dataclass(frozen=True)
-class ShowConfigs:
-    """Configs of the stages a manifest does not set (each stage validates its own)."""
-
-    download: DownloadConfig = DownloadConfig()
-    pose: PoseStageConfig = PoseStageConfig()
-    normalize: NormalizeConfig = NormalizeConfig()
-    word_vectors: WordVectorConfig = WordVectorConfig()
-    samples: SampleConfig = SampleConfig()
-
-
-DEFAULT_CONFIGS = ShowConfigs()
 
 
 @dataclass(frozen=True)
@@ -79,14 +65,14 @@ class BuildFailed(BranchesFailed):
 SHOW_STAGES = ("normalize_poses", "train_word_vectors", "build_samples")
 
 
-def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
+def build_show_tables(show: str, settings: Settings, configs: BuildConfig) -> list[Outcome]:
     """normalize_poses -> train_word_vectors -> build_samples for one show.
 
     Called after every per-video branch has finished (`outcomes` waits for them), so a failed
     video does not block the show: these stages use whatever partitions were written.
     """
     # One split for the statistics and the samples: global min/max come from training videos.
-    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.samples.split)
+    normalized = normalize_poses.submit(show, settings, configs.normalize, configs.split)
     vectors = train_word_vectors_task.submit(settings, show, configs.word_vectors)
     samples = build_samples_task.submit(settings, show, vectors, configs.samples,
                                         wait_for=[normalized])
@@ -97,19 +83,21 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> li
 
 @flow(name="build-dataset", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def build_dataset(manifest: str, data_root: str | None = None,
-                  configs: ShowConfigs = DEFAULT_CONFIGS,
+                  overrides: list[str] | None = None,
                   fail_on_branch_error: bool = True,
                   wait_for_other_build_s: float | None = 3600.0) -> BuildSummary:
     """Build every table of one show manifest; the summary artifact lists each branch.
 
-    One build of a show at a time (tasks/core/locks.py): a second build of the same show waits
-    up to `wait_for_other_build_s` (None: as long as it takes), then refuses with ShowBusy.
+    Every stage setting comes from the manifest (`BuildConfig`), with `overrides`
+    (`["pose.workers=1"]`, as `gesturebot build --set`) applied over it. One build of a show
+    at a time (tasks/core/locks.py): a second build of the same show waits up to
+    `wait_for_other_build_s` (None: as long as it takes), then refuses with ShowBusy.
     """
     settings = resolve_settings(data_root)
-    show = load_manifest(manifest)
+    show = load_manifest(manifest, overrides or [])
     with show_build_slot(settings, show.name, wait_for_other_build_s, get_run_logger()), \
             results_under_data_root(settings):
-        records = build_show(show, settings, configs)
+        records = build_show(show, settings, show.config)
         counts = publish_summary("build-dataset", records, settings, show=show.name)
     summary = BuildSummary(show.name, tuple(records), counts)
     if fail_on_branch_error and summary.failed:
@@ -121,11 +109,13 @@ def build_dataset(manifest: str, data_root: str | None = None,
     return summary
 
 
-def build_show(show: ShowManifest, settings: Settings, configs: ShowConfigs) -> list[Outcome]:
+def build_show(show: ShowManifest, settings: Settings, configs: BuildConfig) -> list[Outcome]:
     """The build's steps, in the order of the pipeline diagram; every branch's outcome."""
     name = show.name
     # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.
     singles, listing_failures = list_sources(show, configs.download)
+    if not listing_failures:  # a channel's videos are known now: the enrollment must be one
+        check_enrollment_video(show.enrollment, singles, f"{show.path} [host_enrollment]")
     episodes = [e for config in synth_configs(show)
                 for e in generate_synth_show(config, settings)]
     sources = merge_sources(singles, episodes)
@@ -147,8 +137,9 @@ def build_show(show: ShowManifest, settings: Settings, configs: ShowConfigs) -> 
                                      v.enrollment_path, v.enrollment_span, show.segmentation,
                                      settings)
              for v in decoded]
+    asr = configs.asr if configs.asr.backend is not None else None  # manifest [asr]
     words = [transcribe.submit(name, v.video_id, c, v.captions_path, v.captions_format,
-                               settings, audio_path=audio[v.video_id].audio_file(settings))
+                               settings, asr=asr, audio_path=audio[v.video_id].audio_file(settings))
              for v, c in zip(decoded, clips, strict=True)]
     # Poses read the video's clips (segment_speakers' output) and write their own tables.
     poses = [estimate_poses.submit(name, v.video_id, settings, configs.pose, show.host_side,

@@ -7,14 +7,16 @@ import os
 import sys
 from enum import StrEnum
 from pathlib import Path
+from typing import TextIO
 
 import polars as pl
+import pyarrow as pa
 import typer
-from rich.console import Console
-from rich.markup import escape
-from rich.table import Table
 
+from flows import console
+from flows.supervision import INTERRUPTED_EXIT, Interrupted
 from storage_schemas import TABLES, docs, io, views
+from storage_schemas import query as sandbox
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings, apply_offline_env
 
@@ -23,13 +25,11 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-console = Console()
-err = Console(stderr=True)
 
 
 def fail(message: str) -> None:
     """One clear line on stderr and a non-zero exit, no traceback."""
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    console.error(message)
     raise typer.Exit(code=1)
 
 
@@ -69,13 +69,11 @@ def print_table(title: str, header: list[str], rows: list[list[str]]) -> None:
     if not _is_terminal():
         sys.stdout.write(f"## {title}\n\n{_markdown(header, rows)}\n")
         return
-    console.print(f"\n[bold]{escape(title)}[/]", highlight=False)
-    view = Table()
-    for name in header:
-        view.add_column(name, overflow="fold")
+    console.say("\n", (title, "bold"))
+    view = console.table("", [(name, {"overflow": "fold"}) for name in header])
     for row in rows:
-        view.add_row(*(escape(c) for c in row))
-    console.print(view)
+        console.add_row(view, *row)
+    console.show(view)
 
 
 @app.command()
@@ -123,8 +121,7 @@ def tables(
                     [[c.name, docs.type_name(c), c.unit or "", "yes" if c.nullable else ""]
                      for c in spec.columns])
     if name is None:
-        console.print("views: " + ", ".join(views.VIEW_SPECS) + " (gesturebot tables --columns)",
-                      highlight=False, markup=False)
+        console.say("views: " + ", ".join(views.VIEW_SPECS) + " (gesturebot tables --columns)")
 
 
 class OutputFormat(StrEnum):
@@ -138,54 +135,111 @@ class OutputFormat(StrEnum):
 
 @app.command()
 def query(
-    sql: str = typer.Argument(..., help="polars SQL; every table and view by its name"),
+    sql: str = typer.Argument(
+        ..., help="one read-only SELECT (DuckDB SQL); every table and view by its name"),
     format: OutputFormat = typer.Option(
         OutputFormat.auto, "--format", "-f",
         help="auto: a table on a terminal, CSV when piped or redirected"),
     output: Path | None = typer.Option(None, "--output", "-o", help="write to FILE"),
     limit: int = typer.Option(50, help="rows shown in table format (files get all rows)"),
+    memory_limit: str = typer.Option(
+        sandbox.DEFAULT_MEMORY_LIMIT, "--memory-limit",
+        help="DuckDB memory limit; a query needing more spills to disk, then fails cleanly"),
 ) -> None:
-    """Run SQL over all tables, e.g. `gesturebot query "select count(*) as n from poses"`."""
+    """Run read-only SQL over all tables, e.g. `gesturebot query "select count(*) from poses"`.
+
+    Only SELECT/WITH statements over the tables and views run; statements that write and
+    functions that read files or URLs are refused (storage_schemas/query.py).
+    """
     settings = settings_from_env()
-    # Each table is read at its current committed version: a build committing meanwhile is
-    # not seen half-way. Views (clip_status) are derived from the same snapshots.
-    frames = {name: _indexable(io.scan(spec, settings)) for name, spec in TABLES.items()}
-    context = pl.SQLContext({**frames, **{name: _indexable(view(settings))
-                                          for name, view in views.VIEWS.items()}})
-    try:
-        result = context.execute(sql, eager=True)
-    except Exception as exc:  # polars raises several types for bad SQL; all become one line
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        fail(f"query failed: {first} (tables: {', '.join(TABLES)}; views: "
-             f"{', '.join(views.VIEWS)})")
-        return
     if format is OutputFormat.parquet and output is None:
         fail("--format parquet needs --output FILE")
     if format is OutputFormat.auto:
         format = OutputFormat.table if output is None and _is_terminal() else OutputFormat.csv
-    if format is OutputFormat.table:
-        if output is not None:
-            fail("--output needs --format csv, markdown, json or parquet")
-        with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
-            console.print(str(result), highlight=False, soft_wrap=True)
-        return
-    if format is OutputFormat.csv:
-        text = _flatten_nested(result).write_csv()
-    elif format is OutputFormat.markdown:
-        flat = _flatten_nested(result)
-        text = _markdown(flat.columns, [["" if v is None else str(v) for v in row]
-                                        for row in flat.iter_rows()])
-    elif format is OutputFormat.json:
-        text = result.write_json()
-    else:
-        result.write_parquet(output)
-        err.print(f"wrote {result.height} rows to {output}")
-        return
-    if output is None:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
-    else:
-        output.write_text(text)
-        err.print(f"wrote {result.height} rows to {output}")
+    if format is OutputFormat.table and output is not None:
+        fail("--output needs --format csv, markdown, json or parquet")
+    if output is not None and output.is_dir():
+        fail(f"--output {output} is a folder; give a file name")
+    try:
+        with sandbox.run_read_only(sql, settings, memory_limit=memory_limit) as batches:
+            if format is OutputFormat.table:
+                _print_table(batches, limit)
+            elif output is None:
+                _write_text(batches, format, sys.stdout)
+            else:
+                written = _write_file(batches, format, output)
+                console.note(f"wrote {written} rows to {output}")
+    except sandbox.QueryError as exc:
+        fail(str(exc))
+
+
+def _print_table(batches: sandbox.Result, limit: int) -> None:
+    shown: list[pa.RecordBatch] = []
+    rows, more = 0, False
+    for batch in batches:
+        if rows >= limit:
+            more = more or batch.num_rows > 0
+            break
+        shown.append(batch.slice(0, limit - rows))
+        more = batch.num_rows > limit - rows
+        rows += min(batch.num_rows, limit - rows)
+    frame = pl.from_arrow(pa.Table.from_batches(shown, schema=batches.schema))
+    with pl.Config(tbl_rows=limit, tbl_cols=-1, fmt_str_lengths=60):
+        console.say(str(frame))
+    if more:
+        console.note(f"(first {limit} rows shown: --limit N for more, or --format "
+                     "csv|json|parquet for all)")
+
+
+def _write_text(batches: sandbox.Result, format: OutputFormat, out: TextIO) -> int:
+    """CSV (header once), Markdown, or one JSON array of row objects, batch by batch."""
+    rows = 0
+    first = True
+    if format is OutputFormat.json:
+        out.write("[")
+    for batch in batches:
+        frame = pl.from_arrow(pa.Table.from_batches([batch], schema=batches.schema))
+        if format is OutputFormat.markdown:
+            flat = _flatten_nested(frame)
+            text = _markdown(flat.columns, [["" if v is None else str(v) for v in row]
+                                            for row in flat.iter_rows()])
+            out.write(text if first else text.split("\n", 2)[2])  # the header once
+            first = False
+        elif format is OutputFormat.csv:
+            if frame.height or first:
+                out.write(_flatten_nested(frame).write_csv(include_header=first))
+                first = False
+        elif frame.height:
+            lines = frame.write_ndjson().splitlines()
+            out.write(("" if first else ",") + ",".join(lines))
+            first = False
+        rows += frame.height
+    if first and format in (OutputFormat.csv, OutputFormat.markdown):  # no rows: the header
+        empty = _flatten_nested(pl.from_arrow(batches.schema.empty_table()))
+        out.write(empty.write_csv() if format is OutputFormat.csv else
+                  _markdown(empty.columns, []))
+    if format is OutputFormat.json:
+        out.write("]\n")
+    out.flush()
+    return rows
+
+
+def _write_file(batches: sandbox.Result, format: OutputFormat, output: Path) -> int:
+    import pyarrow.parquet as pq
+
+    try:
+        if format is not OutputFormat.parquet:
+            with output.open("w") as handle:
+                return _write_text(batches, format, handle)
+        rows = 0
+        with pq.ParquetWriter(output, batches.schema) as writer:
+            for batch in batches:
+                writer.write_batch(batch)
+                rows += batch.num_rows
+        return rows
+    except OSError as exc:
+        fail(f"cannot write {output}: {exc.strerror or exc}")
+        return 0
 
 
 @app.command()
@@ -216,20 +270,12 @@ def synthesize(
     config = synthesis.SynthesisConfig(timeline=TimelineConfig(key_every=key_every),
                                        video_format="gif" if gif else "mp4")
     result = synthesis.synthesize(scene, out, config, NaoqiRobot(robot) if robot else None)
-    console.print(f"avatar: {result.video} ({result.n_frames} frames, "
-                  f"{result.render_fps:.0f} frames/s drawn)\ntimeline: {result.timeline}\n"
-                  f"report: {result.report}", highlight=False)
+    console.say(f"avatar: {result.video} ({result.n_frames} frames, "
+                f"{result.render_fps:.0f} frames/s drawn)\ntimeline: {result.timeline}\n"
+                f"report: {result.report}")
     for error in result.key_rate_errors:
-        console.print(f"key frames 1/{error.key_every}: arm error vs every frame "
-                      f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max",
-                      highlight=False)
-
-
-def _indexable(frame: pl.LazyFrame) -> pl.LazyFrame:
-    """Fixed-size arrays as lists, so SQL subscripts work: `keypoints_3d[3 * k + a + 1]`
-    (1-based, as in every SQL dialect; polars SQL indexes lists only)."""
-    arrays = {c: t.inner for c, t in frame.collect_schema().items() if isinstance(t, pl.Array)}
-    return frame.with_columns(pl.col(c).cast(pl.List(inner)) for c, inner in arrays.items())
+        console.say(f"key frames 1/{error.key_every}: arm error vs every frame "
+                    f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max")
 
 
 def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:
@@ -273,9 +319,18 @@ def hoist_data_root(argv: list[str]) -> list[str]:
 def main() -> None:
     try:
         app(args=hoist_data_root(sys.argv[1:]))
+    except Interrupted as exc:
+        console.error(exc)
+        # Not sys.exit: that would wait for the interrupted tasks' threads to finish.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(INTERRUPTED_EXIT)
     except GesturebotError as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False)
+        console.error(exc)
         sys.exit(1)
+    except KeyboardInterrupt:  # Ctrl-C outside a flow run (start-up, a query)
+        console.error("interrupted")
+        sys.exit(INTERRUPTED_EXIT)
 
 
 if __name__ == "__main__":

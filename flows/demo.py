@@ -27,18 +27,18 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from storage_schemas.core.settings import apply_offline_env
+from storage_schemas.core.settings import apply_offline_env, env
 
 # Before Prefect or MLflow is imported: no telemetry, no analytics (docs/design.md).
 apply_offline_env()
 
 from prefect import flow  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
 
+from flows import console  # noqa: E402
 from flows.reporting import table_counts  # noqa: E402
 from flows.retrain import retrain  # noqa: E402
 from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
+from flows.supervision import INTERRUPTED_EXIT, Interrupted, interruptible  # noqa: E402
 from flows.synthesize import DEFAULT_TEXT, synthesize  # noqa: E402
 from storage_schemas.core.errors import ConfigError  # noqa: E402
 from storage_schemas.core.settings import Settings  # noqa: E402
@@ -46,9 +46,9 @@ from storage_schemas.layout import synth_dir  # noqa: E402
 from tasks.core import mlflow_store  # noqa: E402
 from tasks.learning.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
 from tasks.learning.registry import PromotionResult  # noqa: E402
-from tasks.learning.train import TrainConfig  # noqa: E402
 from tasks.motion.synthesize import SynthesisResult  # noqa: E402
 from tasks.report.dataset import ReportResult, dataset_report  # noqa: E402
+from tasks.sources.build_config import RECOMMENDED_LEARNING_RATE  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
 from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
 
@@ -67,7 +67,8 @@ DISTRIBUTION_BASELINES = {name: PREDICTOR_LABELS[name]
                           for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
 # The paper's lr 0.01 with the demo's few epochs left the speaking model at the mean-pose
 # baseline (test L 2.07 vs 2.05); 0.001 beat it clearly in the models study (1.85 vs 2.18).
-DEMO_LEARNING_RATE = 0.001
+# It is the README's recommended rate, every build's default (tasks/sources/build_config.py).
+DEMO_LEARNING_RATE = RECOMMENDED_LEARNING_RATE
 
 
 @dataclass(frozen=True)
@@ -96,14 +97,15 @@ class DemoConfig:
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> DemoConfig:
-        env = os.environ if environ is None else environ
         try:
             return cls(
-                rendered_episodes=int(env.get("GESTUREBOT_DEMO_EPISODES", cls.rendered_episodes)),
-                episode_s=float(env.get("GESTUREBOT_DEMO_EPISODE_S", cls.episode_s)),
-                fast_episodes=int(env.get("GESTUREBOT_DEMO_FAST_EPISODES", cls.fast_episodes)),
-                max_epochs=int(env.get("GESTUREBOT_DEMO_EPOCHS", cls.max_epochs)),
-                text=env.get("GESTUREBOT_DEMO_TEXT", cls.text),
+                rendered_episodes=int(env("GESTUREBOT_DEMO_EPISODES", environ)
+                                      or cls.rendered_episodes),
+                episode_s=float(env("GESTUREBOT_DEMO_EPISODE_S", environ) or cls.episode_s),
+                fast_episodes=int(env("GESTUREBOT_DEMO_FAST_EPISODES", environ)
+                                  or cls.fast_episodes),
+                max_epochs=int(env("GESTUREBOT_DEMO_EPOCHS", environ) or cls.max_epochs),
+                text=env("GESTUREBOT_DEMO_TEXT", environ) or cls.text,
             )
         except ValueError as exc:
             raise ConfigError(f"demo settings: {exc} (GESTUREBOT_DEMO_* take numbers)") from None
@@ -134,6 +136,11 @@ generated = true
 min_clip_s = 1.0
 max_clip_s = 20.0
 
+[train]
+learning_rate = {DEMO_LEARNING_RATE}
+max_epochs = {self.max_epochs}
+progress = false
+
 [[sources]]
 synth = {{ episodes = {self.rendered_episodes}, seed = {self.seed}, min_duration_s = {low}, \
 max_duration_s = {high} }}
@@ -149,12 +156,15 @@ class DemoResult:
 
 @flow(name="demo")
 def demo(manifest: str, fast_show: SynthShowConfig | None, text: str,
-         train: TrainConfig, data_root: str | None = None) -> DemoResult:
-    """Fast-mode ground truth, then retrain (build + train + evaluate + promote), synthesize."""
+         data_root: str | None = None) -> DemoResult:
+    """Fast-mode ground truth, then retrain (build + train + evaluate + promote), synthesize.
+
+    Every build and training setting is in the demo's manifest, as for any show.
+    """
     settings = resolve_settings(data_root)
     if fast_show is not None:
         write_synth_ground_truth(fast_show, settings)
-    promotions = retrain(manifest, data_root, config=train)
+    promotions = retrain(manifest, data_root)
     synthesis = synthesize(text=text, name="demo", data_root=data_root)
     # The build's dataset report again, now with the synthesized avatar as its preview.
     report = dataset_report.with_options(refresh_cache=True)(SHOW, settings)
@@ -171,35 +181,32 @@ def write_manifest(config: DemoConfig, settings: Settings) -> Path:
     return path
 
 
-def print_distribution(console: Console, name: str, metrics: dict[str, float]) -> None:
+def print_distribution(name: str, metrics: dict[str, float]) -> None:
     """FGD and diversity beside L, and RESULT lines for the README (models/distribution.py)."""
     if "test_fgd" not in metrics:
         return
     baselines = ", ".join(f"{label} {metrics[f'test_fgd_{key}']:.3f}"
                           for key, label in DISTRIBUTION_BASELINES.items()
                           if f"test_fgd_{key}" in metrics)
-    console.print(f"  FGD {metrics['test_fgd']:.3f} (baselines: {baselines}); diversity "
-                  f"{metrics['test_diversity']:.3f} (truth "
-                  f"{metrics.get('test_diversity_ground_truth', float('nan')):.3f}); speed "
-                  f"{metrics['test_speed_mean']:.3f} (truth "
-                  f"{metrics.get('test_speed_mean_ground_truth', float('nan')):.3f})",
-                  highlight=False)
+    console.say(f"  FGD {metrics['test_fgd']:.3f} (baselines: {baselines}); diversity "
+                f"{metrics['test_diversity']:.3f} (truth "
+                f"{metrics.get('test_diversity_ground_truth', float('nan')):.3f}); speed "
+                f"{metrics['test_speed_mean']:.3f} (truth "
+                f"{metrics.get('test_speed_mean_ground_truth', float('nan')):.3f})")
     kind = name.removeprefix("gesturebot-")
     for key in ("test_L", "test_L_mean_pose", "test_L_nearest_neighbour", "test_L_mimicry",
                 "test_fgd", "test_fgd_mean_pose", "test_fgd_nearest_neighbour",
                 "test_fgd_mimicry", "test_diversity", "test_diversity_ground_truth"):
         if key in metrics:
-            console.print(f"RESULT {kind}_{key}={metrics[key]:.4f}", highlight=False)
+            console.say(f"RESULT {kind}_{key}={metrics[key]:.4f}")
 
 
 def print_summary(settings: Settings, result: DemoResult, seconds: float) -> None:
-    console = Console()
-    rows = Table(title=f"tables under {settings.data_root}")
-    rows.add_column("table")
-    rows.add_column("rows", justify="right")
+    rows = console.table(f"tables under {settings.data_root}",
+                         [("table", {}), ("rows", {"justify": "right"})])
     for name, count in table_counts(settings).items():
-        rows.add_row(name, str(count))
-    console.print(rows)
+        console.add_row(rows, name, count)
+    console.show(rows)
     registry = mlflow_store.client(settings)
     for promotion in result.promotions:
         verdict = "promoted to champion" if promotion.promoted else "not promoted"
@@ -208,20 +215,20 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
         baselines = ", ".join(
             f"{label} {metrics[key]:.4f}" for key, label in BASELINE_METRICS.items()
             if key in metrics)
-        console.print(f"{promotion.name} v{promotion.version}: test L "
-                      f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
-                      f"({promotion.reason})", highlight=False)
-        print_distribution(console, promotion.name, metrics)
-    console.print(f"rendered episodes:   {synth_dir(settings, SHOW)}")
-    console.print(f"synthesized avatar:  {result.synthesis.video}")
-    console.print(f"Pepper timeline:     {result.synthesis.timeline}")
+        console.say(f"{promotion.name} v{promotion.version}: test L "
+                    f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
+                    f"({promotion.reason})")
+        print_distribution(promotion.name, metrics)
+    console.say(f"rendered episodes:   {synth_dir(settings, SHOW)}")
+    console.say(f"synthesized avatar:  {result.synthesis.video}")
+    console.say(f"Pepper timeline:     {result.synthesis.timeline}")
     if result.report is not None:
-        console.print(f"dataset report:      {result.report.path}")
-    console.print("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
-                  "as n from clips group by speaker\"")
-    console.print(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "
-                  ".venv/bin/python -m flows.services mlflow   # http://127.0.0.1:5000")
-    console.print(f"[bold green]demo finished in {seconds / 60:.1f} min[/]")
+        console.say(f"dataset report:      {result.report.path}")
+    console.say("query the tables:    .venv/bin/gesturebot query \"select speaker, count(*) "
+                "as n from clips group by speaker\"")
+    console.say(f"MLflow UI:           GESTUREBOT_DATA={settings.data_root} "
+                ".venv/bin/python -m flows.services mlflow   # http://127.0.0.1:5000")
+    console.say((f"demo finished in {seconds / 60:.1f} min", "bold green"))
 
 
 def main() -> None:
@@ -229,13 +236,17 @@ def main() -> None:
     config = DemoConfig.from_env()
     settings = resolve_settings()
     manifest = write_manifest(config, settings)
-    train = TrainConfig(max_epochs=config.max_epochs, learning_rate=DEMO_LEARNING_RATE,
-                        progress=False)
-    state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
-                     fast_show=config.fast_show() if config.fast_episodes else None,
-                     text=config.text, train=train)
+    try:
+        with interruptible():
+            state = run_flow(demo, settings, RunnerConfig.from_env(), manifest=str(manifest),
+                             fast_show=config.fast_show() if config.fast_episodes else None,
+                             text=config.text)
+    except Interrupted as exc:
+        console.error(exc)
+        sys.stderr.flush()
+        os._exit(INTERRUPTED_EXIT)  # not sys.exit: it would wait for the interrupted tasks
     if not state.is_completed():
-        Console(stderr=True).print(f"[bold red]demo failed:[/] {state.message}")
+        console.note(("demo failed: ", "bold red"), str(state.message))
         sys.exit(1)
     print_summary(settings, state.result(), time.monotonic() - started)
 

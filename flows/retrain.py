@@ -9,29 +9,33 @@ from __future__ import annotations
 
 from prefect import flow
 
-from flows.build_dataset import DEFAULT_CONFIGS, ShowConfigs, build_dataset
+from flows.build_dataset import build_dataset
 from flows.evaluate import DEFAULT_EVAL, evaluate_models
 from flows.reporting import outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
-from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
+from flows.train import DEFAULT_METHODS, train_models
 from storage_schemas.core.vocab import KINDS
 from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig
 from tasks.learning.registry import PromotionResult, promote_champion
-from tasks.learning.train import TrainConfig
+from tasks.sources.plan import load_manifest
 
 
 @flow(name="retrain", flow_run_name=flow_run_name, task_runner=default_task_runner())
-def retrain(manifest: str, data_root: str | None = None,
-            configs: ShowConfigs = DEFAULT_CONFIGS,
+def retrain(manifest: str, data_root: str | None = None, overrides: list[str] | None = None,
             kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
-            learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,
+            learning_target: str = "both",
             eval_config: EvalConfig = DEFAULT_EVAL) -> list[PromotionResult]:
-    """Build the show incrementally, train, evaluate, and promote only the models that win."""
+    """Build the show incrementally, train, evaluate, and promote only the models that win.
+
+    The training settings are the manifest's `[train]` (the README's recommended ones where
+    it says nothing), with `overrides` applied, as for the build.
+    """
     settings = resolve_settings(data_root)
     with results_under_data_root(settings):
+        config = load_manifest(manifest, overrides or []).config.train
         # A failed video must not stop the retraining: its branch is in the build's summary.
-        built = build_dataset(manifest, data_root, configs, fail_on_branch_error=False)
+        built = build_dataset(manifest, data_root, overrides, fail_on_branch_error=False)
         trained, records = train_models(settings, built.show, kinds, methods, learning_target,
                                         config)
         models = [t for t in trained if t]

@@ -25,6 +25,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import IO
 
+from storage_schemas.core.settings import env
+
 log = logging.getLogger(__name__)
 
 # Informational messages of MediaPipe / LiteRT / TFLite at model load and first inference.
@@ -95,7 +97,7 @@ def _stop() -> int:
 def filtered_native_stderr() -> Iterator[None]:
     """While inside, fd 2 goes to a file; on the way out its non-noise lines are written back."""
     global _depth, dropped_total
-    if os.environ.get(ENV_SHOW_ALL) == "all":
+    if env(ENV_SHOW_ALL) == "all":
         yield
         return
     with _lock:

@@ -53,9 +53,10 @@ class VideoInput:
 
 @task(name="load_manifest", retry_condition_fn=transient_only, retries=1,
       retry_delay_seconds=[2], cache_policy=NO_CACHE)
-def load_manifest(path: str) -> ShowManifest:
-    """Stage: read and validate a show manifest (errors name the file and the field)."""
-    return ShowManifest.load(path)
+def load_manifest(path: str, overrides: Sequence[str] = ()) -> ShowManifest:
+    """Stage: read and validate a show manifest (errors name the file and the field), with
+    `--set section.field=value` overrides applied over its stage settings."""
+    return ShowManifest.load(path, overrides=tuple(overrides))
 
 
 @task(name="synth_configs", cache_policy=NO_CACHE)

@@ -11,7 +11,7 @@ import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from storage_schemas.core.skeleton import FPS
-from storage_schemas.layout import validate_id
+from storage_schemas.layout import validate_id, validate_show_name
 
 # The generator's code (every module the episode renderer imports, tasks/core/caching.py's code
 # hash): a change to it regenerates every cached episode (its stored hash no longer matches).
@@ -61,7 +61,7 @@ class SynthShowConfig:
 
     def __post_init__(self) -> None:
         try:
-            validate_id(self.show, "show")
+            validate_show_name(self.show, "show")
         except InvalidIdError as exc:
             raise ConfigError(f"SynthShowConfig.show: {exc}") from None
         problems = []
