@@ -522,11 +522,19 @@ def _training_bounds(
     return _stats_from_bounds(np.min(lows, axis=0), np.max(highs, axis=0)), n_frames
 
 
-def _stats_id(settings: Settings, show: str, videos: list[str], config: NormalizeConfig,
-              split: SplitConfig) -> str:
-    """Content id of the stats: training inputs + config + code."""
+def _stats_id(show: str, videos: list[str], stats: GlobalStats, n_frames: int,
+              config: NormalizeConfig, split: SplitConfig) -> str:
+    """Content id of the stats: the training videos, the bounds themselves, config and code.
+
+    Built from what the statistics are, not from the files they were read from, so a `poses`
+    partition rewritten with the same content (the rebuild of a deleted output) keeps the id.
+    """
     payload = {
-        "inputs": {v: io.fingerprint("poses", settings, show=show, video_id=v) for v in videos},
+        "show": show,
+        "videos": videos,
+        "k_min": np.asarray(stats.k_min, dtype=np.float64).tolist(),
+        "k_max": np.asarray(stats.k_max, dtype=np.float64).tolist(),
+        "n_frames": int(n_frames),
         "config": asdict(config),
         "split": asdict(split),
         "code": code_version(__name__),
@@ -568,7 +576,7 @@ def normalize_show(
             "global normalisation has no statistics; add videos or change SplitConfig"
         )
     stats, n_frames = _training_bounds(settings, show, train, config)
-    stats_id = _stats_id(settings, show, train, config, split)
+    stats_id = _stats_id(show, train, stats, n_frames, config, split)
     written = [io.write_partition("normalization_stats", [{
         "stats_id": stats_id, "split": "train", "k_min": list(stats.k_min),
         "k_max": list(stats.k_max), "n_frames": n_frames, "n_videos": len(train),

@@ -77,20 +77,24 @@ def test_service_env_is_offline_and_local(monkeypatch: pytest.MonkeyPatch,
     assert env["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] == "false"
 
 
-def test_demo_prints_fgd_beside_the_baselines_and_result_lines() -> None:
+def test_demo_prints_fgd_beside_the_baselines_and_result_lines(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     from rich.console import Console
 
+    from flows import console as cli_console
     from flows.demo import print_distribution
 
-    console = Console(record=True, width=200)
+    recorded = Console(record=True, width=200)
+    monkeypatch.setattr(cli_console, "out", recorded)  # everything the CLI prints goes there
     metrics = {"test_L": 1.5, "test_L_mean_pose": 1.8, "test_fgd": 2.0, "test_fgd_mean_pose": 9.0,
                "test_diversity": 0.8, "test_diversity_ground_truth": 1.1,
                "test_speed_mean": 0.3, "test_speed_mean_ground_truth": 0.4}
-    print_distribution(console, "gesturebot-speaking", metrics)
-    text = console.export_text()
+    print_distribution("gesturebot-speaking", metrics)
+    text = recorded.export_text()
     assert "FGD 2.000 (baselines: mean pose 9.000)" in text
     assert "RESULT speaking_test_fgd=2.0000" in text
     assert "RESULT speaking_test_L_mean_pose=1.8000" in text
     quiet = Console(record=True)
-    print_distribution(quiet, "gesturebot-speaking", {"test_L": 1.5})  # an older evaluation
+    monkeypatch.setattr(cli_console, "out", quiet)
+    print_distribution("gesturebot-speaking", {"test_L": 1.5})  # an older evaluation
     assert quiet.export_text() == ""
