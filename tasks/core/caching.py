@@ -226,7 +226,11 @@ def read_source(path: Path) -> bytes:
 
 
 def _imports_of(name: str, path: Path) -> set[str]:
-    """Every module name `name`'s source imports (anywhere in it, lazy imports included)."""
+    """Every module name `name`'s source imports (anywhere in it, lazy imports included).
+
+    `from pkg import a, b` where a and b are submodules uses a and b, not what pkg/__init__.py
+    imports for its own users: pkg then counts as a parent (its source only, see below).
+    """
     tree = ast.parse(read_source(path), filename=str(path))
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found: set[str] = set()
@@ -239,9 +243,10 @@ def _imports_of(name: str, path: Path) -> set[str]:
                 base = ".".join([*anchor, *([node.module] if node.module else [])])
             else:
                 base = node.module or ""
-            found.add(base)
-            # `from pkg import mod` imports a submodule when `mod` is one.
-            found.update(f"{base}.{alias.name}" for alias in node.names)
+            submodules = [f"{base}.{alias.name}" for alias in node.names]
+            found.update(submodules)
+            if not all(_module_file(m) is not None for m in submodules):
+                found.add(base)  # an attribute of `base` is imported: base itself is used
     return {n for n in found if n}
 
 
@@ -265,6 +270,7 @@ def import_closure(module_name: str) -> CodeClosure:
 @cache
 def _import_closure(module_name: str) -> CodeClosure:
     seen: dict[str, Path] = {}
+    parents: set[str] = set()
     third: set[str] = set()
     todo = [module_name]
     while todo:
@@ -280,14 +286,17 @@ def _import_closure(module_name: str) -> CodeClosure:
         if path is None:  # `from pkg import attribute`: not a module
             continue
         seen[name] = path
-        # Importing a.b.c runs a/__init__.py and a/b/__init__.py first.
+        # Importing a.b.c runs a/__init__.py and a/b/__init__.py first: their source is part of
+        # the code, but what they import for their own users is not (a package's __init__ that
+        # re-exports every stage would otherwise put the whole package in every closure).
         parts = name.split(".")
-        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
+        parents.update(".".join(parts[:i]) for i in range(1, len(parts)))
         todo.extend(_imports_of(name, path))
     if not seen:
         raise ConfigError(f"cache key: {module_name} is not a module of this project "
                           f"(looked under {PROJECT_ROOT})")
-    return CodeClosure(tuple(sorted(seen)), tuple(sorted(third)))
+    modules = set(seen) | {p for p in parents if _module_file(p) is not None}
+    return CodeClosure(tuple(sorted(modules)), tuple(sorted(third)))
 
 
 @cache

@@ -145,6 +145,10 @@ def test_code_is_the_import_closure_of_the_stage_module() -> None:
     assert "tasks.learning.samples" not in decode.modules
     assert "av" in caching.package_versions(decode.third_party) or \
         "av" in decode.third_party
+    # a package __init__ that re-exports every stage does not pull them into a submodule's code
+    episode = caching.import_closure("tasks.sources.synth_show.episode")
+    assert "tasks.sources.synth_show" in episode.modules  # its source, as a parent
+    assert "tasks.audio.speakers.stage" not in episode.modules
     pose = caching.code_fingerprint("tasks.pose.stage")
     assert {"mediapipe", "numpy"} <= set(pose["packages"])
     assert "polars" not in pose["packages"]  # moves data, does not change results
