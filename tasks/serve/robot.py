@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tasks.pepper import JOINT_NAMES, PEPPER_LIMITS, RobotError, forward_kinematics
+from tasks.pepper import JOINT_NAMES, PEPPER_LIMITS, NaoqiRobot, forward_kinematics
 from tasks.serve.session import Step
 
 log = logging.getLogger(__name__)
@@ -75,24 +75,11 @@ class SimulatedPepper:
 
 
 class NaoqiStream:
-    """Posts each step's Pepper keys to ALMotion on a robot (tcp://host:9559)."""
+    """Posts each step's Pepper keys to a robot's ALMotion through `tasks.pepper.NaoqiRobot`."""
 
     def __init__(self, url: str) -> None:
-        try:
-            import qi  # optional extra `robot`
-        except ImportError:
-            raise RobotError("streaming to a robot needs the `qi` package: pip install "
-                             "'gesturebot[robot]' (or leave out --robot)") from None
-        session = qi.Session()
-        try:
-            session.connect(url)
-        except RuntimeError as exc:
-            raise RobotError(f"cannot reach the robot at {url}: {exc}; check that it is on, on "
-                             "this network, and that the address looks like "
-                             "tcp://<robot-ip>:9559") from None
-        self.url = url
-        self.motion = session.service("ALMotion")
-        self.motion.wakeUp()  # a resting robot has its motors off and would not move
+        self.robot = NaoqiRobot(url)
+        self.robot.motion()  # connect now: a wrong address fails at start-up, not mid-session
 
     def play(self, step: Step, now_s: float) -> None:
         ahead = step.key_times_s - now_s
@@ -101,5 +88,5 @@ class NaoqiStream:
             return
         times = [[float(t) for t in ahead]] * len(JOINT_NAMES)
         angles = [[float(a) for a in step.key_angles[:, j]] for j in range(len(JOINT_NAMES))]
-        # .post: do not block the session; a later call blends into this one
-        self.motion.post.angleInterpolation(list(JOINT_NAMES), angles, times, True)
+        # posted: the session never waits for the robot; a later call blends into this one
+        self.robot.post(JOINT_NAMES, angles, times)
