@@ -23,7 +23,12 @@ TABLE = TableSpec(
         Column("n_frames", pa.int32(), bounds=(0, None),
                doc="frames with both people written to `poses` (0 when dropped)"),
         Column("two_person_fraction", pa.float32(), bounds=(0, 1),
-               doc="fraction of the clip's frames where both people were tracked"),
+               doc="fraction of the clip's frames where both people were tracked (frames of "
+                   "shots too short to use left out)"),
+        Column("n_shots", pa.int32(), bounds=(0, None),
+               doc="camera shots of the clip long enough to use (tasks/pose/shots.py)"),
+        Column("short_shot_frames", pa.int32(), bounds=(0, None),
+               doc="frames in pieces between camera cuts too short to use (not written)"),
     ),
     primary_key=("clip_id",),
     partition_by=("show", "video_id"),

@@ -21,7 +21,11 @@ TABLE = TableSpec(
         Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video"),
         Column("time_s", pa.float64(), bounds=(0, None)),
         Column("role", pa.string(), choices=ROLES),
-        Column("track_id", pa.int32(), doc="tracker identity within the clip"),
+        Column("track_id", pa.int32(), doc="tracker identity within the clip (never across a "
+               "camera cut)"),
+        Column("shot", pa.int32(), bounds=(0, None),
+               doc="camera shot within the clip: the number of cuts before this frame (a "
+                   "track, a run of frames or a training window never spans two shots)"),
         Column("speaking", pa.bool_(), doc="this person is the clip's speaker"),
         Column("keypoints_2d", keypoints(2 * N_KEYPOINTS),
                doc="(12, 2) row-major, x / width and y / height (a joint off screen falls "

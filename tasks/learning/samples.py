@@ -7,7 +7,9 @@ speaker host or guest) and per normalisation method:
   person when that person has a row with ``valid=True`` in it. Windows never contain an unusable
   frame: each clip is cut into runs of consecutive usable frames (listening: both people usable;
   speaking: the speaker usable) and windows are laid inside each run. Degenerate frames are thus
-  never fed to a model as if they were poses, and a dropout costs one window, not the clip.
+  never fed to a model as if they were poses, and a dropout costs one window, not the clip. A
+  run is also cut where the camera shot changes (`poses.shot`, tasks/pose/shots.py): no window
+  joins two views across a camera cut.
 * **Windows**: 70 frames = 7 steps x 10 frames (paper VI-A: 7 LSTM units). Inside a run of
   frames ``[a, b)`` full windows start at ``a, a + stride, ...`` while they fit. The frames after
   the last full window, from ``last + max(stride, 70)`` (so a tail never repeats frames the last
@@ -146,6 +148,19 @@ def usable_runs(usable: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
+def split_at_shots(runs: list[tuple[int, int]], shot: np.ndarray | None
+                   ) -> list[tuple[int, int]]:
+    """The runs cut wherever the camera shot changes: no window spans a camera cut."""
+    if shot is None:
+        return runs
+    out = []
+    for a, b in runs:
+        edges = (a + 1 + np.flatnonzero(np.diff(shot[a:b]))).tolist()
+        bounds = [a, *edges, b]
+        out.extend(zip(bounds[:-1], bounds[1:], strict=True))
+    return [(int(a), int(b)) for a, b in out]
+
+
 def windows_in_run(start: int, stop: int, config: SampleConfig) -> list[tuple[int, int]]:
     """(start_frame, n_steps) of the windows inside the usable frames ``[start, stop)``."""
     windows = []
@@ -175,6 +190,8 @@ class ClipFrames:
     first_frame: int
     features: dict[str, np.ndarray]  # role -> (n_frames, 36) float32, zeros where unusable
     usable: dict[str, np.ndarray]  # role -> (n_frames,) bool: row present and valid
+    # (n_frames,) the camera shot of each frame (`poses.shot`); None: one shot
+    shot: np.ndarray | None = None
 
     @classmethod
     def from_rows(cls, rows: pl.DataFrame) -> ClipFrames:
@@ -194,7 +211,11 @@ class ClipFrames:
                 feats[offsets[valid]] = part.get_column("features").to_numpy()[valid]
                 ok[offsets[valid]] = True
             features[role], usable[role] = feats, ok
-        return cls(clip_id, first, features, usable)
+        shot = None
+        if "shot" in rows.columns:
+            shot = np.zeros(n_frames, dtype=np.int32)
+            shot[frames - first] = rows.get_column("shot").fill_null(0).to_numpy()
+        return cls(clip_id, first, features, usable, shot)
 
     def steps(self, role: str, start_frame: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """(7, 360) steps and (7,) mask of `role` for the window (zero-padded)."""
@@ -248,7 +269,7 @@ def clip_samples(
                  "speaking": config.min_words_speaking}
     out: dict[str, list[dict[str, Any]]] = {kind: [] for kind in config.kinds}
     for kind in config.kinds:
-        for run_start, run_stop in usable_runs(needs[kind]):
+        for run_start, run_stop in split_at_shots(usable_runs(needs[kind]), frames.shot):
             first = frames.first_frame
             for start, n_steps in windows_in_run(first + run_start, first + run_stop, config):
                 spoken = words_in_window(midpoints, start, n_steps)
@@ -310,9 +331,15 @@ def video_samples(
     lookup: WordLookup,
     context: VideoContext,
     config: SampleConfig,
+    shots: pl.DataFrame | None = None,
 ) -> dict[str, pa.Table]:
-    """Samples per kind for one video and method (inputs: that video's rows only)."""
+    """Samples per kind for one video and method (inputs: that video's rows only).
+
+    shots: (clip_id, frame, shot) of the video's `poses`: windows never span a camera cut.
+    """
     rows: dict[str, list[dict[str, Any]]] = {kind: [] for kind in config.kinds}
+    if shots is not None and shots.height and poses.height and "shot" not in poses.columns:
+        poses = poses.join(shots, on=["clip_id", "frame"], how="left")
     kept = clips.filter(pl.col("usable") & pl.col("speaker").is_in(ROLES)).sort("clip_index")
     by_clip = poses.partition_by("clip_id", as_dict=True) if poses.height else {}
     for clip in kept.iter_rows(named=True):
@@ -325,6 +352,15 @@ def video_samples(
         for kind, clip_rows in made.items():
             rows[kind].extend(clip_rows)
     return {kind: samples_table(kind_rows) for kind, kind_rows in rows.items()}
+
+
+def video_shots(settings: Settings, show: str, video_id: str) -> pl.DataFrame:
+    """(clip_id, frame, shot) of one video's `poses`: the camera shot of every frame."""
+    if not io.exists("poses", settings):
+        return pl.DataFrame(schema={"clip_id": pl.String, "frame": pl.Int32, "shot": pl.Int32})
+    return (io.scan("poses", settings)
+            .filter((pl.col("show") == show) & (pl.col("video_id") == video_id))
+            .select("clip_id", "frame", "shot").unique(["clip_id", "frame"]).collect())
 
 
 def _existing_partitions(settings: Settings, show: str) -> set[tuple[str, str, str]]:
@@ -367,12 +403,13 @@ def build_samples(
         split = split_of(video_id, config.split)
         clips = clips_all.filter(pl.col("video_id") == video_id)
         words = io.read("words", settings, show=show, video_id=video_id)
+        shots = video_shots(settings, show, video_id)
         for method in config.methods:
             poses = io.read("poses_normalized", settings, method=method, show=show,
                             video_id=video_id)
             context = VideoContext(method, show, video_id, split, word_model.model_id)
             for kind, table in video_samples(clips, words, poses, lookup, context,
-                                             config).items():
+                                             config, shots).items():
                 key = (method, kind, split)
                 counts[key] = counts.get(key, 0) + table.num_rows
                 if table.num_rows:
@@ -394,7 +431,7 @@ def build_samples(
 
 @task(name="build_samples", retries=2, retry_delay_seconds=[1, 10],
       **stage_cache(tables={"clips": ("show",), "clip_poses": ("show",), "words": ("show",),
-                            "poses_normalized": ("show",)},
+                            "poses_normalized": ("show",), "poses": ("show",)},
                     code=("tasks.learning.word_vectors", "tasks.gesture.packing",
                           "storage_schemas.samples")))
 def build_samples_task(

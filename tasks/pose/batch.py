@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from multiprocessing.context import BaseContext
 from typing import TypeVar
@@ -25,6 +25,7 @@ import numpy as np
 from storage_schemas.core.skeleton import FPS
 from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
+from tasks.pose.shots import SHOT_THUMBNAIL_WIDTH, CutDetector, ShotConfig
 
 T = TypeVar("T")
 
@@ -40,6 +41,7 @@ class RangeJob:
     frames: FrameRange
     estimator: EstimatorConfig
     model_path: str
+    shots: ShotConfig = ShotConfig()
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class RangeResult:
     cpu_s: float  # CPU time the job took in its process (all threads: decode + inference)
     pid: int  # the process that ran it
     error: str | None = None  # why the range could not be decoded (then nothing was found)
+    cuts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # shots start here
 
     @classmethod
     def unreadable(cls, job: RangeJob, error: VideoDecodeError) -> RangeResult:
@@ -105,26 +108,49 @@ def thumbnail(rgb: np.ndarray) -> np.ndarray:
     return cv2.resize(grey, (THUMBNAIL_WIDTH, height), interpolation=cv2.INTER_AREA)
 
 
+def colour_thumbnail(rgb: np.ndarray) -> np.ndarray:
+    """The small RGB frame the cut detector looks at."""
+    import cv2
+
+    height = max(1, round(rgb.shape[0] * SHOT_THUMBNAIL_WIDTH / rgb.shape[1]))
+    return cv2.resize(rgb, (SHOT_THUMBNAIL_WIDTH, height), interpolation=cv2.INTER_AREA)
+
+
 def timestamp_ms(frame: int) -> int:
     """The VIDEO-mode timestamp of 25 fps frame `frame` (strictly increasing in the frame)."""
     return round(frame * 1000 / FPS)
 
 
 def estimate_range(job: RangeJob) -> RangeResult:
-    """Decode the job's frames (in a thread) and find the people in each."""
+    """Decode the job's frames (in a thread), find the people in each and the camera cuts.
+
+    With cut detection on, one frame before the range is decoded too (not estimated), so a cut
+    at the range's first frame is found even where a clip was split into ranges.
+    """
     cpu_start = time.process_time()
     indices: list[int] = []
     detections: list[Detections] = []
     thumbnails: list[np.ndarray] = []
-    decoded = sample_frames(job.media_path, job.frames, max_width=job.estimator.inference_width)
+    detect_cuts = job.shots.detect_cuts
+    lead_in = 1 if detect_cuts and job.frames.first > 0 else 0
+    cuts = CutDetector(job.shots) if detect_cuts else None
+    decoded = sample_frames(job.media_path, FrameRange(job.frames.first - lead_in,
+                                                       job.frames.stop),
+                            max_width=job.estimator.inference_width)
     with MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
         for frame, rgb in prefetch(decoded):
+            if cuts is not None:
+                cuts.add(frame, colour_thumbnail(rgb))
+            if frame < job.frames.first:
+                continue
             indices.append(frame)
             detections.append(estimator.estimate(rgb, timestamp_ms(frame)))
             thumbnails.append(thumbnail(rgb))
     stacked = np.stack(thumbnails) if thumbnails else np.zeros((0, 1, THUMBNAIL_WIDTH), np.uint8)
+    found = np.asarray(cuts.finish() if cuts is not None else [], dtype=np.int64)
+    found = found[(found >= job.frames.first) & (found < job.frames.stop)]
     return RangeResult(job, np.asarray(indices, dtype=np.int64), detections, stacked,
-                       time.process_time() - cpu_start, os.getpid())
+                       time.process_time() - cpu_start, os.getpid(), cuts=found)
 
 
 def worker_context() -> BaseContext:

@@ -66,6 +66,18 @@ class RoleTracks:
     guest_track: int
     swap_repaired: np.ndarray  # (T,) bool: host and guest were swapped back in this frame
     n_tracks: int  # identities found (more than 2: extra people or spurious detections)
+    # Per frame, the host's / guest's identity (unique across the clip's shots); None: the
+    # constant host_track / guest_track (one shot)
+    host_tracks: np.ndarray | None = None
+    guest_tracks: np.ndarray | None = None
+
+    def track_of(self, role: str) -> np.ndarray:
+        """(T,) the identity of `role` in every frame."""
+        per_frame = self.host_tracks if role == "host" else self.guest_tracks
+        if per_frame is not None:
+            return per_frame
+        constant = self.host_track if role == "host" else self.guest_track
+        return np.full(len(self.host), constant, dtype=np.int64)
 
     @property
     def both(self) -> np.ndarray:
@@ -195,3 +207,36 @@ def assign_roles(
                 host[t], guest[t] = guest[t], host[t]
                 swapped[t] = True
     return RoleTracks(host, guest, host_track, guest_track, swapped, n_people)
+
+
+def assign_roles_by_shot(
+    frames: list[Detections], runs: list[tuple[int, int]], aspect: float, host_side: HostSide,
+    config: TrackingConfig, skip: frozenset[int] = frozenset(),
+) -> RoleTracks:
+    """`assign_roles` on each shot of a clip on its own: no identity crosses a camera cut.
+
+    runs: the shots as [a, b) positions into `frames` (tasks.pose.shots.shot_runs); runs whose
+    position in `runs` is in `skip` (too short to use) get nobody. Identities are numbered
+    across the clip (a shot's tracks follow the previous shots').
+    """
+    n = len(frames)
+    host = np.full(n, MISSING, dtype=np.int64)
+    guest = np.full(n, MISSING, dtype=np.int64)
+    host_tracks = np.full(n, MISSING, dtype=np.int64)
+    guest_tracks = np.full(n, MISSING, dtype=np.int64)
+    swapped = np.zeros(n, dtype=bool)
+    offset = 0
+    for position, (a, b) in enumerate(runs):
+        if position in skip:
+            continue
+        piece = assign_roles(frames[a:b], aspect, host_side, config)
+        host[a:b], guest[a:b], swapped[a:b] = piece.host, piece.guest, piece.swap_repaired
+        for role, out in (("host", host_tracks), ("guest", guest_tracks)):
+            track = piece.host_track if role == "host" else piece.guest_track
+            out[a:b] = MISSING if track == MISSING else track + offset
+        offset += piece.n_tracks
+    first_host = host_tracks[host_tracks != MISSING]
+    first_guest = guest_tracks[guest_tracks != MISSING]
+    return RoleTracks(host, guest, int(first_host[0]) if len(first_host) else MISSING,
+                      int(first_guest[0]) if len(first_guest) else MISSING, swapped, offset,
+                      host_tracks, guest_tracks)

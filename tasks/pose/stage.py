@@ -52,8 +52,9 @@ from tasks.pose.person_tracks import (
     HostSide,
     RoleTracks,
     TrackingConfig,
-    assign_roles,
+    assign_roles_by_shot,
 )
+from tasks.pose.shots import ShotConfig, shot_index, shot_runs
 
 POSES = get_table("poses")
 CLIP_POSES = get_table("clip_poses")
@@ -73,6 +74,7 @@ class PoseStageConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     filters: ClipFilterConfig = field(default_factory=ClipFilterConfig)
+    shots: ShotConfig = field(default_factory=ShotConfig)
     # One landmarker per worker process (the landmarker keeps about one core busy).
     workers: int = field(default_factory=_default_workers)
     # Clips longer than this are cut into pieces for the workers (a fresh landmarker each).
@@ -114,6 +116,8 @@ class ClipPoses:
     verdict: ClipVerdict
     n_frames: int
     rows: pa.Table | None
+    n_shots: int = 0  # camera shots of the clip long enough to use
+    short_shot_frames: int = 0  # frames in shots too short to use (not judged, not written)
 
 
 def is_candidate(clips: pl.DataFrame) -> pl.Series:
@@ -171,13 +175,17 @@ def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 
 def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detections],
-              roles: RoleTracks) -> pa.Table:
-    """The `poses` rows of one clip: host block then guest block, frames increasing."""
+              roles: RoleTracks, shot: np.ndarray | None = None) -> pa.Table:
+    """The `poses` rows of one clip: host block then guest block, frames increasing.
+
+    shot: (T,) the camera shot of each frame within the clip (tasks.pose.shots); None = one.
+    """
     which = roles.both
     frame_idx = frames[which].astype(np.int32)
+    shots = np.zeros(len(frames), np.int32) if shot is None else shot
     blocks = []
-    for role, chosen, track in (("host", roles.host, roles.host_track),
-                                ("guest", roles.guest, roles.guest_track)):
+    for role, chosen, track in (("host", roles.host, roles.track_of("host")),
+                                ("guest", roles.guest, roles.track_of("guest"))):
         landmarks, world, visibility = _person(detections, chosen, which)
         kp_2d, vis = landmarks_to_keypoints(landmarks, visibility)  # (F, 12, 2), (F, 12)
         kp_world, _ = landmarks_to_keypoints(world, visibility)  # (F, 12, 3)
@@ -188,7 +196,8 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
             "frame": pa.array(frame_idx, pa.int32()),
             "time_s": pa.array(frame_idx / FPS, pa.float64()),
             "role": pa.array([role] * n, pa.string()),
-            "track_id": pa.array(np.full(n, track, np.int32)),
+            "track_id": pa.array(track[which].astype(np.int32)),
+            "shot": pa.array(shots[which].astype(np.int32)),
             "speaking": pa.array(np.full(n, clip["speaker"] == role)),
             "keypoints_2d": _fixed_lists(kp_2d, 2 * N_KEYPOINTS),
             "keypoints_3d": _fixed_lists(kp_3d, 3 * N_KEYPOINTS),
@@ -202,10 +211,22 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
 def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
                    frame_size: tuple[int, int], host_side: HostSide,
                    config: PoseStageConfig) -> tuple[ClipPoses, RoleTracks]:
-    """Track, name and judge one clip from its estimator results (pure: no I/O)."""
+    """Cut at camera cuts, track, name and judge one clip from its estimator results (pure).
+
+    Each shot is tracked on its own (no identity crosses a cut); shots shorter than
+    `config.shots.min_shot_frames` are left out: their frames are neither judged nor written,
+    and are counted in `short_shot_frames`.
+    """
     frames, detections, thumbnails = _stack(results)
     width, height = frame_size
-    roles = assign_roles(detections, height / width, host_side, config.tracking)
+    cuts = np.concatenate([r.cuts for r in results]) if results else np.zeros(0, np.int64)
+    shot = shot_index(frames, cuts)
+    runs = shot_runs(shot)
+    short = frozenset(i for i, (a, b) in enumerate(runs)
+                      if b - a < config.shots.min_shot_frames)
+    short_frames = sum(runs[i][1] - runs[i][0] for i in short)
+    roles = assign_roles_by_shot(detections, runs, height / width, host_side, config.tracking,
+                                 skip=short)
     both = roles.both
     pair_landmarks = np.zeros((0, 2, N_LANDMARKS, 2), np.float32)  # (F, host|guest, 33, 2)
     pair_visibility = np.zeros((0, 2, N_LANDMARKS), np.float32)
@@ -214,13 +235,19 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
         guest_lm, _, guest_vis = _person(detections, roles.guest, both)
         pair_landmarks = np.stack([host_lm, guest_lm], axis=1)
         pair_visibility = np.stack([host_vis, guest_vis], axis=1)
-    # the clip's frames, decoded or not: frames missing from the file count against the clip
-    expected = sum(len(r.job.frames) for r in results)
-    verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails, frame_size,
+    # the clip's frames, decoded or not (frames missing from the file count against the clip),
+    # less those of shots too short to use
+    expected = sum(len(r.job.frames) for r in results) - short_frames
+    used = [i for i in range(len(runs)) if i not in short]
+    keep_thumbs = np.zeros(len(frames), bool)
+    for i in used:
+        keep_thumbs[runs[i][0]:runs[i][1]] = True
+    verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[keep_thumbs]
+                         if len(thumbnails) == len(frames) else thumbnails, frame_size,
                          config.filters)
-    rows = pose_rows(clip, frames, detections, roles) if verdict.kept else None
-    return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0,
-                     rows), roles
+    rows = pose_rows(clip, frames, detections, roles, shot) if verdict.kept else None
+    return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0, rows,
+                     n_shots=len(used), short_shot_frames=short_frames), roles
 
 
 def estimate_video_poses(
@@ -271,7 +298,8 @@ def estimate_video_poses(
         owner: list[int] = []  # clip (position in candidates) of each job
         for position, clip in enumerate(candidates):
             for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
-                jobs.append(RangeJob(media_path, piece, config.estimator, model_path))
+                jobs.append(RangeJob(media_path, piece, config.estimator, model_path,
+                                     config.shots))
                 owner.append(position)
         results = _run_with_progress(jobs, config.workers, estimate, progress)
         errors = [r.error for r in results if r.error is not None]
@@ -346,7 +374,8 @@ def video_verdict(clips: pl.DataFrame, judged: list[ClipPoses], probe: VideoProb
 def verdict_rows(judged: list[ClipPoses]) -> list[dict[str, Any]]:
     """The `clip_poses` rows (partition columns out) of the judged clips."""
     return [{"clip_id": c.clip_id, "kept": c.verdict.kept, "drop_reason": c.verdict.drop_reason,
-             "n_frames": c.n_frames, "two_person_fraction": c.verdict.two_person_fraction}
+             "n_frames": c.n_frames, "two_person_fraction": c.verdict.two_person_fraction,
+             "n_shots": c.n_shots, "short_shot_frames": c.short_shot_frames}
             for c in judged]
 
 
@@ -388,7 +417,8 @@ def _run_with_progress(jobs: list[RangeJob], workers: int,
 # --- the Prefect task -------------------------------------------------------------------------
 
 _CODE = ("tasks.pose.batch", "tasks.pose.bundle", "tasks.pose.decode", "tasks.pose.estimator",
-         "tasks.pose.filters", "tasks.pose.person_tracks", "tasks.gesture.keypoints")
+         "tasks.pose.filters", "tasks.pose.person_tracks", "tasks.pose.shots",
+         "tasks.gesture.keypoints")
 
 
 @dataclass

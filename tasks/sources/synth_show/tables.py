@@ -3,7 +3,7 @@
 Rows are those the real pipeline writes for the same episode, with `source='ground_truth'`:
 * clips: one per speaker turn (clip_id `<video_id>-c<NNNN>`, NNNN = the turn's index), the
   turn's speech span, confidence 1, kept;
-* clip_poses: every clip kept, n_frames = its frames, two_person_fraction 1;
+* clip_poses: every clip kept, n_frames = its frames, two_person_fraction 1, one shot;
 * words: every word with its espeak-ng time, assigned to its turn's clip, `approximate=False`;
 * poses: both people in every frame of every clip, frames chosen as the pose stage chooses
   them (`FrameRange.of_span`: the 25 fps instants in [start_s, end_s)), track_id 0 for the host
@@ -93,6 +93,8 @@ def clip_pose_rows(truth: LoadedTruth) -> list[dict]:
             "drop_reason": None,
             "n_frames": max(0, min(frames.stop, int(doc["n_frames"])) - frames.first),
             "two_person_fraction": 1.0,
+            "n_shots": 1,
+            "short_shot_frames": 0,
         })
     return rows
 
@@ -135,6 +137,7 @@ def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
                 "time_s": pa.array(idx / fps),
                 "role": pa.array([role] * n, pa.string()),
                 "track_id": pa.array(np.full(n, TRACK_IDS[role], np.int32)),
+                "shot": pa.array(np.zeros(n, np.int32)),
                 "speaking": pa.array(np.full(n, turn["speaker"] == role)),
                 "keypoints_2d": _fixed(arrays["keypoints_2d"][idx, r], 2 * N_KEYPOINTS),
                 "keypoints_3d": _fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),

@@ -66,3 +66,14 @@ def fake_estimate_failing_after(job: RangeJob) -> RangeResult:
     if 50 <= job.frames.first < 100:
         raise VideoDecodeError(f"{job.media_path}: decoding failed near frame 50")
     return fake_estimate(job)
+
+
+CUTS = (30, 45)  # camera cuts of fake_estimate_with_cuts: shots [0, 30), [30, 45), [45, ...)
+
+
+def fake_estimate_with_cuts(job: RangeJob) -> RangeResult:
+    """fake_estimate with camera cuts at CUTS (the people stay where they are)."""
+    from dataclasses import replace
+
+    cuts = [c for c in CUTS if job.frames.first <= c < job.frames.stop]
+    return replace(fake_estimate(job), cuts=np.asarray(cuts, np.int64))
