@@ -35,6 +35,9 @@ TABLE = TableSpec(
                    "hip-centred world landmarks (x, z, -y)"),
         Column("visibility", keypoints(N_KEYPOINTS), bounds=(0, 1)),
         Column("swap_repaired", pa.bool_(), doc="tracker swapped identities back in this frame"),
+        Column("implausible", pa.bool_(),
+               doc="the 3D body cannot be real (a bone changed length, an elbow folded shut, a "
+                   "joint jumped: tasks/pose/plausibility.py); never valid training data"),
         Column("source", pa.string(), choices=SOURCES),
     ),
     primary_key=("clip_id", "role", "frame"),

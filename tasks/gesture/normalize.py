@@ -84,6 +84,9 @@ class Flag(enum.IntFlag):
     ZERO_LENGTH_BONE = 4
     ZERO_RANGE = 8
     LOW_VISIBILITY = 16
+    # The pose stage found the 3D body implausible (`poses.implausible`: a bone changed length,
+    # an elbow folded shut, a joint jumped; tasks/pose/plausibility.py).
+    IMPLAUSIBLE = 32
 
 
 # Bone length (metres) from each keypoint's parent: the avatar's proportions, at the scale of
@@ -491,6 +494,14 @@ def _poses_frames(settings: Settings, show: str, video_id: str) -> pl.DataFrame:
     )
 
 
+def implausible_flags(df: pl.DataFrame) -> np.ndarray:
+    """(N,) Flag.IMPLAUSIBLE where the pose stage marked the row implausible, else 0."""
+    if "implausible" not in df.columns:
+        return np.zeros(df.height, dtype=np.int32)
+    marked = df.get_column("implausible").fill_null(False).to_numpy().astype(bool)
+    return np.where(marked, int(Flag.IMPLAUSIBLE), 0).astype(np.int32)
+
+
 def _keypoints_of(df: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """(N, 12, 3) float32 keypoints and (N, 12) visibility from poses rows."""
     K = df.get_column("keypoints_3d").to_numpy().reshape(-1, N_KEYPOINTS, 3)
@@ -503,9 +514,11 @@ def _training_bounds(
     """Global stats over the valid rotated frames of the training videos, read one by one."""
     lows, highs, n_frames = [], [], 0
     for video_id in videos:
-        K, vis = _keypoints_of(_poses_frames(settings, show, video_id))
+        frames = _poses_frames(settings, show, video_id)
+        K, vis = _keypoints_of(frames)
         K_rot, _, flags = rotate(K, config.eps)
         flags |= visibility_flags(vis, config.min_visibility, config.visibility_keypoints)
+        flags |= implausible_flags(frames)
         keep = flags == 0
         bounds = _bounds(K_rot, keep)
         if bounds is not None:
@@ -544,11 +557,12 @@ def normalized_rows(
     """poses rows of one video -> poses_normalized rows for one method (partition columns out)."""
     K, vis = _keypoints_of(poses)
     result = normalize_frames(K, method, stats if method == "global" else None, vis, config)
+    flags = result.flags | implausible_flags(poses)
     return poses.select(_CARRIED).with_columns(
         pl.Series("features", result.features.reshape(-1, FRAME_DIM)),
         pl.Series("theta", result.theta.astype(np.float32)),
-        pl.Series("valid", result.valid),
-        pl.Series("flags", result.flags),
+        pl.Series("valid", flags == 0),
+        pl.Series("flags", flags),
         pl.lit(stats_id if method == "global" else None, dtype=pl.String).alias("stats_id"),
     )
 

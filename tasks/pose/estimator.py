@@ -33,7 +33,9 @@ class EstimatorConfig:
 
     # A user's official pose_landmarker_{full,heavy}.task; None = the offline bundle (bundle.py).
     model_path: str | None = None
-    # The paper's shows have two people; the landmarker returns at most this many per frame.
+    # The landmarker returns at most this many people per frame. 2 (the paper's two people): at
+    # 3 or 4 MediaPipe 1.2.3 loses people it keeps at 2 (docs/design.md, measured), so the
+    # "more than two people" rule (filters.py), which needs 3+, is opt-in through this setting.
     num_poses: int = 2
     min_detection_confidence: float = 0.5
     min_presence_confidence: float = 0.5

@@ -6,6 +6,9 @@ in this order, and that rule's reason goes into `clip_poses.drop_reason`:
 
 * "unreadable": the clip's frames could not be decoded (the stage records the decode error);
 * "too short": fewer than `min_frames` frames (one step of the models, paper V);
+* "more than two people": a third person as big as the two (not a small background figure:
+  `TrackingConfig.background_size_ratio`) in more than `max_third_person_fraction` of the
+  frames (paper IV-B keeps clips with exactly two people; the estimator looks for up to 4);
 * "not two people": both people tracked in fewer than `min_two_person_fraction` of the clip's
   frames (the paper discards clips without exactly two people);
 * "person too small": shoulder width below `min_shoulder_width_px` source pixels (far shots);
@@ -26,6 +29,7 @@ import numpy as np
 from storage_schemas.core.errors import ConfigError
 from tasks.gesture.keypoints import landmark_index
 
+MORE_THAN_TWO = "more than two people"
 NOT_TWO_PEOPLE = "not two people"
 TOO_SMALL = "person too small"
 BACK_FACING = "back-facing"
@@ -38,7 +42,8 @@ UNREADABLE = "unreadable"
 # Every reason this stage gives: a clip dropped for one of them is a candidate again on a rerun
 # (its verdict depends on this stage's config), one dropped upstream is not.
 POSE_DROP_REASONS: tuple[str, ...] = (
-    UNREADABLE, TOO_SHORT, NOT_TWO_PEOPLE, TOO_SMALL, BACK_FACING, ARMS_MISSING, STILL_PICTURE,
+    UNREADABLE, TOO_SHORT, MORE_THAN_TWO, NOT_TWO_PEOPLE, TOO_SMALL, BACK_FACING, ARMS_MISSING,
+    STILL_PICTURE,
 )
 
 _LEFT_SHOULDER = landmark_index("left_shoulder")
@@ -63,6 +68,9 @@ class ClipFilterConfig:
 
     # Paper IV-B keeps clips with exactly two people; a few missed frames are tolerated.
     min_two_person_fraction: float = 0.9
+    # A third person in more frames than this (a walk-on guest, a third panellist) drops the
+    # clip; fewer are passing figures or spurious detections.
+    max_third_person_fraction: float = 0.2
     # youtube-gesture-dataset uses a shoulder-width threshold in pixels of 720p TED videos;
     # ours is in the source video's pixels and suits 360p talk shows (two-shots: ~60-120 px).
     min_shoulder_width_px: float = 30.0
@@ -76,7 +84,7 @@ class ClipFilterConfig:
     min_motion: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("min_two_person_fraction", "max_small_fraction",
+        for name in ("min_two_person_fraction", "max_third_person_fraction", "max_small_fraction",
                      "max_back_facing_fraction", "arm_visibility", "max_arms_missing_fraction"):
             _fraction(name, getattr(self, name))
         if self.min_frames < 1:
@@ -114,6 +122,7 @@ def judge_clip(
     thumbnails: np.ndarray,
     frame_size: tuple[int, int],
     config: ClipFilterConfig,
+    third_person_fraction: float = 0.0,
 ) -> ClipVerdict:
     """Verdict for one clip.
 
@@ -121,16 +130,20 @@ def judge_clip(
     landmarks: (F, 2, 33, 2) host and guest 2D landmarks in the F frames with both people.
     visibility: (F, 2, 33). thumbnails: (n_frames, h, w) uint8 grey, in frame order.
     frame_size: (width, height) of the source video in pixels.
+    third_person_fraction: fraction of the n_frames with a third person as big as the two.
     """
     both = int(landmarks.shape[0])
     fraction = both / n_frames if n_frames else 0.0
-    measures: dict[str, float] = {"two_person_fraction": fraction}
+    measures: dict[str, float] = {"two_person_fraction": fraction,
+                                  "third_person_fraction": third_person_fraction}
 
     def verdict(reason: str | None) -> ClipVerdict:
         return ClipVerdict(reason is None, reason, fraction, measures)
 
     if n_frames < config.min_frames:
         return verdict(TOO_SHORT)
+    if third_person_fraction > config.max_third_person_fraction:
+        return verdict(MORE_THAN_TWO)
     if both == 0 or fraction < config.min_two_person_fraction:
         return verdict(NOT_TWO_PEOPLE)
 

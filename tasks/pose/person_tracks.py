@@ -46,6 +46,10 @@ class TrackingConfig:
     # Tracks that never overlap in time and whose mean torso centres are closer than this
     # (frame widths) are the same person found again.
     merge_distance: float = 0.15
+    # An identity whose median torso is smaller than this fraction of the largest regular
+    # identity's (present in >= 20% of frames) is a background figure (audience, passers-by):
+    # it is never the host or the guest and never counts as a third person.
+    background_size_ratio: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.max_jump <= 1:
@@ -54,6 +58,9 @@ class TrackingConfig:
             raise ConfigError(f"max_gap_frames must be >= 0, got {self.max_gap_frames}")
         if not 0 <= self.merge_distance <= 1:
             raise ConfigError(f"merge_distance must lie in [0, 1], got {self.merge_distance}")
+        if not 0 <= self.background_size_ratio <= 1:
+            raise ConfigError(f"background_size_ratio must lie in [0, 1], got "
+                              f"{self.background_size_ratio}")
 
 
 @dataclass(frozen=True)
@@ -83,6 +90,31 @@ class RoleTracks:
     def both(self) -> np.ndarray:
         """(T,) bool: both people present."""
         return (self.host != MISSING) & (self.guest != MISSING)
+
+
+def torso_sizes(found: Detections, aspect: float) -> np.ndarray:
+    """(P,) shoulder-midpoint to hip-midpoint distance in frame widths: how big a person looks."""
+    scale = np.array([1.0, aspect], np.float32)
+    shoulders = found.landmarks[:, [_TORSO[0], _TORSO[1]]].mean(axis=1) * scale
+    hips = found.landmarks[:, [_TORSO[2], _TORSO[3]]].mean(axis=1) * scale
+    return np.linalg.norm(shoulders - hips, axis=-1)
+
+
+def background_people(ids: list[np.ndarray], sizes: list[np.ndarray], ratio: float
+                      ) -> set[int]:
+    """Identities much smaller than the main people (median torso < ratio x the largest)."""
+    frames_of: dict[int, int] = {}
+    seen: dict[int, list[float]] = {}
+    for frame_ids, frame_sizes in zip(ids, sizes, strict=True):
+        for k, size in zip(frame_ids.tolist(), frame_sizes.tolist(), strict=True):
+            frames_of[k] = frames_of.get(k, 0) + 1
+            seen.setdefault(k, []).append(size)
+    if not seen:
+        return set()
+    median = {k: float(np.median(v)) for k, v in seen.items()}
+    regular = [k for k in seen if frames_of[k] >= 0.2 * len(ids)] or list(seen)
+    largest = max(median[k] for k in regular)
+    return {k for k in seen if median[k] < ratio * largest}
 
 
 def torso_centres(found: Detections, aspect: float) -> np.ndarray:
@@ -177,9 +209,12 @@ def assign_roles(
     n_people = int(counts.size)
     if n_people == 0:
         return RoleTracks(host, guest, MISSING, MISSING, swapped, 0)
-    ranked = sorted(range(n_people), key=lambda p: (-counts[p], p))
+    background = background_people(ids, [torso_sizes(f, aspect) for f in frames],
+                                   config.background_size_ratio)
+    ranked = sorted((p for p in range(n_people) if p not in background),
+                    key=lambda p: (-counts[p], p))
     first = ranked[0]
-    second = ranked[1] if n_people > 1 else MISSING
+    second = ranked[1] if len(ranked) > 1 else MISSING
 
     # Which of the two is on the host side, by majority over the frames they share.
     left_votes = 0

@@ -49,11 +49,14 @@ from tasks.pose.estimator import Detections, EstimatorConfig
 from tasks.pose.filters import TOO_SHORT, UNREADABLE, ClipFilterConfig, ClipVerdict, judge_clip
 from tasks.pose.person_tracks import (
     HOST_SIDES,
+    MISSING,
     HostSide,
     RoleTracks,
     TrackingConfig,
     assign_roles_by_shot,
+    torso_sizes,
 )
+from tasks.pose.plausibility import PlausibilityConfig, implausible_frames
 from tasks.pose.shots import ShotConfig, shot_index, shot_runs
 
 POSES = get_table("poses")
@@ -75,6 +78,7 @@ class PoseStageConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     filters: ClipFilterConfig = field(default_factory=ClipFilterConfig)
     shots: ShotConfig = field(default_factory=ShotConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     # One landmarker per worker process (the landmarker keeps about one core busy).
     workers: int = field(default_factory=_default_workers)
     # Clips longer than this are cut into pieces for the workers (a fresh landmarker each).
@@ -175,7 +179,8 @@ def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 
 def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detections],
-              roles: RoleTracks, shot: np.ndarray | None = None) -> pa.Table:
+              roles: RoleTracks, shot: np.ndarray | None = None,
+              plausibility: PlausibilityConfig | None = None) -> pa.Table:
     """The `poses` rows of one clip: host block then guest block, frames increasing.
 
     shot: (T,) the camera shot of each frame within the clip (tasks.pose.shots); None = one.
@@ -191,6 +196,10 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
         kp_world, _ = landmarks_to_keypoints(world, visibility)  # (F, 12, 3)
         kp_3d = mediapipe_world_to_paper(kp_world)
         n = len(frame_idx)
+        implausible = np.zeros(n, dtype=bool)
+        for a, b in shot_runs(shots[which]):  # per shot: one camera's view of the person
+            implausible[a:b] = implausible_frames(kp_3d[a:b], frame_idx[a:b],
+                                                  plausibility or PlausibilityConfig())
         blocks.append(pa.table({
             "clip_id": pa.array([clip["clip_id"]] * n, pa.string()),
             "frame": pa.array(frame_idx, pa.int32()),
@@ -203,9 +212,30 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
             "keypoints_3d": _fixed_lists(kp_3d, 3 * N_KEYPOINTS),
             "visibility": _fixed_lists(np.clip(vis, 0.0, 1.0), N_KEYPOINTS),
             "swap_repaired": pa.array(roles.swap_repaired[which]),
+            "implausible": pa.array(implausible),
             "source": pa.array([SOURCE] * n, pa.string()),
         }))
     return pa.concat_tables(blocks)
+
+
+def third_person_frames(detections: list[Detections], roles: RoleTracks, aspect: float,
+                        ratio: float, used: np.ndarray) -> np.ndarray:
+    """(T,) bool: frames (of the `used` ones) with three or more people as big as the two.
+
+    "As big": a torso at least `ratio` x the host's and guest's median torso, so a small figure
+    in the background (audience, passers-by) is no third person. Counting people per frame, not
+    identities, keeps a tracker's lost-and-found person from looking like a third one.
+    """
+    crowded = np.zeros(len(detections), dtype=bool)
+    sizes = [torso_sizes(d, aspect) for d in detections]
+    main = [sizes[t][i] for t in range(len(detections))
+            for i in (roles.host[t], roles.guest[t]) if i != MISSING]
+    if not main:
+        return crowded
+    reference = float(np.median(main))
+    for t in np.flatnonzero(used):
+        crowded[t] = int((sizes[t] >= ratio * reference).sum()) >= 3
+    return crowded
 
 
 def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
@@ -239,13 +269,16 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
     # less those of shots too short to use
     expected = sum(len(r.job.frames) for r in results) - short_frames
     used = [i for i in range(len(runs)) if i not in short]
-    keep_thumbs = np.zeros(len(frames), bool)
+    usable_frames = np.zeros(len(frames), bool)  # frames of the shots long enough to use
     for i in used:
-        keep_thumbs[runs[i][0]:runs[i][1]] = True
-    verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[keep_thumbs]
+        usable_frames[runs[i][0]:runs[i][1]] = True
+    crowded = third_person_frames(detections, roles, height / width,
+                                  config.tracking.background_size_ratio, usable_frames)
+    verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[usable_frames]
                          if len(thumbnails) == len(frames) else thumbnails, frame_size,
-                         config.filters)
-    rows = pose_rows(clip, frames, detections, roles, shot) if verdict.kept else None
+                         config.filters, int(crowded.sum()) / expected if expected else 0.0)
+    rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility) \
+        if verdict.kept else None
     return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0, rows,
                      n_shots=len(used), short_shot_frames=short_frames), roles
 
@@ -418,6 +451,7 @@ def _run_with_progress(jobs: list[RangeJob], workers: int,
 
 _CODE = ("tasks.pose.batch", "tasks.pose.bundle", "tasks.pose.decode", "tasks.pose.estimator",
          "tasks.pose.filters", "tasks.pose.person_tracks", "tasks.pose.shots",
+         "tasks.pose.plausibility",
          "tasks.gesture.keypoints")
 
 

@@ -51,7 +51,7 @@ def poses_rows(video_id: str, n_frames: int, seed: int) -> pa.Table:
         "shot": pa.array(np.zeros(n, np.int32)),
         "speaking": pa.array(role == "host"), "keypoints_2d": fixed(2 * N_KEYPOINTS),
         "keypoints_3d": fixed(3 * N_KEYPOINTS), "visibility": fixed(N_KEYPOINTS, 0.0, 1.0),
-        "swap_repaired": pa.array(np.zeros(n, bool)),
+        "swap_repaired": pa.array(np.zeros(n, bool)), "implausible": pa.array(np.zeros(n, bool)),
         "source": pa.array(["mediapipe"] * n),
     })
 

@@ -143,6 +143,7 @@ def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
                 "keypoints_3d": _fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),
                 "visibility": _fixed(arrays["visibility"][idx, r], N_KEYPOINTS),
                 "swap_repaired": pa.array(np.zeros(n, bool)),
+                "implausible": pa.array(np.zeros(n, bool)),
                 "source": pa.array([SOURCE] * n, pa.string()),
             }))
     return pa.concat_tables(parts)

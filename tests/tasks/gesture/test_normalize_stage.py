@@ -62,7 +62,7 @@ def poses_rows(video_id: str, n_frames: int = 12, seed: int = 0, scale: float = 
                 "frame": frame, "time_s": frame / 25.0, "role": role, "track_id": 0, "shot": 0,
                 "speaking": role == "host", "keypoints_2d": [0.5] * (2 * N_KEYPOINTS),
                 "keypoints_3d": K[frame].reshape(-1).tolist(),
-                "visibility": vis[frame].tolist(), "swap_repaired": False,
+                "visibility": vis[frame].tolist(), "swap_repaired": False, "implausible": False,
                 "source": "ground_truth",
             })
     return pl.DataFrame(rows)
@@ -174,3 +174,13 @@ def test_task_is_cached_until_poses_change(prefect_harness, show: Settings) -> N
         write_poses(show, HELD_OUT, seed=5)
         changed = _normalize_flow(show)
     assert (first, again, changed) == ("Completed", "Cached", "Completed")
+
+
+def test_an_implausible_pose_row_is_never_valid() -> None:
+    import polars as pl
+
+    from tasks.gesture.normalize import Flag, implausible_flags
+
+    rows = pl.DataFrame({"implausible": [False, True, None]})
+    assert implausible_flags(rows).tolist() == [0, int(Flag.IMPLAUSIBLE), 0]
+    assert implausible_flags(pl.DataFrame({"x": [1, 2]})).tolist() == [0, 0]

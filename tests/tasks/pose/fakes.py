@@ -77,3 +77,27 @@ def fake_estimate_with_cuts(job: RangeJob) -> RangeResult:
 
     cuts = [c for c in CUTS if job.frames.first <= c < job.frames.stop]
     return replace(fake_estimate(job), cuts=np.asarray(cuts, np.int64))
+
+
+def scaled(p: tuple[np.ndarray, np.ndarray, np.ndarray], factor: float
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A person `factor` times as big on screen (about its torso centre)."""
+    lm = p[0]
+    centre = lm[[LS, RS, LH, RH]].mean(axis=0)
+    return (centre + (lm - centre) * factor).astype(np.float32), p[1], p[2]
+
+
+def fake_estimate_crowd(job: RangeJob, third_size: float = 1.0) -> RangeResult:
+    """Host and guest in every frame plus a third person of `third_size` x their size between
+    them (listed first: detection order means nothing)."""
+    frames = np.arange(job.frames.first, job.frames.stop, dtype=np.int64)
+    found = [frame(scaled(person(0.5, y=0.45), third_size), person(0.25), person(0.75))
+             for _ in frames.tolist()]
+    rng = np.random.default_rng(int(job.frames.first))
+    thumbnails = rng.integers(0, 255, (len(frames), 9, 16), dtype=np.uint8)
+    return RangeResult(job, frames, found, thumbnails, 0.0, os.getpid())
+
+
+def fake_estimate_background(job: RangeJob) -> RangeResult:
+    """fake_estimate_crowd with a small background figure (0.3 x) instead of a third person."""
+    return fake_estimate_crowd(job, third_size=0.3)

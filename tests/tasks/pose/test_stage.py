@@ -191,3 +191,23 @@ def test_one_undecodable_range_costs_only_its_clip(settings: Settings, video: st
     assert result.verdict == "clips judged"
     assert result.drop_reasons == {"not two people": 1, "unreadable": 1}  # c0002 has 1 person
     assert "1 of 3 clip(s) unreadable" in _verdict(settings)["detail"]
+
+
+# --- more than two people ---------------------------------------------------------------------
+
+def test_a_third_person_drops_the_clip_a_background_figure_does_not(settings: Settings,
+                                                                   video: str) -> None:
+    from tests.tasks.pose.fakes import fake_estimate_background, fake_estimate_crowd
+
+    crowd = estimate_video_poses("show", "vid", settings, CONFIG, "left",
+                                 estimate=fake_estimate_crowd)
+    assert crowd.clips_kept == 0 and crowd.drop_reasons == {"more than two people": 3}
+    small = estimate_video_poses("show", "vid", settings, CONFIG, "left",
+                                 estimate=fake_estimate_background)
+    assert small.clips_kept == 3, small.drop_reasons
+    poses = io.read("poses", settings, show="show", video_id="vid")
+    belly = SKELETON.index("belly")
+    x = {role: np.stack(poses.filter(pl.col("role") == role)["keypoints_2d"].to_numpy())
+         [:, 2 * belly] for role in ("host", "guest")}
+    # the two big people are host and guest, never the figure between them
+    assert np.allclose(x["host"], 0.25, atol=0.02) and np.allclose(x["guest"], 0.75, atol=0.02)

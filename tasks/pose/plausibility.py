@@ -1,0 +1,104 @@
+"""Plausible bodies: frames whose 3D arms cannot be a real person's, flagged (paper IV-C, IV-D).
+
+MediaPipe can be confidently wrong: it folds a resting forearm back up the upper arm, swaps or
+jumps a limb for a few frames, all with visibility ~1, so the visibility rule keeps them. A
+person's bones do not change length within a clip and joints do not teleport, so per person and
+clip (3D keypoints in metres, the paper's frame) a frame is implausible when
+
+* a bone (upper arms, forearms, shoulder width) differs from that person's median length in the
+  clip by more than `max_bone_deviation` (relative);
+* an elbow is folded shut (the angle between upper arm and forearm below `min_elbow_angle_deg`:
+  the wrist lies back on the upper arm);
+* an elbow or wrist lies more than `max_step_m` from the running median of its neighbours
+  (a jump or a brief swap: talk-show gestures move a wrist < 0.1 m per 25 fps frame).
+
+Flagged frames stay in `poses` with `implausible=True` (so the evidence is kept); the
+normalisation stage turns the flag into its own `Flag.IMPLAUSIBLE` bit, so they are never valid
+training data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.skeleton import SKELETON
+
+_I = SKELETON.index
+BONES: tuple[tuple[str, str], ...] = (
+    ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+    ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"),
+    ("left_shoulder", "right_shoulder"),
+)
+_ARM_JOINTS = tuple(_I(n) for n in ("left_elbow", "left_wrist", "right_elbow", "right_wrist"))
+
+
+@dataclass(frozen=True)
+class PlausibilityConfig:
+    """When a frame's 3D body is implausible (see the module docstring)."""
+
+    enabled: bool = True
+    max_bone_deviation: float = 0.3
+    min_elbow_angle_deg: float = 25.0
+    max_step_m: float = 0.25
+    jump_window: int = 7  # frames of the running median a jump is measured against
+
+    def __post_init__(self) -> None:
+        if not 0 < self.max_bone_deviation < 10:
+            raise ConfigError(f"max_bone_deviation must lie in (0, 10), got "
+                              f"{self.max_bone_deviation}")
+        if not 0 <= self.min_elbow_angle_deg < 180:
+            raise ConfigError(f"min_elbow_angle_deg must lie in [0, 180), got "
+                              f"{self.min_elbow_angle_deg}")
+        if self.max_step_m <= 0:
+            raise ConfigError(f"max_step_m must be > 0, got {self.max_step_m}")
+        if self.jump_window < 3 or self.jump_window % 2 == 0:
+            raise ConfigError(f"jump_window must be odd and >= 3, got {self.jump_window}")
+
+
+def bone_lengths(keypoints: np.ndarray) -> np.ndarray:
+    """(F, len(BONES)) lengths of the checked bones; keypoints (F, 12, 3)."""
+    return np.stack([np.linalg.norm(keypoints[:, _I(b)] - keypoints[:, _I(a)], axis=-1)
+                     for a, b in BONES], axis=1)
+
+
+def elbow_angles_deg(keypoints: np.ndarray) -> np.ndarray:
+    """(F, 2) left / right angle at the elbow between upper arm and forearm (180 = straight)."""
+    out = []
+    for side in ("left", "right"):
+        upper = keypoints[:, _I(f"{side}_shoulder")] - keypoints[:, _I(f"{side}_elbow")]
+        fore = keypoints[:, _I(f"{side}_wrist")] - keypoints[:, _I(f"{side}_elbow")]
+        norm = np.linalg.norm(upper, axis=-1) * np.linalg.norm(fore, axis=-1)
+        cos = (upper * fore).sum(-1) / np.maximum(norm, 1e-9)
+        out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.stack(out, axis=1)
+
+
+def implausible_frames(keypoints: np.ndarray, frames: np.ndarray,
+                       config: PlausibilityConfig = PlausibilityConfig()) -> np.ndarray:
+    """(F,) bool for one person's frames of one clip.
+
+    keypoints: (F, 12, 3) metres (any fixed frame: only lengths, angles and steps are used);
+    frames: (F,) increasing 25 fps indices of those frames.
+    """
+    n = len(keypoints)
+    flagged = np.zeros(n, dtype=bool)
+    if n == 0 or not config.enabled:
+        return flagged
+    lengths = bone_lengths(keypoints)
+    median = np.median(lengths, axis=0)
+    measured = median > 0.01  # a bone of ~0 length is degenerate data, flagged downstream
+    deviation = np.abs(lengths[:, measured] / median[measured] - 1.0)
+    flagged |= (deviation > config.max_bone_deviation).any(axis=1)
+    flagged |= (elbow_angles_deg(keypoints) < config.min_elbow_angle_deg).any(axis=1)
+    if n >= 3:
+        from scipy.ndimage import median_filter
+
+        joints = keypoints[:, _ARM_JOINTS]  # (F, 4, 3)
+        # where the joint would be from its neighbours: a running median over `jump_window`
+        # frames ignores a glitch of up to half the window
+        smooth = median_filter(joints, size=(min(config.jump_window, n), 1, 1), mode="nearest")
+        flagged |= (np.linalg.norm(joints - smooth, axis=-1) > config.max_step_m).any(axis=1)
+    return flagged

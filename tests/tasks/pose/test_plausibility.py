@@ -1,0 +1,58 @@
+"""Implausible bodies: changing bones, a folded forearm and a jumping wrist are flagged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.skeleton import SKELETON
+from tasks.pose.plausibility import PlausibilityConfig, elbow_angles_deg, implausible_frames
+
+IX = SKELETON.index
+
+
+def arms(n: int = 60) -> np.ndarray:
+    """(n, 12, 3) a person whose arms hang and swing a little (paper frame, metres, z up)."""
+    t = np.arange(n) / 25.0
+    k = np.zeros((n, 12, 3))
+    for side, x in (("left", 0.2), ("right", -0.2)):
+        k[:, IX(f"{side}_shoulder")] = (x, 0.0, 0.5)
+        swing = 0.05 * np.sin(2 * np.pi * t)
+        k[:, IX(f"{side}_elbow")] = np.stack([np.full(n, x), swing, np.full(n, 0.25)], 1)
+        k[:, IX(f"{side}_wrist")] = np.stack([np.full(n, x), 0.2 + swing, np.full(n, 0.1)], 1)
+    return k
+
+
+def test_a_plausible_person_is_not_flagged() -> None:
+    k = arms()
+    assert not implausible_frames(k, np.arange(len(k))).any()
+    assert (elbow_angles_deg(k) > 90).all()
+
+
+def test_folded_forearm_stretched_bone_and_jump_are_flagged() -> None:
+    k = arms()
+    # frame 10: the right forearm folded back up the upper arm (wrist beside the shoulder)
+    k[10, IX("right_wrist")] = k[10, IX("right_shoulder")] + (0.0, 0.02, -0.02)
+    # frame 30: the left upper arm 60% longer
+    k[30, IX("left_elbow")] = k[30, IX("left_shoulder")] + 1.6 * (
+        k[30, IX("left_elbow")] - k[30, IX("left_shoulder")])
+    k[30, IX("left_wrist")] = k[30, IX("left_elbow")] + (0.0, 0.2, -0.15)
+    # frame 45: the left wrist jumps 0.4 m and is back the next frame (bone kept: the forearm
+    # rotates about the elbow)
+    elbow = k[45, IX("left_elbow")]
+    k[45, IX("left_wrist")] = elbow + (0.0, -0.2, 0.15)
+    flagged = implausible_frames(k, np.arange(len(k)))
+    assert np.flatnonzero(flagged).tolist() == [10, 30, 45]
+
+
+def test_disabled_and_config_errors() -> None:
+    k = arms()
+    k[5, IX("right_wrist")] = k[5, IX("right_shoulder")]
+    assert not implausible_frames(k, np.arange(60), PlausibilityConfig(enabled=False)).any()
+    with pytest.raises(ConfigError, match="jump_window"):
+        PlausibilityConfig(jump_window=4)
+
+
+def test_degenerate_zero_length_bones_are_left_to_normalisation() -> None:
+    assert not implausible_frames(np.zeros((20, 12, 3)), np.arange(20)).any()
