@@ -71,8 +71,8 @@ _FEATURE_PARTS = (
     ("y", "features", 1, 3, "dimensionless", "normalised y (method: see `method`)"),
     ("z", "features", 2, 3, "dimensionless", "normalised z (method: see `method`)"),
 )
-_POSE_KEEP = ("show", "video_id", "clip_id", "frame", "time_s", "role", "track_id", "speaking",
-              "swap_repaired", "source")
+_POSE_KEEP = ("show", "video_id", "clip_id", "frame", "time_s", "role", "track_id", "shot",
+              "speaking", "swap_repaired", "implausible", "source")
 _FEATURE_KEEP = ("method", "show", "video_id", "clip_id", "frame", "time_s", "role", "speaking",
                  "theta", "valid", "flags", "stats_id")
 

@@ -13,6 +13,12 @@ depends on how busy the machine is, wall-clock frames/s does (2 cores shared wit
 
 Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`:
 the best of --repeat runs (the first run of a process also starts the worker server, ~1-2 s).
+
+With --before-after, at 640x360 it also runs the stage with camera-cut detection and the
+plausibility check off (`fps_640x360_before`) interleaved with the default stage
+(`fps_640x360_after`), and scores the implausible flag against the generator's truth: of the
+frames whose 2D elbow or wrist error exceeds 0.3 shoulder widths, the share flagged
+(`implausible_recall`), and of the other frames, the share flagged (`implausible_false_rate`).
 """
 
 from __future__ import annotations
@@ -74,7 +80,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=PoseStageConfig().workers)
     parser.add_argument("--baseline", action="store_true", help="also time the plain loop")
     parser.add_argument("--repeat", type=int, default=3, help="runs per resolution (best kept)")
+    parser.add_argument("--before-after", action="store_true",
+                        help="640x360 only: cut detection + plausibility off vs on, and the "
+                             "implausible flag scored against the truth")
     args = parser.parse_args()
+    if args.before_after:
+        before_after(args)
+        return
 
     from tasks.sources.synth_show import read_truth
     from tasks.sources.synth_show.tables import clip_rows
@@ -116,6 +128,82 @@ def main() -> None:
         results[name] = best.frames_decoded / best.seconds
     print(f"RESULT fps_1280x720={results['1280x720']:.1f} fps")
     print(f"RESULT fps_640x360={results['640x360']:.1f} fps")
+
+
+def flag_scores(poses, truth) -> tuple[float, float, int, int]:
+    """(recall on bad frames, false-flag rate on good frames, n bad, n good) of `implausible`.
+
+    A frame-person is bad when its 2D elbow or wrist lies more than 0.3 shoulder widths from
+    the truth (after removing each joint's constant offset: MediaPipe marks joints a few pixels
+    above the centres the truth uses).
+    """
+    import numpy as np
+    import polars as pl
+
+    from storage_schemas.core.skeleton import SKELETON
+
+    joints = [SKELETON.index(f"{s}_{j}") for s in ("left", "right") for j in ("elbow", "wrist")]
+    ls, rs = SKELETON.index("left_shoulder"), SKELETON.index("right_shoulder")
+    bad_all, flag_all = [], []
+    for index, role in enumerate(("host", "guest")):
+        rows = poses.filter(pl.col("role") == role).sort("frame")
+        if rows.height == 0:
+            continue
+        ours = np.stack(rows["keypoints_2d"].to_numpy()).reshape(-1, 12, 2)
+        gt = truth.arrays["keypoints_2d"][rows["frame"].to_numpy(), index]
+        width = np.linalg.norm(gt[:, ls] - gt[:, rs], axis=-1)[:, None]
+        diff = ours[:, joints] - gt[:, joints]
+        diff = diff - np.median(diff, axis=0)  # the constant marking offset
+        error = np.linalg.norm(diff, axis=-1) / np.maximum(width, 1e-6)
+        bad_all.append((error > 0.3).any(axis=1))
+        flag_all.append(rows["implausible"].to_numpy().astype(bool))
+    bad, flag = np.concatenate(bad_all), np.concatenate(flag_all)
+    recall = float(flag[bad].mean()) if bad.any() else float("nan")
+    false_rate = float(flag[~bad].mean()) if (~bad).any() else float("nan")
+    return recall, false_rate, int(bad.sum()), int((~bad).sum())
+
+
+def before_after(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
+    from tasks.pose.plausibility import PlausibilityConfig
+    from tasks.pose.shots import ShotConfig
+    from tasks.sources.synth_show import read_truth
+    from tasks.sources.synth_show.tables import clip_rows
+
+    ensure_pose_bundle()
+    after = PoseStageConfig(workers=args.workers)
+    before = replace(after, shots=ShotConfig(detect_cuts=False),
+                     plausibility=PlausibilityConfig(enabled=False))
+    print(f"# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; "
+          f"workers={after.workers}")
+    files = episode(640, 360, 600.0, args.seconds)
+    truth = read_truth(files.folder)
+    fps: dict[str, list[float]] = {"before": [], "after": []}
+    scores = None
+    for _ in range(args.repeat):
+        for name, config in (("before", before), ("after", after)):
+            with tempfile.TemporaryDirectory() as root:
+                settings = Settings(data_root=root)
+                register_video(settings, "bench", files.video_id, files.video)
+                io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
+                                   video_id=files.video_id)
+                result = estimate_video_poses("bench", files.video_id, settings, config)
+                if name == "after" and scores is None:
+                    scores = flag_scores(io.read("poses", settings, show="bench",
+                                                 video_id=files.video_id), truth)
+            fps[name].append(result.frames_decoded / result.seconds)
+            print(f"# 640x360 {name}: {result.frames_decoded / result.seconds:.1f} fps, "
+                  f"{1000 * result.cpu_s / result.frames_decoded:.1f} ms CPU/frame, "
+                  f"{result.clips_kept}/{result.clips_judged} clips kept, load average "
+                  f"{os.getloadavg()[0]:.1f}", flush=True)
+    assert scores is not None
+    recall, false_rate, n_bad, n_good = scores
+    print(f"# implausible flag: {n_bad} bad frame-persons, {n_good} good")
+    print(f"RESULT implausible_recall={recall:.3f}")
+    print(f"RESULT implausible_false_rate={false_rate:.4f}")
+    print(f"RESULT fps_640x360_before={max(fps['before']):.1f} fps")
+    print(f"RESULT fps_640x360_after={max(fps['after']):.1f} fps")
 
 
 if __name__ == "__main__":
