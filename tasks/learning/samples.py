@@ -53,6 +53,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 from prefect import get_run_logger, task
+from prefect.cache_policies import NO_CACHE
 from tqdm import tqdm
 
 from storage_schemas import get_table, io, views
@@ -62,9 +63,10 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, WORD_DIM
 from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, ROLES
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
 from tasks.gesture.packing import pack_steps
-from tasks.learning.word_vectors import WordLookup, WordModel, load_word_lookup
+from tasks.learning.word_vectors import WordLookup, WordModel, load_word_lookup, located
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +123,7 @@ class SamplesResult:
     counts: tuple[SampleCount, ...]
     partitions_written: int
     partitions_deleted: int
+    written: tuple[io.WriteResult, ...] = ()  # the partitions replaced (the cache's outputs)
 
     @property
     def total(self) -> int:
@@ -180,6 +183,35 @@ def words_in_window(midpoints_s: np.ndarray, start_frame: int, n_steps: int) -> 
     lo = start_frame / FPS
     hi = (start_frame + n_steps * FRAMES_PER_STEP) / FPS
     return np.flatnonzero((midpoints_s >= lo) & (midpoints_s < hi))
+
+
+@dataclass(frozen=True, eq=False)
+class WindowWords:
+    """The words of one window as a model takes them (paper V-A: at most 7 words per window)."""
+
+    indices: np.ndarray  # (k,) indices of the kept words into the clip's word list, k <= 7
+    n_spoken: int  # words whose midpoint lies in the window (before the cut to 7)
+    vectors: np.ndarray  # (7, 360) float32, zero-padded
+    mask: np.ndarray  # (7,) True for a real word
+    oov: np.ndarray  # (7,) True for a word the word model did not know
+
+
+def window_words(vectors: np.ndarray, oov: np.ndarray, midpoints_s: np.ndarray,
+                 start_frame: int, n_steps: int) -> WindowWords:
+    """The one word assignment of samples and synthesis: a word belongs to the window its
+    midpoint falls in; the first 7 (in time order) are kept.
+
+    `vectors` (n, 360) / `oov` (n,) embed the clip's words in time order, `midpoints_s` (n,)
+    their midpoints on the same clock as `start_frame / FPS`.
+    """
+    spoken = words_in_window(midpoints_s, start_frame, n_steps)
+    kept = spoken[:MAX_STEPS]
+    word_vectors = np.zeros((MAX_STEPS, WORD_DIM), dtype=np.float32)
+    word_vectors[: len(kept)] = vectors[kept]
+    oov_mask = np.zeros(MAX_STEPS, dtype=bool)
+    oov_mask[: len(kept)] = oov[kept]
+    return WindowWords(kept, len(spoken), word_vectors, np.arange(MAX_STEPS) < len(kept),
+                       oov_mask)
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,15 +304,10 @@ def clip_samples(
         for run_start, run_stop in split_at_shots(usable_runs(needs[kind]), frames.shot):
             first = frames.first_frame
             for start, n_steps in windows_in_run(first + run_start, first + run_stop, config):
-                spoken = words_in_window(midpoints, start, n_steps)
-                if len(spoken) < min_words[kind]:
+                chosen = window_words(vectors, oov, midpoints, start, n_steps)
+                if chosen.n_spoken < min_words[kind]:
                     continue
-                kept = spoken[:MAX_STEPS]
-                word_vectors = np.zeros((MAX_STEPS, WORD_DIM), dtype=np.float32)
-                word_vectors[: len(kept)] = vectors[kept]
-                word_mask = np.arange(MAX_STEPS) < len(kept)
-                oov_mask = np.zeros(MAX_STEPS, dtype=bool)
-                oov_mask[: len(kept)] = oov[kept]
+                kept = chosen.indices
                 speaker_steps, step_mask = frames.steps(speaker, start, n_steps)
                 if kind == "listening":
                     target, _ = frames.steps(listener, start, n_steps)
@@ -297,8 +324,9 @@ def clip_samples(
                     "split": context.split, "speaker_role": speaker,
                     "target_role": listener if kind == "listening" else speaker,
                     "words": [tokens[i] for i in kept], "n_words": len(kept),
-                    "n_words_spoken": len(spoken), "n_steps": n_steps,
-                    "word_vectors": word_vectors, "word_mask": word_mask, "oov_mask": oov_mask,
+                    "n_words_spoken": chosen.n_spoken, "n_steps": n_steps,
+                    "word_vectors": chosen.vectors, "word_mask": chosen.mask,
+                    "oov_mask": chosen.oov,
                     "input_steps": inputs, "target_steps": target, "step_mask": step_mask,
                     "word_model_id": context.word_model_id,
                 })
@@ -384,7 +412,7 @@ def build_samples(
 ) -> SamplesResult:
     """Write the show's samples for every configured method and kind; return the counts."""
     check_word_model(word_model, config)
-    lookup = load_word_lookup(word_model)
+    lookup = load_word_lookup(located(word_model, settings))
     clips_all = views.clip_status(settings).filter(pl.col("show") == show).collect()
     if clips_all.is_empty():
         raise InputError(f"show {show!r} has no clips: run the segmentation stage first")
@@ -398,7 +426,7 @@ def build_samples(
             )
     counts: dict[tuple[str, str, str], int] = {}
     current: set[tuple[str, str, str]] = set()  # (method, kind, video_id) written now
-    written = 0
+    written: list[io.WriteResult] = []
     for video_id in tqdm(videos, desc=f"samples {show}", unit="video", disable=None):
         split = split_of(video_id, config.split)
         clips = clips_all.filter(pl.col("video_id") == video_id)
@@ -413,9 +441,8 @@ def build_samples(
                 key = (method, kind, split)
                 counts[key] = counts.get(key, 0) + table.num_rows
                 if table.num_rows:
-                    io.write_partition(SAMPLES, table, settings, method=method, kind=kind,
-                                       show=show, video_id=video_id)
-                    written += 1
+                    written.append(io.write_partition(SAMPLES, table, settings, method=method,
+                                                      kind=kind, show=show, video_id=video_id))
                     current.add((method, kind, video_id))
     stale = {p for p in _existing_partitions(settings, show)
              if p[0] in config.methods and p[1] in config.kinds and p not in current}
@@ -425,15 +452,58 @@ def build_samples(
     return SamplesResult(
         show=show, word_model_id=word_model.model_id,
         counts=tuple(SampleCount(m, k, s, n) for (m, k, s), n in sorted(counts.items())),
-        partitions_written=written, partitions_deleted=len(stale),
+        partitions_written=len(written), partitions_deleted=len(stale), written=tuple(written),
     )
 
 
-@task(name="build_samples", retries=2, retry_delay_seconds=[1, 10],
+@dataclass(frozen=True)
+class UsableClips:
+    """How many of a show's clips both stages kept, and why the others were dropped."""
+
+    show: str
+    clips: int
+    usable: int
+    drop_reasons: tuple[tuple[str, int], ...]  # (reason, clips), most frequent first
+
+    def message(self) -> str:
+        reasons = ", ".join(f"{reason}: {n}" for reason, n in self.drop_reasons) or "none"
+        return (f"show {self.show}: {self.usable} of {self.clips} clips usable; dropped: "
+                f"{reasons}")
+
+
+def usable_clips(settings: Settings, show: str) -> UsableClips:
+    """The show's usable clips (kept by the speaker and pose stages) and the drop reasons."""
+    status = views.clip_status(settings).filter(pl.col("show") == show).collect()
+    reason = (pl.when(~pl.col("kept")).then(pl.col("drop_reason"))
+              .otherwise(pl.col("pose_drop_reason").fill_null("not judged by the pose stage")))
+    dropped = (status.filter(~pl.col("usable")).select(reason.alias("reason"))
+               .group_by("reason").len().sort(["len", "reason"], descending=[True, False]))
+    return UsableClips(show, status.height, int(status.get_column("usable").sum()),
+                       tuple((r, int(n)) for r, n in dropped.iter_rows()))
+
+
+@task(name="count_usable_clips", retry_condition_fn=transient_only, retries=2,
+      retry_delay_seconds=[1, 10], cache_policy=NO_CACHE)
+def count_usable_clips(settings: Settings, show: str) -> UsableClips:
+    """Stage: are there clips to learn from? All dropped is a warning with the reasons."""
+    result = usable_clips(settings, show)
+    if result.usable:
+        get_run_logger().info(result.message())
+    else:
+        get_run_logger().warning("%s: nothing to learn from, the show-level stages are "
+                                 "skipped", result.message())
+    return result
+
+
+def remove_samples(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's samples, every method and kind at once; rows removed."""
+    return io.delete_where(SAMPLES, settings, show=show, video_id=video_id)
+
+
+@task(name="build_samples", retry_condition_fn=transient_only,
+      retries=2, retry_delay_seconds=[1, 10],
       **stage_cache(tables={"clips": ("show",), "clip_poses": ("show",), "words": ("show",),
-                            "poses_normalized": ("show",), "poses": ("show",)},
-                    code=("tasks.learning.word_vectors", "tasks.gesture.packing",
-                          "storage_schemas.samples")))
+                            "poses_normalized": ("show",), "poses": ("show",)}))
 def build_samples_task(
     settings: Settings, show: str, word_model: WordModel, config: SampleConfig = SampleConfig()
 ) -> SamplesResult:

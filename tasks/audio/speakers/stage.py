@@ -16,10 +16,7 @@ from tasks.audio.speakers.enrollment import embed_enrollment, load_enrollment
 from tasks.audio.speakers.segment import segment_audio
 from tasks.audio.speakers.turns import Turn
 from tasks.core.caching import stage_cache
-
-# Every module of the package is part of the stage's code version (tasks/core/caching.py).
-CODE_MODULES = tuple(f"tasks.audio.speakers.{m}" for m in (
-    "config", "embedders", "speech", "clustering", "turns", "enrollment", "segment"))
+from tasks.core.retries import transient_only
 
 DROP_OTHER = "a third voice (neither host nor guest)"
 
@@ -57,6 +54,11 @@ def write_clips(show: str, video_id: str, rows: Sequence[dict[str, object]] | ob
     return io.write_partition("clips", rows, settings, show=show, video_id=video_id)
 
 
+def remove_clips(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's clips (one commit); rows removed."""
+    return io.delete_where("clips", settings, show=show, video_id=video_id)
+
+
 def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav: np.ndarray,
                   models: SpeakerModels, config: SegmentationConfig) -> list[dict[str, object]]:
     """The `clips` rows of one video."""
@@ -66,8 +68,9 @@ def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav:
     return clip_rows(show, video_id, turns, config)
 
 
-@task(name="segment_speakers", retries=1, retry_delay_seconds=[5],
-      **stage_cache(files=("audio_path", "enrollment_path"), code=CODE_MODULES))
+@task(name="segment_speakers", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5],
+      **stage_cache(files=("audio_path", "enrollment_path")))
 def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path: str,
                      enrollment_span: tuple[float, float] | None,
                      config: SegmentationConfig, settings: Settings) -> io.WriteResult:
