@@ -25,16 +25,18 @@ from flows.reporting import (
     publish_summary,
     row_outcomes,
 )
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from storage_schemas.core.settings import Settings
 from tasks.audio.decode import decode_audio
 from tasks.audio.speakers import segment_speakers
 from tasks.audio.transcripts import transcribe
 from tasks.core.locks import show_build_slot
+from tasks.core.naming import flow_run_name
 from tasks.gesture.normalize import NormalizeConfig, normalize_poses
 from tasks.learning.samples import SampleConfig, build_samples_task, count_usable_clips
 from tasks.learning.word_vectors import WordVectorConfig, train_word_vectors_task
 from tasks.pose.stage import PoseStageConfig, estimate_poses
+from tasks.report.dataset import dataset_report
 from tasks.sources.download import download, list_sources, write_videos
 from tasks.sources.manifest import ShowManifest
 from tasks.sources.plan import load_manifest, merge_sources, plan_videos, synth_configs
@@ -93,7 +95,7 @@ def build_show_tables(show: str, settings: Settings, configs: ShowConfigs) -> li
             *outcomes("build_samples", [show], [samples])]
 
 
-@flow(name="build-dataset", task_runner=default_task_runner())
+@flow(name="build-dataset", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def build_dataset(manifest: str, data_root: str | None = None,
                   configs: ShowConfigs = DEFAULT_CONFIGS,
                   fail_on_branch_error: bool = True,
@@ -105,7 +107,8 @@ def build_dataset(manifest: str, data_root: str | None = None,
     """
     settings = resolve_settings(data_root)
     show = load_manifest(manifest)
-    with show_build_slot(settings, show.name, wait_for_other_build_s, get_run_logger()):
+    with show_build_slot(settings, show.name, wait_for_other_build_s, get_run_logger()), \
+            results_under_data_root(settings):
         records = build_show(show, settings, configs)
         counts = publish_summary("build-dataset", records, settings, show=show.name)
     summary = BuildSummary(show.name, tuple(records), counts)
@@ -167,4 +170,6 @@ def build_show(show: ShowManifest, settings: Settings, configs: ShowConfigs) -> 
     else:
         records += [Outcome(stage, name, "Skipped", True, usable.message())
                     for stage in SHOW_STAGES]
+    # The dataset report (HTML with pictures), linked from an artifact on this run.
+    records += outcomes("dataset_report", [name], [dataset_report.submit(name, settings)])
     return records

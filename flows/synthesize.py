@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from prefect import flow
 
-from flows.runtime import resolve_settings
+from flows.runtime import resolve_settings, results_under_data_root
 from storage_schemas import layout
 from storage_schemas.core.vocab import LISTENING, SPEAKING
+from tasks.core.naming import flow_run_name
 from tasks.motion.champion import load_model
 from tasks.motion.publish import publish_synthesis
 from tasks.motion.scenes import listen_scene_task, text_scene_task
@@ -20,16 +21,18 @@ from tasks.motion.synthesize import SynthesisConfig, SynthesisResult, synthesize
 DEFAULT_TEXT = "so tell me about the big show you did last week"
 
 
-@flow(name="synthesize")
+@flow(name="synthesize", flow_run_name=flow_run_name)
 def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
                name: str = "text", model: str = "champion", data_root: str | None = None,
                config: SynthesisConfig | None = None) -> SynthesisResult:
     """Speak `text` (speaking model) or reply to clip `listen_to` (listening model)."""
     settings = resolve_settings(data_root)
-    loaded = load_model(settings, LISTENING if listen_to else SPEAKING, model)
-    scene = listen_scene_task(settings, listen_to, loaded) if listen_to else \
-        text_scene_task(text or DEFAULT_TEXT, loaded)
-    out_dir = settings.local_path(layout.SYNTHESIS_DIR, layout.validate_id(name, "synthesis name"))
-    result = synthesize_task(scene, str(out_dir), config)
-    publish_synthesis(settings, scene, loaded, name, result)
-    return result
+    with results_under_data_root(settings):
+        loaded = load_model(settings, LISTENING if listen_to else SPEAKING, model)
+        scene = listen_scene_task(settings, listen_to, loaded) if listen_to else \
+            text_scene_task(text or DEFAULT_TEXT, loaded)
+        out_dir = settings.local_path(layout.SYNTHESIS_DIR,
+                                      layout.validate_id(name, "synthesis name"))
+        result = synthesize_task(scene, str(out_dir), config)
+        publish_synthesis(settings, scene, loaded, name, result)
+        return result

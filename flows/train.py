@@ -12,9 +12,10 @@ from itertools import product
 from prefect import flow
 
 from flows.reporting import Outcome, outcomes, publish_summary, raise_if_failed
-from flows.runtime import default_task_runner, resolve_settings
+from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import KINDS
+from tasks.core.naming import flow_run_name
 from tasks.learning.train import TrainConfig, TrainResult, train_model
 
 DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare
@@ -33,14 +34,15 @@ def train_models(settings: Settings, show: str, kinds: tuple[str, ...], methods:
     return results, records
 
 
-@flow(name="train", task_runner=default_task_runner())
+@flow(name="train", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def train(show: str = "synth", data_root: str | None = None,
           kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
           learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG
           ) -> list[TrainResult]:
     """Train listening and speaking models of one show; returns the models that trained."""
     settings = resolve_settings(data_root)
-    results, records = train_models(settings, show, kinds, methods, learning_target, config)
-    publish_summary("train", records, settings, show=show)
-    raise_if_failed("train", records)
-    return [r for r in results if r is not None]
+    with results_under_data_root(settings):
+        results, records = train_models(settings, show, kinds, methods, learning_target, config)
+        publish_summary("train", records, settings, show=show)
+        raise_if_failed("train", records)
+        return [r for r in results if r is not None]

@@ -25,6 +25,7 @@ import numpy as np
 from storage_schemas.core.skeleton import FPS
 from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
+from tasks.pose.native_log import filtered_native_stderr
 from tasks.pose.shots import SHOT_THUMBNAIL_WIDTH, CutDetector, ShotConfig
 
 T = TypeVar("T")
@@ -137,7 +138,9 @@ def estimate_range(job: RangeJob) -> RangeResult:
     decoded = sample_frames(job.media_path, FrameRange(job.frames.first - lead_in,
                                                        job.frames.stop),
                             max_width=job.estimator.inference_width)
-    with MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
+    # MediaPipe/LiteRT write ~45 informational lines per landmarker to fd 2 (native_log.py).
+    with filtered_native_stderr(), \
+            MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
         for frame, rgb in prefetch(decoded):
             if cuts is not None:
                 cuts.add(frame, colour_thumbnail(rgb))
