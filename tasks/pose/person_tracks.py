@@ -46,6 +46,10 @@ class TrackingConfig:
     # Tracks that never overlap in time and whose mean torso centres are closer than this
     # (frame widths) are the same person found again.
     merge_distance: float = 0.15
+    # An identity whose median torso is smaller than this fraction of the largest regular
+    # identity's (present in >= 20% of frames) is a background figure (audience, passers-by):
+    # it is never the host or the guest and never counts as a third person.
+    background_size_ratio: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.max_jump <= 1:
@@ -54,6 +58,9 @@ class TrackingConfig:
             raise ConfigError(f"max_gap_frames must be >= 0, got {self.max_gap_frames}")
         if not 0 <= self.merge_distance <= 1:
             raise ConfigError(f"merge_distance must lie in [0, 1], got {self.merge_distance}")
+        if not 0 <= self.background_size_ratio <= 1:
+            raise ConfigError(f"background_size_ratio must lie in [0, 1], got "
+                              f"{self.background_size_ratio}")
 
 
 @dataclass(frozen=True)
@@ -66,11 +73,48 @@ class RoleTracks:
     guest_track: int
     swap_repaired: np.ndarray  # (T,) bool: host and guest were swapped back in this frame
     n_tracks: int  # identities found (more than 2: extra people or spurious detections)
+    # Per frame, the host's / guest's identity (unique across the clip's shots); None: the
+    # constant host_track / guest_track (one shot)
+    host_tracks: np.ndarray | None = None
+    guest_tracks: np.ndarray | None = None
+
+    def track_of(self, role: str) -> np.ndarray:
+        """(T,) the identity of `role` in every frame."""
+        per_frame = self.host_tracks if role == "host" else self.guest_tracks
+        if per_frame is not None:
+            return per_frame
+        constant = self.host_track if role == "host" else self.guest_track
+        return np.full(len(self.host), constant, dtype=np.int64)
 
     @property
     def both(self) -> np.ndarray:
         """(T,) bool: both people present."""
         return (self.host != MISSING) & (self.guest != MISSING)
+
+
+def torso_sizes(found: Detections, aspect: float) -> np.ndarray:
+    """(P,) shoulder-midpoint to hip-midpoint distance in frame widths: how big a person looks."""
+    scale = np.array([1.0, aspect], np.float32)
+    shoulders = found.landmarks[:, [_TORSO[0], _TORSO[1]]].mean(axis=1) * scale
+    hips = found.landmarks[:, [_TORSO[2], _TORSO[3]]].mean(axis=1) * scale
+    return np.linalg.norm(shoulders - hips, axis=-1)
+
+
+def background_people(ids: list[np.ndarray], sizes: list[np.ndarray], ratio: float
+                      ) -> set[int]:
+    """Identities much smaller than the main people (median torso < ratio x the largest)."""
+    frames_of: dict[int, int] = {}
+    seen: dict[int, list[float]] = {}
+    for frame_ids, frame_sizes in zip(ids, sizes, strict=True):
+        for k, size in zip(frame_ids.tolist(), frame_sizes.tolist(), strict=True):
+            frames_of[k] = frames_of.get(k, 0) + 1
+            seen.setdefault(k, []).append(size)
+    if not seen:
+        return set()
+    median = {k: float(np.median(v)) for k, v in seen.items()}
+    regular = [k for k in seen if frames_of[k] >= 0.2 * len(ids)] or list(seen)
+    largest = max(median[k] for k in regular)
+    return {k for k in seen if median[k] < ratio * largest}
 
 
 def torso_centres(found: Detections, aspect: float) -> np.ndarray:
@@ -165,9 +209,12 @@ def assign_roles(
     n_people = int(counts.size)
     if n_people == 0:
         return RoleTracks(host, guest, MISSING, MISSING, swapped, 0)
-    ranked = sorted(range(n_people), key=lambda p: (-counts[p], p))
+    background = background_people(ids, [torso_sizes(f, aspect) for f in frames],
+                                   config.background_size_ratio)
+    ranked = sorted((p for p in range(n_people) if p not in background),
+                    key=lambda p: (-counts[p], p))
     first = ranked[0]
-    second = ranked[1] if n_people > 1 else MISSING
+    second = ranked[1] if len(ranked) > 1 else MISSING
 
     # Which of the two is on the host side, by majority over the frames they share.
     left_votes = 0
@@ -195,3 +242,36 @@ def assign_roles(
                 host[t], guest[t] = guest[t], host[t]
                 swapped[t] = True
     return RoleTracks(host, guest, host_track, guest_track, swapped, n_people)
+
+
+def assign_roles_by_shot(
+    frames: list[Detections], runs: list[tuple[int, int]], aspect: float, host_side: HostSide,
+    config: TrackingConfig, skip: frozenset[int] = frozenset(),
+) -> RoleTracks:
+    """`assign_roles` on each shot of a clip on its own: no identity crosses a camera cut.
+
+    runs: the shots as [a, b) positions into `frames` (tasks.pose.shots.shot_runs); runs whose
+    position in `runs` is in `skip` (too short to use) get nobody. Identities are numbered
+    across the clip (a shot's tracks follow the previous shots').
+    """
+    n = len(frames)
+    host = np.full(n, MISSING, dtype=np.int64)
+    guest = np.full(n, MISSING, dtype=np.int64)
+    host_tracks = np.full(n, MISSING, dtype=np.int64)
+    guest_tracks = np.full(n, MISSING, dtype=np.int64)
+    swapped = np.zeros(n, dtype=bool)
+    offset = 0
+    for position, (a, b) in enumerate(runs):
+        if position in skip:
+            continue
+        piece = assign_roles(frames[a:b], aspect, host_side, config)
+        host[a:b], guest[a:b], swapped[a:b] = piece.host, piece.guest, piece.swap_repaired
+        for role, out in (("host", host_tracks), ("guest", guest_tracks)):
+            track = piece.host_track if role == "host" else piece.guest_track
+            out[a:b] = MISSING if track == MISSING else track + offset
+        offset += piece.n_tracks
+    first_host = host_tracks[host_tracks != MISSING]
+    first_guest = guest_tracks[guest_tracks != MISSING]
+    return RoleTracks(host, guest, int(first_host[0]) if len(first_host) else MISSING,
+                      int(first_guest[0]) if len(first_guest) else MISSING, swapped, offset,
+                      host_tracks, guest_tracks)
