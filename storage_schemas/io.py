@@ -203,8 +203,20 @@ def _table_uri(settings: Settings, spec: TableSpec) -> str:
 
 
 # One DeltaTable per table and thread, brought up to date before each use (a log listing,
-# ~0.2 ms) instead of replaying the log on every read (~3 ms).
+# ~0.2 ms) instead of replaying the log on every read (~3 ms). Only for local roots, where the
+# table's first commit file tells a table that was removed and created again (rm -rf tables,
+# then a rebuild) from the one cached: `update_incremental` alone would keep the old table's
+# files, since it only looks for versions after the cached one.
 _OPEN = threading.local()
+
+
+def _first_commit(uri: str) -> tuple[int, int] | None:
+    """(mtime_ns, size) of the table's version-0 commit file, or None when it is not there."""
+    try:
+        stat = (Path(uri) / "_delta_log" / f"{0:020d}.json").stat()
+    except OSError:
+        return None
+    return stat.st_mtime_ns, stat.st_size
 
 
 def _open(settings: Settings, spec: TableSpec, version: int | None = None) -> Any:
@@ -213,13 +225,17 @@ def _open(settings: Settings, spec: TableSpec, version: int | None = None) -> An
     from deltalake.exceptions import TableNotFoundError
 
     uri = _table_uri(settings, spec)
-    cache: dict[str, Any] = _OPEN.__dict__.setdefault("tables", {})
-    if version is None and uri in cache:
+    cacheable = version is None and settings.local_root is not None
+    cache: dict[str, tuple[Any, tuple[int, int] | None]] = _OPEN.__dict__.setdefault("tables", {})
+    if cacheable and uri in cache:
+        delta, first = cache[uri]
         try:
-            cache[uri].update_incremental()
-            return cache[uri]
+            if first is not None and _first_commit(uri) == first:
+                delta.update_incremental()
+                return delta
         except Exception:  # the table was removed or replaced under us: open it afresh
-            del cache[uri]
+            pass
+        del cache[uri]
     try:
         delta = DeltaTable(uri, version=version, storage_options=storage_options(settings))
     except TableNotFoundError:
@@ -227,8 +243,8 @@ def _open(settings: Settings, spec: TableSpec, version: int | None = None) -> An
             raise StorageError(f"table {spec.name} has no version {version} under "
                                f"{settings.data_root}") from None
         return None
-    if version is None:
-        cache[uri] = delta
+    if cacheable:
+        cache[uri] = (delta, _first_commit(uri))
     return delta
 
 

@@ -318,3 +318,14 @@ def test_skeleton_tree_matches_the_paper() -> None:
     mirrored = [SKELETON.names[i] for i in SKELETON.mirror_indices]
     assert mirrored[SKELETON.index("left_wrist")] == "right_wrist"
     assert mirrored[SKELETON.index("neck")] == "neck"
+
+
+def test_a_table_deleted_from_disk_and_written_anew_is_read_afresh(settings: Settings) -> None:
+    """`rm -rf <root>/tables` under a running process: the per-thread DeltaTable it kept must
+    not be reused (its log restarts at version 0, which update_incremental cannot see)."""
+    spec = TABLES["clips"]
+    for n in (3, 4):
+        io.write_partition(spec, valid_rows(spec, n), settings, **partition_of(spec))
+    shutil.rmtree(Path(settings.data_root) / "tables")
+    io.write_partition(spec, valid_rows(spec, 2), settings, **partition_of(spec))
+    assert io.read("clips", settings).height == 2
