@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import json
 import logging
 import os
@@ -33,13 +32,12 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS
 from tasks.core import mlflow_store
-from tasks.core.caching import canonical
+from tasks.core.caching import canonical, code_version
 from tasks.learning.determinism import deterministic, seeded_global_rng
 from tasks.learning.sample_sets import SampleSet
 
 log = logging.getLogger(__name__)
 
-CODE_MODULES = ("models.fgd", "tasks.learning.fgd")
 WEIGHTS_FILE = "autoencoder.pt"
 RECORD_FILE = "autoencoder.json"
 
@@ -85,8 +83,7 @@ def autoencoder_key(train_set: SampleSet, config: FgdConfig) -> str:
     digest = hashlib.sha256(train_set.target_steps.contiguous().numpy().tobytes())
     digest.update(train_set.step_mask.contiguous().numpy().tobytes())
     digest.update(json.dumps(canonical(config), sort_keys=True).encode())
-    for name in CODE_MODULES:
-        digest.update(Path(importlib.import_module(name).__file__).read_bytes())
+    digest.update(code_version(__name__).encode())  # this module's import closure (models.fgd)
     return digest.hexdigest()[:16]
 
 
