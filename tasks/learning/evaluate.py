@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -389,38 +389,29 @@ def table_learning_targets(results: Sequence[EvaluationResult]) -> list[dict[str
     return rows
 
 
-def table_keypoint_vectors(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
-    """Table IV: per keypoint vector L and S_c of each model (paper's setting preferred)."""
-    rows = []
+def _preferred_runs(results: Sequence[EvaluationResult]) -> Iterator[EvaluationResult]:
+    """Per show and model, the run of the paper's setting (learning target, then method)."""
     for show in dict.fromkeys(r.show for r in results):
         for kind in KINDS:
             runs = [r for r in results if r.show == show and r.kind == kind]
             by_target = _pick(runs, TARGET_PREFERENCE, "learning_target")
-            if by_target is None:
-                continue
-            run = _pick([r for r in runs if r.learning_target == by_target.learning_target],
-                        METHOD_PREFERENCE, "method")
-            for row in keypoint_rows(run):
-                rows.append({"dataset": show, "model": kind, "method": run.method,
-                             "learning target": run.learning_target, **row})
-    return rows
+            if by_target is not None:
+                yield _pick([r for r in runs if r.learning_target == by_target.learning_target],
+                            METHOD_PREFERENCE, "method")
+
+
+def table_keypoint_vectors(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
+    """Table IV: per keypoint vector L and S_c of each model (paper's setting preferred)."""
+    return [{"dataset": run.show, "model": run.kind, "method": run.method,
+             "learning target": run.learning_target, **row}
+            for run in _preferred_runs(results) for row in keypoint_rows(run)]
 
 
 def table_distribution(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
     """Beyond the paper: L, S_c, FGD, diversity and motion statistics of every predictor and
     the truth, per show and model (the paper's setting preferred, as in Table IV)."""
-    rows = []
-    for show in dict.fromkeys(r.show for r in results):
-        for kind in KINDS:
-            runs = [r for r in results if r.show == show and r.kind == kind]
-            by_target = _pick(runs, TARGET_PREFERENCE, "learning_target")
-            if by_target is None:
-                continue
-            run = _pick([r for r in runs if r.learning_target == by_target.learning_target],
-                        METHOD_PREFERENCE, "method")
-            for row in summary_rows(run):
-                rows.append({"dataset": show, "model": kind, "method": run.method, **row})
-    return rows
+    return [{"dataset": run.show, "model": run.kind, "method": run.method, **row}
+            for run in _preferred_runs(results) for row in summary_rows(run)]
 
 
 def build_tables(results: Sequence[EvaluationResult]) -> dict[str, tuple[str, list[dict]]]:
