@@ -73,12 +73,21 @@ def _incomplete(path: Path) -> bool:
     """
     from mlflow.store.db.utils import _get_latest_schema_revision
 
-    db = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
+    # Read-write, not read-only: a process killed in the middle of a write (a training run
+    # logging its metrics, kill -9) leaves a hot journal, which only a writable connection
+    # rolls back; a read-only one fails ("attempt to write a readonly database") although
+    # the store and its runs are intact. A store another process is writing waits (timeout).
+    db = sqlite3.connect(path, timeout=STORE_LOCK_TIMEOUT_S)
     try:
         tables = _tables(db)
         version = (db.execute("select version_num from alembic_version").fetchone()
                    if "alembic_version" in tables else None)
         runs = db.execute("select count(*) from runs").fetchone()[0] if "runs" in tables else 0
+    except sqlite3.OperationalError as exc:
+        # Locked, or unreadable for a reason of its own: never evidence that the store is
+        # half-made, so it is not moved aside (its runs would vanish from the user's view).
+        raise StorageError(f"MLflow store {path}: cannot read it ({exc}); if no other "
+                           "process is using it, check its permissions and rerun") from exc
     except sqlite3.DatabaseError:  # not even a database: a file cut short
         return True
     finally:

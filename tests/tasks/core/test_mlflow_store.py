@@ -106,6 +106,38 @@ def test_a_store_holding_runs_is_never_replaced(tmp_path: Path) -> None:
     assert not mlflow_store._incomplete(db)
 
 
+def test_a_store_whose_writer_was_killed_mid_write_keeps_its_runs(tmp_path: Path) -> None:
+    """kill -9 during a write (a training logging its metrics) leaves a hot journal; the next
+    process must roll it back and keep the store, not take it for a half-made one."""
+    settings = Settings(data_root=str(tmp_path / "data"))
+    # Each step in its own process, as in the field: this one never held the store open.
+    made = subprocess.run([sys.executable, "-c", SETUP + (
+        "print(mlflow_store.client(settings).create_run("
+        "mlflow_store.ensure_experiment(settings, 'synth')).info.run_id)\n"),
+        settings.data_root], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "MLFLOW_TRACKING_URI": ""})
+    assert made.returncode == 0, made.stderr[-3000:]
+    run_id = made.stdout.split()[-1]
+    db = mlflow_store.sqlite_path(settings.mlflow_tracking_uri)
+    assert db is not None
+    writer = subprocess.run([sys.executable, "-c", (
+        "import os, sqlite3, sys\n"
+        "db = sqlite3.connect(sys.argv[1])\n"
+        "db.execute('pragma cache_size = 1')\n"
+        "db.execute('begin')\n"
+        "for i in range(5000):\n"
+        "    db.execute('insert into params values (?, ?, ?)', (f'k{i}', 'x' * 200, sys.argv[2]))\n"
+        "os._exit(0)\n"), str(db), run_id], timeout=120)
+    assert writer.returncode == 0
+    assert db.with_name(db.name + "-journal").exists(), "no hot journal: the scenario is gone"
+    assert not mlflow_store._incomplete(db)
+    mlflow_store._READY.discard(db)  # as a fresh process: check the store again
+    mlflow_store.ensure_store(settings)
+    assert not list(db.parent.glob("mlflow.db.incomplete-*"))
+    again = mlflow_store.client(settings).get_run(run_id)
+    assert again.info.run_id == run_id and again.data.params == {}
+
+
 def test_garbage_in_place_of_the_store_is_moved_aside(tmp_path: Path) -> None:
     settings = Settings(data_root=str(tmp_path / "data"))
     db = mlflow_store.sqlite_path(settings.mlflow_tracking_uri)

@@ -210,8 +210,6 @@ KILL_CONFIG = TrainConfig(model=model_config(hidden_size=16), max_epochs=120, pa
 
 
 @pytest.mark.slow
-@pytest.mark.skip(reason="quarantined: on the merged tree the resumed run is not found in MLflow "
-                         "('Run with id=... not found'); resume-in-the-same-run to be fixed")
 def test_a_killed_training_resumes_from_its_last_epoch_in_the_same_run(settings):
     write_samples(settings, kinds=("speaking",), per_video=4)
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
