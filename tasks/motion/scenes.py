@@ -64,13 +64,49 @@ def sample_scene(settings: Settings, sample_id: str, model: RegisteredModel | No
     motions.append(Motion(f"ground truth ({row['target_role']})", truth))
     if model is not None:
         listening = row["kind"] == "listening"
-        steps = model.generator.generate(row["word_vectors"], row["word_mask"],
-                                         row["input_steps"] if listening else None,
-                                         row["step_mask"] if listening else None)
-        predicted = steps_to_vectors(steps, mask, method, stats)[: truth.shape[0]]
+        if listening:
+            require_training_statistics(settings, model, row["show"])
+        steps = _predict_sample(model, row)
+        predicted = steps_to_vectors(steps, mask, method,
+                                     model.generator.card.stats or stats)[: truth.shape[0]]
         motions.append(Motion(f"prediction ({model.label})", predicted, drives_robot=True))
     words = _clip_words(settings, row["clip_id"], row["start_s"], row["end_s"])
     return Scene(name=sample_id, motions=tuple(motions), words=words)
+
+
+def _predict_sample(model: RegisteredModel, row: dict) -> np.ndarray:
+    """The model's (7, 360) steps from a samples row's own inputs, in the model's lineage.
+
+    The row's word vectors are used as they are when the word model that embedded them is the
+    one the model was trained with; otherwise the row's words are embedded again with the
+    model's own vocabulary (the word vectors it was trained with travel with it), never fed
+    through another word model's space.
+    """
+    card = model.generator.card
+    listening = row["kind"] == "listening"
+    if card.word_model_id and row["word_model_id"] != card.word_model_id:
+        words = [w for w, real in zip(row["words"], row["word_mask"], strict=False) if real]
+        return model.generator.window(words, row["input_steps"] if listening else None,
+                                      row["step_mask"] if listening else None)
+    return model.generator.generate(row["word_vectors"], row["word_mask"],
+                                    row["input_steps"] if listening else None,
+                                    row["step_mask"] if listening else None)
+
+
+def require_training_statistics(settings: Settings, model: RegisteredModel, show: str) -> None:
+    """Refuse (InputError) to feed a global-method model motion normalised with statistics
+    other than those it was trained with (its card's), or when the show has none any more."""
+    card = model.generator.card
+    if card.method != "global" or card.stats is None:
+        return
+    now = global_stats(settings, show)
+    if now is None:
+        raise InputError(f"{model.label}: show {show} has no normalisation statistics any more "
+                         "(table normalization_stats); rebuild the show (`gesturebot build`)")
+    if not (np.allclose(now.k_min, card.stats.k_min) and np.allclose(now.k_max, card.stats.k_max)):
+        raise InputError(f"{model.label}: show {show}'s poses are now normalised with other "
+                         "global statistics than the model was trained with; retrain it on "
+                         "the current data (`gesturebot retrain`) or use a vector-method model")
 
 
 def _clip_poses(settings: Settings, clip_id: str, method: str) -> pl.DataFrame:
@@ -119,6 +155,7 @@ def listen_scene(settings: Settings, clip_id: str, model: RegisteredModel) -> Sc
         raise ConfigError(f"--listen-to needs a listening model, got {model.name}")
     generator = model.generator
     rows = _clip_poses(settings, clip_id, model.method)
+    require_training_statistics(settings, model, str(rows["show"][0]))
     speaker = _person(rows, True)
     frames = _features(speaker)
     start_s = float(speaker["time_s"][0])

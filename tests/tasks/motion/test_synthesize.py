@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 
 import av
@@ -226,6 +227,50 @@ def test_listen_scene_runs_the_model_window_by_window(settings):
     assert np.allclose(scene.motions[-1].vectors, scene.motions[0].vectors, atol=1e-6)
     # the second window has no words to embed
     assert fake.generator.vocabulary.calls == [["so", "big", "right"]]
+
+
+def _with_card(model: RegisteredModel, **changes) -> RegisteredModel:
+    import dataclasses
+
+    generator = model.generator
+    card = dataclasses.replace(generator.card, **changes)
+    return dataclasses.replace(model, generator=MotionGenerator(generator.network,
+                                                                generator.vocabulary, card))
+
+
+def test_a_sample_scene_embeds_words_with_the_models_own_word_model(settings):
+    """The prediction uses the word model the registered model was trained with: the row's
+    stored vectors when the same one embedded them, its own vocabulary otherwise."""
+    write_listening_sample(settings)
+    write_words(settings)
+    same = _with_card(registered(_EchoModel(), "listening"), word_model_id="w2v-test")
+    SC.sample_scene(settings, f"{CLIP}-f000250", same)
+    assert "calls" not in same.generator.vocabulary.__dict__  # the row's vectors, as stored
+    other = _with_card(registered(_EchoModel(), "listening"), word_model_id="w2v-older")
+    SC.sample_scene(settings, f"{CLIP}-f000250", other)
+    assert other.generator.vocabulary.calls == [["so", "big", "right"]]
+
+
+def test_a_global_model_refuses_motion_normalised_with_other_statistics(settings):
+    trained_with = GlobalStats(k_min=(-1.0, -1.0, -1.0), k_max=(1.0, 1.0, 1.0))
+    model = _with_card(registered(_EchoModel(), "listening", "4"), method="global",
+                       stats=trained_with)
+    with pytest.raises(InputError, match="no normalisation statistics any more"):
+        SC.require_training_statistics(settings, model, SHOW)
+
+    def write_stats(k_min, k_max):
+        io.write_partition("normalization_stats", [{
+            "stats_id": "s1", "show": SHOW, "split": "train", "k_min": list(k_min),
+            "k_max": list(k_max), "n_frames": 10, "n_videos": 2,
+            "created_at": dt.datetime(2026, 1, 1, tzinfo=dt.UTC)}], settings, show=SHOW)
+
+    write_stats(trained_with.k_min, trained_with.k_max)
+    SC.require_training_statistics(settings, model, SHOW)  # the same: accepted
+    write_stats((-2.0, -1.0, -1.0), trained_with.k_max)
+    with pytest.raises(InputError, match="gesturebot-listening v4.*other global statistics"):
+        SC.require_training_statistics(settings, model, SHOW)
+    vector = registered(_EchoModel(), "listening")
+    SC.require_training_statistics(settings, vector, SHOW)  # vector models need none
 
 
 class _ConstantSpeaker:
