@@ -273,6 +273,36 @@ def test_a_global_model_refuses_motion_normalised_with_other_statistics(settings
     SC.require_training_statistics(settings, vector, SHOW)  # vector models need none
 
 
+def test_listening_synthesis_assigns_words_to_windows_by_the_samples_rule(monkeypatch):
+    """One word-assignment implementation (paper V-A): the listening model's windows take
+    exactly the words `samples.window_words` gives the same windows in the training data."""
+    from tasks.learning import samples, served_model
+
+    calls = []
+    real = samples.words_in_window
+
+    def spy(*args):
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(served_model, "words_in_window", spy)
+    starts = [0.1 + 0.25 * i for i in range(9)] + [3.0, 4.0, 5.7]  # 9 words in window 1
+    words = [f"w{i}" for i in range(len(starts))]
+    ends = [t + 0.2 for t in starts]
+    model = registered(_EchoModel(), "listening")
+    frames = vector_frames(person_coordinates(150)).reshape(150, -1)  # 70 + 70 + 10 frames
+    model.generator.listen(frames, words, starts, ends)
+    midpoints = (np.array(starts) + np.array(ends)) / 2
+    expected = []
+    for lo, n_steps in ((0, 7), (70, 7), (140, 1)):
+        kept = samples.window_words(np.zeros((len(words), WORD_DIM), np.float32),
+                                    np.zeros(len(words), bool), midpoints, lo, n_steps).indices
+        expected.append([words[i] for i in kept])
+    assert len(calls) == 3, "listen() no longer uses samples.words_in_window"
+    assert model.generator.vocabulary.calls == [w for w in expected if w]
+    assert expected[0] == words[:7]  # at most 7 words per window, the first in time
+
+
 class _ConstantSpeaker:
     """Test double for a speaking model: the same step (a fixed pose) for every unit."""
 
