@@ -62,8 +62,21 @@ def table_counts(settings: Settings) -> dict[str, int]:
     return counts
 
 
-def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, int]) -> str:
-    """The summary as Markdown: per-stage totals, failed branches, table row counts."""
+def speaker_verdicts(records: Sequence[Outcome], settings: Settings) -> list[dict[str, str]]:
+    """The speaker stage's video verdicts (`segmentations`) for the videos of this run."""
+    videos = sorted({r.item for r in records if r.stage == "segment_speakers" and r.ok})
+    if not videos or not io.partitions(TABLES["segmentations"], settings):
+        return []
+    found = (io.scan(TABLES["segmentations"], settings)
+             .filter(pl.col("video_id").is_in(videos) & pl.col("verdicts").is_not_null())
+             .select("show", "video_id", "verdicts", "voices").sort("show", "video_id")
+             .collect())
+    return found.to_dicts()
+
+
+def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, int],
+                     verdicts: Sequence[dict[str, str]] = ()) -> str:
+    """The summary as Markdown: per-stage totals, failed branches, speaker verdicts, tables."""
     lines = [f"# {title}", "", "| stage | branches | completed | cached | failed |",
              "|---|---|---|---|---|"]
     for stage in dict.fromkeys(r.stage for r in records):
@@ -77,6 +90,11 @@ def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, i
                   "|---|---|---|---|"]
         lines += [f"| {r.stage} | {r.item} | {r.state} | {r.message.replace('|', '/')} |"
                   for r in bad]
+    if verdicts:
+        lines += ["", "## Speaker verdicts (clips of these videos need a look)", "",
+                  "| show | video | verdicts | voices |", "|---|---|---|---|"]
+        lines += [f"| {v['show']} | {v['video_id']} | {v['verdicts']} | {v['voices']} |"
+                  for v in verdicts]
     lines += ["", "## Tables", "", "| table | rows |", "|---|---|"]
     lines += [f"| {name} | {rows} |" for name, rows in counts.items()]
     return "\n".join(lines) + "\n"
@@ -86,6 +104,7 @@ def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, i
 def publish_summary(flow_name: str, records: list[Outcome], settings: Settings) -> dict[str, int]:
     """Write the run's summary artifacts; returns the table row counts."""
     counts = table_counts(settings)
+    verdicts = speaker_verdicts(records, settings)
     key = flow_name.lower().replace("_", "-")
     create_table_artifact(
         key=f"{key}-branches",
@@ -94,7 +113,7 @@ def publish_summary(flow_name: str, records: list[Outcome], settings: Settings) 
         description=f"{flow_name}: the final state of every mapped branch",
     )
     create_markdown_artifact(key=f"{key}-summary",
-                             markdown=summary_markdown(flow_name, records, counts),
+                             markdown=summary_markdown(flow_name, records, counts, verdicts),
                              description=f"{flow_name}: stages, failures and table sizes")
     bad = failed(records)
     logger = get_run_logger()
@@ -103,4 +122,7 @@ def publish_summary(flow_name: str, records: list[Outcome], settings: Settings) 
     for record in bad:
         logger.warning("failed branch %s[%s]: %s %s", record.stage, record.item, record.state,
                        record.message)
+    for v in verdicts:
+        logger.warning("speaker verdict %s/%s: %s (voices: %s)", v["show"], v["video_id"],
+                       v["verdicts"], v["voices"])
     return counts

@@ -10,6 +10,7 @@ from storage_schemas import (
     poses,
     poses_normalized,
     samples,
+    segmentations,
     videos,
     words,
 )
@@ -19,7 +20,7 @@ from storage_schemas.table import TableSpec
 TABLES: dict[str, TableSpec] = {
     module.TABLE.name: module.TABLE
     for module in (videos, clips, words, clip_poses, poses, poses_normalized,
-                   normalization_stats, samples)
+                   normalization_stats, samples, segmentations)
 }
 
 

@@ -8,6 +8,7 @@ write instead. Paths in a manifest are relative to the manifest file. Example:
     title = "The Ellen DeGeneres Show"
     host = "Ellen DeGeneres"
     host_side = "left"                  # where the host sits on screen: left | right
+    guests = 1                          # guests besides the host (1-4); more voices -> `other`
 
     [host_enrollment]                   # a sample of the host's voice, either
     file = "enrollment/ellen.wav"       #   an audio file, or
@@ -40,13 +41,14 @@ import logging
 import re
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, unquote, urlparse
 
 from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError, InvalidIdError
+from storage_schemas.core.vocab import MAX_GUESTS
 from tasks.audio.speakers import SegmentationConfig
 
 log = logging.getLogger(__name__)
@@ -156,7 +158,7 @@ class ShowManifest:
         where = str(path)
         _only_keys(data, ("show", "host_enrollment", "segmentation", "filters", "sources"), where)
         show = _table(data, "show", where, required=True)
-        _only_keys(show, ("name", "title", "host", "host_side"), f"{where} [show]")
+        _only_keys(show, ("name", "title", "host", "host_side", "guests"), f"{where} [show]")
         name = _string(show, "name", f"{where} [show]")
         try:
             layout.validate_id(name, "show name")
@@ -170,6 +172,12 @@ class ShowManifest:
                                  path.parent, f"{where} [host_enrollment]")
         segmentation = SegmentationConfig.from_mapping(
             _table(data, "segmentation", where), f"{where} [segmentation]")
+        guests = show.get("guests", 1)
+        if not isinstance(guests, int) or isinstance(guests, bool) or \
+                not 1 <= guests <= MAX_GUESTS:
+            raise ConfigError(f"{where} [show] guests={guests!r}: the number of guests besides "
+                              f"the host, a whole number from 1 to {MAX_GUESTS}")
+        segmentation = replace(segmentation, guests=guests)
         filters = _filters(_table(data, "filters", where), f"{where} [filters]")
         raw_sources = data.get("sources")
         if not isinstance(raw_sources, list) or not raw_sources:

@@ -319,13 +319,9 @@ def project_turns(wav: np.ndarray, enrollment: np.ndarray, models, config, guest
     """gesturebot's segmentation: (turns, video verdict or None)."""
     from tasks.audio import speakers
 
-    if hasattr(speakers, "segment_audio_verdict"):
-        result = speakers.segment_audio_verdict(
-            wav, speakers.embed_enrollment(enrollment, models, config), models, config,
-            guests=guests)
-        return list(result.turns), result.verdict
-    emb = speakers.embed_enrollment(enrollment, models, config)
-    return speakers.segment_audio(wav, emb, models, config), None
+    result = speakers.segment_signal(wav, speakers.embed_enrollment(enrollment, models, config),
+                                     models, config, guests=guests)
+    return list(result.turns), "|".join(result.verdicts) or "ok"
 
 
 # --------------------------------------------------------------------------------------------

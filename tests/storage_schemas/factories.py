@@ -61,6 +61,8 @@ def valid_rows(table: TableSpec | str, n: int = 3) -> list[dict[str, Any]]:
     spec = TABLES[table] if isinstance(table, str) else table
     part = partition_of(spec)
     overrides = OVERRIDES.get(spec.name, {})
+    if set(spec.primary_key) <= set(spec.partition_by):
+        n = min(n, 1)  # one row per partition (e.g. `segmentations`: one row per video)
     rows = []
     for i in range(n):
         row = {}

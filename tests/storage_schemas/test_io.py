@@ -67,7 +67,7 @@ def test_each_column_invariant_rejects_a_bad_row(
 ) -> None:
     spec = TABLES[name]
     rows = valid_rows(spec)
-    rows[1][column] = bad
+    rows[-1][column] = bad  # (a table with one row per partition has one)
     with pytest.raises((InvariantError, SchemaError)) as info:
         io.write_partition(spec, rows, settings, **partition_of(spec))
     text = str(info.value)

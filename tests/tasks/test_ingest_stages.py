@@ -104,6 +104,12 @@ def test_ingest_stages_on_the_real_sample(prefect_harness, show_dir: Path,
     assert at_12s["speaker"].to_list() == ["host"]  # Diane: "This is Diane in New Jersey"
     assert at_25s["speaker"].to_list() == ["guest"]  # Sheila: "they all call me a Yankee"
     assert np.all(np.diff(clips["start_s"].to_numpy()) > 0)
+    # the stage's verdict on the whole video: two voices, the host clearly found
+    verdict = io.read("segmentations", settings, show="phone", video_id="sample").row(
+        0, named=True)
+    assert verdict["n_voices"] == 2 and verdict["guests"] == 1
+    assert verdict["verdicts"] is None
+    assert verdict["host_margin"] > 0.1 and verdict["voices"].startswith("host")
 
     words = io.read("words", settings, show="phone", video_id="sample")
     assert words.height > 60 and words["approximate"].all() and set(words["source"]) == {"vtt"}

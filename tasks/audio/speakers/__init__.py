@@ -14,7 +14,7 @@ The package, one job per module:
 - `config`: `SegmentationConfig`, the manifest's `[segmentation]` settings;
 - `embedders`: the VAD and speaker-embedder interfaces and their real models;
 - `speech`: speech regions, embedding windows, pauses;
-- `clustering`: voices from windows, the host named, labels smoothed in time;
+- `clustering`: the voices of a video from its windows, the host named, Viterbi smoothing;
 - `turns`: labelled frames grouped into turns and cut in pauses;
 - `enrollment`: the host's voice from an enrollment sample;
 - `segment`: the whole method on one signal (`segment_audio`);
@@ -23,12 +23,16 @@ The package, one job per module:
 """
 
 from tasks.audio.speakers.clustering import (
-    WindowScores,
-    cluster_two_voices,
-    frame_labels,
+    HOST_NOT_FOUND,
+    MORE_VOICES,
+    ONE_VOICE,
+    Voices,
+    count_voices,
+    find_voices,
+    guest_role,
     overlap_add,
     pure_windows,
-    score_windows,
+    viterbi,
     viterbi_two_states,
 )
 from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
@@ -48,7 +52,7 @@ from tasks.audio.speakers.scoring import (
     reference_changes,
     score_segmentation,
 )
-from tasks.audio.speakers.segment import segment_audio
+from tasks.audio.speakers.segment import Segmentation, segment_audio, segment_signal
 from tasks.audio.speakers.speech import quietest_point, speech_regions, window_spans
 from tasks.audio.speakers.stage import (
     DROP_OTHER,
@@ -61,11 +65,12 @@ from tasks.audio.speakers.stage import (
 from tasks.audio.speakers.turns import Turn, turns_from_frames
 
 __all__ = [
-    "DROP_OTHER", "SAMPLE_RATE", "ReferenceTurn", "ResemblyzerEmbedder", "SegmentationConfig",
-    "SegmentationScore", "SileroVAD", "SpeakerEmbedder", "SpeakerModels", "Turn",
-    "VoiceActivityDetector", "WindowScores", "clip_id", "clip_rows", "cluster_two_voices",
-    "embed_enrollment", "frame_labels", "load_enrollment", "overlap_add", "pure_windows",
-    "quietest_point", "read_rttm", "reference_changes", "score_segmentation", "score_windows",
-    "segment_audio", "segment_speakers", "segment_video", "shared_models", "speech_regions",
-    "turns_from_frames", "viterbi_two_states", "window_spans", "write_clips",
+    "DROP_OTHER", "HOST_NOT_FOUND", "MORE_VOICES", "ONE_VOICE", "SAMPLE_RATE", "ReferenceTurn",
+    "ResemblyzerEmbedder", "SegmentationConfig", "Segmentation", "SegmentationScore", "SileroVAD",
+    "SpeakerEmbedder", "SpeakerModels", "Turn", "VoiceActivityDetector", "Voices", "clip_id",
+    "clip_rows", "count_voices", "embed_enrollment", "find_voices", "guest_role",
+    "load_enrollment", "overlap_add", "pure_windows", "quietest_point", "read_rttm",
+    "reference_changes", "score_segmentation", "segment_audio", "segment_signal",
+    "segment_speakers", "segment_video", "shared_models", "speech_regions", "turns_from_frames",
+    "viterbi", "viterbi_two_states", "window_spans", "write_clips",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.vocab import MAX_GUESTS
 
 SAMPLE_RATE = 16_000
 
@@ -29,19 +30,27 @@ class SegmentationConfig:
     switch_penalty: float = 0.2
     # A cut is moved to the quietest point within this distance of the label change.
     pause_search_s: float = 0.3
-    # A voice (refined cluster centroid) at least this similar to the enrollment is the host's.
-    # When both voices pass (a monologue) or neither does (host absent) the video has one voice.
-    # Measured on the real sample and the Synth Show: the host's own voice 0.91-0.97, the other
-    # speaker's 0.57-0.82; 0.86 sits in the middle of the gap.
+    # Guests the show has (manifest `[show] guests`, default 1): voices beyond the host and
+    # these are third voices (`other`); several guests are told apart (guest, guest2, ...).
+    guests: int = 1
+    # The host is the voice closest to the enrollment by at least this cosine margin over the
+    # next voice; otherwise the video's verdict is "host not found". Relative: noise and the
+    # channel move every voice's similarity together (tests/benchmarks/bench_speakers_broadcast.py).
+    host_margin: float = 0.05
+    # Only when the video has one voice: it is the host's when at least this similar to the
+    # enrollment (the host's own voice 0.91-0.97 on clean audio, another's 0.57-0.82).
     host_match: float = 0.86
-    # Speech whose similarity to both voices is below this is a third voice ("other").
-    other_threshold: float = 0.5
+    # Voices looked for beyond the host and the manifest's guests (third voices, `other`).
+    extra_voices: int = 2
+    # A cluster with less speech than this is not a person (a laugh, a cough, a split-off
+    # backchannel): it joins its nearest voice.
+    min_voice_s: float = 2.5
     # Clips shorter than this are kept in the table but dropped (too short to learn a gesture).
     min_clip_s: float = 1.0
     # Longer turns are split at their deepest pause so one clip never exceeds this.
     max_clip_s: float = 20.0
     # Windows clustered at most (an even subsample of longer videos; all are scored).
-    max_cluster_windows: int = 2000
+    max_cluster_windows: int = 600
     # Threads for torch inside one task; parallelism comes from running videos side by side.
     torch_threads: int = 1
 
@@ -63,8 +72,14 @@ class SegmentationConfig:
             problems.append(f"pause_search_s={self.pause_search_s} must be >= 0")
         if not -1 <= self.host_match <= 1:
             problems.append(f"host_match={self.host_match} must lie in [-1, 1]")
-        if not -1 <= self.other_threshold <= 1:
-            problems.append(f"other_threshold={self.other_threshold} must lie in [-1, 1]")
+        if not 1 <= self.guests <= MAX_GUESTS:
+            problems.append(f"guests={self.guests} must lie in [1, {MAX_GUESTS}]")
+        if not 0 <= self.host_margin < 1:
+            problems.append(f"host_margin={self.host_margin} must lie in [0, 1)")
+        if not 0 <= self.extra_voices <= 5:
+            problems.append(f"extra_voices={self.extra_voices} must lie in [0, 5]")
+        if self.min_voice_s < 0:
+            problems.append(f"min_voice_s={self.min_voice_s} must be >= 0")
         if self.min_clip_s < 0 or self.max_clip_s <= self.min_clip_s:
             problems.append(
                 f"min_clip_s={self.min_clip_s}, max_clip_s={self.max_clip_s}: need "
@@ -86,6 +101,9 @@ class SegmentationConfig:
             raise ConfigError(
                 f"{where}: unknown segmentation settings {unknown}; known: {sorted(known)}"
             )
+        if "guests" in values:
+            raise ConfigError(f"{where}: `guests` belongs to the [show] table "
+                              "(`[show] guests = 2`), not to [segmentation]")
         values = dict(values)
         if isinstance(values.get("windows_s"), list):
             values["windows_s"] = tuple(values["windows_s"])  # type: ignore[arg-type]

@@ -17,7 +17,7 @@ class Turn:
 
     start_s: float
     end_s: float
-    speaker: str  # host | guest | other
+    speaker: str  # host | guest | guest2 ... | other
     confidence: float
 
     @property
@@ -25,10 +25,14 @@ class Turn:
         return self.end_s - self.start_s
 
 
-def turns_from_frames(times: np.ndarray, names: np.ndarray, margin: np.ndarray,
+def turns_from_frames(times: np.ndarray, names: np.ndarray, agreement: np.ndarray,
                       prob: np.ndarray, vad_frame_s: float,
                       config: SegmentationConfig) -> list[Turn]:
-    """Group labelled speech frames into turns; each change of speaker is cut in a pause."""
+    """Group labelled speech frames into turns; each change of speaker is cut in a pause.
+
+    `agreement` (T,) in [0, 1] is how sure each frame's label is; a turn's confidence is its
+    mean (0 for `other`).
+    """
     if len(times) == 0:
         return []
     half = config.frame_s / 2
@@ -55,10 +59,7 @@ def turns_from_frames(times: np.ndarray, names: np.ndarray, margin: np.ndarray,
         if name == "other":
             confidence = 0.0
         else:
-            sign = 1.0 if name == "host" else -1.0
-            # Margins are ~0.1 for clear speech: tanh(10 x) maps that to ~0.88 agreement.
-            agree = 0.5 + 0.5 * np.tanh(10.0 * sign * margin[first:last + 1])
-            confidence = float(np.clip(agree.mean(), 0.0, 1.0))
+            confidence = float(np.clip(agreement[first:last + 1].mean(), 0.0, 1.0))
         if cuts[k + 1] > cuts[k]:
             turns.append(Turn(cuts[k], cuts[k + 1], name, confidence))
     return _split_long(turns, prob, vad_frame_s, config.max_clip_s)

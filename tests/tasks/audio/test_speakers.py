@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas.core.vocab import HOST_NOT_FOUND, ONE_VOICE
 from tasks.audio.speakers import (
     DROP_OTHER,
+    MORE_VOICES,
     ReferenceTurn,
     SegmentationConfig,
     SpeakerModels,
     Turn,
-    WindowScores,
     clip_rows,
     embed_enrollment,
     pure_windows,
@@ -22,10 +23,12 @@ from tasks.audio.speakers import (
     reference_changes,
     score_segmentation,
     segment_audio,
+    segment_signal,
     speech_regions,
     viterbi_two_states,
     window_spans,
 )
+from tasks.audio.speakers.stage import DROP_HOST_NOT_FOUND, DROP_LATER_GUEST, segmentation_row
 from tests.helpers import shared_fixture
 
 SR = 16_000
@@ -132,11 +135,11 @@ def test_two_voices_cut_in_the_pauses_and_host_found_by_enrollment() -> None:
 
 def test_a_long_window_over_a_change_loses_its_vote() -> None:
     """Long windows whose finer windows disagree on the voice straddle a change: impure."""
-    fine = WindowScores(spans_s=np.array([[0.0, 1.0], [0.5, 1.5], [1.0, 2.0], [2.0, 3.0]]),
-                        margin=np.array([-0.1, 0.05, 0.12, 0.1]), best=np.ones(4))
+    fine_spans = np.array([[0.0, 1.0], [0.5, 1.5], [1.0, 2.0], [2.0, 3.0]])
+    fine_labels = np.array([1, 0, 0, 0])  # guest, then host
     long = np.array([[0.0, 1.6], [1.0, 2.6], [1.4, 3.0], [2.5, 3.5]])
     # [0, 1.6] holds a guest window and a host one; [2.5, 3.5] holds no finer window at all
-    assert pure_windows(long, fine).tolist() == [False, True, True, True]
+    assert pure_windows(long, fine_spans, fine_labels).tolist() == [False, True, True, True]
 
 
 @pytest.mark.parametrize(("who", "expected"), [("host", "host"), ("guest", "guest")])
@@ -161,11 +164,17 @@ def test_long_videos_cluster_a_subsample_and_score_every_window() -> None:
 
 def test_third_voice_becomes_other_and_is_dropped() -> None:
     wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 3.0), ("pause", 0.3),
-                  ("other", 2.0), ("pause", 0.3), ("host", 3.0)])
+                  ("other", 3.0), ("pause", 0.3), ("host", 3.0)])
     config = SegmentationConfig()
     enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
-    turns = segment_audio(wav, enrollment, FAKE, config)
+    result = segment_signal(wav, enrollment, FAKE, config)
+    turns = list(result.turns)
     assert [t.speaker for t in turns] == ["host", "guest", "other", "host"]
+    assert result.verdicts == (MORE_VOICES,)
+    # the manifest says two guests: the third voice is the second guest
+    two = segment_signal(wav, enrollment, FAKE, config, guests=2)
+    assert [t.speaker for t in two.turns] == ["host", "guest", "guest2", "host"]
+    assert two.verdicts == ()
     rows = clip_rows("show", "vid", turns, config)
     other = rows[2]
     assert other["kept"] is False and other["drop_reason"] == DROP_OTHER
@@ -175,7 +184,8 @@ def test_third_voice_becomes_other_and_is_dropped() -> None:
 
 def test_min_and_max_clip_lengths() -> None:
     wav = voices([("host", 9.0), ("pause", 0.4), ("host", 9.0), ("pause", 0.3),
-                  ("guest", 0.6), ("pause", 0.3), ("host", 2.0)])
+                  ("guest", 0.6), ("pause", 0.3), ("host", 2.0), ("pause", 0.3),
+                  ("guest", 3.0)])
     config = SegmentationConfig(max_clip_s=12.0, min_clip_s=1.0)
     enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
     turns = segment_audio(wav, enrollment, FAKE, config)
@@ -184,7 +194,7 @@ def test_min_and_max_clip_lengths() -> None:
     assert turns[0].speaker == turns[1].speaker == "host"
     assert turns[0].end_s == pytest.approx(9.2, abs=0.1)
     rows = clip_rows("s", "v", turns, config)
-    short = [r for r in rows if r["speaker"] == "guest"]
+    short = [r for r in rows if r["speaker"] == "guest" and r["end_s"] - r["start_s"] < 1]
     assert len(short) == 1 and short[0]["kept"] is False
     assert "shorter than min_clip_s" in short[0]["drop_reason"]
 
@@ -256,3 +266,40 @@ def test_real_models_on_a_synth_show_episode() -> None:
     score = score_segmentation(turns, reference, {"host": "host", "guest": "guest"})
     assert score.label_accuracy >= 0.97
     assert score.boundary_f1 >= 0.9
+
+
+def test_an_absent_host_is_a_verdict_and_drops_the_video() -> None:
+    """Enrolled with a voice that never speaks: the two voices are still told apart, no voice
+    is named host, and every clip is dropped with the reason."""
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 3.0), ("pause", 0.3),
+                  ("host", 3.0), ("pause", 0.3), ("guest", 3.0)])
+    config = SegmentationConfig()
+    stranger = embed_enrollment(voices([("other", 2.0)], seed=1), FAKE, config)
+    result = segment_signal(wav, stranger, FAKE, config)
+    assert HOST_NOT_FOUND in result.verdicts
+    assert [t.speaker for t in result.turns] == ["guest", "guest2", "guest", "guest2"] or \
+        [t.speaker for t in result.turns] == ["guest2", "guest", "guest2", "guest"]
+    rows = clip_rows("s", "v", result.turns, config, result.verdicts)
+    assert not any(r["kept"] for r in rows)
+    assert {r["drop_reason"] for r in rows} == {DROP_HOST_NOT_FOUND}
+    row = segmentation_row("s", "v", result, config)
+    assert row["n_voices"] == 2 and row["verdicts"] == HOST_NOT_FOUND
+    assert row["host_margin"] < config.host_margin
+
+
+def test_one_voice_is_a_verdict() -> None:
+    wav = voices([("guest", 4.0), ("pause", 0.4), ("guest", 3.0), ("pause", 0.3),
+                  ("guest", 4.0)])
+    config = SegmentationConfig()
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    result = segment_signal(wav, enrollment, FAKE, config)
+    assert result.verdicts == (ONE_VOICE,)
+    row = segmentation_row("s", "v", result, config)
+    assert row["n_voices"] == 1 and row["host_margin"] is None
+
+
+def test_second_guest_clips_are_cut_and_dropped_with_a_reason() -> None:
+    turns = [Turn(0, 3, "host", 0.9), Turn(3, 6, "guest", 0.9), Turn(6, 9, "guest2", 0.9)]
+    rows = clip_rows("s", "v", turns, SegmentationConfig(guests=2))
+    assert [r["kept"] for r in rows] == [True, True, False]
+    assert rows[2]["drop_reason"] == DROP_LATER_GUEST and rows[2]["speaker"] == "guest2"

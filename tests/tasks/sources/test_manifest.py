@@ -77,6 +77,11 @@ files = "videos/*.mp4"
 """)
     m = ShowManifest.load(path)
     assert m.segmentation.min_clip_s == 0.5 and m.segmentation.windows_s == (1.2,)
+    assert m.segmentation.guests == 1  # the default: one guest
+    two = ShowManifest.load(write(tmp_path, BASE.replace('host_side = "left"',
+                                                         'host_side = "left"\nguests = 2')
+                                  + '[[sources]]\nyoutube = "dQw4w9WgXcQ"'))
+    assert two.segmentation.guests == 2
     assert m.filters.date_after == dt.date(2019, 1, 1)
     assert m.filters.date_before == dt.date(2019, 12, 31)
     kinds = [(s.kind, s.video_id) for s in m.sources]
@@ -97,6 +102,10 @@ files = "videos/*.mp4"
     (BASE.replace('"left"', '"center"') + '[[sources]]\nyoutube = "dQw4w9WgXcQ"',
      r"host_side='center'.*left"),
     (BASE, r"no \[\[sources\]\]"),
+    (BASE.replace('host_side = "left"', 'host_side = "left"\nguests = 0')
+     + '[[sources]]\nyoutube = "dQw4w9WgXcQ"', r"\[show\] guests=0.*from 1 to 4"),
+    (BASE + '[segmentation]\nguests = 2\n[[sources]]\nyoutube = "dQw4w9WgXcQ"',
+     r"\[segmentation\].*guests.*belongs to the \[show\] table"),
     (BASE + '[[sources]]\nyoutube = "short"', r"\[\[sources\]\] #1 youtube.*not a YouTube"),
     (BASE + '[[sources]]\nyoutube = "dQw4w9WgXcQ"\nurl = "https://x.org/a.mp4"',
      "exactly one of"),
