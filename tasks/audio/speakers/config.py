@@ -45,6 +45,11 @@ class SegmentationConfig:
     # A cluster with less speech than this is not a person (a laugh, a cough, a split-off
     # backchannel): it joins its nearest voice.
     min_voice_s: float = 2.5
+    # Speech unlike the voice it was given (laughter, applause, music, a third voice close to a
+    # main one) is `other`: below that voice's median similarity by this many robust
+    # deviations, for at least `min_unknown_s`. 0 turns the rule off.
+    unknown_z: float = 3.0
+    min_unknown_s: float = 1.0
     # Clips shorter than this are kept in the table but dropped (too short to learn a gesture).
     min_clip_s: float = 1.0
     # Longer turns are split at their deepest pause so one clip never exceeds this.
@@ -78,6 +83,9 @@ class SegmentationConfig:
             problems.append(f"host_margin={self.host_margin} must lie in [0, 1)")
         if not 0 <= self.extra_voices <= 5:
             problems.append(f"extra_voices={self.extra_voices} must lie in [0, 5]")
+        if self.unknown_z < 0 or self.min_unknown_s < 0:
+            problems.append(f"unknown_z={self.unknown_z}, min_unknown_s={self.min_unknown_s}: "
+                            "both must be >= 0")
         if self.min_voice_s < 0:
             problems.append(f"min_voice_s={self.min_voice_s} must be >= 0")
         if self.min_clip_s < 0 or self.max_clip_s <= self.min_clip_s:

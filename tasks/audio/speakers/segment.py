@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import OTHER
 from tasks.audio.speakers.clustering import (
     Voices,
     find_voices,
@@ -79,6 +80,8 @@ def segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModel
     path = viterbi(2 * frame_scores, config.switch_penalty)
     roles = np.array(voices.roles, dtype=object)
     names = roles[path]
+    chosen = frame_scores[np.arange(len(path)), path]
+    names[unlike_its_voice(times, chosen, path, config)] = OTHER
     # Per frame: how far the chosen voice leads the next one. Margins are ~0.1 for clear
     # speech: tanh(10 x) maps that to ~0.88 agreement.
     rows = np.arange(len(path))
@@ -91,6 +94,34 @@ def segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModel
     agreement = 0.5 + 0.5 * np.tanh(10.0 * lead)
     turns = turns_from_frames(times, names, agreement, prob, models.vad.frame_s, config)
     return Segmentation(tuple(turns), voices, voices.verdicts)
+
+
+def unlike_its_voice(times: np.ndarray, chosen: np.ndarray, path: np.ndarray,
+                     config: SegmentationConfig) -> np.ndarray:
+    """(T,) True where the speech is unlike the voice it was given, for `min_unknown_s` or more.
+
+    Laughter, applause, music and a third voice too close to a main voice to get a cluster of
+    its own all pass the VAD, and all score far below how the voice's own frames score. The
+    rule is relative to each voice: below its median by `unknown_z` robust deviations (MAD).
+    A shorter dip (a breath, a cough, the edge of a turn) stays with its voice.
+    """
+    unknown = np.zeros(len(path), dtype=bool)
+    if config.unknown_z <= 0:
+        return unknown
+    for j in np.unique(path):
+        mine = path == j
+        median = float(np.median(chosen[mine]))
+        spread = 1.4826 * float(np.median(np.abs(chosen[mine] - median)))
+        unknown |= mine & (chosen < median - config.unknown_z * max(spread, 0.01))
+    out = np.zeros_like(unknown)
+    idx = np.flatnonzero(unknown)
+    if len(idx) == 0:
+        return out
+    breaks = np.flatnonzero((np.diff(idx) > 1) | (np.diff(times[idx]) > 2 * config.frame_s))
+    for run in np.split(idx, breaks + 1):
+        if times[run[-1]] - times[run[0]] + config.frame_s >= config.min_unknown_s:
+            out[run] = True
+    return out
 
 
 def segment_audio(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,

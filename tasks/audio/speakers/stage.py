@@ -26,7 +26,8 @@ SEGMENTATIONS = get_table("segmentations")
 CODE_MODULES = tuple(f"tasks.audio.speakers.{m}" for m in (
     "config", "embedders", "speech", "clustering", "turns", "enrollment", "segment"))
 
-DROP_OTHER = "a third voice (neither the host nor a guest)"
+DROP_OTHER = ("not the host or a guest (a third voice, or laughter, applause or music unlike "
+              "every voice of the video)")
 DROP_HOST_NOT_FOUND = ("host not found: no voice in this video is clearly the enrolled host's "
                        "(check [host_enrollment], or the host is absent)")
 DROP_LATER_GUEST = ("a second or later guest: the pose and learning stages pair the host with "
