@@ -47,9 +47,10 @@ class SegmentationConfig:
     min_voice_s: float = 2.5
     # Speech unlike the voice it was given (laughter, applause, music, a third voice close to a
     # main one) is `other`: below that voice's median similarity by this many robust
-    # deviations, for at least `min_unknown_s`. 0 turns the rule off.
+    # deviations, for at least `min_unknown_s` (1.0 s took 1.4 s around the real sample's overlap
+    # from a speaker: tests/benchmarks/bench_speakers.py). 0 turns the rule off.
     unknown_z: float = 3.0
-    min_unknown_s: float = 1.0
+    min_unknown_s: float = 1.5
     # Clips shorter than this are kept in the table but dropped (too short to learn a gesture).
     min_clip_s: float = 1.0
     # Longer turns are split at their deepest pause so one clip never exceeds this.

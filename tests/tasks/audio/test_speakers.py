@@ -306,7 +306,7 @@ def test_second_guest_clips_are_cut_and_dropped_with_a_reason() -> None:
 
 
 def test_speech_unlike_its_voice_for_a_second_becomes_other() -> None:
-    """Relative to each voice: a 1.5 s run far below the voice's usual similarity is `other`
+    """Relative to each voice: a 2 s run far below the voice's usual similarity is `other`
     (laughter, music, a close third voice); a 0.3 s dip (a breath) stays with the voice."""
     from tasks.audio.speakers.segment import unlike_its_voice
 
@@ -315,9 +315,9 @@ def test_speech_unlike_its_voice_for_a_second_becomes_other() -> None:
     rng = np.random.default_rng(0)
     path = np.repeat([0, 1], 200)
     chosen = np.where(path == 0, 0.9, 0.6) + 0.01 * rng.standard_normal(400)
-    chosen[50:80] -= 0.2   # 1.5 s, voice 0
+    chosen[50:90] -= 0.2   # 2 s, voice 0
     chosen[120:126] -= 0.2  # 0.3 s, voice 0
     chosen[300:330] -= 0.02  # voice 1, within its own spread
     unknown = unlike_its_voice(times, chosen, path, config)
-    assert unknown[50:80].all() and unknown.sum() == 30
+    assert unknown[50:90].all() and unknown.sum() == 40
     assert not unlike_its_voice(times, chosen, path, SegmentationConfig(unknown_z=0)).any()
