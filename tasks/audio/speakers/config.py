@@ -43,8 +43,9 @@ class SegmentationConfig:
     # Voices looked for beyond the host and the manifest's guests (third voices, `other`).
     extra_voices: int = 2
     # A cluster with less speech than this is not a person (a laugh, a cough, a split-off
-    # backchannel): it joins its nearest voice.
-    min_voice_s: float = 2.5
+    # backchannel, or one voice split in two: 6.6 s of one speaker of the real sample alone
+    # clustered as 2.8 + 3.0 s): it joins its nearest voice.
+    min_voice_s: float = 4.0
     # Speech unlike the voice it was given (laughter, applause, music, a third voice close to a
     # main one) is `other`: below that voice's median similarity by this many robust
     # deviations, for at least `min_unknown_s` (1.0 s took 1.4 s around the real sample's overlap

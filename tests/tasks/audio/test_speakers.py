@@ -163,8 +163,8 @@ def test_long_videos_cluster_a_subsample_and_score_every_window() -> None:
 
 
 def test_third_voice_becomes_other_and_is_dropped() -> None:
-    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 3.0), ("pause", 0.3),
-                  ("other", 3.0), ("pause", 0.3), ("host", 3.0)])
+    wav = voices([("host", 5.0), ("pause", 0.3), ("guest", 6.0), ("pause", 0.3),
+                  ("other", 5.0), ("pause", 0.3), ("host", 3.0)])
     config = SegmentationConfig()
     enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
     result = segment_signal(wav, enrollment, FAKE, config)
@@ -185,7 +185,7 @@ def test_third_voice_becomes_other_and_is_dropped() -> None:
 def test_min_and_max_clip_lengths() -> None:
     wav = voices([("host", 9.0), ("pause", 0.4), ("host", 9.0), ("pause", 0.3),
                   ("guest", 0.6), ("pause", 0.3), ("host", 2.0), ("pause", 0.3),
-                  ("guest", 3.0)])
+                  ("guest", 4.0)])
     config = SegmentationConfig(max_clip_s=12.0, min_clip_s=1.0)
     enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
     turns = segment_audio(wav, enrollment, FAKE, config)
