@@ -1,4 +1,4 @@
-"""`gesturebot build | train | demo`: run a flow in this process (no server or worker needed).
+"""`gesturebot build | train | evaluate | retrain | demo`: a flow in this process (no worker).
 
 Prefect runs the flow against `PREFECT_API_URL` when it is set (the local server: the run shows
 in its UI) and an ephemeral API otherwise. `--task-runner dask` runs the tasks on a Dask
@@ -11,9 +11,8 @@ from enum import StrEnum
 from pathlib import Path
 
 import typer
-from rich.console import Console
 
-console = Console()
+from flows import console
 
 
 class TaskRunnerKind(StrEnum):
@@ -36,9 +35,9 @@ def _runner(kind: TaskRunnerKind, address: str | None, workers: int):  # noqa: A
 
 def _report(state) -> None:  # noqa: ANN001 - a Prefect State
     if state.is_completed():
-        console.print(f"[green]{state.name}[/]")
+        console.say((state.name, "green"))
         return
-    console.print(f"[bold red]{state.name}:[/] {state.message}", soft_wrap=True)
+    console.error(f"{state.name}: {state.message}")
     raise typer.Exit(code=1)
 
 
@@ -47,14 +46,32 @@ def build(
     task_runner: TaskRunnerKind = RUNNER_OPTION,
     dask_address: str | None = ADDRESS_OPTION,
     workers: int = WORKERS_OPTION,
+    set_: list[str] = typer.Option(
+        [], "--set", help="override a manifest setting: --set pose.workers=1 (repeatable)"),
+    print_config: bool = typer.Option(
+        False, "--print-config", help="print every stage setting of this build and stop"),
 ) -> None:
     """Run the build-dataset flow for one show manifest."""
+    from tasks.sources.manifest import ShowManifest
+
+    # A broken manifest or --set is one clear error now, before any Prefect or network start.
+    show = ShowManifest.load(manifest, overrides=set_)
+    if print_config:
+        console.say(f"# gesturebot build config of show {show.name!r}: {show.path}"
+                    + (f" with --set {' '.join(set_)}" if set_ else "")
+                    + "\n# (the manifest's sections over the defaults; a manifest takes any "
+                    "of these)\n")
+        console.say(show.config.to_toml())
+        return
     from flows.build_dataset import build_dataset
     from flows.runtime import resolve_settings, run_flow
+    from flows.supervision import interruptible
 
     settings = resolve_settings()
-    _report(run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
-                     manifest=str(manifest)))
+    with interruptible():
+        state = run_flow(build_dataset, settings, _runner(task_runner, dask_address, workers),
+                         manifest=str(manifest), overrides=list(set_))
+    _report(state)
 
 
 def train(
@@ -67,11 +84,53 @@ def train(
 ) -> None:
     """Run the train flow: listening and speaking models for one show."""
     from flows.runtime import resolve_settings, run_flow
+    from flows.supervision import interruptible
     from flows.train import train as train_flow
 
     settings = resolve_settings()
-    _report(run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
+    with interruptible():
+        state = run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
+                         show=show, methods=tuple(method), learning_target=learning_target)
+    _report(state)
+
+
+def evaluate(
+    show: str = typer.Argument(..., help="show name (the `show` partition of the tables)"),
+    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
+    learning_target: str = typer.Option("both", help="host | guest | both"),
+    task_runner: TaskRunnerKind = RUNNER_OPTION,
+    dask_address: str | None = ADDRESS_OPTION,
+    workers: int = WORKERS_OPTION,
+) -> None:
+    """Run the evaluate flow: test-split scores beside the baselines, the paper's Tables I-IV.
+
+    Models already trained with these settings are reused (training is cached); missing ones
+    are trained first.
+    """
+    from flows.evaluate import evaluate as evaluate_flow
+    from flows.runtime import resolve_settings, run_flow
+
+    settings = resolve_settings()
+    _report(run_flow(evaluate_flow, settings, _runner(task_runner, dask_address, workers),
                      show=show, methods=tuple(method), learning_target=learning_target))
+
+
+def retrain(
+    manifest: Path = typer.Argument(..., help="show manifest, e.g. infra/shows/synth.toml"),
+    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
+    learning_target: str = typer.Option("both", help="host | guest | both"),
+    task_runner: TaskRunnerKind = RUNNER_OPTION,
+    dask_address: str | None = ADDRESS_OPTION,
+    workers: int = WORKERS_OPTION,
+) -> None:
+    """Run the retrain flow: incremental build, train, evaluate, promote only models that win."""
+    from flows.retrain import retrain as retrain_flow
+    from flows.runtime import resolve_settings, run_flow
+
+    settings = resolve_settings()
+    _report(run_flow(retrain_flow, settings, _runner(task_runner, dask_address, workers),
+                     manifest=str(manifest), methods=tuple(method),
+                     learning_target=learning_target))
 
 
 def demo() -> None:
@@ -83,5 +142,5 @@ def demo() -> None:
 
 def register(app: typer.Typer) -> None:
     """Add the pipeline commands to the `gesturebot` CLI."""
-    for command in (build, train, demo):
+    for command in (build, train, evaluate, retrain, demo):
         app.command()(command)

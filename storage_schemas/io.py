@@ -1,7 +1,7 @@
 """The one writer and reader of every table: Delta Lake tables through `deltalake` (delta-rs).
 
 Each table is one Delta table, ``<data root>/tables/<table>/``, partitioned by its declared
-`partition_by` columns (hive folders). Why Delta (docs/cache.md, README "Data root"): a write
+`partition_by` columns (hive folders). Why Delta (docs/caching.md, README "Data root"): a write
 is a commit to the table's transaction log, so
 
 * replacing one video's partition is ONE atomic commit (a predicate overwrite: the old files
@@ -36,6 +36,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import polars as pl
@@ -242,7 +243,9 @@ def _partition_values(spec: TableSpec, partition: Mapping[str, str]) -> dict[str
             f"table {spec.name}: partition {dict(partition)} must give exactly "
             f"{list(spec.partition_by)} in that order"
         )
-    return {k: layout.validate_id(v, k) for k, v in partition.items()}
+    # A show name has the shorter limit of every id built from it (layout.SHOW_NAME_MAX).
+    return {k: layout.validate_show_name(v, k) if k == "show" else layout.validate_id(v, k)
+            for k, v in partition.items()}
 
 
 def _files(delta: Any, equals: Mapping[str, str]) -> list[tuple[str, int, int]]:
@@ -468,11 +471,13 @@ def read(table: str | TableSpec, settings: Settings, **equals: str) -> pl.DataFr
     return frame.collect()
 
 
-def fingerprint(table: str | TableSpec, settings: Settings, **equals: str) -> str:
+def fingerprint(table: str | TableSpec, settings: Settings, version: int | None = None,
+                **equals: str) -> str:
     """Fingerprint of the partitions matching `equals` (partition columns), from the log.
 
     Changes whenever their content changes (new files), never when another partition does;
-    identical for a data root copied elsewhere. Reads no data.
+    identical for a data root copied elsewhere. Reads no data. `version`: as of that table
+    version (time travel; StorageError when the version is gone).
     """
     spec = _spec(table)
     unknown = [k for k in equals if k not in spec.partition_by]
@@ -480,7 +485,54 @@ def fingerprint(table: str | TableSpec, settings: Settings, **equals: str) -> st
         raise SchemaError(f"table {spec.name}: fingerprint by partition columns "
                           f"{list(spec.partition_by)}, got {unknown}")
     values = {k: layout.validate_id(v, k) for k, v in equals.items()}
-    return _digest_files(spec.name, _files(_open(settings, spec), values))
+    return _digest_files(spec.name, _files(_open(settings, spec, version), values))
+
+
+def fingerprints(table: str | TableSpec, settings: Settings,
+                 partitions: list[Mapping[str, str]]) -> list[str]:
+    """`fingerprint` of each of `partitions` (full partition values), reading the log once."""
+    spec = _spec(table)
+    delta = _open(settings, spec)
+    if delta is None or not partitions:
+        return [_digest_files(spec.name, []) for _ in partitions]
+    actions = pa.table(delta.get_add_actions(flatten=True))
+    keys = [f"partition.{k}" for k in spec.partition_by]
+    columns = [actions.column(k).to_pylist() for k in keys] if spec.partition_by else []
+    paths = actions.column("path").to_pylist()
+    sizes = actions.column("size_bytes").to_pylist()
+    rows = (actions.column("num_records").to_pylist() if "num_records" in actions.column_names
+            else [None] * actions.num_rows)
+    grouped: dict[tuple[str, ...], list[tuple[str, int, int]]] = {}
+    for i, path in enumerate(paths):
+        values = tuple(column[i] for column in columns)
+        grouped.setdefault(values, []).append((path, sizes[i], rows[i] if rows[i] is not None
+                                               else -1))
+    out = []
+    for partition in partitions:
+        values = tuple(str(partition[k]) for k in spec.partition_by)
+        out.append(_digest_files(spec.name, sorted(grouped.get(values, []))))
+    return out
+
+
+def empty_fingerprint(table: str | TableSpec) -> str:
+    """The fingerprint of partitions that hold no file (never written, or deleted)."""
+    return _digest_files(_spec(table).name, [])
+
+
+def files_present(table: str | TableSpec, settings: Settings, version: int | None = None,
+                  **equals: str) -> bool:
+    """True when every data file of the matching partitions at `version` is still stored.
+
+    `vacuum` deletes the files old versions need; their log entries stay, so a fingerprint
+    alone cannot tell. Checked on local data roots (remote stores answer True).
+    """
+    spec = _spec(table)
+    if settings.local_root is None:
+        return True
+    values = {k: layout.validate_id(v, k) for k, v in equals.items()}
+    root = Path(_table_uri(settings, spec))
+    return all((root / path).is_file() for path, _, _ in _files(_open(settings, spec, version),
+                                                                values))
 
 
 def rows_fingerprint(table: str | TableSpec, settings: Settings, columns: list[str],

@@ -17,32 +17,31 @@ resumed fit is bit-identical to an uninterrupted one.
 Tracked in MLflow (tasks/core/mlflow_store.py): every config field as a param, the samples
 fingerprint,
 per-epoch train loss / validation L and S_c, the loss curve, and the best model logged with
-`mlflow.pytorch` in the pickle format (loads back as `ListeningModel`/`SpeakingModel`; the
-default pt2 export would load as a GraphModule) and registered (tasks/learning/registry.py).
+a self-contained MLflow pyfunc model (text -> motion + Pepper timeline, with its word vectors,
+statistics, signature and input example; tasks/learning/served_model.py), registered with a
+description (tasks/learning/registry.py). The train/val/test samples are the run's datasets
+(`mlflow.log_input`), and inside a Prefect run the MLflow run is tagged with the flow and task
+run (and the task publishes a link to the MLflow run).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import mlflow
-import mlflow.pytorch
 import numpy as np
 import torch
 from prefect import task
 from torch import Tensor, nn
-from tqdm.auto import tqdm
 
 from models.losses import seq2seq_loss
 from models.metrics import score
@@ -52,21 +51,32 @@ from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, STEP_DIM, WORD_DIM
 from tasks.core import mlflow_store
-from tasks.core.caching import canonical, stage_cache
-from tasks.learning import registry
-from tasks.learning.sample_sets import SampleSet, check_choices, load_samples, predict, predict_all
+from tasks.core.caching import canonical, code_version, stage_cache
+from tasks.core.progress import Progress
+from tasks.core.retries import transient_only
+from tasks.learning import lineage, registry, served_model
+from tasks.learning.determinism import deterministic, seeded_global_rng
+from tasks.learning.sample_sets import (
+    SampleSet,
+    check_choices,
+    concatenated,
+    load_samples,
+    mirrored,
+    predict,
+    predict_all,
+)
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "last.pt"
-# The code whose change must not resume an old checkpoint (nor hit an old cache entry).
-CODE_MODULES = ("tasks.learning.train", "models.seq2seq", "models.losses", "models.metrics")
 
 
-def model_config(hidden_size: int = 360, num_layers: int = 1) -> Seq2SeqConfig:
+def model_config(hidden_size: int = 360, num_layers: int = 1, attention: bool = False,
+                 dropout: float = 0.0) -> Seq2SeqConfig:
     """The seq2seq sizes for gesturebot's samples (paper V: 360-D words and steps, 7 steps)."""
     return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=STEP_DIM, max_steps=MAX_STEPS,
-                         hidden_size=hidden_size, num_layers=num_layers)
+                         hidden_size=hidden_size, num_layers=num_layers, attention=attention,
+                         dropout=dropout)
 
 
 @dataclass(frozen=True)
@@ -85,12 +95,20 @@ class TrainConfig:
     # gradient spikes seen in early epochs. None disables it.
     grad_clip_norm: float | None = 5.0
     seed: int = 0
+    # Beyond the paper (defaults = the paper's training). Scheduled sampling (Bengio et al.
+    # 2015): in epoch e each decoder step takes the TRUE previous step with probability
+    # teacher_forcing x (1 - (e - 1) / teacher_forcing_epochs), else its own prediction, so
+    # early epochs learn the motion and later ones the free-running generation the robot runs.
+    teacher_forcing: float = 0.0
+    teacher_forcing_epochs: int = 50
+    # Add every training sample's left/right mirror image (same words, mirrored motion).
+    mirror_augment: bool = False
     # Intra-op threads while fitting. 1 by default: these small LSTM products gain little
     # from more, and on busy cores OpenMP threads spin-wait for each other (measured here:
     # 20 tiny epochs took 12-28 s with 2 threads on 2 loaded cores, 1.6-3.8 s with 1).
     num_threads: int = 1
     eval_batch_size: int = 1024
-    progress: bool = True  # tqdm bar over epochs
+    progress: bool = True  # epochs in the run log + a Prefect progress artifact
     resume: bool = True  # continue from a checkpoint with the same run key
 
     def __post_init__(self) -> None:
@@ -100,12 +118,21 @@ class TrainConfig:
         for name in ("batch_size", "max_epochs", "patience", "eval_batch_size", "num_threads"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.teacher_forcing <= 1.0:
+            problems.append(f"teacher_forcing must be in [0, 1], got {self.teacher_forcing}")
+        if self.teacher_forcing_epochs < 1:
+            problems.append("teacher_forcing_epochs must be >= 1, got "
+                            f"{self.teacher_forcing_epochs}")
         if self.min_delta < 0:
             problems.append(f"min_delta must be >= 0, got {self.min_delta}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             problems.append(f"grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
         if problems:
             raise ConfigError("TrainConfig: " + "; ".join(problems))
+
+    def teacher_probability(self, epoch: int) -> float:
+        """Scheduled sampling's probability of feeding the true previous step in `epoch`."""
+        return self.teacher_forcing * max(0.0, 1.0 - (epoch - 1) / self.teacher_forcing_epochs)
 
     def run_key_fields(self) -> dict[str, Any]:
         """The fields that change the trained model (progress/resume do not)."""
@@ -132,6 +159,17 @@ class TrainResult:
     metrics: dict[str, float]
     checkpoint_dir: str
     config: TrainConfig
+    lineage: lineage.Lineage | None = None  # what it was trained with (tasks/learning/lineage)
+
+    def stale_reason(self, settings: Settings) -> str | None:
+        """Why this result no longer names a registered model (the cache record's output)."""
+        from mlflow.exceptions import MlflowException
+
+        try:
+            mlflow_store.client(settings).get_model_version(self.model_name, self.model_version)
+        except MlflowException:
+            return f"registered model {self.model_uri} is gone"
+        return None
 
 
 @dataclass(frozen=True)
@@ -155,23 +193,9 @@ class FitResult:
     resumed_from: int  # epochs already done when this call started (0: fresh)
 
 
-@contextmanager
-def deterministic(num_threads: int) -> Iterator[None]:
-    """Deterministic torch algorithms and `num_threads` threads inside the block (restored)."""
-    previous = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(num_threads)
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous[0])
-        torch.set_num_threads(previous[1])
-
-
 def seeded_model(kind: str, config: TrainConfig) -> nn.Module:
-    """A fresh model initialised from `config.seed` without touching the global RNG."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
+    """A fresh model initialised from `config.seed`; the global RNG is left as it was."""
+    with seeded_global_rng(config.seed):
         return build_model(kind, config.model)
 
 
@@ -226,8 +250,10 @@ def fit(
     resumed_from = len(history)
     stopped = bool(history) and bad_epochs >= config.patience
 
-    bar = tqdm(total=config.max_epochs, initial=resumed_from, desc=f"train {model.KIND}",
-               unit="epoch", disable=not config.progress, leave=False)
+    # Epochs in the run log and a progress artifact (tasks/core/progress.py), not a terminal
+    # bar: two trainings on one worker stay readable, and the UI shows how far each is.
+    progress = Progress(f"train {model.KIND}", total=config.max_epochs, unit="epochs",
+                        done=resumed_from) if config.progress else None
     with deterministic(config.num_threads):
         for epoch in range(resumed_from + 1, config.max_epochs + 1):
             if stopped:
@@ -235,10 +261,16 @@ def fit(
             started = time.perf_counter()
             model.train()
             total = 0.0
+            teaching = config.teacher_probability(epoch)
+            # Seeded per epoch: a resumed fit draws the same teacher masks.
+            coin = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
             for index in torch.randperm(len(train_set), generator=generator).split(
                     config.batch_size):
                 batch = train_set.take(index)
-                loss = seq2seq_loss(predict(model, batch), batch.target_steps, batch.step_mask)
+                teacher = (torch.rand(batch.step_mask.shape, generator=coin) < teaching
+                           if teaching > 0 else None)
+                loss = seq2seq_loss(predict(model, batch, teacher), batch.target_steps,
+                                    batch.step_mask)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 loss = loss.detach()
@@ -275,17 +307,13 @@ def fit(
                     "best_epoch": best_epoch, "bad_epochs": bad_epochs,
                     "best_state": best_state,
                 })
-            bar.update(1)
-            bar.set_postfix(loss=f"{train_loss:.4f}", val_L=f"{val_L:.4f}")
-    bar.close()
+            if progress is not None:
+                progress.advance(1, f"epoch {epoch}: train_loss {train_loss:.4f}, val_L "
+                                    f"{val_L:.4f}, best {best_value:.4f} at epoch {best_epoch}"
+                                    + ("; early stop" if stopped else ""))
+    if progress is not None:
+        progress.close()
     return FitResult(history, best_epoch, best_state, stopped, resumed_from)
-
-
-def _code_version() -> str:
-    digest = hashlib.sha256()
-    for name in CODE_MODULES:
-        digest.update(Path(importlib.import_module(name).__file__).read_bytes())
-    return digest.hexdigest()
 
 
 def run_key(show: str, kind: str, method: str, learning_target: str, config: TrainConfig,
@@ -293,8 +321,9 @@ def run_key(show: str, kind: str, method: str, learning_target: str, config: Tra
     """12 hex digits naming one training (inputs + config + code): its checkpoint folder."""
     payload = {"show": show, "kind": kind, "method": method, "target": learning_target,
                "config": config.run_key_fields(), "data": dataset_fingerprint,
-               "code": _code_version()}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+               "code": code_version(__name__)}
+    digest = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+    return digest[:layout.RUN_KEY_CHARS]
 
 
 def pip_requirements() -> list[str]:
@@ -330,24 +359,29 @@ def train(
 ) -> TrainResult:
     """Train, track and register one model; resumes a crashed run with the same inputs."""
     check_choices(kind, method, learning_target)
-    splits = load_samples(settings, show, kind, method, learning_target)
-    fingerprint = io.fingerprint("samples", settings, method=method, kind=kind, show=show)
+    # One snapshot of the samples for the whole run: its version is the model's lineage.
+    samples_version = io.table_version("samples", settings)
+    splits = load_samples(settings, show, kind, method, learning_target, version=samples_version)
+    fingerprint = io.fingerprint("samples", settings, version=samples_version, method=method,
+                                 kind=kind, show=show)
     key = run_key(show, kind, method, learning_target, config, fingerprint)
     folder = Path(layout.checkpoints_dir(settings, f"{show}-{kind}-{method}-{learning_target}"
                                                    f"-{key}"))
     checkpoint = folder / CHECKPOINT_FILE
+    # A checkpoint with this run key is resumed (a crash, a retry, or a cache miss after the
+    # registered version went away: a finished run then only logs and registers again).
     saved = load_checkpoint(checkpoint) if config.resume else None
-    if saved is not None and saved["meta"].get("result"):
-        log.info("training %s already finished: returning its result", folder)
-        return _result_from_json(saved["meta"]["result"], config)
     run_id = saved["meta"]["run_id"] if saved is not None else None
 
     tags = {"gesturebot.kind": kind, "gesturebot.method": method, "gesturebot.show": show,
-            "gesturebot.learning_target": learning_target, "gesturebot.run_key": key}
+            "gesturebot.learning_target": learning_target, "gesturebot.run_key": key,
+            **mlflow_store.prefect_run_tags()}
     with mlflow_store.start_run(settings, show, run_name=f"{kind}-{method}-{learning_target}",
                             run_id=run_id, tags=tags) as run:
         run_id = run.info.run_id
         if saved is None:
+            mlflow_store.log_sample_splits(splits, show, kind, method, fingerprint,
+                                           settings)
             mlflow.log_params(mlflow_store.flatten_params(config))
             mlflow.log_params({"show": show, "kind": kind, "method": method,
                                "learning_target": learning_target,
@@ -365,7 +399,12 @@ def train(
 
         model = seeded_model(kind, config)
         meta = {"key": key, "run_id": run_id}
-        fitted = fit(model, splits["train"], splits["val"], config, checkpoint,
+        train_set = splits["train"]
+        if config.mirror_augment:
+            train_set = concatenated(train_set, mirrored(train_set, method))
+        if saved is None:
+            mlflow.log_param("train_samples_fitted", len(train_set))
+        fitted = fit(model, train_set, splits["val"], config, checkpoint,
                      on_epoch=log_epoch, meta=meta)
         model.load_state_dict(fitted.best_state)
         best = fitted.history[fitted.best_epoch - 1]
@@ -376,35 +415,30 @@ def train(
         figure = _plot_loss_curve(fitted.history, f"{show} {kind} ({method})")
         mlflow.log_figure(figure, "plots/loss_curve.png")
         figure.clear()
-        info = mlflow.pytorch.log_model(model.eval(), name="model", serialization_format="pickle",
-                                        pip_requirements=pip_requirements())
+        # A self-contained pyfunc model (text -> motion + Pepper timeline) carrying its word
+        # vectors, statistics and card: tasks/learning/served_model.py.
+        generator = served_model.generator_for(settings, model.eval(), show, kind, method,
+                                               fingerprint)
+        info = served_model.log_served_model(generator, registry.model_name(kind))
+        trained_with = lineage.capture(settings, show, kind, method, samples_version)
+        mlflow.set_tags(trained_with.tags())
         version = registry.register_model(settings, info.model_uri, kind, tags={
-            **tags, "gesturebot.dataset_fingerprint": fingerprint})
+            **tags, "gesturebot.dataset_fingerprint": fingerprint,
+            "gesturebot.word_model_id": generator.card.word_model_id, **trained_with.tags()},
+            description=served_model.describe(generator.card))
     result = TrainResult(
         run_id=run_id, experiment_id=run.info.experiment_id,
         model_uri=f"models:/{version.name}/{version.version}", model_name=version.name,
         model_version=str(version.version), show=show, kind=kind, method=method,
         learning_target=learning_target, dataset_fingerprint=fingerprint, metrics=metrics,
-        checkpoint_dir=str(folder), config=config,
+        checkpoint_dir=str(folder), config=config, lineage=trained_with,
     )
-    saved = load_checkpoint(checkpoint)
-    saved["meta"] = {**saved["meta"], "result": _result_to_json(result)}
-    save_checkpoint(checkpoint, saved)
     return result
 
 
-def _result_to_json(result: TrainResult) -> str:
-    fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
-    fields.pop("config")
-    return json.dumps(fields, sort_keys=True)
-
-
-def _result_from_json(text: str, config: TrainConfig) -> TrainResult:
-    return TrainResult(**json.loads(text), config=config)
-
-
-@task(name="train_model", retries=1, retry_delay_seconds=5,
-      **stage_cache(tables={"samples": ("method", "kind", "show")}, code=CODE_MODULES))
+@task(name="train_model", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=5,
+      **stage_cache(tables={"samples": ("method", "kind", "show")}))
 def train_model(
     settings: Settings,
     show: str,
@@ -417,6 +451,9 @@ def train_model(
     from prefect import get_run_logger
 
     result = train(settings, show, kind, method, learning_target, config)
+    mlflow_store.publish_run_link(settings, result.run_id, f"{kind}-{method}-{learning_target}",
+                                  f"MLflow run of the {show} {kind} model ({method}, "
+                                  f"{learning_target}), registered as {result.model_uri}")
     get_run_logger().info("%s %s/%s: best val L %.4f at epoch %d -> %s", show, kind, method,
                           result.metrics["best_val_L"], result.metrics["best_epoch"],
                           result.model_uri)

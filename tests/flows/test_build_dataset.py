@@ -7,16 +7,16 @@ The tests share one data root and run in order (each builds on the previous one'
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from flows.build_dataset import BuildSummary, ShowConfigs, build_dataset, synth_config
+from flows.build_dataset import BuildSummary, build_dataset
 from flows.runtime import RunnerConfig, run_flow
 from storage_schemas import TABLES, io
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
+from tasks.sources.plan import synth_config
 from tests.flows.conftest import tiny_manifest
 
 pytestmark = pytest.mark.slow
@@ -38,8 +38,8 @@ def shared(root: Path) -> Settings:
 
 
 def build(settings: Settings, manifest: Path, runner: RunnerConfig | None = None,
-          configs: ShowConfigs | None = None) -> BuildSummary:
-    params = {"configs": configs} if configs else {}
+          overrides: list[str] | None = None) -> BuildSummary:
+    params = {"overrides": overrides} if overrides else {}
     state = run_flow(build_dataset, settings, runner, manifest=str(manifest), **params)
     assert state.is_completed(), state.message
     return state.result()
@@ -93,10 +93,88 @@ def test_a_new_video_on_a_dask_cluster_computes_only_its_branch(
 def test_a_changed_setting_recomputes_only_what_depends_on_it(
         prefect_harness, shared: Settings, root: Path) -> None:
     manifest = root / "tiny2.toml"
-    configs = ShowConfigs()
-    changed = replace(configs, samples=replace(configs.samples, stride_frames=35))
-    summary = build(shared, manifest, configs=changed)
+    # As `gesturebot build --set samples.stride_frames=35` passes it.
+    summary = build(shared, manifest, overrides=["samples.stride_frames=35"])
     seen = states(summary)
     assert {s for (stage, _), s in seen.items() if stage in (*PER_VIDEO, "normalize_poses",
                                                              "train_word_vectors")} == {"Cached"}
     assert seen[("build_samples", "tiny")] == "Completed"
+
+
+def test_the_dataset_report_renders_in_a_headless_browser(
+        prefect_harness, shared: Settings) -> None:
+    """Every build writes the report; with an avatar video in the data root it shows it too.
+
+    Opened in real headless Chromium: no console or page error, no failed request, every
+    image decoded, the avatar video loaded and playing.
+    """
+    import polars as pl
+
+    from storage_schemas import layout, views
+    from tasks.motion import scenes
+    from tasks.motion import synthesize as synthesis
+    from tasks.report.dataset import report_dir, write_dataset_report
+    from tests.browser import check_page
+
+    index = report_dir(shared, "tiny") / "index.html"
+    assert index.is_file(), "build-dataset wrote no report"
+    clip = views.clip_status(shared).filter(pl.col("usable")).collect()["clip_id"][0]
+    scene = scenes.build_scene(shared, clip=clip, model="none", method="vector")
+    synthesis.synthesize(scene, shared.local_path(layout.SYNTHESIS_DIR, "report-test"),
+                         synthesis.SynthesisConfig())
+    result = write_dataset_report("tiny", shared)
+    assert result.has_avatar and result.videos == 2
+
+    page = check_page(Path(result.path).as_uri())
+    assert page["status"] in (0, 200, None)
+    assert page["consoleErrors"] == [] and page["pageErrors"] == [] and page["failed"] == []
+    assert len(page["images"]) >= 4, page["images"]  # per video: quality figure + thumbnails
+    assert all(i["complete"] and i["width"] > 0 for i in page["images"]), page["images"]
+    assert any(i["src"].startswith("thumb-") for i in page["images"])
+    assert page["svgs"] == 2  # one speaker timeline per video
+    [video] = page["videos"]
+    assert video["readyState"] >= 2 and video["width"] > 0 and video["error"] is None, video
+    assert video["duration"] > 1.0 and video["played"] is True, video
+
+
+def _readme_queries() -> list[list[str]]:
+    """Every `gesturebot query ...` line of the README, as argv (a trailing `| cmd` dropped)."""
+    import shlex
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    lines = [line.strip() for line in readme.splitlines()]
+    found = []
+    for line in lines:
+        words = shlex.split(line, comments=True) if "gesturebot query" in line else []
+        if words and words[0].endswith("gesturebot") and words[1] == "query":
+            found.append(words[1:words.index("|")] if "|" in words else words[1:])
+    return found
+
+
+def test_every_readme_query_returns_rows_on_a_built_show(
+        prefect_harness, shared: Settings, root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+
+    import polars as pl
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    queries = _readme_queries()
+    assert len(queries) >= 6, queries
+    monkeypatch.setenv("GESTUREBOT_DATA", shared.data_root)
+    runner = CliRunner()
+    for argv in queries:
+        if "--output" in argv:  # a file: written into the test's folder, then read back
+            out = root / "readme-query.parquet"
+            at = argv.index("--output") + 1
+            argv = [*argv[:at], str(out), *argv[at + 1:]]
+            result = runner.invoke(app, argv)
+            assert result.exit_code == 0, (argv, result.output)
+            assert pl.read_parquet(out).height > 0, argv
+            continue
+        plain = [a for i, a in enumerate(argv) if a not in ("--format", "-f")
+                 and (i == 0 or argv[i - 1] not in ("--format", "-f"))]
+        result = runner.invoke(app, [*plain, "--format", "json"])
+        assert result.exit_code == 0, (argv, result.output)
+        assert json.loads(result.stdout), f"no rows: {' '.join(argv)}"

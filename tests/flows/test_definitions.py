@@ -20,26 +20,28 @@ DEPLOYMENTS = yaml.safe_load(PREFECT_FILE.read_text())["deployments"]
 
 
 def _flow(entrypoint: str):
-    path, name = entrypoint.split(":")
-    module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
-    return getattr(module, name)
+    """A module-path entrypoint (`flows.train.train`): portable, no file path of any machine."""
+    assert ":" not in entrypoint and "/" not in entrypoint, entrypoint
+    module, name = entrypoint.rsplit(".", 1)
+    return getattr(importlib.import_module(module), name)
 
 
 def test_every_example_show_has_a_build_deployment_with_its_manifest() -> None:
     shows = {p.stem for p in (REPO_ROOT / "infra" / "shows").glob("*.toml")}
     builds = {d["name"]: d for d in DEPLOYMENTS
-              if d["entrypoint"] == "flows/build_dataset.py:build_dataset"}
+              if d["entrypoint"] == "flows.build_dataset.build_dataset"}
     assert set(builds) == shows >= {"ellen", "fallon", "synth"}
     for name, deployment in builds.items():
         manifest = REPO_ROOT / deployment["parameters"]["manifest"]
-        assert ShowManifest.load(manifest).name  # the manifest parses
+        # the manifest parses (the host recordings of real shows are the user's to make)
+        assert ShowManifest.load(manifest, check_files=False).name
         assert deployment["work_pool"]["name"] == "gesturebot", name
 
 
 def test_every_entrypoint_is_a_flow_and_retrain_is_scheduled() -> None:
     names = {_flow(d["entrypoint"]).name for d in DEPLOYMENTS}
     assert names == {"build-dataset", "train", "evaluate", "synthesize", "retrain"}
-    (retrain,) = [d for d in DEPLOYMENTS if d["entrypoint"].endswith(":retrain")]
+    (retrain,) = [d for d in DEPLOYMENTS if d["entrypoint"].endswith(".retrain")]
     assert retrain["schedules"][0]["cron"] == "0 3 * * 0"
 
 
@@ -73,3 +75,22 @@ def test_service_env_is_offline_and_local(monkeypatch: pytest.MonkeyPatch,
     assert env["PREFECT_API_URL"] == "http://127.0.0.1:4200/api"
     assert env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] == f"{tmp_path}/prefect-results"
     assert env["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] == "false"
+
+
+def test_demo_prints_fgd_beside_the_baselines_and_result_lines() -> None:
+    from rich.console import Console
+
+    from flows.demo import print_distribution
+
+    console = Console(record=True, width=200)
+    metrics = {"test_L": 1.5, "test_L_mean_pose": 1.8, "test_fgd": 2.0, "test_fgd_mean_pose": 9.0,
+               "test_diversity": 0.8, "test_diversity_ground_truth": 1.1,
+               "test_speed_mean": 0.3, "test_speed_mean_ground_truth": 0.4}
+    print_distribution(console, "gesturebot-speaking", metrics)
+    text = console.export_text()
+    assert "FGD 2.000 (baselines: mean pose 9.000)" in text
+    assert "RESULT speaking_test_fgd=2.0000" in text
+    assert "RESULT speaking_test_L_mean_pose=1.8000" in text
+    quiet = Console(record=True)
+    print_distribution(quiet, "gesturebot-speaking", {"test_L": 1.5})  # an older evaluation
+    assert quiet.export_text() == ""

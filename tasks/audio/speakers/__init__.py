@@ -58,6 +58,7 @@ from tasks.audio.speakers.stage import (
     DROP_OTHER,
     clip_id,
     clip_rows,
+    remove_clips,
     segment_speakers,
     segment_video,
     write_clips,
@@ -70,7 +71,7 @@ __all__ = [
     "SpeakerEmbedder", "SpeakerModels", "Turn", "VoiceActivityDetector", "Voices", "clip_id",
     "clip_rows", "count_voices", "embed_enrollment", "find_voices", "guest_role",
     "load_enrollment", "overlap_add", "pure_windows", "quietest_point", "read_rttm",
-    "reference_changes", "score_segmentation", "segment_audio", "segment_signal",
-    "segment_speakers", "segment_video", "shared_models", "speech_regions", "turns_from_frames",
-    "viterbi", "viterbi_two_states", "window_spans", "write_clips",
+    "reference_changes", "remove_clips", "score_segmentation", "segment_audio",
+    "segment_signal", "segment_speakers", "segment_video", "shared_models", "speech_regions",
+    "turns_from_frames", "viterbi", "viterbi_two_states", "window_spans", "write_clips",
 ]

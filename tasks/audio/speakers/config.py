@@ -104,20 +104,12 @@ class SegmentationConfig:
 
     @classmethod
     def from_mapping(cls, values: dict[str, object], where: str) -> SegmentationConfig:
-        """Build from a manifest table; unknown keys are an error naming `where`."""
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"{where}: unknown segmentation settings {unknown}; known: {sorted(known)}"
-            )
+        """Build from a manifest table, strictly (tasks.core.config_fields): unknown keys and
+        values of the wrong type are errors naming `where` and the field. `guests` is set in
+        the manifest's [show] table, not here."""
+        from tasks.core.config_fields import from_table
+
         if "guests" in values:
             raise ConfigError(f"{where}: `guests` belongs to the [show] table "
                               "(`[show] guests = 2`), not to [segmentation]")
-        values = dict(values)
-        if isinstance(values.get("windows_s"), list):
-            values["windows_s"] = tuple(values["windows_s"])  # type: ignore[arg-type]
-        try:
-            return cls(**values)  # type: ignore[arg-type]
-        except (TypeError, ConfigError) as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+        return from_table(cls, values, where)

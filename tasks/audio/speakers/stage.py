@@ -18,6 +18,7 @@ from tasks.audio.speakers.enrollment import embed_enrollment, load_enrollment
 from tasks.audio.speakers.segment import Segmentation, segment_signal
 from tasks.audio.speakers.turns import Turn
 from tasks.core.caching import stage_cache
+from tasks.core.retries import transient_only
 
 CLIPS = get_table("clips")
 SEGMENTATIONS = get_table("segmentations")
@@ -97,6 +98,12 @@ def write_segmentation(show: str, video_id: str, row: dict[str, object],
     return io.write_partition("segmentations", [row], settings, show=show, video_id=video_id)
 
 
+def remove_clips(show: str, video_id: str, settings: Settings) -> int:
+    """Remove a withdrawn video's clips and its verdict row; clip rows removed."""
+    io.delete_where("segmentations", settings, show=show, video_id=video_id)
+    return io.delete_where("clips", settings, show=show, video_id=video_id)
+
+
 @dataclass(frozen=True)
 class VideoSegmentation:
     """One video's `clips` rows and `segmentations` row."""
@@ -116,7 +123,8 @@ def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav:
                              segmentation_row(show, video_id, result, config), result.verdicts)
 
 
-@task(name="segment_speakers", retries=1, retry_delay_seconds=[5],
+@task(name="segment_speakers", retry_condition_fn=transient_only,
+      retries=1, retry_delay_seconds=[5],
       **stage_cache(files=("audio_path", "enrollment_path"), code=CODE_MODULES))
 def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path: str,
                      enrollment_span: tuple[float, float] | None,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -10,7 +11,7 @@ import time
 from pathlib import Path
 
 import mlflow
-import mlflow.pytorch
+import mlflow.models
 import polars as pl
 import pytest
 import torch
@@ -19,7 +20,8 @@ from models import SpeakingModel
 from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from tasks.core import mlflow_store
-from tasks.learning.sample_sets import load_samples, predict_all, to_sample_set
+from tasks.learning.sample_sets import load_samples, mirrored, predict_all, to_sample_set
+from tasks.learning.served_model import load_network
 from tasks.learning.train import (
     CHECKPOINT_FILE,
     TrainConfig,
@@ -94,6 +96,32 @@ def test_early_stopping_keeps_the_best_epoch(settings):
     assert result.stopped_early and len(result.history) == 3 and result.best_epoch == 1
 
 
+def test_scheduled_sampling_decays_and_is_reproducible(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")
+    taught = dataclasses.replace(SMALL, teacher_forcing=1.0, teacher_forcing_epochs=2)
+    assert [taught.teacher_probability(e) for e in (1, 2, 3, 9)] == [1.0, 0.5, 0.0, 0.0]
+    runs = [fit(seeded_model("speaking", c), data["train"], data["val"], c).history
+            for c in (taught, taught, SMALL)]
+    assert [r.train_loss for r in runs[0]] == [r.train_loss for r in runs[1]]
+    assert runs[0][0].train_loss != runs[2][0].train_loss  # the teacher changed epoch 1
+    with pytest.raises(ConfigError, match="teacher_forcing"):
+        TrainConfig(teacher_forcing=1.5)
+
+
+def test_mirror_augmentation_doubles_the_training_samples(settings):
+    write_samples(settings, kinds=("listening",), per_video=4)
+    config = dataclasses.replace(SMALL, mirror_augment=True, max_epochs=2)
+    result = train(settings, "tiny", "listening", "vector", "both", config)
+    params = mlflow_store.client(settings).get_run(result.run_id).data.params
+    assert params["train_samples"] == "16" and params["train_samples_fitted"] == "32"
+    data = load_samples(settings, "tiny", "listening", "vector", "both")
+    mirrored_set = mirrored(data["train"], "vector")
+    assert mirrored_set.sample_ids[0].endswith("~mirror")
+    torch.testing.assert_close(mirrored(mirrored_set, "vector").target_steps,
+                               data["train"].target_steps)
+
+
 def test_fit_resumes_after_a_crash_bit_identical_to_an_uninterrupted_run(settings, tmp_path):
     write_samples(settings, kinds=("speaking",), per_video=4)
     data = load_samples(settings, "tiny", "speaking", "vector", "both")
@@ -144,14 +172,28 @@ def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(setting
     version = client.get_model_version("gesturebot-speaking", "1")
     assert version.tags["gesturebot.method"] == "vector" and version.run_id == result.run_id
     mlflow_store.configure(settings)
-    model = mlflow.pytorch.load_model(result.model_uri)
+    model = load_network(result.model_uri)
     assert isinstance(model, SpeakingModel) and model.config.hidden_size == 16
+    # a self-contained pyfunc: text in, motion + a Pepper timeline out, no data root needed
+    logged = mlflow.models.get_model_info(result.model_uri)
+    assert logged.name == "gesturebot-speaking" and logged.signature.inputs.input_names() == \
+        ["text"]
+    assert version.description.startswith("gesturebot speaking model")
+    run = client.get_run(result.run_id)
+    inputs = {next(t.value for t in d.tags if t.key == "mlflow.data.context"): d.dataset.name
+              for d in run.inputs.dataset_inputs}
+    assert inputs["train"] == "samples/tiny/speaking/vector/train" and set(inputs) == {
+        "train", "val", "test"}
     data = load_samples(settings, "tiny", "speaking", "vector", "both")
     assert predict_all(model, data["test"]).shape == (16, 7, 360)
 
+    # Whether to train at all is the cache contract's decision (train_model); called again
+    # directly, train resumes the finished checkpoint: no epoch reruns, the same MLflow run.
     again = train(settings, "tiny", "speaking", "vector", "both", SMALL)
-    assert again.run_id == result.run_id and again.model_version == "1"  # idempotent
-    assert len(client.search_model_versions("name='gesturebot-speaking'")) == 1
+    assert again.run_id == result.run_id and again.metrics == result.metrics
+    assert [m.step for m in client.get_metric_history(result.run_id, "val_L")] == [1, 2, 3, 4]
+    assert version.tags["gesturebot.lineage.samples_fingerprint"] == params[
+        "dataset_fingerprint"]
 
 
 _TRAIN_SCRIPT = """

@@ -11,8 +11,8 @@ import pytest
 
 from storage_schemas.core.errors import ConfigError, InputError, InvariantError
 from storage_schemas.core.skeleton import SKELETON
-from tasks.motion import pepper as P
-from tasks.motion.pepper.retarget import _ry, _rz
+from tasks import pepper as P
+from tasks.pepper.retarget import _ry, _rz
 
 LOWER = np.array([P.PEPPER_LIMITS[n].lower for n in P.JOINT_NAMES])
 UPPER = np.array([P.PEPPER_LIMITS[n].upper for n in P.JOINT_NAMES])
@@ -314,3 +314,11 @@ def test_timeline_angles_pass_through_the_keys_from_time_zero():
     per_frame = P.timeline_angles(timeline, 40)
     keys = P.key_frame_indices(40, 10)
     assert np.allclose(per_frame[keys], np.array(timeline.angle_lists).T)
+
+
+def test_retarget_without_the_deviation_report_gives_the_same_angles():
+    rng = np.random.default_rng(3)
+    vectors = rng.normal(0, 1, (5, 12, 3))
+    full, fast = P.retarget(vectors), P.retarget(vectors, deviation=False)
+    np.testing.assert_array_equal(full.angles, fast.angles)
+    assert np.isnan(fast.deviation_deg).all() and np.isfinite(full.deviation_deg).any()
