@@ -23,10 +23,6 @@ from tasks.core.retries import transient_only
 CLIPS = get_table("clips")
 SEGMENTATIONS = get_table("segmentations")
 
-# Every module of the package is part of the stage's code version (tasks/core/caching.py).
-CODE_MODULES = tuple(f"tasks.audio.speakers.{m}" for m in (
-    "config", "embedders", "speech", "clustering", "turns", "enrollment", "segment"))
-
 DROP_OTHER = ("not the host or a guest (a third voice, or laughter, applause or music unlike "
               "every voice of the video)")
 DROP_HOST_NOT_FOUND = ("host not found: no voice in this video is clearly the enrolled host's "
@@ -125,7 +121,7 @@ def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav:
 
 @task(name="segment_speakers", retry_condition_fn=transient_only,
       retries=1, retry_delay_seconds=[5],
-      **stage_cache(files=("audio_path", "enrollment_path"), code=CODE_MODULES))
+      **stage_cache(files=("audio_path", "enrollment_path")))
 def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path: str,
                      enrollment_span: tuple[float, float] | None,
                      config: SegmentationConfig, settings: Settings) -> io.WriteResult:

@@ -81,7 +81,8 @@ files = "videos/*.mp4"
     assert m.segmentation.guests == 1  # the default: one guest
     two = ShowManifest.load(write(tmp_path, BASE.replace('host_side = "left"',
                                                          'host_side = "left"\nguests = 2')
-                                  + '[[sources]]\nyoutube = "dQw4w9WgXcQ"'))
+                                  + '[[sources]]\nyoutube = "dQw4w9WgXcQ"'),
+                            check_files=False)
     assert two.segmentation.guests == 2
     assert m.filters.date_after == dt.date(2019, 1, 1)
     assert m.filters.date_before == dt.date(2019, 12, 31)
