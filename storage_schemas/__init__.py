@@ -10,6 +10,7 @@ from storage_schemas import (
     poses,
     poses_normalized,
     samples,
+    segmentations,
     video_poses,
     videos,
     words,
@@ -19,8 +20,8 @@ from storage_schemas.table import TableSpec
 
 TABLES: dict[str, TableSpec] = {
     module.TABLE.name: module.TABLE
-    for module in (videos, clips, words, video_poses, clip_poses, poses, poses_normalized,
-                   normalization_stats, samples)
+    for module in (videos, clips, segmentations, words, video_poses, clip_poses, poses,
+                   poses_normalized, normalization_stats, samples)
 }
 
 
