@@ -23,7 +23,7 @@ from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.tasks import exponential_backoff
 
-from storage_schemas import io, layout
+from storage_schemas import TABLES, io, layout
 from storage_schemas.core.settings import Settings
 from tasks.core.naming import stage_run_name
 from tasks.core.retries import transient_only
@@ -128,10 +128,50 @@ def one_row_per_video(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, An
 PATH_COLUMNS = ("media_path", "captions_path", "info_path")
 
 
+FILE_SOURCE_KINDS = ("local", "synth")  # kinds whose `source` is a path, not a URL
+
+
 def stored_paths(row: dict[str, Any], settings: Settings) -> dict[str, Any]:
-    """`row` with its paths as stored in the table (relative to the data root when inside)."""
-    return {**row, **{c: layout.relative_to_root(settings, row[c]) for c in PATH_COLUMNS
-                      if row.get(c) is not None}}
+    """`row` with its paths as stored in the table (relative to the data root when inside).
+
+    A file source inside the data root (the Synth Show's rendered episodes) is stored relative
+    to it too, so a copied or moved data root holds no path pointing back to the old one; a
+    URL, or a file elsewhere, stays as the manifest gave it.
+    """
+    stored = {**row, **{c: layout.relative_to_root(settings, row[c]) for c in PATH_COLUMNS
+                        if row.get(c) is not None}}
+    if row.get("source_kind") in FILE_SOURCE_KINDS and row.get("source"):
+        inside = layout.relative_to_root(settings, row["source"])
+        if inside is not None and not Path(inside).is_absolute():
+            stored["source"] = inside
+    return stored
+
+
+WALL_CLOCK_COLUMNS = ("ingested_at",)
+
+
+def keep_ingestion_times(show: str, rows: list[dict[str, Any]], settings: Settings
+                         ) -> list[dict[str, Any]]:
+    """A video whose row is otherwise unchanged keeps the time it was first ingested.
+
+    So a rebuild of the same videos writes the same rows, `write_partition` commits nothing,
+    and the stages that read the `videos` partition (the dataset report) stay cache hits. A
+    video whose row changed (a new file, a failure, a fix) gets this build's time.
+    """
+    current = io.read("videos", settings, show=show)
+    if current.is_empty():
+        return rows
+    spec = TABLES["videos"]
+    before = {r["video_id"]: r for r in current.drop("show").to_dicts()}
+    now = io.conform(spec, rows, {"show": show}).to_pylist()
+    kept = []
+    for row, conformed in zip(rows, now, strict=True):
+        old = before.get(conformed["video_id"])
+        if old is not None and all(old.get(k) == v for k, v in conformed.items()
+                                   if k not in WALL_CLOCK_COLUMNS):
+            row = {**row, **{k: old[k] for k in WALL_CLOCK_COLUMNS}}
+        kept.append(row)
+    return kept
 
 
 @task(name="write_videos", retry_condition_fn=transient_only,
@@ -144,8 +184,8 @@ def write_videos(show: str, rows: list[dict[str, Any]], settings: Settings,
     if dropped:
         logger.warning("%s: %d duplicate rows left out: %s", show, len(dropped),
                        ", ".join(dropped[:20]))
-    result = io.write_partition("videos", [stored_paths(r, settings) for r in merged], settings,
-                                show=show)
+    stored = keep_ingestion_times(show, [stored_paths(r, settings) for r in merged], settings)
+    result = io.write_partition("videos", stored, settings, show=show)
     failed = [r for r in merged if r["status"] == "failed"]
     logger.info("%s: %d videos, %d failed%s", show, len(merged), len(failed),
                 "".join(f"\n  {r['video_id']}: {r['error']}" for r in failed[:20]))

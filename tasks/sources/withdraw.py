@@ -37,8 +37,8 @@ REMOVERS: dict[str, Callable[[str, str, Settings], int]] = {
     "words": remove_words,
     "clips": remove_clips,
 }
-PER_VIDEO_TABLES = ("clips", "words", "clip_poses", "video_poses", "poses", "poses_normalized",
-                    "samples")
+PER_VIDEO_TABLES = ("segmentations", "clips", "words", "clip_poses", "video_poses", "poses",
+                    "poses_normalized", "samples")
 
 
 @dataclass(frozen=True)

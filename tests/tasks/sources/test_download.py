@@ -298,3 +298,31 @@ def test_collection_filters() -> None:
     assert passes_filters({}, window)  # unknown metadata is not a reason to drop a video
     tabs = [{"_type": "playlist", "entries": [{"id": "a"}, {"id": "b"}]}, {"id": "c"}, None]
     assert [e["id"] for e in flatten_entries(tabs)] == ["a", "b", "c"]
+
+
+def test_an_unchanged_video_keeps_its_ingestion_time_and_commits_nothing(settings: Settings
+                                                                         ) -> None:
+    """A rebuild writes the same `videos` rows: nothing is committed, so what reads the
+    partition (the dataset report) stays cached. A changed row takes the new time."""
+    from storage_schemas.videos import TABLE as VIDEOS
+    from tasks.sources.download import keep_ingestion_times
+
+    first = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
+    later = first + dt.timedelta(hours=1)
+
+    def row(video_id: str, when: dt.datetime, error: str = "gone") -> dict[str, Any]:
+        return VIDEOS.row(show="tiny", video_id=video_id, source=f"https://x.test/{video_id}",
+                          source_kind="url", status="failed", error=error, attempts=1,
+                          ingested_at=when)
+
+    written = io.write_partition("videos", [row("a", first), row("b", first)], settings,
+                                 show="tiny")
+    again = keep_ingestion_times("tiny", [row("a", later), row("b", later, "404")], settings)
+    result = io.write_partition("videos", again, settings, show="tiny")
+    stored = {r["video_id"]: r["ingested_at"] for r in io.read("videos", settings).to_dicts()}
+    assert stored == {"a": first, "b": later}
+    assert result.committed
+    unchanged = keep_ingestion_times("tiny", [row("a", later), row("b", later, "404")],
+                                     settings)
+    assert not io.write_partition("videos", unchanged, settings, show="tiny").committed
+    assert written.fingerprint != result.fingerprint
