@@ -23,12 +23,6 @@ from tasks.core import caching
 from tests.flows.conftest import tiny_manifest
 
 pytestmark = pytest.mark.slow
-# Quarantined: these build-level scenarios failed when the branches were merged (a rebuilt
-# partition changed show-level ids; after `rm -rf tables` a cached table handle read deleted
-# files, now fixed in storage_schemas.io) and have not passed on the merged tree yet.
-# The deleted-partition scenario passes and stays on.
-QUARANTINED = pytest.mark.skip(reason="quarantined: not yet passing on the merged tree; "
-                                      "see the comment above QUARANTINED")
 
 VIDEOS = ("tiny-7-e000", "tiny-7-e001")
 PER_VIDEO = ("decode_audio", "segment_speakers", "transcribe", "estimate_poses")
@@ -89,6 +83,18 @@ def assert_same_tables(before: dict[str, pl.DataFrame], after: dict[str, pl.Data
             raise AssertionError(f"table {name} differs after the rebuild: {exc}") from None
 
 
+def edit_module(monkeypatch: pytest.MonkeyPatch, module: str, extra: bytes) -> None:
+    """Make the code hash see `module`'s source with `extra` appended (an edit on disk)."""
+    path = caching._module_file(module)
+    assert path is not None, f"{module} is not a module of the project any more: update the test"
+    original = caching.read_source
+
+    def edited(source: Path) -> bytes:
+        return original(source) + (extra if source == path else b"")
+
+    monkeypatch.setattr(caching, "read_source", edited)
+
+
 def ran(seen: dict[tuple[str, str], str]) -> set[tuple[str, str]]:
     return {k for k, state in seen.items() if state != "Cached" and k[0] != "download"}
 
@@ -114,7 +120,6 @@ def test_a_deleted_output_partition_is_rebuilt(built, shared: Settings, manifest
     assert_same_tables(built, snapshot(shared))
 
 
-@QUARANTINED
 def test_deleting_all_tables_rebuilds_every_one(built, shared: Settings,
                                                 manifest: Path) -> None:
     shutil.rmtree(Path(shared.data_root) / "tables")
@@ -125,16 +130,9 @@ def test_deleting_all_tables_rebuilds_every_one(built, shared: Settings,
     assert_same_tables(built, snapshot(shared))
 
 
-@QUARANTINED
 def test_editing_a_module_reruns_exactly_the_stages_that_import_it(
         built, shared: Settings, manifest: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    original = caching.read_source
-
-    def edited(path: Path) -> bytes:
-        extra = b"\n# edited\n" if path.as_posix().endswith("tasks/core/splits.py") else b""
-        return original(path) + extra
-
-    monkeypatch.setattr(caching, "read_source", edited)
+    edit_module(monkeypatch, "tasks.core.splits", b"\n# edited\n")
     seen = build(shared, manifest)
     # splits decides train/val/test: the statistics, the word vectors and the samples
     assert ran(seen) == {(stage, "tiny") for stage in SHOW_LEVEL}
@@ -143,17 +141,10 @@ def test_editing_a_module_reruns_exactly_the_stages_that_import_it(
     assert_same_tables(built, snapshot(shared), PER_VIDEO_TABLES)
 
 
-@QUARANTINED
 def test_a_code_change_with_the_same_output_leaves_the_tables_identical(
         built, shared: Settings, manifest: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    original = caching.read_source
-
-    def edited(path: Path) -> bytes:
-        extra = b"\n# a docstring edit\n" if path.as_posix().endswith(
-            "tasks/audio/speakers.py") else b""
-        return original(path) + extra
-
-    monkeypatch.setattr(caching, "read_source", edited)
+    # The speaker segmentation's algorithm (the issue's "innocent change" to the speaker stage)
+    edit_module(monkeypatch, "tasks.audio.speakers.segment", b"\n# a docstring edit\n")
     versions = {name: io.table_version(name, shared) for name in ("clips", "words", "poses")}
     seen = build(shared, manifest)
     assert {("segment_speakers", v) for v in VIDEOS} <= ran(seen)
@@ -164,7 +155,6 @@ def test_a_code_change_with_the_same_output_leaves_the_tables_identical(
     assert_same_tables(built, snapshot(shared))
 
 
-@QUARANTINED
 def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest: Path,
                                               root: Path) -> None:
     copy = Settings(data_root=str(root / "moved" / "data"))
@@ -181,15 +171,14 @@ def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest:
         away.rename(shared.data_root)
 
 
-@QUARANTINED
 def test_a_video_withdrawn_from_the_manifest_leaves_every_table(
         built, shared: Settings, root: Path) -> None:
     assert VIDEOS[1] in set(io.read("clips", shared, show="tiny").get_column("video_id"))
     fewer = tiny_manifest(root / "tiny-one.toml", episodes=1)  # episode e001 taken out
     seen = build(shared, fewer)
     assert (("decode_audio", VIDEOS[1])) not in seen
-    for name in ("clips", "words", "clip_poses", "video_poses", "poses", "poses_normalized",
-                 "samples"):
+    for name in ("segmentations", "clips", "words", "clip_poses", "video_poses", "poses",
+                 "poses_normalized", "samples"):
         left = set(io.read(name, shared, show="tiny").get_column("video_id"))
         assert left == {VIDEOS[0]}, (name, left)
     assert seen[("build_samples", "tiny")] == "Completed"

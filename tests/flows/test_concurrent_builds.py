@@ -16,10 +16,7 @@ from storage_schemas.core.settings import Settings
 from tests.flows.conftest import REPO_ROOT, tiny_manifest
 from tests.flows.test_build_cache_contract import assert_same_tables, snapshot
 
-# Quarantined: failed when the branches were merged and has not passed on the merged tree yet.
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skip(reason="quarantined: two concurrent builds not yet passing on "
-                                      "the merged tree")]
+pytestmark = pytest.mark.slow
 
 BIN = Path(sys.executable).parent
 
