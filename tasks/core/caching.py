@@ -84,6 +84,9 @@ RESULT_CHANGING = frozenset({
     "PIL", "resemblyzer", "scipy", "silero_vad", "sklearn", "torch", "webrtcvad",
 })
 
+# Dataclass field metadata: `field(metadata={CACHE_KEY_FIELD: False})` leaves it out of keys.
+CACHE_KEY_FIELD = "cache_key"
+
 # An expired record reads as absent to Prefect (ResultStore.exists checks the expiration).
 _EXPIRED = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)
 
@@ -155,7 +158,11 @@ def canonical(value: Any) -> Any:
         return {"__type__": "WriteResult", "table": value.table,
                 "partition": canonical(value.partition), "fingerprint": value.fingerprint}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        fields = {f.name: canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        # A field marked `field(metadata={"cache_key": False})` says where an output lives,
+        # not what it is (a word model's folder: its id already names its content); it stays
+        # out of the key, so a record from a data root that was copied or moved still hits.
+        fields = {f.name: canonical(getattr(value, f.name)) for f in dataclasses.fields(value)
+                  if f.metadata.get(CACHE_KEY_FIELD, True)}
         return {"__type__": f"{type(value).__module__}.{type(value).__qualname__}", **fields}
     if isinstance(value, enum.Enum):
         return f"{type(value).__qualname__}.{value.name}"

@@ -49,7 +49,7 @@ from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import WORD_DIM
-from tasks.core.caching import code_version, file_sha256, stage_cache
+from tasks.core.caching import CACHE_KEY_FIELD, code_version, file_sha256, stage_cache
 from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
 
@@ -122,7 +122,9 @@ class WordModel:
 
     model_id: str
     show: str
-    path: str
+    # Where the folder is (absolute): not part of a cache key, the id names the content, and a
+    # record made in a data root copied or moved since names the old folder (`located`).
+    path: str = field(metadata={CACHE_KEY_FIELD: False})
     corpus_fingerprint: str
     vocab_size: int  # words the CBOW model trained
     lookup_size: int  # words the lookup table holds (vocab + pretrained extension)

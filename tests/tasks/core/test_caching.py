@@ -181,6 +181,23 @@ def test_canonical_hashes_dataclasses_by_field_and_rejects_opaque_objects() -> N
         caching.canonical(object())
 
 
+def test_a_word_model_from_a_moved_data_root_has_the_same_key() -> None:
+    """An upstream result recorded in the original data root names its folder there; the
+    samples stage's key in a copy must not see that absolute path (its id names the model)."""
+    import dataclasses
+
+    from tasks.learning.word_vectors import WordModel, WordVectorConfig
+
+    here = WordModel(model_id="w2v-abc", show="tiny", path="/old/root/models/w2v-abc",
+                     corpus_fingerprint="c", vocab_size=1, lookup_size=1, n_sentences=1,
+                     n_tokens=1, train_videos=("v",), n_pretrained_overlap=0,
+                     config=WordVectorConfig())
+    moved = dataclasses.replace(here, path="/new/root/models/w2v-abc")
+    assert caching.canonical(here) == caching.canonical(moved)
+    assert "path" not in caching.canonical(here)
+    assert caching.canonical(here) != caching.canonical(dataclasses.replace(here, model_id="x"))
+
+
 def test_an_upstream_write_enters_by_content_not_by_table_version() -> None:
     one = io.WriteResult("clips", (("show", "s"),), 3, version=4, fingerprint="f")
     other = io.WriteResult("clips", (("show", "s"),), 3, version=9, fingerprint="f",
