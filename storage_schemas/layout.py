@@ -7,7 +7,11 @@
   media/<show>/<video_id>/...                                   (downloads, decoded audio)
   synth/<show>/<episode>/...                                    (generated Synth Show)
   models/...                                                    (word vectors, pose bundle)
+  models/word2vec/<word model>/, models/fgd/<key>/              (word vectors, FGD encoders)
   checkpoints/<run>/...                                         (training checkpoints)
+  synthesis/<name>/                                             (`gesturebot synthesize` outputs)
+  reports/<show>/index.html                                     (the dataset report)
+  locks/                                                        (one build per show)
   prefect-results/                                              (persisted task results)
   mlflow.db, mlruns/                                            (embedded MLflow)
 ```
@@ -30,6 +34,9 @@ CHECKPOINTS_DIR = "checkpoints"
 PREFECT_RESULTS_DIR = "prefect-results"
 WORD_VECTORS_DIR = "word2vec"  # under MODELS_DIR, and the MLflow artifact folder of a word model
 SYNTHESIS_DIR = "synthesis"  # `gesturebot synthesize` outputs, one folder per name
+FGD_DIR = "fgd"  # under MODELS_DIR: the FGD feature encoders, one folder per training split key
+REPORTS_DIR = "reports"  # the dataset report, one folder per show
+LOCKS_DIR = "locks"  # one build per show: the build-slot lock files
 TEMP_PREFIX = ".tmp-"
 
 # Safe path component: letters, digits, '.', '_', '-', not starting with '.' ('..', hidden

@@ -3,6 +3,7 @@
 import polars as pl
 import pyarrow as pa
 
+from storage_schemas.core.vocab import TRAIN
 from storage_schemas.table import NO_UNIT, Column, TableSpec, keypoints, rule
 
 TABLE = TableSpec(
@@ -11,7 +12,7 @@ TABLE = TableSpec(
     columns=(
         Column("stats_id", pa.string(), doc="content fingerprint of the inputs", unit=NO_UNIT),
         Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
-        Column("split", pa.string(), choices=("train",),
+        Column("split", pa.string(), choices=(TRAIN,),
                doc="the split the statistics come from (always train)", unit=NO_UNIT),
         Column("k_min", keypoints(3),
                doc="(x, y, z) minima over every keypoint of the valid rotated frames",

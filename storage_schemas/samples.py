@@ -8,7 +8,7 @@ import polars as pl
 import pyarrow as pa
 
 from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
-from storage_schemas.core.vocab import KINDS, METHODS, ROLES, SPLITS
+from storage_schemas.core.vocab import KINDS, LISTENING, METHODS, ROLES, SPLITS
 from storage_schemas.table import NO_UNIT, Column, TableSpec, keypoints, rule
 
 TABLE = TableSpec(
@@ -77,7 +77,7 @@ TABLE = TableSpec(
     extra_invariants=(
         rule("input_steps_iff_listening",
              "input_steps must be set for listening samples and null for speaking samples",
-             (pl.col("kind") == "listening") == pl.col("input_steps").is_not_null(),
+             (pl.col("kind") == LISTENING) == pl.col("input_steps").is_not_null(),
              ("kind", "input_steps")),
         rule("end_after_start", "end_s must be greater than start_s",
              pl.col("end_s") > pl.col("start_s"), ("start_s", "end_s")),
@@ -87,7 +87,7 @@ TABLE = TableSpec(
              pl.col("word_mask").arr.sum() == pl.col("n_words"), ("n_words", "word_mask")),
         rule("target_role_matches_kind",
              "the target is the listener (listening) or the speaker (speaking)",
-             (pl.col("kind") == "listening") == (pl.col("target_role") != pl.col("speaker_role")),
+             (pl.col("kind") == LISTENING) == (pl.col("target_role") != pl.col("speaker_role")),
              ("kind", "speaker_role", "target_role")),
     ),
 )

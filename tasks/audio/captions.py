@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from storage_schemas.core.errors import InputError
+from storage_schemas.core.vocab import OTHER, ROLES
 
 FORMATS = ("json3", "vtt", "srt", "synth")
 
@@ -30,7 +31,6 @@ _TAG = re.compile(r"</?[^>]+>")
 # Non-speech annotations: [Music], [Applause], (laughs), and YouTube's ">>" speaker marks.
 _ANNOTATION = re.compile(r"\[[^\]]*\]|\([^)]*\)|>>|♪")
 _EDGE_PUNCT = re.compile(r"^[^\w']+|[^\w']+$")
-_SPEAKER_NAMES = {"host": "host", "guest": "guest"}
 
 
 @dataclass(frozen=True)
@@ -171,7 +171,7 @@ def _speaker_of(line: str) -> str | None:
     if match is None:
         return None
     name = match.group(1).strip().lower()
-    return _SPEAKER_NAMES.get(name, "other")
+    return name if name in ROLES else OTHER  # `<v Host>` / `<v Guest>`, else a third voice
 
 
 def parse_vtt(text: str, where: str = "vtt") -> list[CaptionWord]:

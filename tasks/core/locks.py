@@ -36,7 +36,6 @@ from storage_schemas.core.settings import Settings
 
 log = logging.getLogger(__name__)
 
-LOCKS_DIR = "locks"
 POLL_S = 0.5
 LEASE_S = 60.0
 
@@ -50,7 +49,8 @@ def concurrency_limit_name(show: str) -> str:
 
 
 def lock_path(settings: Settings, show: str) -> Path:
-    return settings.local_path(LOCKS_DIR, f"build-{layout.validate_id(show, 'show')}.lock")
+    return settings.local_path(layout.LOCKS_DIR,
+                               f"build-{layout.validate_id(show, 'show')}.lock")
 
 
 def _holder(path: Path) -> str:

@@ -57,7 +57,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, N_KEYPOINTS, SKELETON
-from storage_schemas.core.vocab import METHODS
+from storage_schemas.core.vocab import GLOBAL, INDIVIDUAL, METHODS, TRAIN, VECTOR
 from tasks.core.caching import code_version, stage_cache
 from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
@@ -317,13 +317,13 @@ def _run(K: np.ndarray, kernels: tuple[Kernel, ...]) -> tuple[np.ndarray, np.nda
 
 
 def _method_kernel(method: Method, stats: GlobalStats | None, eps: float) -> Kernel:
-    if method == "individual":
+    if method == INDIVIDUAL:
         return lambda kt, finite: _individual_block(kt, finite, eps)
-    if method == "global":
+    if method == GLOBAL:
         if stats is None:
             raise ConfigError("global normalisation needs the training split's GlobalStats")
         return lambda kt, finite: _global_block(kt, finite, stats)
-    if method == "vector":
+    if method == VECTOR:
         return lambda kt, finite: _vector_block(kt, finite, eps)
     raise ConfigError(f"unknown normalisation method {method!r}; known: {METHODS}")
 
@@ -561,14 +561,14 @@ def normalized_rows(
 ) -> pl.DataFrame:
     """poses rows of one video -> poses_normalized rows for one method (partition columns out)."""
     K, vis = _keypoints_of(poses)
-    result = normalize_frames(K, method, stats if method == "global" else None, vis, config)
+    result = normalize_frames(K, method, stats if method == GLOBAL else None, vis, config)
     flags = result.flags | implausible_flags(poses)
     return poses.select(_CARRIED).with_columns(
         pl.Series("features", result.features.reshape(-1, FRAME_DIM)),
         pl.Series("theta", result.theta.astype(np.float32)),
         pl.Series("valid", flags == 0),
         pl.Series("flags", flags),
-        pl.lit(stats_id if method == "global" else None, dtype=pl.String).alias("stats_id"),
+        pl.lit(stats_id if method == GLOBAL else None, dtype=pl.String).alias("stats_id"),
     )
 
 
@@ -583,7 +583,7 @@ def normalize_show(
     )
     if not videos:
         raise InputError(f"show {show!r} has no rows in table poses: run the pose stage first")
-    train = [v for v in videos if split_of(v, split) == "train"]
+    train = [v for v in videos if split_of(v, split) == TRAIN]
     if not train:
         raise InputError(
             f"show {show!r}: none of its {len(videos)} videos falls in the training split, so "
@@ -604,7 +604,7 @@ def normalize_show(
             out = normalized_rows(poses, method, stats, stats_id, config)
             written.append(io.write_partition("poses_normalized", out, settings, method=method,
                                               show=show, video_id=video_id))
-            if method == "vector":
+            if method == VECTOR:
                 invalid += int((~out.get_column("valid")).sum())
         rows += poses.height
     _drop_stale_videos(settings, show, set(videos))

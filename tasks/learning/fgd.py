@@ -124,7 +124,7 @@ def fit_autoencoder(train_set: SampleSet, val_set: SampleSet | None,
 
 def load_autoencoder(settings: Settings, key: str) -> MotionAutoencoder:
     """The cached autoencoder with this key (as recorded on registered model versions)."""
-    folder = Path(layout.models_dir(settings, "fgd", key))
+    folder = Path(layout.models_dir(settings, layout.FGD_DIR, key))
     record_path = folder / RECORD_FILE
     if not record_path.exists():
         raise InputError(f"FGD autoencoder {key} is not in {folder}: evaluate the model again "
@@ -140,7 +140,7 @@ def load_or_fit_autoencoder(settings: Settings, show: str, train_set: SampleSet,
                             config: FgdConfig = FgdConfig()) -> FgdAutoencoder:
     """The cached autoencoder of this training split, or a fresh fit (cached and logged)."""
     key = autoencoder_key(train_set, config)
-    folder = Path(layout.models_dir(settings, "fgd", key))
+    folder = Path(layout.models_dir(settings, layout.FGD_DIR, key))
     weights, record_path = folder / WEIGHTS_FILE, folder / RECORD_FILE
     model = MotionAutoencoder(config.autoencoder())
     if weights.exists() and record_path.exists():
@@ -162,7 +162,7 @@ def load_or_fit_autoencoder(settings: Settings, show: str, train_set: SampleSet,
         for record in history:
             mlflow.log_metrics({k: v for k, v in record.items() if k != "epoch"},
                                step=record["epoch"])
-        mlflow.log_artifact(str(weights), "fgd")
+        mlflow.log_artifact(str(weights), layout.FGD_DIR)
         mlflow.log_dict(dataclasses.asdict(config.autoencoder()), "fgd/config.json")
     record = {"train_loss": last["train_loss"], "val_loss": val_loss, "run_id": run.info.run_id,
               "config": canonical(config), "history": history}

@@ -25,6 +25,7 @@ import polars as pl
 from storage_schemas import io, layout
 from storage_schemas.core.errors import InputError, StorageError
 from storage_schemas.core.settings import Settings
+from storage_schemas.core.vocab import GLOBAL
 from tasks.core.caching import code_version
 
 TAG_PREFIX = "gesturebot.lineage."
@@ -107,7 +108,7 @@ def require_available(settings: Settings, lineage: Lineage, where: str,
             raise InputError(f"{where}: its word model {model_id} is gone from "
                              f"{layout.WORD_VECTORS_DIR}/; rebuild the show's word vectors "
                              "with the same words and settings, or retrain it")
-    if statistics and lineage.method == "global" and lineage.stats_id:
+    if statistics and lineage.method == GLOBAL and lineage.stats_id:
         known = set(io.read("normalization_stats", settings, show=lineage.show)
                     .get_column("stats_id").to_list())
         missing = set(lineage.stats_id.split(",")) - known

@@ -37,7 +37,7 @@ from models.metrics import score
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
-from storage_schemas.core.vocab import KINDS
+from storage_schemas.core.vocab import KINDS, LISTENING, SPEAKING
 from tasks.core import mlflow_store
 from tasks.core.retries import transient_only
 from tasks.learning import served_model
@@ -93,11 +93,11 @@ def model_name(kind: str) -> str:
 
 
 REGISTERED_DESCRIPTIONS = {
-    "speaking": "gesturebot speaking models (Hua et al., paper V): the robot's words -> its body "
-                "motion and a Pepper timeline. The `champion` alias is the best on the test set.",
-    "listening": "gesturebot listening models (Hua et al., paper V): the human's words and motion "
-                 "-> the robot's listening motion and a Pepper timeline. The `champion` alias is "
-                 "the best on the test set.",
+    SPEAKING: "gesturebot speaking models (Hua et al., paper V): the robot's words -> its body "
+              "motion and a Pepper timeline. The `champion` alias is the best on the test set.",
+    LISTENING: "gesturebot listening models (Hua et al., paper V): the human's words and motion "
+               "-> the robot's listening motion and a Pepper timeline. The `champion` alias is "
+               "the best on the test set.",
 }
 
 

@@ -19,7 +19,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON, STEP_DIM, WORD_DIM
-from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, SPLITS, VECTOR
+from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, LISTENING, METHODS, SPLITS, VECTOR
 from tasks.core.splits import SplitConfig, videos_needed
 from tasks.learning.samples import select_learning_target
 
@@ -95,7 +95,7 @@ def to_sample_set(frame: pl.DataFrame, kind: str) -> SampleSet:
         sample_ids=tuple(frame.get_column("sample_id").to_list()),
         word_vectors=_steps(frame, "word_vectors", WORD_DIM),
         word_mask=_mask(frame, "word_mask"),
-        input_steps=_steps(frame, "input_steps", STEP_DIM) if kind == "listening" else None,
+        input_steps=_steps(frame, "input_steps", STEP_DIM) if kind == LISTENING else None,
         step_mask=_mask(frame, "step_mask"),
         target_steps=_steps(frame, "target_steps", STEP_DIM),
     )
@@ -184,7 +184,7 @@ def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -
     `teacher` (B, T) bool: scheduled sampling in training (models.seq2seq.KeypointDecoder).
     """
     extra = {} if teacher is None else {"targets": batch.target_steps, "teacher": teacher}
-    if model.KIND == "listening":
+    if model.KIND == LISTENING:
         if batch.input_steps is None:
             raise InputError("a listening model needs the speaker's input_steps")
         return model(batch.word_vectors, batch.word_mask, batch.input_steps, batch.step_mask,

@@ -61,7 +61,15 @@ from storage_schemas.core import ids
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, WORD_DIM
-from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, METHODS, ROLES
+from storage_schemas.core.vocab import (
+    BOTH,
+    KINDS,
+    LEARNING_TARGETS,
+    LISTENING,
+    METHODS,
+    ROLES,
+    SPEAKING,
+)
 from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
@@ -136,7 +144,7 @@ def target_roles(learning_target: str) -> tuple[str, ...]:
         raise ConfigError(
             f"learning target {learning_target!r} must be one of {LEARNING_TARGETS}"
         )
-    return ROLES if learning_target == "both" else (learning_target,)
+    return ROLES if learning_target == BOTH else (learning_target,)
 
 
 def select_learning_target(samples: Frame, learning_target: str) -> Frame:
@@ -295,10 +303,10 @@ def clip_samples(
     tokens = words.get_column("word").to_list()
     midpoints = ((words.get_column("start_s") + words.get_column("end_s")) / 2).to_numpy()
     vectors, oov = lookup.embed(tokens)
-    needs = {"listening": frames.usable[speaker] & frames.usable[listener],
-             "speaking": frames.usable[speaker]}
-    min_words = {"listening": config.min_words_listening,
-                 "speaking": config.min_words_speaking}
+    needs = {LISTENING: frames.usable[speaker] & frames.usable[listener],
+             SPEAKING: frames.usable[speaker]}
+    min_words = {LISTENING: config.min_words_listening,
+                 SPEAKING: config.min_words_speaking}
     out: dict[str, list[dict[str, Any]]] = {kind: [] for kind in config.kinds}
     for kind in config.kinds:
         for run_start, run_stop in split_at_shots(usable_runs(needs[kind]), frames.shot):
@@ -309,7 +317,7 @@ def clip_samples(
                     continue
                 kept = chosen.indices
                 speaker_steps, step_mask = frames.steps(speaker, start, n_steps)
-                if kind == "listening":
+                if kind == LISTENING:
                     target, _ = frames.steps(listener, start, n_steps)
                     inputs: np.ndarray | None = speaker_steps
                 else:
@@ -322,7 +330,7 @@ def clip_samples(
                     "start_s": start / FPS,
                     "end_s": (start + n_steps * FRAMES_PER_STEP) / FPS,
                     "split": context.split, "speaker_role": speaker,
-                    "target_role": listener if kind == "listening" else speaker,
+                    "target_role": listener if kind == LISTENING else speaker,
                     "words": [tokens[i] for i in kept], "n_words": len(kept),
                     "n_words_spoken": chosen.n_spoken, "n_steps": n_steps,
                     "word_vectors": chosen.vectors, "word_mask": chosen.mask,

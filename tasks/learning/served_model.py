@@ -59,7 +59,7 @@ from storage_schemas.core.skeleton import (
     STEP_DIM,
     WORD_DIM,
 )
-from storage_schemas.core.vocab import GLOBAL, VECTOR
+from storage_schemas.core.vocab import GLOBAL, LISTENING, SPEAKING, VECTOR
 from tasks.gesture.normalize import (
     GlobalStats,
     denormalize_global,
@@ -288,7 +288,7 @@ class MotionGenerator:
             else:  # no words: the encoder's zero state (it never advances on padding)
                 h = torch.zeros(config.num_layers, 1, config.hidden_size)
                 c = torch.zeros_like(h)
-            if self.kind == "listening":
+            if self.kind == LISTENING:
                 if speaker_steps is None or step_mask is None:
                     raise InputError("the listening model needs the speaker's steps and mask")
                 n_in = int(np.asarray(step_mask, bool).sum())
@@ -313,7 +313,7 @@ class MotionGenerator:
         """(7, 360) word vectors + (7,) mask [+ speaker steps and mask] -> (7, 360) steps."""
         w = torch.as_tensor(np.asarray(word_vectors, np.float32).reshape(1, MAX_STEPS, WORD_DIM))
         m = torch.as_tensor(np.asarray(word_mask, bool).reshape(1, MAX_STEPS))
-        if self.kind == "listening":
+        if self.kind == LISTENING:
             if speaker_steps is None or step_mask is None:
                 raise InputError("the listening model needs the speaker's steps and step mask")
             s = torch.as_tensor(np.asarray(speaker_steps, np.float32).reshape(
@@ -326,7 +326,7 @@ class MotionGenerator:
 
     def speak(self, words: Sequence[str]) -> GeneratedMotion:
         """Words -> the speaker's motion, one 0.4 s step per word, 7 words per window (V)."""
-        if self.kind != "speaking":
+        if self.kind != SPEAKING:
             raise ConfigError(f"speaking needs a speaking model, this one is {self.kind}")
         if not words:
             raise InputError("nothing to say: the text holds no words")
@@ -349,7 +349,7 @@ class MotionGenerator:
         one per 0.4 s step from 0; without end times a word lasts until the next one starts, at
         most 0.4 s.
         """
-        if self.kind != "listening":
+        if self.kind != LISTENING:
             raise ConfigError(f"listening needs a listening model, this one is {self.kind}")
         frames = np.asarray(speaker_features, np.float32).reshape(-1, FRAME_DIM)
         if word_starts_s is None:
@@ -473,7 +473,7 @@ class GestureModel(mlflow.pyfunc.PythonModel):
         generator = self.generator
         text = _column(model_input, "text", row)
         words = text_words(str(text or ""))
-        if generator.kind == "speaking":
+        if generator.kind == SPEAKING:
             motion = generator.speak(words)
         else:
             keypoints = _column(model_input, "speaker_keypoints", row)
@@ -507,7 +507,7 @@ def input_example(kind: str) -> Any:
     import pandas as pd
 
     row: dict[str, Any] = {"text": EXAMPLE_TEXT}
-    if kind == "listening":
+    if kind == LISTENING:
         from tasks.gesture.normalize import vectors_to_coordinates as to_xyz
 
         rest = np.zeros((N_KEYPOINTS, 3))
@@ -522,7 +522,7 @@ def _signature(kind: str, example_output: list[dict[str, Any]]):
     from mlflow.types.schema import Array, ColSpec, ParamSchema, ParamSpec, Schema
 
     columns = [ColSpec("string", "text")]
-    if kind == "listening":
+    if kind == LISTENING:
         columns += [ColSpec(Array(Array(Array("double"))), "speaker_keypoints"),
                     ColSpec(Array("double"), "word_starts_s", required=False)]
     params = ParamSchema([ParamSpec("key_every", "long", 10)])
@@ -548,14 +548,14 @@ def _requirements() -> list[str]:
 
 def describe(card: ModelCard) -> str:
     """The model version's description (shown in the MLflow UI)."""
-    what = ("the speaker's words -> the speaker's body motion" if card.kind == "speaking" else
+    what = ("the speaker's words -> the speaker's body motion" if card.kind == SPEAKING else
             "the speaker's words and motion -> the listener's body motion")
     return (f"gesturebot {card.kind} model (Hua et al., seq2seq LSTM, paper V): {what}, plus a "
             f"Pepper angleInterpolation timeline. Trained on show {card.show!r}, "
             f"{card.method} normalisation, word model {card.word_model_id or '-'}, samples "
             f"fingerprint {card.dataset_fingerprint[:12] or '-'}. Input: `text`"
             + (", `speaker_keypoints` (T, 12, 3) at 25 fps, optional `word_starts_s`"
-               if card.kind == "listening" else "")
+               if card.kind == LISTENING else "")
             + "; output: `keypoints` (T, 12, 3), `pepper_timeline`, `words`, `fps`.")
 
 

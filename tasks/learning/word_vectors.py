@@ -49,6 +49,7 @@ from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import WORD_DIM
+from storage_schemas.core.vocab import TRAIN
 from tasks.core.caching import code_version, file_sha256, stage_cache
 from tasks.core.retries import transient_only
 from tasks.core.splits import SplitConfig, split_of
@@ -168,7 +169,7 @@ def training_sentences(
     if words.is_empty():
         return [], ()
     train_videos = sorted(v for v in words.get_column("video_id").unique().to_list()
-                          if split_of(v, split) == "train")
+                          if split_of(v, split) == TRAIN)
     ordered = (
         words.filter(pl.col("video_id").is_in(train_videos))
         .sort("video_id", "clip_id", "word_index")

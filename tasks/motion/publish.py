@@ -8,13 +8,15 @@ from prefect import task
 from prefect.artifacts import create_link_artifact, create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
+from storage_schemas import layout
 from storage_schemas.core.settings import Settings
 from tasks.core import mlflow_store
 from tasks.motion.champion import RegisteredModel
 from tasks.motion.scene import Scene
 from tasks.motion.synthesize import SynthesisResult
 
-ARTIFACT_DIR = "synthesis"
+# The run's artifact folder is named like the data-root folder of the same outputs.
+ARTIFACT_DIR = layout.SYNTHESIS_DIR
 
 
 @dataclass(frozen=True)

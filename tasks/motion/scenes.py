@@ -23,6 +23,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS
+from storage_schemas.core.vocab import GLOBAL, LISTENING, SPEAKING
 from tasks.learning.served_model import frames_to_vectors, global_stats, text_words
 from tasks.motion.avatar import Word
 from tasks.motion.champion import RegisteredModel, load_registered_model
@@ -54,16 +55,16 @@ def sample_scene(settings: Settings, sample_id: str, model: RegisteredModel | No
                          "; list them with `gesturebot query \"select sample_id, kind from "
                          "samples\"`")
     row = rows.row(0, named=True)
-    stats = global_stats(settings, row["show"]) if method == "global" else None
+    stats = global_stats(settings, row["show"]) if method == GLOBAL else None
     mask = np.asarray(row["step_mask"], bool)
     motions = []
-    if row["kind"] == "listening":
+    if row["kind"] == LISTENING:
         motions.append(Motion(f"speaker ({row['speaker_role']})",
                               steps_to_vectors(row["input_steps"], mask, method, stats)))
     truth = steps_to_vectors(row["target_steps"], mask, method, stats)
     motions.append(Motion(f"ground truth ({row['target_role']})", truth))
     if model is not None:
-        listening = row["kind"] == "listening"
+        listening = row["kind"] == LISTENING
         steps = model.generator.generate(row["word_vectors"], row["word_mask"],
                                          row["input_steps"] if listening else None,
                                          row["step_mask"] if listening else None)
@@ -98,7 +99,7 @@ def _features(person: pl.DataFrame) -> np.ndarray:
 def clip_scene(settings: Settings, clip_id: str, method: str = "vector") -> Scene:
     """A clip's speaker and listener as the pose stage saw them (ground truth)."""
     rows = _clip_poses(settings, clip_id, method)
-    stats = global_stats(settings, rows["show"][0]) if method == "global" else None
+    stats = global_stats(settings, rows["show"][0]) if method == GLOBAL else None
     motions = []
     for speaking, label in ((True, "speaker"), (False, "listener")):
         person = _person(rows, speaking)
@@ -115,7 +116,7 @@ def listen_scene(settings: Settings, clip_id: str, model: RegisteredModel) -> Sc
 
     The listener's ground truth, when the clip has one, is shown beside the prediction.
     """
-    if model.kind != "listening":
+    if model.kind != LISTENING:
         raise ConfigError(f"--listen-to needs a listening model, got {model.name}")
     generator = model.generator
     rows = _clip_poses(settings, clip_id, model.method)
@@ -136,7 +137,7 @@ def listen_scene(settings: Settings, clip_id: str, model: RegisteredModel) -> Sc
 
 def text_scene(text: str, model: RegisteredModel) -> Scene:
     """A sentence through the speaking model, 7 words per window, one 0.4 s step per word."""
-    if model.kind != "speaking":
+    if model.kind != SPEAKING:
         raise ConfigError(f"--text needs a speaking model, got {model.name}")
     words = text_words(text)
     if not words:

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.vocab import HOST
 from tasks.gesture.keypoints import landmark_index
 from tasks.pose.estimator import Detections
 
@@ -80,10 +81,10 @@ class RoleTracks:
 
     def track_of(self, role: str) -> np.ndarray:
         """(T,) the identity of `role` in every frame."""
-        per_frame = self.host_tracks if role == "host" else self.guest_tracks
+        per_frame = self.host_tracks if role == HOST else self.guest_tracks
         if per_frame is not None:
             return per_frame
-        constant = self.host_track if role == "host" else self.guest_track
+        constant = self.host_track if role == HOST else self.guest_track
         return np.full(len(self.host), constant, dtype=np.int64)
 
     @property
@@ -267,7 +268,7 @@ def assign_roles_by_shot(
         piece = assign_roles(frames[a:b], aspect, host_side, config)
         host[a:b], guest[a:b], swapped[a:b] = piece.host, piece.guest, piece.swap_repaired
         for role, out in (("host", host_tracks), ("guest", guest_tracks)):
-            track = piece.host_track if role == "host" else piece.guest_track
+            track = piece.host_track if role == HOST else piece.guest_track
             out[a:b] = MISSING if track == MISSING else track + offset
         offset += piece.n_tracks
     first_host = host_tracks[host_tracks != MISSING]

@@ -37,14 +37,13 @@ from prefect import task
 from storage_schemas import io, layout, views
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS, SKELETON
-from storage_schemas.core.vocab import GUEST, HOST
+from storage_schemas.core.vocab import GUEST, HOST, OTHER
 from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
 
 log = logging.getLogger(__name__)
 
-REPORTS_DIR = "reports"
-COLOURS = {HOST: "#1f77b4", GUEST: "#ff7f0e", "other": "#7f7f7f"}
+COLOURS = {HOST: "#1f77b4", GUEST: "#ff7f0e", OTHER: "#7f7f7f"}
 BGR = {HOST: (180, 119, 31), GUEST: (14, 127, 255)}
 
 
@@ -77,7 +76,7 @@ class ReportResult:
 
 
 def report_dir(settings: Settings, show: str) -> Path:
-    return settings.local_path(REPORTS_DIR, layout.validate_id(show, "show"))
+    return settings.local_path(layout.REPORTS_DIR, layout.validate_id(show, "show"))
 
 
 def _media_path(settings: Settings, stored: str | None) -> str | None:

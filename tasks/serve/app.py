@@ -38,6 +38,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from pydantic import BaseModel, Field
 
 from storage_schemas.core.errors import GesturebotError
+from storage_schemas.core.vocab import LISTENING, SPEAKING
 from tasks.learning.served_model import MotionGenerator, pepper_timeline, text_words
 from tasks.pepper import JOINT_NAMES, PEPPER_LIMITS
 from tasks.serve.session import STEP_S, ProtocolError, Session, SessionConfig, Step
@@ -101,8 +102,8 @@ def create_app(models: Models, config: ServiceConfig | None = None,
     @app.get("/health")
     def health() -> dict[str, Any]:
         return {"status": "ok", "sessions": app.state.sessions,
-                "models": {"speaking": models.speaking_label,
-                           "listening": models.listening_label},
+                "models": {SPEAKING: models.speaking_label,
+                           LISTENING: models.listening_label},
                 "method": models.speaking.card.method}
 
     @app.post("/motion")
@@ -166,7 +167,7 @@ async def _run_session(websocket: WebSocket, models: Models, config: ServiceConf
         "type": "ready", "session": session_id, "step_s": STEP_S, "fps": 25.0,
         "lead_steps": config.session.lead_steps, "joints": list(JOINT_NAMES),
         "limits": {n: [lim.lower, lim.upper] for n, lim in PEPPER_LIMITS.items()},
-        "models": {"speaking": models.speaking_label, "listening": models.listening_label},
+        "models": {SPEAKING: models.speaking_label, LISTENING: models.listening_label},
     })
 
     async def receive() -> None:

@@ -39,6 +39,7 @@ import numpy as np
 
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS, N_KEYPOINTS
+from storage_schemas.core.vocab import LISTENING, SPEAKING
 from tasks.gesture.normalize import vectors_to_coordinates
 from tasks.gesture.packing import pack_steps
 from tasks.learning.samples import words_in_window
@@ -48,7 +49,6 @@ from tasks.pepper import JOINT_NAMES, NEUTRAL_POSE, PEPPER_LIMITS, TimelineConfi
 STEP_S = FRAMES_PER_STEP / FPS  # 0.4 s
 ROBOT, HUMAN = "robot", "human"
 SPEAKERS = (ROBOT, HUMAN)
-SPEAKING, LISTENING = "speaking", "listening"
 
 
 class ProtocolError(GesturebotError):

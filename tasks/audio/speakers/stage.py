@@ -10,6 +10,7 @@ from prefect import get_run_logger, task
 from storage_schemas import io
 from storage_schemas.core import ids
 from storage_schemas.core.settings import Settings
+from storage_schemas.core.vocab import GUEST, HOST, OTHER
 from tasks.audio.speakers.config import SegmentationConfig
 from tasks.audio.speakers.embedders import SpeakerModels, shared_models
 from tasks.audio.speakers.enrollment import embed_enrollment, load_enrollment
@@ -31,7 +32,7 @@ def clip_rows(show: str, video_id: str, turns: Sequence[Turn],
     rows = []
     for index, turn in enumerate(turns):
         reason = None
-        if turn.speaker == "other":
+        if turn.speaker == OTHER:
             reason = DROP_OTHER
         elif turn.duration_s < config.min_clip_s:
             reason = (f"shorter than min_clip_s ({turn.duration_s:.2f} s < "
@@ -82,6 +83,6 @@ def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path:
     result = write_clips(show, video_id, rows, settings)
     kept = [r for r in rows if r["kept"]]
     get_run_logger().info("%s/%s: %d clips (%d host, %d guest kept; %d dropped)", show,
-                          video_id, len(rows), sum(r["speaker"] == "host" for r in kept),
-                          sum(r["speaker"] == "guest" for r in kept), len(rows) - len(kept))
+                          video_id, len(rows), sum(r["speaker"] == HOST for r in kept),
+                          sum(r["speaker"] == GUEST for r in kept), len(rows) - len(kept))
     return result

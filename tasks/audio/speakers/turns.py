@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import HOST, OTHER
 from tasks.audio.speakers.config import SegmentationConfig
 from tasks.audio.speakers.speech import quietest_point
 
@@ -52,10 +53,10 @@ def turns_from_frames(times: np.ndarray, names: np.ndarray, margin: np.ndarray,
     turns = []
     for k, (first, last) in enumerate(runs):
         name = str(names[first])
-        if name == "other":
+        if name == OTHER:
             confidence = 0.0
         else:
-            sign = 1.0 if name == "host" else -1.0
+            sign = 1.0 if name == HOST else -1.0
             # Margins are ~0.1 for clear speech: tanh(10 x) maps that to ~0.88 agreement.
             agree = 0.5 + 0.5 * np.tanh(10.0 * sign * margin[first:last + 1])
             confidence = float(np.clip(agree.mean(), 0.0, 1.0))

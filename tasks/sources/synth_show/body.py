@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import HOST
+
 CHANNELS = (
     "torso_pitch", "torso_roll", "torso_yaw",
     "head_pitch", "head_yaw", "head_roll",
@@ -77,7 +79,7 @@ class PersonStyle:
     @property
     def partner_sign(self) -> float:
         """Sign of a head/torso yaw that turns this person toward the other one."""
-        return -1.0 if self.role == "host" else 1.0
+        return -1.0 if self.role == HOST else 1.0
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ class SceneStyle:
     chair: tuple[float, float, float]
 
     def person(self, role: str) -> PersonStyle:
-        return self.host if role == "host" else self.guest
+        return self.host if role == HOST else self.guest
 
 
 def _colour(rng: np.random.Generator, base: tuple[float, float, float], spread: float):

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import HOST
+
 FIELDS = (
     "cooking", "music", "painting", "running", "science", "comedy", "gardening", "sailing",
     "chess", "photography", "dancing", "climbing", "writing", "acting", "baking", "cycling",
@@ -154,7 +156,7 @@ def _fill(template: str, rng: np.random.Generator) -> str:
 
 def _sentence(speaker: str, first: bool, after_question: bool, rng: np.random.Generator) -> str:
     pick = rng.random()
-    if speaker == "host":
+    if speaker == HOST:
         if first and after_question and pick < 0.3:
             pool = REPLIES
         elif pick < 0.55:

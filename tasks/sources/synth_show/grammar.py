@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage_schemas.core.vocab import ROLES
+from storage_schemas.core.vocab import GUEST, HOST, ROLES
 from tasks.sources.synth_show.body import arm_channels, channel, rest_pose
 
 SELF_WORDS = frozenset({"i", "me", "my", "mine", "myself", "we", "our", "us"})
@@ -161,7 +161,7 @@ def draw_personas(rng: np.random.Generator) -> dict[str, Persona]:
         nod_lag_s=float(rng.uniform(0.2, 0.4)), jitter_s=float(rng.uniform(0.03, 0.08)),
         listen_lean=float(rng.uniform(0.06, 0.12)), glance_prob=jitter(0.15, 0.1),
     )
-    return {"host": host, "guest": guest}
+    return {HOST: host, GUEST: guest}
 
 
 @dataclass(frozen=True)
@@ -228,7 +228,7 @@ def envelope(t: np.ndarray, start: float, attack: float, hold: float, release: f
 
 
 def _other(role: str) -> str:
-    return "guest" if role == "host" else "host"
+    return "guest" if role == HOST else "host"
 
 
 def _smooth(x: np.ndarray, width: int) -> np.ndarray:
@@ -248,7 +248,7 @@ class _Planner:
         self.personas = personas
         self.rng = rng
         self.events: list[GestureEvent] = []
-        self.busy_until = {"host": -1.0, "guest": -1.0}
+        self.busy_until = {HOST: -1.0, GUEST: -1.0}
 
     def pose(self, role: str, rule: str, stroke_s: float, amplitude: float,
              trigger: Word | None, word_index: int, reacting_to: str | None) -> bool:

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
-from storage_schemas.core.vocab import ROLES
+from storage_schemas.core.vocab import GUEST, HOST, ROLES
 from tasks.audio.speech import (
     Utterance,
     fresh_process_context,
@@ -65,7 +65,7 @@ from tasks.sources.synth_show.config import (
     SynthShowConfig,
 )
 
-TRACK_IDS = {"host": 0, "guest": 1}
+TRACK_IDS = {HOST: 0, GUEST: 1}
 SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
 TURN_GAP_S = (0.25, 0.9)  # silence between turns
 LEAD_S = (0.3, 0.6)  # silence before the first turn
@@ -125,9 +125,9 @@ def _voices(rng: np.random.Generator, config: SynthShowConfig) -> dict[str, dict
     # makes one 10-frame step ~ one word; at 150-185 wpm it was 0.29 s and the 7-word cap
     # dropped words in half of all windows.
     return {
-        "host": {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
+        HOST: {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
                  "pitch": int(rng.integers(38, 56))},
-        "guest": {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
+        GUEST: {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
                   "pitch": int(rng.integers(48, 66))},
     }
 

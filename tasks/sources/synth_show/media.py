@@ -10,6 +10,7 @@ from pathlib import Path
 import av
 import numpy as np
 
+from storage_schemas.core.vocab import GUEST, HOST
 from tasks.sources.synth_show.grammar import Word
 
 AAC_FRAME = 1024  # samples per AAC frame
@@ -71,7 +72,7 @@ def vtt_time(seconds: float) -> str:
     return f"{h:02d}:{m:02d}:{s:02d}.{ms:03d}"
 
 
-SPEAKER_LABELS = {"host": "Host", "guest": "Guest"}
+SPEAKER_LABELS = {HOST: "Host", GUEST: "Guest"}
 
 
 def vtt_text(words: Iterable[Word]) -> str:

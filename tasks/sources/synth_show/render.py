@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage_schemas.core.vocab import ROLES
+from storage_schemas.core.vocab import GUEST, HOST, ROLES
 from tasks.sources.synth_show.body import CameraStyle, PersonStyle, SceneStyle, body_points
 
-MASK_IDS = {"host": 1, "guest": 2}
+MASK_IDS = {HOST: 1, GUEST: 2}
 _LIGHT = np.array([-0.45, -0.65, -0.6])
 _LIGHT = _LIGHT / np.linalg.norm(_LIGHT)
 _FILL = np.array([0.6, -0.2, -0.75])
