@@ -39,8 +39,14 @@ from tasks.pose.stage import estimate_poses
 from tasks.report.dataset import dataset_report
 from tasks.sources.build_config import BuildConfig
 from tasks.sources.download import download, list_sources, write_videos
-from tasks.sources.manifest import ShowManifest, check_enrollment_video
-from tasks.sources.plan import load_manifest, merge_sources, plan_videos, synth_configs
+from tasks.sources.manifest import ShowManifest
+from tasks.sources.plan import (
+    check_enrollment,
+    load_manifest,
+    merge_sources,
+    plan_videos,
+    synth_configs,
+)
 from tasks.sources.synth_show.stage import generate_synth_show
 from tasks.sources.withdraw import withdraw_videos
 
@@ -115,7 +121,7 @@ def build_show(show: ShowManifest, settings: Settings, configs: BuildConfig) -> 
     # Sources: listed channels/playlists/files, plus the Synth Show's rendered episodes.
     singles, listing_failures = list_sources(show, configs.download)
     if not listing_failures:  # a channel's videos are known now: the enrollment must be one
-        check_enrollment_video(show.enrollment, singles, f"{show.path} [host_enrollment]")
+        check_enrollment(show, singles)
     episodes = [e for config in synth_configs(show)
                 for e in generate_synth_show(config, settings)]
     sources = merge_sources(singles, episodes)

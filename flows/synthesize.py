@@ -10,7 +10,6 @@ from __future__ import annotations
 from prefect import flow
 
 from flows.runtime import resolve_settings, results_under_data_root
-from storage_schemas import layout
 from storage_schemas.core.vocab import LISTENING, SPEAKING
 from tasks.core.naming import flow_run_name
 from tasks.motion.champion import load_model
@@ -31,8 +30,6 @@ def synthesize(text: str | None = DEFAULT_TEXT, listen_to: str | None = None,
         loaded = load_model(settings, LISTENING if listen_to else SPEAKING, model)
         scene = listen_scene_task(settings, listen_to, loaded) if listen_to else \
             text_scene_task(text or DEFAULT_TEXT, loaded)
-        out_dir = settings.local_path(layout.SYNTHESIS_DIR,
-                                      layout.validate_id(name, "synthesis name"))
-        result = synthesize_task(scene, str(out_dir), config)
+        result = synthesize_task(scene, settings, name, config)
         publish_synthesis(settings, scene, loaded, name, result)
         return result

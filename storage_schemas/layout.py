@@ -98,6 +98,11 @@ def models_dir(settings: Settings, *parts: str) -> str:
     return str(settings.local_path(MODELS_DIR, *(validate_id(p, "model path") for p in parts)))
 
 
+def synthesis_dir(settings: Settings, name: str) -> Path:
+    """The folder of one `gesturebot synthesize` output (`name` must be a safe id)."""
+    return settings.local_path(SYNTHESIS_DIR, validate_id(name, "synthesis name"))
+
+
 def checkpoints_dir(settings: Settings, run: str) -> str:
     return str(settings.local_path(CHECKPOINTS_DIR, validate_id(run, "run")))
 

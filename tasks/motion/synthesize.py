@@ -26,7 +26,9 @@ from pathlib import Path
 from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
+from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.settings import Settings
 from tasks.gesture.normalize import vectors_to_coordinates
 from tasks.motion.avatar import ROBOT_STYLE, Panel, RenderConfig, render_video
 from tasks.motion.scene import Scene
@@ -144,11 +146,15 @@ def synthesize(scene: Scene, out_dir: str | Path, config: SynthesisConfig | None
 # No cache on this task: its outputs are files in a folder the caller names, and a cache hit
 # would hand back paths that may since have been deleted; a scene renders in about a second.
 @task(name="synthesize", retries=1, retry_delay_seconds=2, cache_policy=NO_CACHE)
-def synthesize_task(scene: Scene, out_dir: str, config: SynthesisConfig | None = None,
+def synthesize_task(scene: Scene, settings: Settings, name: str,
+                    config: SynthesisConfig | None = None,
                     robot_url: str | None = None) -> SynthesisResult:
-    """Avatar video + validated Pepper timeline + deviation report for one scene."""
+    """Avatar video + validated Pepper timeline + deviation report for one scene, written to
+    `<data root>/synthesis/<name>/` (`name` a safe id)."""
     logger = get_run_logger()
-    result = synthesize(scene, out_dir, config, NaoqiRobot(robot_url) if robot_url else None)
+    out_dir = layout.synthesis_dir(settings, name)
+    result = synthesize(scene, str(out_dir), config,
+                        NaoqiRobot(robot_url) if robot_url else None)
     worst = max((e.mean_vs_full_rate for e in result.key_rate_errors), default=0.0)
     logger.info("synthesized %s: %d frames at %.0f frames/s drawn; key-rate error up to %.2f deg",
                 scene.name, result.n_frames, result.render_fps, worst)

@@ -20,7 +20,12 @@ from storage_schemas.core.errors import ConfigError
 from tasks.core.retries import transient_only
 from tasks.sources.download import synth_source
 from tasks.sources.listing import unique_sources
-from tasks.sources.manifest import ShowManifest, Source, enrollment_input
+from tasks.sources.manifest import (
+    ShowManifest,
+    Source,
+    check_enrollment_video,
+    enrollment_input,
+)
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 
 # The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
@@ -57,6 +62,13 @@ def load_manifest(path: str, overrides: Sequence[str] = ()) -> ShowManifest:
     """Stage: read and validate a show manifest (errors name the file and the field), with
     `--set section.field=value` overrides applied over its stage settings."""
     return ShowManifest.load(path, overrides=tuple(overrides))
+
+
+@task(name="check_enrollment", cache_policy=NO_CACHE)
+def check_enrollment(manifest: ShowManifest, listed: Sequence[Source]) -> None:
+    """Stage: once channels and playlists are listed, a `video` host enrollment must name one
+    of the show's videos (a ConfigError naming the manifest's [host_enrollment] otherwise)."""
+    check_enrollment_video(manifest.enrollment, listed, f"{manifest.path} [host_enrollment]")
 
 
 @task(name="synth_configs", cache_policy=NO_CACHE)

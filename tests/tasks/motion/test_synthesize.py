@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from models.seq2seq import Seq2SeqConfig
-from storage_schemas import io, views
-from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas import io, layout, views
+from storage_schemas.core.errors import ConfigError, InputError, InvalidIdError
+from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, MAX_STEPS, SKELETON, STEP_DIM, WORD_DIM
 from tasks import pepper
 from tasks.gesture.normalize import GlobalStats, normalize_global, normalize_vector, rotate
@@ -301,8 +302,12 @@ def test_champions_from_the_real_registry_served_and_legacy(settings, monkeypatc
 @pytest.mark.slow
 def test_synthesize_task_runs_under_prefect(prefect_harness, tmp_path):
     motion = Motion("m", vector_frames(person_coordinates(20)).reshape(20, 12, 3))
-    result = S.synthesize_task(Scene("p", (motion,)), str(tmp_path))
+    settings = Settings(data_root=str(tmp_path))
+    result = S.synthesize_task(Scene("p", (motion,)), settings, "p")
     assert result.video.is_file() and result.n_frames == 20
+    assert result.video.parent == layout.synthesis_dir(settings, "p")
+    with pytest.raises(InvalidIdError, match="synthesis name"):
+        S.synthesize_task.fn(Scene("p", (motion,)), settings, "../outside")
 
 
 # --- the command line -------------------------------------------------------------------------
