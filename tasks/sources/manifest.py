@@ -8,6 +8,7 @@ write instead. Paths in a manifest are relative to the manifest file. Example:
     title = "The Ellen DeGeneres Show"
     host = "Ellen DeGeneres"
     host_side = "left"                  # where the host sits on screen: left | right
+    guests = 1                          # guests besides the host (1-4); more voices -> `other`
 
     [host_enrollment]                   # a sample of the host's voice, either
     file = "enrollment/ellen.wav"       #   an audio file, or
@@ -48,6 +49,7 @@ from urllib.parse import parse_qs, unquote, urlparse
 
 from storage_schemas import layout
 from storage_schemas.core.errors import ConfigError, InvalidIdError
+from storage_schemas.core.vocab import MAX_GUESTS
 from tasks.audio.speakers import SegmentationConfig
 from tasks.core.config_fields import value_of
 from tasks.sources.build_config import SECTIONS, BuildConfig
@@ -151,7 +153,7 @@ class ShowManifest:
         where = str(path)
         _only_keys(data, ("show", "host_enrollment", "filters", "sources", *SECTIONS), where)
         show = _table(data, "show", where, required=True)
-        _only_keys(show, ("name", "title", "host", "host_side"), f"{where} [show]")
+        _only_keys(show, ("name", "title", "host", "host_side", "guests"), f"{where} [show]")
         name = _string(show, "name", f"{where} [show]")
         try:
             layout.validate_show_name(name, "show name")
@@ -163,7 +165,18 @@ class ShowManifest:
                               f"{list(HOST_SIDES)} (the side of the screen the host sits on)")
         enrollment = _enrollment(_table(data, "host_enrollment", where, required=True),
                                  path.parent, f"{where} [host_enrollment]")
+        segmentation_table = data.get("segmentation")
+        if isinstance(segmentation_table, dict) and "guests" in segmentation_table:
+            raise ConfigError(f"{where} [segmentation]: `guests` belongs to the [show] table "
+                              "(`[show] guests = 2`), not to [segmentation]")
         config = BuildConfig.from_tables(data, where, base_dir=path.parent)
+        guests = show.get("guests", 1)
+        if not isinstance(guests, int) or isinstance(guests, bool) or \
+                not 1 <= guests <= MAX_GUESTS:
+            raise ConfigError(f"{where} [show] guests={guests!r}: the number of guests besides "
+                              f"the host, a whole number from 1 to {MAX_GUESTS}")
+        config = dataclasses.replace(
+            config, segmentation=dataclasses.replace(config.segmentation, guests=guests))
         filters = _filters(_table(data, "filters", where), f"{where} [filters]")
         raw_sources = data.get("sources")
         if not isinstance(raw_sources, list) or not raw_sources:
