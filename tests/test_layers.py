@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -75,3 +76,15 @@ def test_a_cycle_inside_tasks_breaks_the_acyclic_contract(tmp_path: Path) -> Non
     assert result.returncode != 0
     assert "no import cycles" in "\n".join(
         line for line in result.stdout.splitlines() if "BROKEN" in line), result.stdout
+
+
+def test_the_leaf_contract_forbids_every_other_module_of_storage_schemas() -> None:
+    """A new table module is kept out of storage_schemas.core only if the contract names it."""
+    config = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    leaf = next(c for c in config["contracts"] if c["source_modules"] == ["storage_schemas.core"])
+    modules = {f"storage_schemas.{p.stem}" for p in (REPO_ROOT / "storage_schemas").glob("*.py")
+               if p.stem != "__init__"}
+    modules |= {f"storage_schemas.{p.name}" for p in (REPO_ROOT / "storage_schemas").iterdir()
+                if (p / "__init__.py").is_file() and p.name != "core"}
+    missing = sorted(modules - set(leaf["forbidden_modules"]))
+    assert not missing, f"add {missing} to the leaf contract's forbidden_modules in pyproject.toml"

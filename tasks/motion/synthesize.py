@@ -151,8 +151,8 @@ def synthesize_task(scene: Scene, settings: Settings, name: str,
                     robot_url: str | None = None) -> SynthesisResult:
     """Avatar video + validated Pepper timeline + deviation report for one scene, written to
     `<data root>/synthesis/<name>/` (`name` a safe id)."""
-    logger = get_run_logger()
     out_dir = layout.synthesis_dir(settings, name)
+    logger = get_run_logger()
     result = synthesize(scene, str(out_dir), config,
                         NaoqiRobot(robot_url) if robot_url else None)
     worst = max((e.mean_vs_full_rate for e in result.key_rate_errors), default=0.0)
