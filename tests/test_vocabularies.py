@@ -1,10 +1,11 @@
-"""Vocabularies, id formats and data-root folder names are spelled once, in storage_schemas.
+"""Vocabularies, id formats, folder names and table rows are spelled once, in storage_schemas.
 
 The roles, kinds, methods, learning targets and splits live in `storage_schemas.core.vocab`, the
 id formats in `storage_schemas.core.ids`, the data-root folders in `storage_schemas.layout`.
 This test reads every module of the project (ast, no import) and fails on a copy: a tuple or
 dict that retypes a vocabulary, a comparison with a vocabulary word written as a string, an
-f-string that spells a clip or sample id, a string naming a data-root folder.
+f-string that spells a clip or sample id, a string naming a data-root folder, a dict that types a
+table's row by hand instead of building it from the declaration (`TableSpec.row`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from storage_schemas import layout
+from storage_schemas import TABLES, layout
 from storage_schemas.core import ids, vocab
 from tests.helpers import REPO_ROOT
 
@@ -35,6 +36,9 @@ WORDS = frozenset(WORD_NAMES.values())
 # Data-root folders distinctive enough that a string equal to one is a retyped folder name.
 FOLDERS = frozenset({layout.WORD_VECTORS_DIR, layout.SYNTHESIS_DIR, layout.CHECKPOINTS_DIR,
                      layout.PREFECT_RESULTS_DIR, layout.REPORTS_DIR, layout.LOCKS_DIR})
+# A dict literal with at least this many keys, `show` among them, all columns of one table, is
+# a row of that table typed by hand: build it with `TableSpec.row(...)` from the declaration.
+ROW_KEYS = 4
 # (text before the number, format spec) of each id format in storage_schemas.core.ids
 ID_FORMATS = (("-c", "04d"), ("-f", "06d"))
 
@@ -70,6 +74,14 @@ def _retypes_vocabulary(elements: list[ast.AST]) -> str | None:
     return None
 
 
+def _hand_typed_row(node: ast.Dict) -> str | None:
+    keys = [k.value for k in node.keys if isinstance(k, ast.Constant) and isinstance(k.value, str)]
+    if len(keys) < ROW_KEYS or len(keys) != len(node.keys) or "show" not in keys:
+        return None
+    return next((name for name, spec in TABLES.items() if set(keys) <= set(spec.column_names)),
+                None)
+
+
 def _id_format(node: ast.JoinedStr) -> str | None:
     for before, value in zip(node.values, node.values[1:], strict=False):
         if isinstance(before, ast.Constant) and isinstance(value, ast.FormattedValue) \
@@ -102,6 +114,9 @@ def retyped(path: Path) -> list[str]:
                     if word is not None and word[1]:
                         found.append(f"{where}: compares with {word[0]!r}; import it from "
                                      "storage_schemas.core.vocab")
+        if isinstance(node, ast.Dict) and (table := _hand_typed_row(node)):
+            found.append(f"{where}: a {table} row typed as a dict; build it with "
+                         f"get_table({table!r}).row(...)")
         if rel != IDS_MODULE and isinstance(node, ast.JoinedStr) and (spelled := _id_format(node)):
             found.append(f"{where}: spells the id format {spelled}; use storage_schemas.core.ids")
         if rel != LAYOUT_MODULE and isinstance(node, ast.Constant) and node.value in FOLDERS:
@@ -126,6 +141,8 @@ def test_no_module_retypes_a_vocabulary_an_id_format_or_a_folder_name() -> None:
     ("sid = f'{clip}-f{start:06d}'", "spells the id format -f{...:06d}"),
     ("folder = root / 'word2vec'", "folder name 'word2vec'"),
     ("out = settings.local_path('synthesis', name)", "folder name 'synthesis'"),
+    ("row = {'show': s, 'video_id': v, 'clip_id': c, 'word_index': 0, 'word': w}",
+     "a words row typed as a dict"),
 ])
 def test_the_scan_finds_each_kind_of_copy(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                           source: str, expected: str) -> None:
@@ -143,6 +160,7 @@ def test_the_scan_finds_each_kind_of_copy(tmp_path: Path, monkeypatch: pytest.Mo
     "server = {'host': '127.0.0.1', 'port': 0}",  # one word alone is not a vocabulary
     "name = f'{video}-c{i:03d}'",
     "@flow(name='train')\ndef f(): pass",  # a word as a name, not a comparison
+    "meta = {'show': s, 'config': c, 'code': v, 'videos': vs}",  # not a table's columns
 ])
 def test_the_scan_leaves_imported_and_unrelated_uses_alone(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, source: str) -> None:

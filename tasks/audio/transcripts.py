@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from prefect import get_run_logger, task
 
-from storage_schemas import io
+from storage_schemas import get_table, io
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from tasks.audio.asr import AsrBackend, AsrConfig
@@ -18,6 +18,8 @@ from tasks.audio.captions import FORMATS, CaptionWord, caption_format, parse_cap
 from tasks.audio.decode import Audio
 from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
+
+WORDS = get_table("words")
 
 
 @dataclass(frozen=True)
@@ -46,12 +48,12 @@ def assign_words(words: Sequence[CaptionWord], clips: Sequence[ClipSpan], show: 
         clip = ordered[k]
         index = counts.get(clip.clip_id, 0)
         counts[clip.clip_id] = index + 1
-        rows.append({
-            "show": show, "video_id": video_id, "clip_id": clip.clip_id, "word_index": index,
-            "word": w.word, "raw": w.raw, "start_s": max(w.start_s, 0.0),
-            "end_s": max(w.end_s, w.start_s, 0.0), "speaker": clip.speaker, "source": source,
-            "approximate": w.approximate,
-        })
+        rows.append(WORDS.row(
+            show=show, video_id=video_id, clip_id=clip.clip_id, word_index=index,
+            word=w.word, raw=w.raw, start_s=max(w.start_s, 0.0),
+            end_s=max(w.end_s, w.start_s, 0.0), speaker=clip.speaker, source=source,
+            approximate=w.approximate,
+        ))
     return rows
 
 

@@ -322,22 +322,22 @@ def clip_samples(
                     inputs: np.ndarray | None = speaker_steps
                 else:
                     target, inputs = speaker_steps, None
-                out[kind].append({
-                    "method": context.method, "kind": kind, "show": context.show,
-                    "video_id": context.video_id,
-                    "sample_id": ids.sample_id(clip["clip_id"], start),
-                    "clip_id": clip["clip_id"], "start_frame": start,
-                    "start_s": start / FPS,
-                    "end_s": (start + n_steps * FRAMES_PER_STEP) / FPS,
-                    "split": context.split, "speaker_role": speaker,
-                    "target_role": listener if kind == LISTENING else speaker,
-                    "words": [tokens[i] for i in kept], "n_words": len(kept),
-                    "n_words_spoken": chosen.n_spoken, "n_steps": n_steps,
-                    "word_vectors": chosen.vectors, "word_mask": chosen.mask,
-                    "oov_mask": chosen.oov,
-                    "input_steps": inputs, "target_steps": target, "step_mask": step_mask,
-                    "word_model_id": context.word_model_id,
-                })
+                out[kind].append(SAMPLES.row(
+                    method=context.method, kind=kind, show=context.show,
+                    video_id=context.video_id,
+                    sample_id=ids.sample_id(clip["clip_id"], start),
+                    clip_id=clip["clip_id"], start_frame=start,
+                    start_s=start / FPS,
+                    end_s=(start + n_steps * FRAMES_PER_STEP) / FPS,
+                    split=context.split, speaker_role=speaker,
+                    target_role=listener if kind == LISTENING else speaker,
+                    words=[tokens[i] for i in kept], n_words=len(kept),
+                    n_words_spoken=chosen.n_spoken, n_steps=n_steps,
+                    word_vectors=chosen.vectors, word_mask=chosen.mask,
+                    oov_mask=chosen.oov,
+                    input_steps=inputs, target_steps=target, step_mask=step_mask,
+                    word_model_id=context.word_model_id,
+                ))
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
+from storage_schemas import get_table
 from storage_schemas.core import ids
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
@@ -44,6 +45,9 @@ from tasks.sources.synth_show.ground_truth import (
 )
 
 SOURCE = "ground_truth"
+CLIPS = get_table("clips")
+WORDS = get_table("words")
+POSES = get_table("poses")
 
 
 def clip_id(video_id: str, clip_index: int) -> str:
@@ -73,13 +77,13 @@ def _frames(turn: dict) -> FrameRange:
 def clip_rows(truth: LoadedTruth, show: str) -> list[dict]:
     rows = []
     for turn in truth.document["turns"]:
-        rows.append({
-            "show": show, "video_id": truth.video_id,
-            "clip_id": clip_id(truth.video_id, int(turn["index"])),
-            "clip_index": int(turn["index"]), "start_s": float(turn["start_s"]),
-            "end_s": float(turn["end_s"]), "speaker": turn["speaker"], "confidence": 1.0,
-            "source": SOURCE, "kept": True, "drop_reason": None,
-        })
+        rows.append(CLIPS.row(
+            show=show, video_id=truth.video_id,
+            clip_id=clip_id(truth.video_id, int(turn["index"])),
+            clip_index=int(turn["index"]), start_s=float(turn["start_s"]),
+            end_s=float(turn["end_s"]), speaker=turn["speaker"], confidence=1.0,
+            source=SOURCE, kept=True, drop_reason=None,
+        ))
     return rows
 
 
@@ -105,12 +109,12 @@ def word_rows(truth: LoadedTruth, show: str) -> list[dict]:
     position: dict[int, int] = {}
     for word in truth.document["words"]:
         turn = int(word["turn_index"])
-        rows.append({
-            "show": show, "video_id": truth.video_id, "clip_id": clip_id(truth.video_id, turn),
-            "word_index": position.get(turn, 0), "word": word["text"], "raw": word["raw"],
-            "start_s": float(word["start_s"]), "end_s": float(word["end_s"]),
-            "speaker": word["speaker"], "source": SOURCE, "approximate": False,
-        })
+        rows.append(WORDS.row(
+            show=show, video_id=truth.video_id, clip_id=clip_id(truth.video_id, turn),
+            word_index=position.get(turn, 0), word=word["text"], raw=word["raw"],
+            start_s=float(word["start_s"]), end_s=float(word["end_s"]),
+            speaker=word["speaker"], source=SOURCE, approximate=False,
+        ))
         position[turn] = position.get(turn, 0) + 1
     return rows
 
@@ -130,23 +134,24 @@ def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
         idx = np.arange(frames.first, min(frames.stop, n_frames))
         n = len(idx)
         for r, role in enumerate(ROLES):
-            parts.append(pa.table({
-                "show": pa.array([show] * n, pa.string()),
-                "video_id": pa.array([truth.video_id] * n, pa.string()),
-                "clip_id": pa.array([clip_id(truth.video_id, int(turn["index"]))] * n),
-                "frame": pa.array(idx.astype(np.int32)),
-                "time_s": pa.array(idx / fps),
-                "role": pa.array([role] * n, pa.string()),
-                "track_id": pa.array(np.full(n, TRACK_IDS[role], np.int32)),
-                "shot": pa.array(np.zeros(n, np.int32)),
-                "speaking": pa.array(np.full(n, turn["speaker"] == role)),
-                "keypoints_2d": _fixed(arrays["keypoints_2d"][idx, r], 2 * N_KEYPOINTS),
-                "keypoints_3d": _fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),
-                "visibility": _fixed(arrays["visibility"][idx, r], N_KEYPOINTS),
-                "swap_repaired": pa.array(np.zeros(n, bool)),
-                "implausible": pa.array(np.zeros(n, bool)),
-                "source": pa.array([SOURCE] * n, pa.string()),
-            }))
+            # every column of the declaration, by name (POSES.row refuses a missing one)
+            parts.append(pa.table(POSES.row(
+                show=pa.array([show] * n, pa.string()),
+                video_id=pa.array([truth.video_id] * n, pa.string()),
+                clip_id=pa.array([clip_id(truth.video_id, int(turn["index"]))] * n),
+                frame=pa.array(idx.astype(np.int32)),
+                time_s=pa.array(idx / fps),
+                role=pa.array([role] * n, pa.string()),
+                track_id=pa.array(np.full(n, TRACK_IDS[role], np.int32)),
+                shot=pa.array(np.zeros(n, np.int32)),
+                speaking=pa.array(np.full(n, turn["speaker"] == role)),
+                keypoints_2d=_fixed(arrays["keypoints_2d"][idx, r], 2 * N_KEYPOINTS),
+                keypoints_3d=_fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),
+                visibility=_fixed(arrays["visibility"][idx, r], N_KEYPOINTS),
+                swap_repaired=pa.array(np.zeros(n, bool)),
+                implausible=pa.array(np.zeros(n, bool)),
+                source=pa.array([SOURCE] * n, pa.string()),
+            )))
     return pa.concat_tables(parts)
 
 
