@@ -18,6 +18,7 @@ from prefect.futures import PrefectFuture, wait
 from storage_schemas import TABLES, io
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings
+from tasks.sources.video_rows import VideoRecord
 
 
 @dataclass(frozen=True)
@@ -45,10 +46,10 @@ def outcomes(stage: str, items: Iterable[object],
     return records
 
 
-def row_outcomes(stage: str, rows: Iterable[dict]) -> list[Outcome]:
+def row_outcomes(stage: str, records: Iterable[VideoRecord]) -> list[Outcome]:
     """Outcomes of a stage that records failures as rows (`status`/`error`, e.g. download)."""
-    return [Outcome(stage, str(r["video_id"]), "Completed" if r["status"] == "ok" else "Failed",
-                    r["status"] == "ok", (r.get("error") or "")[:300]) for r in rows]
+    return [Outcome(stage, r.video_id, "Completed" if r.ok else "Failed", r.ok,
+                    (r.error or "")[:300]) for r in records]
 
 
 def failed(records: Iterable[Outcome]) -> list[Outcome]:

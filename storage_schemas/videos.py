@@ -6,7 +6,9 @@ import pyarrow as pa
 from storage_schemas.table import NO_UNIT, Column, TableSpec, rule
 
 SOURCE_KINDS = ("youtube", "url", "local", "synth")
-STATUSES = ("ok", "failed")
+OK = "ok"  # media downloaded (or found) and probed
+FAILED = "failed"  # see `error`
+STATUSES = (OK, FAILED)
 
 TABLE = TableSpec(
     name="videos",

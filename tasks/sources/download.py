@@ -15,7 +15,7 @@ results, or status 'failed' with the reason. A failing source never stops the ot
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ from tasks.core.retries import transient_only
 from tasks.sources.listing import collection_video_id, plan_sources
 from tasks.sources.local import ingest_local
 from tasks.sources.manifest import ShowManifest, Source
-from tasks.sources.video_rows import failed_row
+from tasks.sources.video_rows import VideoRecord, failed_row
 from tasks.sources.ytdlp import DownloadConfig, DownloadError, download_video
 
 DOWNLOAD_RETRIES = 3
@@ -61,8 +61,9 @@ def _transient_failure(task: Any, task_run: Any, state: Any) -> bool:
       # still matching its download.json size and sha256 is not fetched again).
       cache_policy=NO_CACHE)
 def download(show: str, source: Source, settings: Settings,
-             config: DownloadConfig = DEFAULT_DOWNLOAD) -> dict[str, Any]:
-    """Stage: one source -> its `videos` row; a permanent failure or the last try is recorded."""
+             config: DownloadConfig = DEFAULT_DOWNLOAD) -> VideoRecord:
+    """Stage: one source -> its `videos` record; a permanent failure or the last try is
+    recorded (status failed, the reason in `error`)."""
     from prefect.runtime import task_run
 
     if source.kind in ("local", "synth"):
@@ -83,7 +84,7 @@ def download(show: str, source: Source, settings: Settings,
 @task(name="list_sources", retries=DOWNLOAD_RETRIES,
       retry_delay_seconds=exponential_backoff(backoff_factor=10), cache_policy=NO_CACHE)
 def list_sources(manifest: ShowManifest, config: DownloadConfig = DEFAULT_DOWNLOAD
-                 ) -> tuple[list[Source], list[dict[str, Any]]]:
+                 ) -> tuple[list[Source], list[VideoRecord]]:
     """Stage: a manifest's single-video sources (channels/playlists listed, each video once)
     and the rows of sources that could not be listed."""
     singles, failures, duplicates = plan_sources(manifest, config)
@@ -95,31 +96,29 @@ def list_sources(manifest: ShowManifest, config: DownloadConfig = DEFAULT_DOWNLO
     return singles, failures
 
 
-def merge_audio_failures(rows: Sequence[dict[str, Any]],
-                         audio_errors: dict[str, str]) -> list[dict[str, Any]]:
-    """Rows with the audio stage's failures recorded (status failed, the reason in error)."""
+def merge_audio_failures(records: Sequence[VideoRecord],
+                         audio_errors: dict[str, str]) -> list[VideoRecord]:
+    """Records with the audio stage's failures recorded (status failed, the reason in error)."""
     merged = []
-    for row in rows:
-        reason = audio_errors.get(row["video_id"])
-        if reason and row["status"] == "ok":
-            row = {**row, "status": "failed", "error": f"audio: {reason}"}
-        merged.append(row)
+    for record in records:
+        reason = audio_errors.get(record.video_id)
+        merged.append(record.failed(f"audio: {reason}") if reason and record.ok else record)
     return merged
 
 
-def one_row_per_video(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
-    """Each video id once: an `ok` row wins over a `failed` one, else the first (the table's
+def one_row_per_video(records: Sequence[VideoRecord]) -> tuple[list[VideoRecord], list[str]]:
+    """Each video id once: an `ok` record wins over a `failed` one, else the first (the table's
     key is (show, video_id); a duplicate must not stop the show's other videos)."""
-    best: dict[str, dict[str, Any]] = {}
+    best: dict[str, VideoRecord] = {}
     dropped: list[str] = []
-    for row in rows:
-        first = best.get(row["video_id"])
+    for record in records:
+        first = best.get(record.video_id)
         if first is None:
-            best[row["video_id"]] = row
+            best[record.video_id] = record
             continue
-        dropped.append(f"{row['video_id']} ({row['source']})")
-        if first["status"] != "ok" and row["status"] == "ok":
-            best[row["video_id"]] = row
+        dropped.append(f"{record.video_id} ({record.source})")
+        if not first.ok and record.ok:
+            best[record.video_id] = record
     return list(best.values()), dropped
 
 
@@ -128,25 +127,25 @@ def one_row_per_video(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, An
 PATH_COLUMNS = ("media_path", "captions_path", "info_path")
 
 
-def stored_paths(row: dict[str, Any], settings: Settings) -> dict[str, Any]:
-    """`row` with its paths as stored in the table (relative to the data root when inside)."""
-    return {**row, **{c: layout.relative_to_root(settings, row[c]) for c in PATH_COLUMNS
-                      if row.get(c) is not None}}
+def stored_paths(record: Mapping[str, Any], settings: Settings) -> dict[str, Any]:
+    """The row with its paths as stored in the table (relative to the data root when inside)."""
+    return {**record, **{c: layout.relative_to_root(settings, record[c]) for c in PATH_COLUMNS
+                         if record.get(c) is not None}}
 
 
 @task(name="write_videos", retry_condition_fn=transient_only,
       retries=2, retry_delay_seconds=[1, 10], cache_policy=NO_CACHE)
-def write_videos(show: str, rows: list[dict[str, Any]], settings: Settings,
+def write_videos(show: str, records: list[VideoRecord], settings: Settings,
                  audio_errors: dict[str, str] | None = None) -> io.WriteResult:
     """Stage: the show's `videos` partition, one row per video (the single writer of it)."""
-    merged, dropped = one_row_per_video(merge_audio_failures(rows, audio_errors or {}))
+    merged, dropped = one_row_per_video(merge_audio_failures(records, audio_errors or {}))
     logger = get_run_logger()
     if dropped:
         logger.warning("%s: %d duplicate rows left out: %s", show, len(dropped),
                        ", ".join(dropped[:20]))
     result = io.write_partition("videos", [stored_paths(r, settings) for r in merged], settings,
                                 show=show)
-    failed = [r for r in merged if r["status"] == "failed"]
+    failed = [r for r in merged if not r.ok]
     logger.info("%s: %d videos, %d failed%s", show, len(merged), len(failed),
-                "".join(f"\n  {r['video_id']}: {r['error']}" for r in failed[:20]))
+                "".join(f"\n  {r.video_id}: {r.error}" for r in failed[:20]))
     return result

@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from storage_schemas.core.errors import InputError
 from tasks.core.caching import file_sha256
 from tasks.sources.source import Source
-from tasks.sources.video_rows import failed_row, ok_row
+from tasks.sources.video_rows import VideoRecord, failed_row, ok_row
 
 
-def ingest_local(show: str, source: Source) -> dict[str, Any]:
-    """A `videos` row for a local (or generated) file: `ok`, or `failed` with the reason."""
+def ingest_local(show: str, source: Source) -> VideoRecord:
+    """The `videos` record of a local (or generated) file: `ok`, or `failed` with the reason."""
     media = Path(source.location)
     video_id = source.video_id or media.stem
     if not media.is_file():

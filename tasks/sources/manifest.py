@@ -41,13 +41,13 @@ import hashlib
 import logging
 import re
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, unquote, urlparse
 
-from storage_schemas import layout
+from storage_schemas import layout, videos
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from storage_schemas.core.vocab import MAX_GUESTS
 from tasks.audio.speakers import SegmentationConfig
@@ -485,7 +485,7 @@ def _unique_sources(sources: list[Source], where: str) -> tuple[list[Source], li
     return out, duplicates
 
 
-def enrollment_input(manifest: ShowManifest, videos: Sequence[dict[str, object]],
+def enrollment_input(manifest: ShowManifest, rows: Sequence[Mapping[str, object]],
                      generated: str | None = None) -> tuple[str, tuple[float, float] | None]:
     """(path, span) of the host's enrollment audio for `segment_speakers`.
 
@@ -496,8 +496,8 @@ def enrollment_input(manifest: ShowManifest, videos: Sequence[dict[str, object]]
     if enrollment.file is not None:
         return str(manifest.enrollment_file()), None
     if enrollment.video is not None:
-        for row in videos:
-            if row["video_id"] == enrollment.video and row["status"] == "ok":
+        for row in rows:
+            if row["video_id"] == enrollment.video and row["status"] == videos.OK:
                 return str(row["media_path"]), (float(enrollment.start_s or 0),
                                                 float(enrollment.end_s or 0))
         raise ConfigError(

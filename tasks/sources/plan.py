@@ -27,6 +27,7 @@ from tasks.sources.manifest import (
     enrollment_input,
 )
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
+from tasks.sources.video_rows import VideoRecord
 
 # The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
 # `episodes` is the manifest's friendlier name for n_episodes.
@@ -90,20 +91,19 @@ def merge_sources(listed: Sequence[Source], episodes: Sequence[EpisodeFiles]) ->
 
 
 @task(name="plan_videos", cache_policy=NO_CACHE)
-def plan_videos(manifest: ShowManifest, rows: Sequence[Mapping[str, Any]],
+def plan_videos(manifest: ShowManifest, records: Sequence[VideoRecord],
                 episodes: Sequence[EpisodeFiles]) -> list[VideoInput]:
     """Stage: the downloaded videos (status ok) with the inputs of their per-video stages.
 
     A Synth Show episode brings its own host sample; other shows name one in the manifest.
     """
     generated = {e.video_id: e for e in episodes}
-    ok = [dict(r) for r in rows if r["status"] == "ok"]
+    ok = [r for r in records if r.ok]
     planned = []
-    for row in ok:
-        episode = generated.get(row["video_id"])
+    for record in ok:
+        episode = generated.get(record.video_id)
         path, span = enrollment_input(manifest, ok, generated=str(Path(episode.enrollment))
                                       if episode else None)
-        planned.append(VideoInput(row["video_id"], str(row["media_path"]),
-                                  row.get("captions_path"), row.get("captions_format"),
-                                  path, span))
+        planned.append(VideoInput(record.video_id, str(record.media_path),
+                                  record.captions_path, record.captions_format, path, span))
     return planned

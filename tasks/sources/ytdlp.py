@@ -33,7 +33,7 @@ from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from tasks.core.caching import file_sha256
 from tasks.sources.source import Source
-from tasks.sources.video_rows import ok_row
+from tasks.sources.video_rows import VideoRecord, ok_row
 
 log = logging.getLogger(__name__)
 
@@ -358,8 +358,8 @@ def fetch(url: str, out_dir: Path, config: DownloadConfig, label: str = "") -> d
 
 
 def download_video(show: str, source: Source, settings: Settings, config: DownloadConfig,
-                   attempts: int = 1) -> dict[str, Any]:
-    """A `videos` row for one url/YouTube source: skipped when already here and intact.
+                   attempts: int = 1) -> VideoRecord:
+    """The `videos` record of one url/YouTube source: skipped when already here and intact.
 
     `attempts`: the how-manieth try of this source this is (recorded in the row).
     Raises DownloadError when the source cannot be fetched (the caller records or retries).
