@@ -74,28 +74,55 @@ def build(
     _report(state)
 
 
+SHOW_ARGUMENT = typer.Argument(
+    None, help="show name (the `show` partition of the tables); or give --manifest")
+MANIFEST_OPTION = typer.Option(
+    None, "--manifest", help="the show's manifest: its show and its [train] settings")
+SET_OPTION = typer.Option(
+    [], "--set", help="override a manifest setting: --set train.max_epochs=50 (repeatable)")
+
+
+def _training(show: str | None, manifest: Path | None, set_: list[str]) -> dict[str, object]:
+    """The flow parameters naming the show and its training settings (checked here first)."""
+    from tasks.sources.plan import training_settings
+
+    # A bad manifest or --set is one clear error now, before any Prefect start.
+    training_settings.fn(show, str(manifest) if manifest else None, set_)
+    return {"show": show, "manifest": str(manifest) if manifest else None,
+            "overrides": list(set_)}
+
+
 def train(
-    show: str = typer.Argument(..., help="show name (the `show` partition of the tables)"),
+    show: str | None = SHOW_ARGUMENT,
+    manifest: Path | None = MANIFEST_OPTION,
+    set_: list[str] = SET_OPTION,
     method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
     learning_target: str = typer.Option("both", help="host | guest | both"),
     task_runner: TaskRunnerKind = RUNNER_OPTION,
     dask_address: str | None = ADDRESS_OPTION,
     workers: int = WORKERS_OPTION,
 ) -> None:
-    """Run the train flow: listening and speaking models for one show."""
+    """Run the train flow: listening and speaking models for one show.
+
+    With --manifest, the training settings are the manifest's [train] section (the same as
+    `retrain` uses), with --set overrides; without one, the README's recommended settings.
+    """
     from flows.runtime import resolve_settings, run_flow
     from flows.supervision import interruptible
     from flows.train import train as train_flow
 
+    which = _training(show, manifest, set_)
     settings = resolve_settings()
     with interruptible():
         state = run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
-                         show=show, methods=tuple(method), learning_target=learning_target)
+                         **which, methods=tuple(method), learning_target=learning_target)
     _report(state)
 
 
 def evaluate(
-    show: str = typer.Argument(..., help="show name (the `show` partition of the tables)"),
+    show: str | None = SHOW_ARGUMENT,
+    manifest: Path | None = MANIFEST_OPTION,
+    set_: list[str] = SET_OPTION,
     method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
     learning_target: str = typer.Option("both", help="host | guest | both"),
     task_runner: TaskRunnerKind = RUNNER_OPTION,
@@ -105,14 +132,15 @@ def evaluate(
     """Run the evaluate flow: test-split scores beside the baselines, the paper's Tables I-IV.
 
     Models already trained with these settings are reused (training is cached); missing ones
-    are trained first.
+    are trained first. With --manifest, the settings are the manifest's [train], as for `train`.
     """
     from flows.evaluate import evaluate as evaluate_flow
     from flows.runtime import resolve_settings, run_flow
 
+    which = _training(show, manifest, set_)
     settings = resolve_settings()
     _report(run_flow(evaluate_flow, settings, _runner(task_runner, dask_address, workers),
-                     show=show, methods=tuple(method), learning_target=learning_target))
+                     **which, methods=tuple(method), learning_target=learning_target))
 
 
 def retrain(

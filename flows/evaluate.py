@@ -13,10 +13,11 @@ from flows.reporting import Outcome, outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from flows.train import DEFAULT_CONFIG, DEFAULT_METHODS, train_models
 from storage_schemas.core.settings import Settings
-from storage_schemas.core.vocab import KINDS
+from storage_schemas.core.vocab import BOTH, KINDS
 from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig, EvaluationResult, evaluate_model, report_evaluation
 from tasks.learning.train import TrainConfig, TrainResult
+from tasks.sources.plan import training_settings
 
 DEFAULT_EVAL = EvalConfig()
 
@@ -35,15 +36,23 @@ def evaluate_models(settings: Settings, show: str, trained: list[TrainResult],
 
 
 @flow(name="evaluate", flow_run_name=flow_run_name, task_runner=default_task_runner())
-def evaluate(show: str = "synth", data_root: str | None = None,
+def evaluate(show: str | None = None, data_root: str | None = None,
              kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
-             learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG,
-             eval_config: EvalConfig = DEFAULT_EVAL) -> list[EvaluationResult]:
-    """Evaluate the show's models (training any that are missing) on the test split."""
+             learning_target: str = BOTH, config: TrainConfig = DEFAULT_CONFIG,
+             eval_config: EvalConfig = DEFAULT_EVAL, manifest: str | None = None,
+             overrides: list[str] | None = None) -> list[EvaluationResult]:
+    """Evaluate the show's models (training any that are missing) on the test split.
+
+    The models are those trained with the manifest's `[train]` settings when `manifest` is
+    given (as `train` and `retrain` read them), else with `config`.
+    """
     settings = resolve_settings(data_root)
     with results_under_data_root(settings):
-        trained, records = train_models(settings, show, kinds, methods, learning_target, config)
-        results, more = evaluate_models(settings, show, [t for t in trained if t], eval_config)
-        publish_summary("evaluate", [*records, *more], settings, show=show)
+        plan = training_settings(show, manifest, overrides or [], config)
+        trained, records = train_models(settings, plan.show, kinds, methods, learning_target,
+                                        plan.config)
+        results, more = evaluate_models(settings, plan.show, [t for t in trained if t],
+                                        eval_config)
+        publish_summary("evaluate", [*records, *more], settings, show=plan.show)
         raise_if_failed("evaluate", [*records, *more])
         return results

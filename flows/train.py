@@ -14,10 +14,11 @@ from prefect import flow
 from flows.reporting import Outcome, outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from storage_schemas.core.settings import Settings
-from storage_schemas.core.vocab import KINDS
+from storage_schemas.core.vocab import BOTH, KINDS
 from tasks.core.naming import flow_run_name
 from tasks.learning.train import TrainConfig, TrainResult, train_model
 from tasks.sources.build_config import RECOMMENDED_TRAIN
+from tasks.sources.plan import training_settings
 
 DEFAULT_METHODS = ("vector",)  # the paper's best method (Table II); pass all three to compare
 # The README's recommended settings (tasks/sources/build_config.py), as in every build.
@@ -37,14 +38,22 @@ def train_models(settings: Settings, show: str, kinds: tuple[str, ...], methods:
 
 
 @flow(name="train", flow_run_name=flow_run_name, task_runner=default_task_runner())
-def train(show: str = "synth", data_root: str | None = None,
+def train(show: str | None = None, data_root: str | None = None,
           kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
-          learning_target: str = "both", config: TrainConfig = DEFAULT_CONFIG
+          learning_target: str = BOTH, config: TrainConfig = DEFAULT_CONFIG,
+          manifest: str | None = None, overrides: list[str] | None = None
           ) -> list[TrainResult]:
-    """Train listening and speaking models of one show; returns the models that trained."""
+    """Train listening and speaking models of one show; returns the models that trained.
+
+    With `manifest`, the show and the training settings are the manifest's `[train]` (with
+    `overrides`, as `--set train.max_epochs=50`), the same settings `retrain` uses; without
+    one, `show` is trained with `config` (the README's recommended settings).
+    """
     settings = resolve_settings(data_root)
     with results_under_data_root(settings):
-        results, records = train_models(settings, show, kinds, methods, learning_target, config)
-        publish_summary("train", records, settings, show=show)
+        plan = training_settings(show, manifest, overrides or [], config)
+        results, records = train_models(settings, plan.show, kinds, methods, learning_target,
+                                        plan.config)
+        publish_summary("train", records, settings, show=plan.show)
         raise_if_failed("train", records)
         return [r for r in results if r is not None]

@@ -47,16 +47,22 @@ deployments:
       manifest: infra/shows/synth.toml
     work_pool: *pool
 
+  # Training settings come from the show's manifest ([train]), as for build and retrain; run
+  # another show with `--param manifest=infra/shows/<show>.toml`.
   - name: default
     entrypoint: flows.train.train
-    description: Train the listening and speaking models on the samples table.
+    description: Train the listening and speaking models of a show with its manifest's [train] settings.
     tags: [train]
+    parameters:
+      manifest: infra/shows/synth.toml
     work_pool: *pool
 
   - name: default
     entrypoint: flows.evaluate.evaluate
-    description: Train (cached) and evaluate the models of one show's settings; log the paper's tables to MLflow.
+    description: Train (cached) and evaluate the models of a show with its manifest's [train] settings; log the paper's tables to MLflow.
     tags: [evaluate]
+    parameters:
+      manifest: infra/shows/synth.toml
     work_pool: *pool
 
   - name: default

@@ -18,6 +18,8 @@ from prefect.cache_policies import NO_CACHE
 
 from storage_schemas.core.errors import ConfigError
 from tasks.core.retries import transient_only
+from tasks.learning.train import TrainConfig
+from tasks.sources.build_config import RECOMMENDED_TRAIN
 from tasks.sources.download import synth_source
 from tasks.sources.listing import unique_sources
 from tasks.sources.manifest import (
@@ -63,6 +65,40 @@ def load_manifest(path: str, overrides: Sequence[str] = ()) -> ShowManifest:
     """Stage: read and validate a show manifest (errors name the file and the field), with
     `--set section.field=value` overrides applied over its stage settings."""
     return ShowManifest.load(path, overrides=tuple(overrides))
+
+
+@dataclass(frozen=True)
+class TrainingSettings:
+    """Which show a training run is for and with what settings (`[train]` of its manifest)."""
+
+    show: str
+    config: TrainConfig
+
+
+@task(name="training_settings", retry_condition_fn=transient_only, retries=1,
+      retry_delay_seconds=[2], cache_policy=NO_CACHE)
+def training_settings(show: str | None, manifest: str | None, overrides: Sequence[str] = (),
+                      default: TrainConfig = RECOMMENDED_TRAIN) -> TrainingSettings:
+    """Stage: the show and training settings of a `train` / `evaluate` run.
+
+    With a manifest: its show and its `[train]` section (the README's recommended settings
+    where it says nothing), with `--set train.field=value` overrides, exactly as `retrain`
+    and the build read them. Without one: `show` and `default`.
+    """
+    if manifest is None:
+        if overrides:
+            raise ConfigError(f"--set {list(overrides)}: overrides apply to a manifest's "
+                              "settings; give the show's manifest too (--manifest)")
+        if not show:
+            raise ConfigError("give the show to train: its name (the `show` partition of the "
+                              "tables) or its manifest (--manifest infra/shows/<show>.toml)")
+        return TrainingSettings(show, default)
+    # Training reads only the settings: the show's media and host sample need not be here.
+    loaded = ShowManifest.load(manifest, check_files=False, overrides=tuple(overrides))
+    if show and show != loaded.name:
+        raise ConfigError(f"show {show!r} does not match manifest {manifest} (show "
+                          f"{loaded.name!r}); give one of the two")
+    return TrainingSettings(loaded.name, loaded.config.train)
 
 
 @task(name="check_enrollment", cache_policy=NO_CACHE)

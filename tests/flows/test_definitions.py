@@ -98,3 +98,59 @@ def test_demo_prints_fgd_beside_the_baselines_and_result_lines(
     monkeypatch.setattr(cli_console, "out", quiet)
     print_distribution("gesturebot-speaking", {"test_L": 1.5})  # an older evaluation
     assert quiet.export_text() == ""
+
+
+def test_train_evaluate_and_retrain_deployments_train_with_their_manifests_settings() -> None:
+    from tasks.sources.build_config import RECOMMENDED_TRAIN
+    from tasks.sources.plan import training_settings
+
+    learning = [d for d in DEPLOYMENTS if d["entrypoint"] in (
+        "flows.train.train", "flows.evaluate.evaluate", "flows.retrain.retrain")]
+    assert len(learning) == 3
+    for deployment in learning:
+        manifest = deployment["parameters"]["manifest"]
+        chosen = training_settings.fn(None, str(REPO_ROOT / manifest))
+        shown = ShowManifest.load(REPO_ROOT / manifest, check_files=False)
+        assert (chosen.show, chosen.config) == (shown.name, shown.config.train)
+        assert chosen.config.learning_rate == RECOMMENDED_TRAIN.learning_rate
+
+
+def test_training_settings_come_from_the_manifest_with_overrides(tmp_path: Path) -> None:
+    from tasks.sources.build_config import RECOMMENDED_TRAIN
+    from tasks.sources.plan import training_settings
+
+    manifest = tmp_path / "show.toml"
+    manifest.write_text((REPO_ROOT / "infra" / "shows" / "synth.toml").read_text()
+                        + "\n[train]\nmax_epochs = 12\n")
+    chosen = training_settings.fn(None, str(manifest), ["train.learning_rate=0.005"])
+    assert chosen.show == "synth"
+    assert (chosen.config.max_epochs, chosen.config.learning_rate) == (12, 0.005)
+    assert training_settings.fn("synth", None).config == RECOMMENDED_TRAIN
+    with pytest.raises(ConfigError, match="does not match manifest"):
+        training_settings.fn("other", str(manifest))
+    with pytest.raises(ConfigError, match="give the show's manifest too"):
+        training_settings.fn("synth", None, ["train.max_epochs=3"])
+    with pytest.raises(ConfigError, match=r"\[train\] max_epochs='x'"):
+        training_settings.fn(None, str(manifest), ["train.max_epochs=x"])
+
+
+def test_cli_train_reads_the_manifest_and_refuses_a_bad_override_before_any_run(
+        tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    root = tmp_path / "never-made"
+    env = {**os.environ, "GESTUREBOT_DATA": str(root)}
+    synth = str(REPO_ROOT / "infra" / "shows" / "synth.toml")
+    for command, message in [
+        (["train", "--manifest", synth, "--set", "train.max_epochs=x"],
+         "--set [train] max_epochs='x': must be a whole number"),
+        (["evaluate", "other", "--manifest", synth], "does not match manifest"),
+        (["train"], "give the show to train"),
+    ]:
+        done = subprocess.run([sys.executable, "-m", "flows.cli", *command], cwd=REPO_ROOT,
+                              env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr[-2000:]
+        assert message in done.stderr, done.stderr[-2000:]
+    assert not root.exists()
