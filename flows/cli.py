@@ -19,6 +19,7 @@ from storage_schemas import TABLES, docs, io, views
 from storage_schemas import query as sandbox
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings, apply_offline_env
+from storage_schemas.core.vocab import METHODS
 
 app = typer.Typer(
     help="gesturebot: conversational body gestures for avatars and robots.",
@@ -264,6 +265,13 @@ def synthesize(
     from tasks.motion.scenes import build_scene
     from tasks.pepper import NaoqiRobot, TimelineConfig
 
+    # cheap checks first: a typo must not cost a model load and a render
+    if method not in METHODS:
+        fail(f"--method {method!r} is not a normalisation method: use one of "
+             f"{', '.join(METHODS)} (paper III-B; `vector` is the paper's)")
+    problem = unwritable_folder(out)
+    if problem:
+        fail(f"--out {out}: {problem}")
     settings = settings_from_env()
     scene = build_scene(settings, text=text, listen_to=listen_to, sample=sample, clip=clip,
                         model=model, method=method)
@@ -276,6 +284,28 @@ def synthesize(
     for error in result.key_rate_errors:
         console.say(f"key frames 1/{error.key_every}: arm error vs every frame "
                     f"{error.mean_vs_full_rate:.2f} deg mean, {error.max_vs_full_rate:.1f} max")
+
+
+def unwritable_folder(path: Path) -> str | None:
+    """Why `path` cannot be (made into) a folder we write in, in words; None when it can.
+
+    Nothing is created: the folder is made only once there is something to write.
+    """
+    if path.exists():
+        if not path.is_dir():
+            return "is a file, not a folder: name a new or existing folder"
+        if not os.access(path, os.W_OK | os.X_OK):
+            return "this folder is not writable for you: name another one"
+        return None
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return (f"{parent} is a file, so no folder can be made under it: "
+                "name a folder elsewhere")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot create it: {parent} is not writable for you; name another folder"
+    return None
 
 
 def _flatten_nested(frame: pl.DataFrame) -> pl.DataFrame:

@@ -13,8 +13,9 @@ under uvicorn, as Prefect's `SubprocessASGIServer` does) itself:
   recorded how it ended;
 - with the parent-death signal (tasks/core/processes.py), so it ends with the CLI even after
   `kill -9`;
-- waiting up to `STARTUP_TIMEOUT_S` for its health check, with one clear error if it never
-  answers.
+- waiting up to `STARTUP_TIMEOUT_S` (or Prefect's
+  `PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS`, where longer) for its health check,
+  starting it again on a new port if it exits first, with one clear error if it never answers.
 
 A configured `PREFECT_API_URL` (a real server, the test harness) is used as it is.
 """
@@ -25,16 +26,20 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
+from typing import IO
 
 from storage_schemas.core.errors import GesturebotError
 from tasks.core.processes import dies_with_this_process
 
 STARTUP_TIMEOUT_S = 180.0  # a fresh SQLite database on a loaded 2-core box: ~25-90 s
 STOP_TIMEOUT_S = 10.0
+START_ATTEMPTS = 3  # a server that exits before answering is started again on a new port
+_LOGS: dict[int, IO[bytes]] = {}  # pid -> the server's stderr
 
 
 class ApiStartError(GesturebotError):
@@ -56,37 +61,77 @@ def _healthy(url: str) -> bool:
         return False
 
 
-def start_api(timeout_s: float = STARTUP_TIMEOUT_S) -> tuple[subprocess.Popen, str]:
-    """Start a temporary Prefect API on 127.0.0.1; returns the process and its API url."""
+def startup_timeout_s() -> float:
+    """How long to wait for the API: STARTUP_TIMEOUT_S, or Prefect's own
+    PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS where that is set longer."""
+    from prefect.settings import PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS
+
+    return max(STARTUP_TIMEOUT_S, float(PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS.value()))
+
+
+def _launch(port: int) -> subprocess.Popen:
     import prefect
     from prefect.settings import get_current_settings
 
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}/api"
     env = {**os.environ, "PREFECT_UI_ENABLED": "0", "PREFECT__SERVER_EPHEMERAL": "1",
            "PREFECT__SERVER_FINAL": "1",
            **get_current_settings().to_environment_variables(exclude_unset=True)}
     env.pop("PREFECT_API_URL", None)
+    # Its messages go to a temporary file, not a pipe: a pipe nobody reads during a long build
+    # fills up and then blocks the server.
+    log = tempfile.TemporaryFile()  # noqa: SIM115 - closed by stop_api
     process = subprocess.Popen(
         [sys.executable, "-m", "uvicorn", "--app-dir", str(Path(prefect.__file__).parent.parent),
          "--factory", "prefect.server.api.server:create_app", "--host", "127.0.0.1",
          "--port", str(port), "--log-level", "error", "--lifespan", "on"],
         env=env, start_new_session=True, preexec_fn=dies_with_this_process(),
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            error = process.stderr.read().decode(errors="replace")[-2000:] if process.stderr \
-                else ""
-            raise ApiStartError(f"the temporary Prefect API server exited with code "
-                                f"{process.returncode}: {error.strip() or 'no output'}")
-        if _healthy(url):
-            return process, url
-        time.sleep(0.25)
-    stop_api(process)
-    raise ApiStartError(f"the temporary Prefect API server did not answer within "
-                        f"{timeout_s:.0f} s (a very loaded machine?); run one with "
-                        "`make prefect-server` and set PREFECT_API_URL, or retry")
+        stdout=subprocess.DEVNULL, stderr=log)
+    _LOGS[process.pid] = log
+    return process
+
+
+def _last_words(process: subprocess.Popen) -> str:
+    log = _LOGS.get(process.pid)
+    if log is None or log.closed:
+        return ""
+    log.seek(0)
+    return log.read().decode(errors="replace")[-2000:].strip()
+
+
+def start_api(timeout_s: float | None = None, attempts: int = START_ATTEMPTS
+              ) -> tuple[subprocess.Popen, str]:
+    """Start a temporary Prefect API on 127.0.0.1; returns the process and its API url.
+
+    Waits up to `timeout_s` (default `startup_timeout_s()`) for the health check, in all. A
+    server that exits before it answers (its port taken meanwhile, the database busy) is
+    started again on a new port, up to `attempts` times.
+    """
+    limit = startup_timeout_s() if timeout_s is None else timeout_s
+    deadline = time.monotonic() + limit
+    exits: list[str] = []
+    while True:
+        port = _free_port()
+        url = f"http://127.0.0.1:{port}/api"
+        process = _launch(port)
+        while time.monotonic() < deadline:
+            if process.poll() is not None:
+                break
+            if _healthy(url):
+                return process, url
+            time.sleep(0.25)
+        if process.poll() is None:  # still starting at the deadline
+            stop_api(process)
+            raise ApiStartError(
+                f"the temporary Prefect API server did not answer within {limit:.0f} s "
+                "(a very loaded machine?): set PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS "
+                "higher, or run one with `make prefect-server` and set PREFECT_API_URL")
+        error = _last_words(process)
+        stop_api(process)
+        exits.append(f"code {process.returncode}: {error or 'no output'}")
+        if len(exits) >= attempts or time.monotonic() >= deadline:
+            raise ApiStartError(f"the temporary Prefect API server exited {len(exits)} time(s) "
+                                f"before it answered (last: {exits[-1]}); run one with "
+                                "`make prefect-server` and set PREFECT_API_URL")
 
 
 def stop_api(process: subprocess.Popen) -> None:
@@ -97,8 +142,9 @@ def stop_api(process: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
-    if process.stderr:
-        process.stderr.close()
+    log = _LOGS.pop(process.pid, None)
+    if log is not None:
+        log.close()
 
 
 @contextmanager

@@ -23,6 +23,7 @@ from typing import TypeVar
 import numpy as np
 
 from storage_schemas.core.skeleton import FPS
+from tasks.core.processes import owned_pool
 from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
 from tasks.pose.native_log import filtered_native_stderr
@@ -180,7 +181,7 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     with _POOLS_LOCK:
         pool = _POOLS.get(workers)
         if pool is None:
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=worker_context())
+            pool = owned_pool(workers, worker_context())
             _POOLS[workers] = pool
         return pool
 

@@ -83,12 +83,15 @@ class HostEnrollment:
                               "`generated = true`")
         if self.video is not None:
             if self.start_s is None or self.end_s is None:
-                raise ConfigError("a `video` enrollment needs start_s and end_s (seconds)")
+                raise ConfigError("a `video` enrollment needs start_s and end_s (seconds), e.g. "
+                              "start_s = 12.0, end_s = 22.0: a stretch where the host talks "
+                              "alone")
             if not 0 <= self.start_s < self.end_s:
                 raise ConfigError(f"start_s={self.start_s}, end_s={self.end_s}: need "
-                                  "0 <= start_s < end_s")
+                                  "0 <= start_s < end_s, e.g. start_s = 12.0, end_s = 22.0")
         elif self.start_s is not None or self.end_s is not None:
-            raise ConfigError("start_s/end_s only go with `video`")
+            raise ConfigError("start_s/end_s only go with `video`: remove them, or give "
+                              'video = "<id>" instead of the other form')
 
 
 @dataclass(frozen=True)
@@ -103,13 +106,15 @@ class Filters:
 
     def __post_init__(self) -> None:
         if self.max_videos is not None and self.max_videos < 1:
-            raise ConfigError(f"max_videos={self.max_videos} must be >= 1")
+            raise ConfigError(f"max_videos={self.max_videos} must be >= 1; write e.g. "
+                              "max_videos = 20, or leave it out for every video")
         if self.date_after and self.date_before and self.date_after > self.date_before:
             raise ConfigError(f"date_after={self.date_after} is after "
                               f"date_before={self.date_before}")
         if (self.min_duration_s is not None and self.max_duration_s is not None
                 and self.min_duration_s > self.max_duration_s):
-            raise ConfigError("min_duration_s must not exceed max_duration_s")
+            raise ConfigError(f"min_duration_s={self.min_duration_s} is more than "
+                              f"max_duration_s={self.max_duration_s}; swap them")
 
 
 @dataclass(frozen=True)
@@ -175,7 +180,8 @@ class ShowManifest:
             sources.extend(_sources(entry, path.parent, f"{where} [[sources]] #{i + 1}"))
         sources, duplicates = _unique_sources(sources, where)
         _check_enrollment(enrollment, sources, f"{where} [host_enrollment]", check_files)
-        return cls(path=path, name=name, title=str(show.get("title", name)),
+        title = _string(show, "title", f"{where} [show]") if "title" in show else name
+        return cls(path=path, name=name, title=title,
                    host=_string(show, "host", f"{where} [show]"), host_side=host_side,
                    enrollment=enrollment, filters=filters, sources=tuple(sources),
                    config=config, duplicates=tuple(duplicates))
@@ -258,21 +264,35 @@ def _only_keys(table: dict[str, Any], allowed: tuple[str, ...], where: str) -> N
         raise ConfigError(f"{where}: unknown keys {unknown}; allowed: {list(allowed)}")
 
 
+_TABLE_EXAMPLES = {
+    "show": '[show] name = "myshow", host = "Host Name", host_side = "left"',
+    "host_enrollment": '[host_enrollment] file = "host.wav" (~10 s of the host alone), or '
+                       'video = "<id>" with start_s/end_s',
+}
+
+
 def _table(data: dict[str, Any], key: str, where: str, required: bool = False) -> dict[str, Any]:
     value = data.get(key)
     if value is None:
         if required:
-            raise ConfigError(f"{where}: missing table [{key}]")
+            example = _TABLE_EXAMPLES.get(key, f"[{key}]")
+            raise ConfigError(f"{where}: missing table [{key}]; add it, e.g. {example}")
         return {}
     if not isinstance(value, dict):
         raise ConfigError(f"{where}: `{key}` must be a table ([{key}]), not {type(value).__name__}")
     return value
 
 
+_STRING_EXAMPLES = {"name": "myshow", "host": "Host Name", "host_side": "left",
+                    "title": "My Show"}
+
+
 def _string(table: dict[str, Any], key: str, where: str) -> str:
     value = table.get(key)
     if not isinstance(value, str) or not value.strip():
-        raise ConfigError(f"{where} {key}: required, a non-empty string")
+        got = "missing" if value is None else f"{value!r} is not text"
+        raise ConfigError(f'{where} {key}: required, a non-empty string ({got}); write e.g. '
+                          f'{key} = "{_STRING_EXAMPLES.get(key, "...")}"')
     return value.strip()
 
 
@@ -280,7 +300,8 @@ def _strings(value: Any, where: str) -> list[str]:
     items = [value] if isinstance(value, str) else value
     if not isinstance(items, list) or not items or not all(
             isinstance(v, str) and v.strip() for v in items):
-        raise ConfigError(f"{where}: a non-empty string or list of strings")
+        raise ConfigError(f"{where}: a non-empty string or list of strings, got {value!r}; "
+                          'write e.g. files = "videos/*.mp4" or files = ["a.mp4", "b.mp4"]')
     return [v.strip() for v in items]
 
 
@@ -336,11 +357,12 @@ def _filters(table: dict[str, Any], where: str) -> Filters:
     _only_keys(table, ("max_videos", "date_after", "date_before", "min_duration_s",
                        "max_duration_s"), where)
     max_videos = value_of(int | None, table.get("max_videos"), f"{where} max_videos")
+    values = dict(date_after=_date(table, "date_after", where),
+                  date_before=_date(table, "date_before", where),
+                  min_duration_s=_number(table, "min_duration_s", where),
+                  max_duration_s=_number(table, "max_duration_s", where))
     try:
-        return Filters(max_videos=max_videos, date_after=_date(table, "date_after", where),
-                       date_before=_date(table, "date_before", where),
-                       min_duration_s=_number(table, "min_duration_s", where),
-                       max_duration_s=_number(table, "max_duration_s", where))
+        return Filters(max_videos=max_videos, **values)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
@@ -412,7 +434,8 @@ def _sources(entry: Any, base: Path, where: str) -> list[Source]:
         out = []
         for item in _strings(value, f"{where} url"):
             if urlparse(item).scheme not in ("http", "https"):
-                raise ConfigError(f"{where} url: {item!r} is not an http(s) url")
+                raise ConfigError(f"{where} url: {item!r} is not an http(s) url; write e.g. "
+                                  'url = "https://example.org/episode-1.mp4"')
             vid = video_id_of(item)
             out.append(Source("youtube", item, vid) if vid else
                        Source("url", item, url_video_id(item)))
@@ -427,6 +450,7 @@ def _sources(entry: Any, base: Path, where: str) -> list[Source]:
         if not isinstance(value, dict):
             raise ConfigError(f"{where} synth: a table of Synth Show options, e.g. "
                               "synth = { n_episodes = 4, seed = 0 }")
+        _check_synth_options(value, f"{where} synth")
         return [Source("synth", "synth", options=dict(value))]
     out = []
     for pattern in _strings(value, f"{where} files"):
@@ -439,6 +463,26 @@ def _sources(entry: Any, base: Path, where: str) -> list[Source]:
         out.extend(Source("local", str(p), slug(p.stem), captions=sidecar_captions(p))
                    for p in media)
     return out
+
+
+SYNTH_ALIASES = {"episodes": "n_episodes"}  # manifest spelling -> SynthShowConfig field
+
+
+def synth_options(options: dict[str, Any]) -> dict[str, Any]:
+    """A `synth` source's options under SynthShowConfig's field names."""
+    return {SYNTH_ALIASES.get(k, k): v for k, v in options.items()}
+
+
+def _check_synth_options(options: dict[str, Any], where: str) -> None:
+    """The options make a SynthShowConfig (types strict, names known): checked at load, not
+    after the flow has started."""
+    from tasks.core.config_fields import from_table
+    from tasks.sources.synth_show.config import SynthShowConfig
+
+    named = synth_options(options)
+    if "show" in named:
+        raise ConfigError(f"{where} show: the show's name comes from [show] name; remove it")
+    from_table(SynthShowConfig, named, where, base=SynthShowConfig(show="synth"))
 
 
 def _unique_sources(sources: list[Source], where: str) -> tuple[list[Source], list[str]]:

@@ -20,18 +20,16 @@ from storage_schemas.core.errors import ConfigError
 from tasks.core.retries import transient_only
 from tasks.sources.download import synth_source
 from tasks.sources.listing import unique_sources
-from tasks.sources.manifest import ShowManifest, Source, enrollment_input
+from tasks.sources.manifest import ShowManifest, Source, enrollment_input, synth_options
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
+
 
 # The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
 # `episodes` is the manifest's friendlier name for n_episodes.
-_SYNTH_ALIASES = {"episodes": "n_episodes"}
-
-
 def synth_config(show: str, options: Mapping[str, Any]) -> SynthShowConfig:
     """The SynthShowConfig a manifest's `synth` source asks for."""
     known = {f.name for f in fields(SynthShowConfig)} - {"show"}
-    named = {_SYNTH_ALIASES.get(k, k): v for k, v in options.items()}
+    named = synth_options(dict(options))
     unknown = sorted(set(named) - known)
     if unknown:
         raise ConfigError(f"show {show}: unknown synth options {unknown}; use episodes, "

@@ -22,7 +22,8 @@ from storage_schemas.core.settings import OFFLINE_ENV
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
-SERVER_START_TIMEOUT_S = 120  # ~25 s on a fresh SQLite database, more under load
+SERVER_START_TIMEOUT_S = 300  # ~25 s on a fresh SQLite database; 120 s ran out at load 20
+SERVER_START_ATTEMPTS = 2
 
 
 def free_port() -> int:
@@ -70,8 +71,9 @@ class PrefectServer:
                 start_new_session=True)
 
 
-def _wait_healthy(url: str, process: subprocess.Popen, log: Path) -> None:
-    deadline = time.monotonic() + SERVER_START_TIMEOUT_S
+def _wait_healthy(url: str, process: subprocess.Popen, log: Path,
+                  timeout_s: float = SERVER_START_TIMEOUT_S) -> None:
+    deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if process.poll() is not None:
             raise RuntimeError(f"prefect server exited ({process.returncode}):\n"
@@ -82,25 +84,44 @@ def _wait_healthy(url: str, process: subprocess.Popen, log: Path) -> None:
                     return
         except OSError:
             time.sleep(0.5)
-    raise RuntimeError(f"prefect server not healthy after {SERVER_START_TIMEOUT_S} s")
+    raise RuntimeError(f"prefect server not healthy after {timeout_s:.0f} s:\n"
+                       f"{log.read_text()[-3000:]}")
+
+
+def start_prefect_server(home: Path, attempts: int = SERVER_START_ATTEMPTS,
+                         timeout_s: float = SERVER_START_TIMEOUT_S
+                         ) -> tuple[subprocess.Popen, str, dict[str, str]]:
+    """`prefect server start` on a free loopback port, healthy; tried again (a new port) when a
+    start fails or is not healthy in time (a port taken meanwhile, a very loaded box)."""
+    for attempt in range(1, attempts + 1):
+        port = free_port()
+        api_url = f"http://127.0.0.1:{port}/api"
+        env = {**os.environ, **OFFLINE_ENV, "PREFECT_HOME": str(home),
+               "PREFECT_API_URL": api_url, "PREFECT_LOGGING_LEVEL": "INFO",
+               "PREFECT_CLI_PROMPT": "false"}
+        env.pop("PREFECT_API_KEY", None)
+        log = home / "server.log"
+        with log.open("ab") as out:
+            process = subprocess.Popen(
+                [str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1",
+                 "--port", str(port)],
+                cwd=home, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            _wait_healthy(api_url, process, log, timeout_s)
+            return process, api_url, env
+        except RuntimeError:
+            stop(process)
+            if attempt == attempts:
+                raise
+    raise AssertionError("unreachable")
 
 
 @pytest.fixture(scope="session")
 def prefect_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PrefectServer]:
     """A real Prefect server (SQLite) on a free loopback port, shared by the session."""
     home = tmp_path_factory.mktemp("prefect-home")
-    port = free_port()
-    api_url = f"http://127.0.0.1:{port}/api"
-    env = {**os.environ, **OFFLINE_ENV, "PREFECT_HOME": str(home), "PREFECT_API_URL": api_url,
-           "PREFECT_LOGGING_LEVEL": "INFO", "PREFECT_CLI_PROMPT": "false"}
-    env.pop("PREFECT_API_KEY", None)
-    log = home / "server.log"
-    with log.open("wb") as out:
-        process = subprocess.Popen(
-            [str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
-            cwd=home, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    process, api_url, env = start_prefect_server(home)
     try:
-        _wait_healthy(api_url, process, log)
         yield PrefectServer(api_url=api_url, env=env, home=home)
     finally:
         stop(process)

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.layout import validate_id
 from tasks.audio.speech import fresh_process_context
+from tasks.core.processes import owned_pool
 from tasks.core.progress import Progress
 from tasks.sources.synth_show.config import SynthShowConfig
 from tasks.sources.synth_show.ground_truth import (
@@ -152,7 +153,7 @@ def generate_episode(config: SynthShowConfig, index: int, out_dir: Path, workers
         write_mp4(files.video, frames, truth.audio, truth.sample_rate, truth.fps,
                   config.width, config.height, config.crf)
     else:
-        with ProcessPoolExecutor(workers, mp_context=fresh_process_context()) as pool:
+        with owned_pool(workers, fresh_process_context()) as pool:
             write_mp4(files.video, _counted(_rendered(truth, pool, workers), progress),
                       truth.audio, truth.sample_rate, truth.fps, config.width, config.height,
                       config.crf)
@@ -176,7 +177,7 @@ def generate_show(config: SynthShowConfig, out_dir: Path, workers: int = 2
     out = []
     todo = [i for i in range(config.n_episodes)
             if not episode_files(config, i, out_dir).is_complete()]
-    pool = ProcessPoolExecutor(workers, mp_context=fresh_process_context()) if todo and \
+    pool = owned_pool(workers, fresh_process_context()) if todo and \
         workers > 0 else None
     try:
         for i in tqdm(range(config.n_episodes), desc=f"synth show {config.show}", unit="episode",

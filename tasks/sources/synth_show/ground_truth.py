@@ -30,7 +30,7 @@ import json
 import zipfile
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,6 +44,7 @@ from tasks.audio.speech import (
     speaker,
     trim_silence,
 )
+from tasks.core.processes import owned_pool
 from tasks.gesture.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
@@ -232,7 +233,7 @@ def generate_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     the same sequence of calls in a fresh process is identical run after run. The same seed
     must give the same episode, so every episode speaks its script in a process of its own.
     """
-    with ProcessPoolExecutor(1, mp_context=fresh_process_context()) as pool:
+    with owned_pool(1, fresh_process_context()) as pool:
         return pool.submit(build_truth, config, index).result()
 
 
@@ -300,8 +301,7 @@ def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = Non
     todo = list(range(config.n_episodes) if indices is None else indices)
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
-    with ProcessPoolExecutor(workers, mp_context=fresh_process_context(),
-                             max_tasks_per_child=1) as pool:
+    with owned_pool(workers, fresh_process_context(), max_tasks_per_child=1) as pool:
         # A window of 2 episodes per worker in flight: hundreds of episodes never pile up in
         # memory (each holds its audio) while the caller writes them out.
         pending: deque[Future[EpisodeTruth]] = deque()

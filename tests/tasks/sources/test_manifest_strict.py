@@ -147,3 +147,58 @@ def test_build_stops_on_a_bad_manifest_before_starting_anything(tmp_path: Path) 
         assert message in done.stderr and name in done.stderr
         assert "Traceback" not in done.stderr
         assert not (tmp_path / "data").exists()
+
+
+SHOW = '[show]\nname = "demo"\nhost = "H"\nhost_side = "left"\n'
+FILE_ENROLLMENT = '[host_enrollment]\nfile = "host.wav"\n'
+SYNTH_ENROLLMENT = "[host_enrollment]\ngenerated = true\n"
+
+
+@pytest.mark.parametrize(("text", "field", "instead"), [
+    # (manifest, the field the message names, what it says to write instead)
+    (FILE_ENROLLMENT + YOUTUBE, "missing table [show]", '[show] name = "myshow"'),
+    ('[show]\nhost = "H"\nhost_side = "left"\n' + FILE_ENROLLMENT + YOUTUBE,
+     "[show] name", 'name = "myshow"'),
+    ('[show]\nname = 3\nhost = "H"\nhost_side = "left"\n' + FILE_ENROLLMENT + YOUTUBE,
+     "[show] name", "3 is not text"),
+    ('[show]\nname = "demo"\ntitle = 5\nhost = "H"\nhost_side = "left"\n' + FILE_ENROLLMENT
+     + YOUTUBE, "[show] title", 'title = "My Show"'),
+    (SHOW + YOUTUBE, "missing table [host_enrollment]", 'file = "host.wav"'),
+    (SHOW + '[host_enrollment]\nvideo = "dQw4w9WgXcQ"\n' + YOUTUBE, "[host_enrollment]",
+     "start_s = 12.0, end_s = 22.0"),
+    (SHOW + FILE_ENROLLMENT + "[[sources]]\nfiles = 3\n", "[[sources]] #1 files",
+     'files = "videos/*.mp4"'),
+    (SHOW + FILE_ENROLLMENT + '[[sources]]\nurl = "ftp://host/a.mp4"\n', "[[sources]] #1 url",
+     'url = "https://'),
+    (SHOW + SYNTH_ENROLLMENT + '[[sources]]\nsynth = { episodes = "x" }\n',
+     "[[sources]] #1 synth n_episodes='x'", "e.g. n_episodes = 3"),
+    (SHOW + SYNTH_ENROLLMENT + "[[sources]]\nsynth = { epsiodes = 2 }\n",
+     "[[sources]] #1 synth: unknown settings ['epsiodes']", "known: "),
+    (SHOW + SYNTH_ENROLLMENT + '[[sources]]\nsynth = { show = "other" }\n',
+     "[[sources]] #1 synth show", "comes from [show] name; remove it"),
+    (SHOW + FILE_ENROLLMENT + YOUTUBE + '[filters]\ndate_after = "yesterday"\n',
+     "[filters] date_after='yesterday'", "YYYY-MM-DD"),
+    (SHOW + FILE_ENROLLMENT + YOUTUBE + "[filters]\nmin_duration_s = 10\nmax_duration_s = 5\n",
+     "[filters]: min_duration_s=10.0", "swap them"),
+    (SHOW + FILE_ENROLLMENT + YOUTUBE + "[filters]\nmax_videos = 0\n", "[filters]: max_videos=0",
+     "max_videos = 20"),
+])
+def test_every_manifest_error_names_file_and_field_and_what_to_write(
+        tmp_path: Path, text: str, field: str, instead: str) -> None:
+    (tmp_path / "host.wav").write_bytes(b"RIFF")
+    with pytest.raises(ConfigError) as caught:
+        load(tmp_path, text)
+    message = str(caught.value)
+    assert message.startswith(str(tmp_path / "demo.toml")), message
+    assert field in message and instead in message, message
+    assert message.count("demo.toml") == 1, message  # one prefix, not one per level
+
+
+def test_synth_options_that_load_are_the_ones_the_build_uses(tmp_path: Path) -> None:
+    from tasks.sources.plan import synth_config
+
+    loaded = load(tmp_path, SHOW + SYNTH_ENROLLMENT
+                  + "[[sources]]\nsynth = { episodes = 2, seed = 3, min_duration_s = 10.0 }\n")
+    (source,) = loaded.sources
+    config = synth_config(loaded.name, source.options)
+    assert (config.n_episodes, config.seed, config.min_duration_s) == (2, 3, 10.0)
