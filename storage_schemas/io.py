@@ -102,11 +102,40 @@ def _as_arrow(table: TableSpec, rows: Rows) -> pa.Table:
         if not rows:
             return table.file_schema.empty_table()
         names = list(dict.fromkeys(k for row in rows for k in row))
-        return pa.table({n: pa.array([row.get(n) for row in rows], from_pandas=False)
-                         if not _declared_nested(table, n)
-                         else pa.array([row.get(n) for row in rows], type=table.column(n).type)
+        return pa.table({n: _column_array(table, n, [row.get(n) for row in rows])
                          for n in names})
     raise SchemaError(f"table {table.name}: cannot write rows of type {type(rows).__name__}")
+
+
+_CONVERSION_ERRORS = (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError, TypeError,
+                      OverflowError)
+
+
+def _column_array(table: TableSpec, name: str, values: list[Any]) -> pa.Array:
+    """One column of row dicts as Arrow; values of mixed or wrong types are a SchemaError
+    naming the table, the column, the declared type and the offending rows."""
+    try:
+        if _declared_nested(table, name):
+            return pa.array(values, type=table.column(name).type)
+        return pa.array(values, from_pandas=False)
+    except _CONVERSION_ERRORS as exc:
+        try:
+            declared: pa.DataType | None = table.column(name).type
+        except KeyError:
+            declared = None
+        bad = []
+        for i, value in enumerate(values):
+            try:
+                pa.array([value], type=declared) if declared is not None else pa.array([value])
+            except _CONVERSION_ERRORS:
+                bad.append({"row": i, "value": value, "type": type(value).__name__})
+                if len(bad) >= SAMPLE_ROWS:
+                    break
+        kinds = sorted({type(v).__name__ for v in values if v is not None})
+        raise SchemaError(
+            f"table {table.name}: column {name!r} holds values of types {kinds}, not all "
+            f"{declared if declared is not None else 'one type'}: {exc}; offending rows: "
+            f"{bad}; fix the stage that builds these rows") from None
 
 
 def _declared_nested(table: TableSpec, name: str) -> bool:

@@ -329,3 +329,18 @@ def test_a_table_deleted_from_disk_and_written_anew_is_read_afresh(settings: Set
     shutil.rmtree(Path(settings.data_root) / "tables")
     io.write_partition(spec, valid_rows(spec, 2), settings, **partition_of(spec))
     assert io.read("clips", settings).height == 2
+
+
+@pytest.mark.parametrize(("column", "value"), [("confidence", "high"), ("clip_id", 5),
+                                               ("start_s", [1.0])])
+def test_mixed_types_in_row_dicts_name_table_column_and_rows(settings: Settings, column: str,
+                                                              value: object) -> None:
+    """Before: a bare ArrowTypeError/ArrowInvalid with no table or column."""
+    rows = valid_rows("clips")
+    rows[-1][column] = value
+    with pytest.raises(SchemaError) as info:
+        io.write_partition("clips", rows, settings, show="synth", video_id="vid-001")
+    message = str(info.value)
+    assert message.startswith(f"table clips: column {column!r} holds values of types"), message
+    assert f"'row': {len(rows) - 1}" in message and repr(value) in message, message
+    assert not (Path(settings.data_root) / "tables" / "clips").exists()
