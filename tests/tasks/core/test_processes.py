@@ -100,3 +100,16 @@ def test_a_worker_whose_owner_is_already_gone_ends_at_once() -> None:
     done = subprocess.run([sys.executable, "-c", code, str(gone.pid)], cwd=REPO_ROOT,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == OWNER_GONE_EXIT and "still here" not in done.stdout
+
+
+def test_every_worker_pool_of_the_project_is_an_owned_pool() -> None:
+    """docs/architecture.md house rule 17: a plain pool anywhere would bring the orphans back."""
+    plain = []
+    for package in ("tasks", "flows", "storage_schemas", "models"):
+        for path in sorted((REPO_ROOT / package).rglob("*.py")):
+            if path.name == "processes.py" and path.parent.name == "core":
+                continue
+            for number, line in enumerate(path.read_text().splitlines(), 1):
+                if "ProcessPoolExecutor(" in line or "multiprocessing.Pool(" in line:
+                    plain.append(f"{path.relative_to(REPO_ROOT)}:{number}: {line.strip()}")
+    assert plain == [], "use tasks.core.processes.owned_pool:\n" + "\n".join(plain)
