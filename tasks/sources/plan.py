@@ -27,19 +27,18 @@ from tasks.sources.manifest import (
     Source,
     check_enrollment_video,
     enrollment_input,
+    synth_options,
 )
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
 from tasks.sources.video_rows import VideoRecord
 
+
 # The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
 # `episodes` is the manifest's friendlier name for n_episodes.
-_SYNTH_ALIASES = {"episodes": "n_episodes"}
-
-
 def synth_config(show: str, options: Mapping[str, Any]) -> SynthShowConfig:
     """The SynthShowConfig a manifest's `synth` source asks for."""
     known = {f.name for f in fields(SynthShowConfig)} - {"show"}
-    named = {_SYNTH_ALIASES.get(k, k): v for k, v in options.items()}
+    named = synth_options(dict(options))
     unknown = sorted(set(named) - known)
     if unknown:
         raise ConfigError(f"show {show}: unknown synth options {unknown}; use episodes, "
