@@ -88,3 +88,58 @@ def test_the_leaf_contract_forbids_every_other_module_of_storage_schemas() -> No
                 if (p / "__init__.py").is_file() and p.name != "core"}
     missing = sorted(modules - set(leaf["forbidden_modules"]))
     assert not missing, f"add {missing} to the leaf contract's forbidden_modules in pyproject.toml"
+
+
+def import_cycles(imports: dict[str, set[str]]) -> list[list[str]]:
+    """The import cycles of a module graph: its strongly connected parts of two or more modules
+    (Tarjan's algorithm, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+    for root in sorted(imports):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(imports.get(root, ()))))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            module, targets = work[-1]
+            target = next(targets, None)
+            if target is not None:
+                if target not in index:
+                    index[target] = low[target] = len(index)
+                    stack.append(target)
+                    on_stack.add(target)
+                    work.append((target, iter(sorted(imports.get(target, ())))))
+                elif target in on_stack:
+                    low[module] = min(low[module], index[target])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[module])
+            if low[module] == index[module]:
+                part = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    part.append(member)
+                    if member == module:
+                        break
+                if len(part) > 1:
+                    cycles.append(sorted(part))
+    return cycles
+
+
+def test_the_whole_import_graph_has_no_cycle() -> None:
+    """Not only between the packages of tasks/ (the acyclic contract): no module of the project
+    imports, directly or through others, a module that imports it back."""
+    import grimp
+
+    graph = grimp.build_graph(*PACKAGES, cache_dir=None)
+    imports = {m: graph.find_modules_directly_imported_by(m) for m in graph.modules}
+    assert import_cycles(imports) == []
+    assert import_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert import_cycles({"a": {"b"}, "b": set()}) == []
