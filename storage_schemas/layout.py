@@ -47,7 +47,7 @@ SHOW_NAME_MAX = ID_MAX - RUN_KEY_CHARS - 4 - max(map(len, vocab.KINDS)) \
 
 def validate_show_name(value: object, what: str = "show name") -> str:
     """A show name: a safe id of at most SHOW_NAME_MAX characters (so every id built on it fits)."""
-    text = validate_id(value, what)
+    text = validate_id(value, what, max_chars=SHOW_NAME_MAX)
     if len(text) > SHOW_NAME_MAX:
         raise InvalidIdError(
             f"{what} {text!r} is {len(text)} characters long: at most {SHOW_NAME_MAX} (ids "
@@ -55,13 +55,16 @@ def validate_show_name(value: object, what: str = "show name") -> str:
     return text
 
 
-def validate_id(value: object, what: str = "id") -> str:
-    """Return `value` if it is safe as one path component, else raise InvalidIdError."""
+def validate_id(value: object, what: str = "id", max_chars: int = ID_MAX) -> str:
+    """Return `value` if it is safe as one path component, else raise InvalidIdError.
+
+    `max_chars`: the length the message quotes (a show name's limit is SHOW_NAME_MAX)."""
     text = str(value)
     if not _ID_RE.fullmatch(text) or text in {".", ".."}:
         raise InvalidIdError(
             f"{what} {text!r} cannot be used as a path component: use letters, digits, '.', '_' "
-            "and '-' only (no '/', '..', spaces or control characters), at most 128 characters"
+            f"and '-' only (no '/', '..', spaces or control characters), at most {max_chars} "
+            "characters"
         )
     return text
 

@@ -163,6 +163,9 @@ SYNTH_ENROLLMENT = "[host_enrollment]\ngenerated = true\n"
      "[show] name", "3 is not text"),
     ('[show]\nname = "demo"\ntitle = 5\nhost = "H"\nhost_side = "left"\n' + FILE_ENROLLMENT
      + YOUTUBE, "[show] title", 'title = "My Show"'),
+    ('[show]\nname = "a/b"\nhost = "H"\nhost_side = "left"\n' + FILE_ENROLLMENT + YOUTUBE,
+     "[show] name", f"only (no '/', '..', spaces or control characters), at most "
+                    f"{layout.SHOW_NAME_MAX} characters"),
     (SHOW + YOUTUBE, "missing table [host_enrollment]", 'file = "host.wav"'),
     (SHOW + '[host_enrollment]\nvideo = "dQw4w9WgXcQ"\n' + YOUTUBE, "[host_enrollment]",
      "start_s = 12.0, end_s = 22.0"),
