@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -216,7 +217,18 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str,
             return dataclasses.replace(base, **values)  # type: ignore[type-var]
         return cls(**values)
     except (ConfigError, ValueError, TypeError) as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{where}: {exc}{_default_hint(str(exc), table, defaults)}") from None
+
+
+def _default_hint(message: str, table: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
+    """'; e.g. workers = 2 (the default)' for the fields given here that the message names: the
+    config's own validation says what is wrong, this says what to write instead."""
+    named = [n for n in table if re.search(rf"\b{re.escape(n)}\b", message)
+             and defaults.get(n) is not None and not dataclasses.is_dataclass(defaults[n])]
+    if not named:
+        return ""
+    return "; e.g. " + ", ".join(f"{n} = {toml_value(defaults[n])}" for n in named) + \
+        (" (the default)" if len(named) == 1 else " (the defaults)")
 
 
 def as_table(config: Any) -> dict[str, Any]:
