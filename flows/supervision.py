@@ -91,11 +91,16 @@ def _launch(port: int) -> subprocess.Popen:
 
 
 def _last_words(process: subprocess.Popen) -> str:
+    """The server's first error line (uvicorn prints why it stopped before any traceback of
+    the shutdown that follows), else its last line."""
     log = _LOGS.get(process.pid)
     if log is None or log.closed:
         return ""
     log.seek(0)
-    return log.read().decode(errors="replace")[-2000:].strip()
+    lines = [line.strip() for line in log.read().decode(errors="replace").splitlines()
+             if line.strip()]
+    errors = [line for line in lines if "error" in line.lower() and "Traceback" not in line]
+    return (errors or lines or [""])[0][:500]
 
 
 def start_api(timeout_s: float | None = None, attempts: int = START_ATTEMPTS
