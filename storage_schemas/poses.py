@@ -7,6 +7,10 @@ from storage_schemas.core.vocab import ROLES
 from storage_schemas.table import NO_UNIT, Column, TableSpec, increasing, keypoints
 
 SOURCES = ("mediapipe", "ground_truth")
+# Where in the picture a person was found: the whole frame (a two-shot), or one panel of a split
+# screen (tasks/pose/layout.py); keypoints_2d are full-frame coordinates either way.
+PANEL_FULL, PANEL_LEFT, PANEL_RIGHT = "full", "left", "right"
+PANELS = (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT)
 
 TABLE = TableSpec(
     name="poses",
@@ -30,6 +34,11 @@ TABLE = TableSpec(
         Column("shot", pa.int32(), bounds=(0, None),
                doc="camera shot within the clip: the number of cuts before this frame (a "
                    "track, a run of frames or a training window never spans two shots)",
+               unit=NO_UNIT),
+        Column("panel", pa.string(), choices=PANELS,
+               doc="the picture the person was found in: full (the whole frame: a two-shot) "
+                   "| left / right (that panel of a split screen, estimated on its own); "
+                   "keypoints_2d are full-frame coordinates either way",
                unit=NO_UNIT),
         Column("speaking", pa.bool_(), doc="this person is the clip's speaker", unit=NO_UNIT),
         Column("keypoints_2d", keypoints(2 * N_KEYPOINTS),

@@ -72,7 +72,7 @@ _FEATURE_PARTS = (
     ("z", "features", 2, 3, "dimensionless", "normalised z (method: see `method`)"),
 )
 _POSE_KEEP = ("show", "video_id", "clip_id", "frame", "time_s", "role", "track_id", "shot",
-              "speaking", "swap_repaired", "implausible", "source")
+              "panel", "speaking", "swap_repaired", "implausible", "source")
 _FEATURE_KEEP = ("method", "show", "video_id", "clip_id", "frame", "time_s", "role", "speaking",
                  "theta", "valid", "flags", "stats_id")
 

@@ -25,6 +25,7 @@ import numpy as np
 from storage_schemas.core.skeleton import FPS
 from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
 from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
+from tasks.pose.layout import LEFT, RIGHT, LayoutConfig, panel_bounds, shot_seam
 from tasks.pose.native_log import filtered_native_stderr
 from tasks.pose.shots import SHOT_THUMBNAIL_WIDTH, CutDetector, ShotConfig
 
@@ -43,6 +44,7 @@ class RangeJob:
     estimator: EstimatorConfig
     model_path: str
     shots: ShotConfig = ShotConfig()
+    layout: LayoutConfig = LayoutConfig()
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,9 @@ class RangeResult:
     pid: int  # the process that ran it
     error: str | None = None  # why the range could not be decoded (then nothing was found)
     cuts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # shots start here
+    # Pieces of the range (between cuts) shown as a split screen and estimated per panel:
+    # (first frame, stop frame, seam as a fraction of the width)
+    split: tuple[tuple[int, int, float], ...] = ()
 
     @classmethod
     def unreadable(cls, job: RangeJob, error: VideoDecodeError) -> RangeResult:
@@ -122,11 +127,58 @@ def timestamp_ms(frame: int) -> int:
     return round(frame * 1000 / FPS)
 
 
+def split_pieces(frames: np.ndarray, cuts: np.ndarray, thumbnails: np.ndarray,
+                 config: LayoutConfig) -> list[tuple[int, int, float]]:
+    """The pieces of a range (between its cuts) that show a split screen: (first, stop, seam).
+
+    frames: (n,) the range's decoded 25 fps indices; thumbnails: (n, h, w) their grey
+    thumbnails; cuts: frames where a shot starts.
+    """
+    if not config.detect or len(frames) == 0:
+        return []
+    starts = np.searchsorted(frames, np.asarray(cuts, np.int64))
+    bounds = sorted({0, len(frames), *[int(s) for s in starts if 0 < s < len(frames)]})
+    found = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        seam = shot_seam(thumbnails[a:b], config)
+        if seam is not None:
+            found.append((int(frames[a]), int(frames[b - 1]) + 1, seam))
+    return found
+
+
+def estimate_panels(job: RangeJob, first: int, stop: int, seam: float,
+                    open_estimator: Callable[[], MediaPipePoseEstimator] | None = None,
+                    ) -> dict[int, Detections]:
+    """Frames [first, stop) of a split screen, each panel through a landmarker of its own;
+    per frame, the people of both panels in full-frame coordinates (`Detections.panel` set)."""
+    def fresh() -> MediaPipePoseEstimator:
+        if open_estimator is not None:
+            return open_estimator()
+        return MediaPipePoseEstimator(job.estimator, job.model_path)
+
+    found: dict[int, Detections] = {}
+    decoded = sample_frames(job.media_path, FrameRange(first, stop),
+                            max_width=job.estimator.inference_width)
+    with fresh() as left, fresh() as right:
+        for frame, rgb in prefetch(decoded):
+            width = rgb.shape[1]
+            parts = []
+            for estimator, code, (x0, x1) in zip((left, right), (LEFT, RIGHT),
+                                                 panel_bounds(width, seam), strict=True):
+                panel = np.ascontiguousarray(rgb[:, x0:x1])
+                parts.append(estimator.estimate(panel, timestamp_ms(frame))
+                             .in_frame(x0, x1, width, code))
+            found[frame] = Detections.joined(parts)
+    return found
+
+
 def estimate_range(job: RangeJob) -> RangeResult:
     """Decode the job's frames (in a thread), find the people in each and the camera cuts.
 
     With cut detection on, one frame before the range is decoded too (not estimated), so a cut
-    at the range's first frame is found even where a clip was split into ranges.
+    at the range's first frame is found even where a clip was split into ranges. Pieces between
+    cuts that show a split screen (tasks/pose/layout.py) are decoded again and estimated per
+    panel; their full-frame detections are replaced.
     """
     cpu_start = time.process_time()
     indices: list[int] = []
@@ -152,8 +204,17 @@ def estimate_range(job: RangeJob) -> RangeResult:
     stacked = np.stack(thumbnails) if thumbnails else np.zeros((0, 1, THUMBNAIL_WIDTH), np.uint8)
     found = np.asarray(cuts.finish() if cuts is not None else [], dtype=np.int64)
     found = found[(found >= job.frames.first) & (found < job.frames.stop)]
-    return RangeResult(job, np.asarray(indices, dtype=np.int64), detections, stacked,
-                       time.process_time() - cpu_start, os.getpid(), cuts=found)
+    frames = np.asarray(indices, dtype=np.int64)
+    split = split_pieces(frames, found, stacked, job.layout)
+    if split:
+        position = {f: i for i, f in enumerate(indices)}
+        with filtered_native_stderr():
+            for first, stop, seam in split:
+                for frame, people in estimate_panels(job, first, stop, seam).items():
+                    if frame in position:
+                        detections[position[frame]] = people
+    return RangeResult(job, frames, detections, stacked, time.process_time() - cpu_start,
+                       os.getpid(), cuts=found, split=tuple(split))
 
 
 def worker_context() -> BaseContext:

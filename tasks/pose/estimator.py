@@ -69,10 +69,20 @@ class Detections:
     landmarks: np.ndarray  # (P, 33, 2) float32, x / width and y / height
     world: np.ndarray  # (P, 33, 3) float32, metres, MediaPipe world axes
     visibility: np.ndarray  # (P, 33) float32 in [0, 1]
+    # (P,) int8: where each person was found (index into storage_schemas.poses.PANELS:
+    # 0 the full frame, 1 / 2 the left / right panel of a split screen); None = all full frame
+    panel: np.ndarray | None = None
 
     @property
     def count(self) -> int:
         return int(self.landmarks.shape[0])
+
+    @property
+    def panels(self) -> np.ndarray:
+        """(P,) int8 panel code of every person (0 = full frame)."""
+        if self.panel is None:
+            return np.zeros(self.count, np.int8)
+        return self.panel
 
     @classmethod
     def empty(cls) -> Detections:
@@ -83,7 +93,26 @@ class Detections:
         )
 
     def take(self, indices: list[int]) -> Detections:
-        return Detections(self.landmarks[indices], self.world[indices], self.visibility[indices])
+        return Detections(self.landmarks[indices], self.world[indices], self.visibility[indices],
+                          None if self.panel is None else self.panel[indices])
+
+    def in_frame(self, x0: int, x1: int, width: int, code: int) -> Detections:
+        """People found in the panel of columns [x0, x1) of a `width` px frame, with their 2D
+        landmarks mapped to full-frame coordinates (y and the 3D world landmarks unchanged)."""
+        landmarks = self.landmarks.copy()
+        landmarks[..., 0] = (landmarks[..., 0] * (x1 - x0) + x0) / width
+        return Detections(landmarks, self.world, self.visibility,
+                          np.full(self.count, code, np.int8))
+
+    @classmethod
+    def joined(cls, parts: list[Detections]) -> Detections:
+        """The people of several panels of one frame, as one frame's detections."""
+        if not parts:
+            return cls.empty()
+        return cls(np.concatenate([p.landmarks for p in parts]),
+                   np.concatenate([p.world for p in parts]),
+                   np.concatenate([p.visibility for p in parts]),
+                   np.concatenate([p.panels for p in parts]))
 
 
 class PoseEstimator(Protocol):

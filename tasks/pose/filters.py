@@ -6,6 +6,8 @@ in this order, and that rule's reason goes into `clip_poses.drop_reason`:
 
 * "unreadable": the clip's frames could not be decoded (the stage records the decode error);
 * "too short": fewer than `min_frames` frames (one step of the models, paper V);
+* "close-up of one person": every usable shot of the clip is a close-up of one person (the
+  other is off camera: tasks/pose/layout.py); judged by the stage before these rules;
 * "more than two people": a third person as big as the two (not a small background figure:
   `TrackingConfig.background_size_ratio`) in more than `max_third_person_fraction` of the
   frames (paper IV-B keeps clips with exactly two people; the estimator looks for up to 4);
@@ -39,11 +41,12 @@ STILL_PICTURE = "still picture"
 # 10 frames) cannot give a sample; a clip whose frames could not be decoded has no poses at all.
 TOO_SHORT = "too short"
 UNREADABLE = "unreadable"
+CLOSE_UP_ONE = "close-up of one person"
 # Every reason this stage gives: a clip dropped for one of them is a candidate again on a rerun
 # (its verdict depends on this stage's config), one dropped upstream is not.
 POSE_DROP_REASONS: tuple[str, ...] = (
-    UNREADABLE, TOO_SHORT, MORE_THAN_TWO, NOT_TWO_PEOPLE, TOO_SMALL, BACK_FACING, ARMS_MISSING,
-    STILL_PICTURE,
+    UNREADABLE, TOO_SHORT, CLOSE_UP_ONE, MORE_THAN_TWO, NOT_TWO_PEOPLE, TOO_SMALL, BACK_FACING,
+    ARMS_MISSING, STILL_PICTURE,
 )
 
 _LEFT_SHOULDER = landmark_index("left_shoulder")

@@ -1,4 +1,16 @@
-"""Shot layout, first piece: find the seam of a split screen (two camera panels side by side).
+"""Shot layout: two-shot, split screen (two camera panels side by side) or one-person close-up.
+
+Paper IV-B keeps clips that show both people. Talk shows frame them in more than one way, and
+each needs its own handling before tracking (`stage.judge_and_rows`):
+
+* two-shot: both people in one camera's picture: the estimator runs on the full frame;
+* split screen (a remote interview, a studio split): one person per panel. The full-frame
+  detector finds one of them at a time, so the estimator runs per panel (one landmarker per
+  panel) and the landmarks are mapped back to full-frame image coordinates; `poses.panel` says
+  which panel each person came from (3D world landmarks are per person and need no mapping);
+* close-up: one person fills the picture (the other is off camera): such a shot cannot show
+  both people, its frames are left out, and a clip with nothing else is dropped as
+  "close-up of one person".
 
 A remote interview or a studio split shows each person in their own panel. The full-frame
 detector then finds one of them at a time, so the stage must see the seam and run the estimator
@@ -7,16 +19,25 @@ stays put through the shot: per column, the share of rows whose horizontal step 
 (against that row's own typical step), averaged over the shot's thumbnails. A real two-shot has
 no such column: edges of people and furniture are short, curved and move.
 
-Not wired into the stage yet: `find_seam` is tested on its own (tests/tasks/pose/test_layout.py).
+The seam is looked for in every shot (between camera cuts, tasks/pose/shots.py) on the grey
+thumbnails the stage keeps anyway; a shot with a seam is estimated again per panel (so a split
+screen costs about three times the inference of a two-shot; a two-shot costs nothing extra).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError
+from storage_schemas.poses import PANEL_FULL, PANEL_LEFT, PANEL_RIGHT, PANELS
+
+TWO_SHOT = "two-shot"
+SPLIT_SCREEN = "split screen"
+CLOSE_UP = "close-up"
+# Panel codes carried by Detections.panel (index into storage_schemas.poses.PANELS).
+FULL, LEFT, RIGHT = (PANELS.index(p) for p in (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT))
 
 
 @dataclass(frozen=True)
@@ -61,3 +82,52 @@ def find_seam(thumbnails: np.ndarray, config: SeamConfig = SeamConfig()) -> floa
     if strength[column] < config.min_rows:
         return None
     return (column + 1) / width
+
+
+@dataclass(frozen=True)
+class LayoutConfig:
+    """Shot layout detection: split screens (estimated per panel) and one-person close-ups."""
+
+    detect: bool = True
+    seam: SeamConfig = field(default_factory=SeamConfig)
+    # thumbnails of a shot the seam is looked for in (spread evenly over the shot)
+    seam_samples: int = 10
+    # A shot in which one person (no second one) has shoulders at least this wide, as a
+    # fraction of the frame width, in most frames is a close-up. Measured: Synth Show two-shots
+    # 0.09-0.13, a split-screen panel's person 0.10-0.14, a head-and-shoulders close-up >= 0.3.
+    closeup_shoulder_width: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.seam_samples < 1:
+            raise ConfigError(f"seam_samples must be >= 1, got {self.seam_samples}")
+        if not 0 < self.closeup_shoulder_width <= 1:
+            raise ConfigError(f"closeup_shoulder_width must lie in (0, 1] frame widths, got "
+                              f"{self.closeup_shoulder_width}")
+
+
+def shot_seam(thumbnails: np.ndarray, config: LayoutConfig) -> float | None:
+    """The seam of one shot (its thumbnails, in order), from `seam_samples` spread over it."""
+    if len(thumbnails) == 0:
+        return None
+    picks = np.unique(np.linspace(0, len(thumbnails) - 1, config.seam_samples).round()
+                      .astype(int))
+    return find_seam(thumbnails[picks], config.seam)
+
+
+def panel_bounds(width: int, seam: float) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Pixel columns [x0, x1) of the left and right panel of a `width` px frame."""
+    x = min(max(int(round(seam * width)), 1), width - 1)
+    return (0, x), (x, width)
+
+
+def is_close_up(shoulder_widths: list[np.ndarray], config: LayoutConfig) -> bool:
+    """A shot is a close-up when, in most of its frames, exactly one person is found and that
+    person's shoulders span at least `closeup_shoulder_width` of the frame.
+
+    shoulder_widths: per frame, (P,) shoulder widths in frame widths of the people found.
+    """
+    if not shoulder_widths:
+        return False
+    single_big = [len(w) == 1 and float(w[0]) >= config.closeup_shoulder_width
+                  for w in shoulder_widths]
+    return sum(single_big) * 2 > len(shoulder_widths)

@@ -35,17 +35,31 @@ from storage_schemas import get_table, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, N_KEYPOINTS
+from storage_schemas.poses import PANELS
 from storage_schemas.video_poses import JUDGED, NO_CANDIDATE, NO_SPEECH
 from storage_schemas.video_poses import TOO_SHORT as VIDEO_TOO_SHORT
 from storage_schemas.video_poses import UNREADABLE as VIDEO_UNREADABLE
 from tasks.core.caching import stage_cache
 from tasks.core.progress import Progress
-from tasks.gesture.keypoints import N_LANDMARKS, landmarks_to_keypoints, mediapipe_world_to_paper
+from tasks.gesture.keypoints import (
+    N_LANDMARKS,
+    landmark_index,
+    landmarks_to_keypoints,
+    mediapipe_world_to_paper,
+)
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
 from tasks.pose.decode import FrameRange, VideoDecodeError, VideoProbe, probe_video
 from tasks.pose.estimator import Detections, EstimatorConfig
-from tasks.pose.filters import TOO_SHORT, UNREADABLE, ClipFilterConfig, ClipVerdict, judge_clip
+from tasks.pose.filters import (
+    CLOSE_UP_ONE,
+    TOO_SHORT,
+    UNREADABLE,
+    ClipFilterConfig,
+    ClipVerdict,
+    judge_clip,
+)
+from tasks.pose.layout import CLOSE_UP, SPLIT_SCREEN, TWO_SHOT, LayoutConfig, is_close_up
 from tasks.pose.person_tracks import (
     HOST_SIDES,
     MISSING,
@@ -62,6 +76,8 @@ POSES = get_table("poses")
 CLIP_POSES = get_table("clip_poses")
 VIDEO_POSES = get_table("video_poses")
 SOURCE = "mediapipe"
+_LEFT_SHOULDER = landmark_index("left_shoulder")
+_RIGHT_SHOULDER = landmark_index("right_shoulder")
 
 
 def _default_workers() -> int:
@@ -78,6 +94,7 @@ class PoseStageConfig:
     filters: ClipFilterConfig = field(default_factory=ClipFilterConfig)
     shots: ShotConfig = field(default_factory=ShotConfig)
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
     # One landmarker per worker process (the landmarker keeps about one core busy).
     workers: int = field(default_factory=_default_workers)
     # Clips longer than this are cut into pieces for the workers (a fresh landmarker each).
@@ -121,6 +138,8 @@ class ClipPoses:
     rows: pa.Table | None
     n_shots: int = 0  # camera shots of the clip long enough to use
     short_shot_frames: int = 0  # frames in shots too short to use (not judged, not written)
+    layout: str | None = None  # the usable shots' layouts, '+'-joined (tasks/pose/layout.py)
+    closeup_frames: int = 0  # frames of close-up shots of one person (not judged, not written)
 
 
 def is_candidate(clips: pl.DataFrame) -> pl.Series:
@@ -159,6 +178,11 @@ def _stack(results: list[RangeResult]) -> tuple[np.ndarray, list[Detections], np
     thumbnails = [r.thumbnails for r in results if len(r.frames)]
     return frames, detections, (np.concatenate(thumbnails) if thumbnails
                                 else np.zeros((0, 1, 1), np.uint8))
+
+
+def _panels(detections: list[Detections], chosen: np.ndarray, which: np.ndarray) -> list[str]:
+    """The panel (storage_schemas.poses.PANELS) one role was found in, in frames `which`."""
+    return [PANELS[int(detections[t].panels[int(chosen[t])])] for t in np.flatnonzero(which)]
 
 
 def _person(detections: list[Detections], chosen: np.ndarray, which: np.ndarray
@@ -204,6 +228,7 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
             "role": pa.array([role] * n, pa.string()),
             "track_id": pa.array(track[which].astype(np.int32)),
             "shot": pa.array(shots[which].astype(np.int32)),
+            "panel": pa.array(_panels(detections, chosen, which), pa.string()),
             "speaking": pa.array(np.full(n, clip["speaker"] == role)),
             "keypoints_2d": _fixed_lists(kp_2d, 2 * N_KEYPOINTS),
             "keypoints_3d": _fixed_lists(kp_3d, 3 * N_KEYPOINTS),
@@ -235,25 +260,61 @@ def third_person_frames(detections: list[Detections], roles: RoleTracks, aspect:
     return crowded
 
 
+def shoulder_widths(found: Detections, aspect: float) -> np.ndarray:
+    """(P,) left-to-right shoulder distance of each person, in frame widths."""
+    scale = np.array([1.0, aspect], np.float32)
+    return np.linalg.norm((found.landmarks[:, _LEFT_SHOULDER] - found.landmarks[:, _RIGHT_SHOULDER])
+                          * scale, axis=-1)
+
+
+def shot_layouts(runs: list[tuple[int, int]], frames: np.ndarray, detections: list[Detections],
+                 split: list[tuple[int, int, float]], aspect: float, config: LayoutConfig
+                 ) -> list[str]:
+    """The layout of each shot (tasks/pose/layout.py): split screen where the estimator ran per
+    panel on most of its frames, close-up of one person, else two-shot."""
+    in_split = np.zeros(len(frames), bool)
+    for first, stop, _ in split:
+        in_split |= (frames >= first) & (frames < stop)
+    layouts = []
+    for a, b in runs:
+        if b > a and in_split[a:b].mean() > 0.5:
+            layouts.append(SPLIT_SCREEN)
+        elif config.detect and is_close_up(
+                [shoulder_widths(d, aspect) for d in detections[a:b]], config):
+            layouts.append(CLOSE_UP)
+        else:
+            layouts.append(TWO_SHOT)
+    return layouts
+
+
 def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
                    frame_size: tuple[int, int], host_side: HostSide,
                    config: PoseStageConfig) -> tuple[ClipPoses, RoleTracks]:
-    """Cut at camera cuts, track, name and judge one clip from its estimator results (pure).
+    """Cut at camera cuts, lay out, track, name and judge one clip from its estimator results.
 
-    Each shot is tracked on its own (no identity crosses a cut); shots shorter than
-    `config.shots.min_shot_frames` are left out: their frames are neither judged nor written,
-    and are counted in `short_shot_frames`.
+    Each shot is tracked on its own (no identity crosses a cut). Shots shorter than
+    `config.shots.min_shot_frames` and close-ups of one person (tasks/pose/layout.py) are left
+    out: their frames are neither judged nor written, and are counted in `short_shot_frames` /
+    `closeup_frames`; a clip left with too few frames by close-ups is "close-up of one person".
+    Pure: no I/O.
     """
     frames, detections, thumbnails = _stack(results)
     width, height = frame_size
+    aspect = height / width
     cuts = np.concatenate([r.cuts for r in results]) if results else np.zeros(0, np.int64)
     shot = shot_index(frames, cuts)
     runs = shot_runs(shot)
     short = frozenset(i for i, (a, b) in enumerate(runs)
                       if b - a < config.shots.min_shot_frames)
     short_frames = sum(runs[i][1] - runs[i][0] for i in short)
-    roles = assign_roles_by_shot(detections, runs, height / width, host_side, config.tracking,
-                                 skip=short)
+    split = [piece for r in results for piece in r.split]
+    layouts = shot_layouts(runs, frames, detections, split, aspect, config.layout)
+    closeups = frozenset(i for i in range(len(runs))
+                         if i not in short and layouts[i] == CLOSE_UP)
+    closeup_frames = sum(runs[i][1] - runs[i][0] for i in closeups)
+    left_out = short | closeups
+    roles = assign_roles_by_shot(detections, runs, aspect, host_side, config.tracking,
+                                 skip=left_out)
     both = roles.both
     pair_landmarks = np.zeros((0, 2, N_LANDMARKS, 2), np.float32)  # (F, host|guest, 33, 2)
     pair_visibility = np.zeros((0, 2, N_LANDMARKS), np.float32)
@@ -263,21 +324,27 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
         pair_landmarks = np.stack([host_lm, guest_lm], axis=1)
         pair_visibility = np.stack([host_vis, guest_vis], axis=1)
     # the clip's frames, decoded or not (frames missing from the file count against the clip),
-    # less those of shots too short to use
-    expected = sum(len(r.job.frames) for r in results) - short_frames
-    used = [i for i in range(len(runs)) if i not in short]
+    # less those of shots left out (too short, close-ups)
+    expected = sum(len(r.job.frames) for r in results) - short_frames - closeup_frames
+    used = [i for i in range(len(runs)) if i not in left_out]
     usable_frames = np.zeros(len(frames), bool)  # frames of the shots long enough to use
     for i in used:
         usable_frames[runs[i][0]:runs[i][1]] = True
-    crowded = third_person_frames(detections, roles, height / width,
-                                  config.tracking.background_size_ratio, usable_frames)
-    verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[usable_frames]
-                         if len(thumbnails) == len(frames) else thumbnails, frame_size,
-                         config.filters, int(crowded.sum()) / expected if expected else 0.0)
+    named = list(dict.fromkeys(layouts[i] for i in range(len(runs)) if i not in short))
+    layout = "+".join(named) if named else None
+    if closeup_frames and expected < config.filters.min_frames:
+        verdict = ClipVerdict(False, CLOSE_UP_ONE, 0.0, {"closeup_frames": float(closeup_frames)})
+    else:
+        crowded = third_person_frames(detections, roles, aspect,
+                                      config.tracking.background_size_ratio, usable_frames)
+        verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[usable_frames]
+                             if len(thumbnails) == len(frames) else thumbnails, frame_size,
+                             config.filters, int(crowded.sum()) / expected if expected else 0.0)
     rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility) \
         if verdict.kept else None
     return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0, rows,
-                     n_shots=len(used), short_shot_frames=short_frames), roles
+                     n_shots=len(used), short_shot_frames=short_frames, layout=layout,
+                     closeup_frames=closeup_frames), roles
 
 
 def estimate_video_poses(
@@ -329,7 +396,7 @@ def estimate_video_poses(
         for position, clip in enumerate(candidates):
             for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
                 jobs.append(RangeJob(media_path, piece, config.estimator, model_path,
-                                     config.shots))
+                                     config.shots, config.layout))
                 owner.append(position)
         results = _run_with_progress(jobs, config.workers, estimate, progress,
                                      f"poses {video_id}")
@@ -406,7 +473,8 @@ def verdict_rows(judged: list[ClipPoses]) -> list[dict[str, Any]]:
     """The `clip_poses` rows (partition columns out) of the judged clips."""
     return [{"clip_id": c.clip_id, "kept": c.verdict.kept, "drop_reason": c.verdict.drop_reason,
              "n_frames": c.n_frames, "two_person_fraction": c.verdict.two_person_fraction,
-             "n_shots": c.n_shots, "short_shot_frames": c.short_shot_frames}
+             "n_shots": c.n_shots, "short_shot_frames": c.short_shot_frames,
+             "layout": c.layout, "closeup_frames": c.closeup_frames}
             for c in judged]
 
 

@@ -48,7 +48,7 @@ def poses_rows(video_id: str, n_frames: int, seed: int) -> pa.Table:
     return pa.table({
         "clip_id": pa.array(clip), "frame": pa.array(frame), "time_s": pa.array(frame / 25.0),
         "role": pa.array(role), "track_id": pa.array((role == "guest").astype(np.int32)),
-        "shot": pa.array(np.zeros(n, np.int32)),
+        "shot": pa.array(np.zeros(n, np.int32)), "panel": pa.array(["full"] * n),
         "speaking": pa.array(role == "host"), "keypoints_2d": fixed(2 * N_KEYPOINTS),
         "keypoints_3d": fixed(3 * N_KEYPOINTS), "visibility": fixed(N_KEYPOINTS, 0.0, 1.0),
         "swap_repaired": pa.array(np.zeros(n, bool)), "implausible": pa.array(np.zeros(n, bool)),

@@ -96,6 +96,8 @@ def clip_pose_rows(truth: LoadedTruth) -> list[dict]:
             "two_person_fraction": 1.0,
             "n_shots": 1,
             "short_shot_frames": 0,
+            "layout": "two-shot",
+            "closeup_frames": 0,
         })
     return rows
 
@@ -139,6 +141,7 @@ def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
                 "role": pa.array([role] * n, pa.string()),
                 "track_id": pa.array(np.full(n, TRACK_IDS[role], np.int32)),
                 "shot": pa.array(np.zeros(n, np.int32)),
+                "panel": pa.array(["full"] * n, pa.string()),
                 "speaking": pa.array(np.full(n, turn["speaker"] == role)),
                 "keypoints_2d": _fixed(arrays["keypoints_2d"][idx, r], 2 * N_KEYPOINTS),
                 "keypoints_3d": _fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),

@@ -60,6 +60,7 @@ def poses_rows(video_id: str, n_frames: int = 12, seed: int = 0, scale: float = 
             rows.append({
                 "show": SHOW, "video_id": video_id, "clip_id": f"{video_id}-c0",
                 "frame": frame, "time_s": frame / 25.0, "role": role, "track_id": 0, "shot": 0,
+                "panel": "full",
                 "speaking": role == "host", "keypoints_2d": [0.5] * (2 * N_KEYPOINTS),
                 "keypoints_3d": K[frame].reshape(-1).tolist(),
                 "visibility": vis[frame].tolist(), "swap_repaired": False, "implausible": False,

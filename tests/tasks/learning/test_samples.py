@@ -71,7 +71,8 @@ def verdict_rows(clips: list[dict]) -> list[dict]:
     """The pose stage's verdicts (`clip_poses`): `pose_kept` of each clip row."""
     return [{"clip_id": c["clip_id"], "kept": c["pose_kept"],
              "drop_reason": None if c["pose_kept"] else "one person", "n_frames": 0,
-             "two_person_fraction": 1.0, "n_shots": 1, "short_shot_frames": 0} for c in clips]
+             "two_person_fraction": 1.0, "n_shots": 1, "short_shot_frames": 0,
+             "layout": "two-shot", "closeup_frames": 0} for c in clips]
 
 
 def pose_rows(video_id: str, clip_index: int, speaker: str, frames: range,

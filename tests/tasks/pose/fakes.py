@@ -101,3 +101,29 @@ def fake_estimate_crowd(job: RangeJob, third_size: float = 1.0) -> RangeResult:
 def fake_estimate_background(job: RangeJob) -> RangeResult:
     """fake_estimate_crowd with a small background figure (0.3 x) instead of a third person."""
     return fake_estimate_crowd(job, third_size=0.3)
+
+
+CLOSE_UP = (30, 60)  # fake_estimate_with_close_up: a close-up of the host in these frames
+
+
+def fake_estimate_with_close_up(job: RangeJob) -> RangeResult:
+    """fake_estimate with the camera cutting to a close-up of one person in CLOSE_UP."""
+    from dataclasses import replace
+
+    result = fake_estimate(job)
+    found = [frame(person(0.5, width=0.35)) if CLOSE_UP[0] <= k < CLOSE_UP[1] else d
+             for k, d in zip(result.frames.tolist(), result.detections, strict=True)]
+    cuts = [c for c in CLOSE_UP if job.frames.first <= c < job.frames.stop]
+    return replace(result, detections=found, cuts=np.asarray(cuts, np.int64))
+
+
+def fake_estimate_split(job: RangeJob) -> RangeResult:
+    """A split screen at x = 0.5 (every frame estimated per panel): host left, guest right."""
+    from dataclasses import replace
+
+    result = fake_estimate(job)
+    found = [Detections.joined([frame(person(0.5, width=0.2)).in_frame(0, 320, 640, 1),
+                                frame(person(0.45, width=0.2)).in_frame(320, 640, 640, 2)])
+             for _ in result.frames]
+    return replace(result, detections=found,
+                   split=((int(job.frames.first), int(job.frames.stop), 0.5),))

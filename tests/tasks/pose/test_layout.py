@@ -1,13 +1,31 @@
-"""The seam of a split screen, found on real photos; none in a real two-shot."""
+"""Shot layouts: the seam of a split screen (real photos), panels mapped back, close-ups left
+out and dropped with their reason (fake estimator)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
+import polars as pl
+import pytest
 
+from storage_schemas import io
+from storage_schemas.core.settings import Settings
 from tasks.pose.batch import thumbnail
-from tasks.pose.layout import find_seam
-from tests.tasks.pose.media import astronaut_frame, basketball_frame
+from tasks.pose.estimator import Detections
+from tasks.pose.filters import ClipFilterConfig
+from tasks.pose.layout import LEFT, RIGHT, LayoutConfig, find_seam, is_close_up, panel_bounds
+from tasks.pose.stage import PoseStageConfig, estimate_video_poses
+from tests.tasks.pose.fakes import (
+    CLOSE_UP,
+    fake_estimate_split,
+    fake_estimate_with_close_up,
+    frame,
+    person,
+)
+from tests.tasks.pose.media import astronaut_frame, basketball_frame, register_video, write_video
+from tests.tasks.pose.test_stage_real import host_left_in_every_frame
 
 
 def _split(i: int, seam_x: int = 300) -> np.ndarray:
@@ -28,3 +46,92 @@ def test_a_two_shot_has_no_seam() -> None:
                                for i in range(0, 40, 4)])) is None
     assert find_seam(np.stack([thumbnail(astronaut_frame(i, 640, 360))
                                for i in range(0, 40, 4)])) is None
+
+
+def test_panel_landmarks_map_back_to_the_full_frame() -> None:
+    lm, world, vis = person(0.5, width=0.2)
+    found = frame((lm, world, vis)).in_frame(320, 640, 640, RIGHT)
+    assert found.panels.tolist() == [RIGHT]
+    assert np.allclose(found.landmarks[0, :, 0], 0.5 + lm[:, 0] / 2)
+    assert np.allclose(found.landmarks[0, :, 1], lm[:, 1])  # rows are the full frame's
+    assert np.array_equal(found.world[0], world)  # 3D is per person: unchanged
+    assert panel_bounds(640, 0.5) == ((0, 320), (320, 640))
+    both = Detections.joined([frame(person(0.5)).in_frame(0, 320, 640, LEFT), found])
+    assert both.count == 2 and both.panels.tolist() == [LEFT, RIGHT]
+    assert both.take([1]).panels.tolist() == [RIGHT]
+
+
+def test_a_close_up_is_one_big_person_in_most_frames() -> None:
+    config = LayoutConfig()
+    big, small = np.array([0.35]), np.array([0.1])
+    assert is_close_up([big] * 6 + [np.zeros(0)] * 4, config)
+    assert not is_close_up([small] * 10, config)  # one person, far: a two-shot missing one
+    assert not is_close_up([np.array([0.35, 0.3])] * 10, config)  # two people
+    assert not is_close_up([], config)
+
+
+@pytest.fixture
+def video(settings: Settings, tmp_path: Path) -> str:
+    media = write_video(tmp_path / "tiny.mp4",
+                        (np.zeros((360, 640, 3), np.uint8) for _ in range(100)), 25)
+    # clip 0 (frames 0-49) holds the close-up [30, 60) in part, clip 1 (frames 50-97) less
+    register_video(settings, "show", "vid", media,
+                   [(0.0, 2.0, "host"), (2.4, 3.9, "guest"), (1.2, 2.4, "host")])
+    return "vid"
+
+
+def test_close_ups_are_left_out_and_a_clip_of_only_that_is_dropped_saying_so(
+        settings: Settings, video: str) -> None:
+    estimate_video_poses("show", "vid", settings, PoseStageConfig(workers=1), "left",
+                         estimate=fake_estimate_with_close_up)
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid").sort("clip_id")
+    by_clip = {r["clip_id"]: r for r in verdicts.to_dicts()}
+    first, second, inside = by_clip["vid-c0000"], by_clip["vid-c0001"], by_clip["vid-c0002"]
+    assert first["kept"] and first["layout"] == "two-shot+close-up"
+    assert first["closeup_frames"] == 20 and first["n_frames"] == 30
+    assert second["kept"] and second["layout"] == "two-shot"  # starts at the cut back (60)
+    assert not inside["kept"] and inside["drop_reason"] == "close-up of one person"
+    assert inside["layout"] == "close-up" and inside["closeup_frames"] == 30
+    poses = io.read("poses", settings, show="show", video_id="vid")
+    assert not poses.filter(pl.col("frame").is_between(*CLOSE_UP, closed="left")).height
+    assert set(poses["panel"].to_list()) == {"full"}
+
+
+def test_a_split_screen_is_written_with_its_panels(settings: Settings, video: str) -> None:
+    estimate_video_poses("show", "vid", settings, PoseStageConfig(workers=1), "left",
+                         estimate=fake_estimate_split)
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid")
+    assert verdicts["kept"].all() and set(verdicts["layout"]) == {"split screen"}
+    poses = io.read("poses", settings, show="show", video_id="vid")
+    panels = poses.group_by("role").agg(pl.col("panel").unique())
+    assert {r["role"]: r["panel"] for r in panels.to_dicts()} == {"host": ["left"],
+                                                                  "guest": ["right"]}
+
+
+@pytest.mark.slow
+def test_a_real_split_screen_keeps_both_people_where_the_full_frame_loses_one(
+        settings: Settings, tmp_path: Path) -> None:
+    """The astronaut in the left panel, basketball2's facing person in the right one."""
+    def frames():
+        for i in range(75):
+            left = cv2.resize(astronaut_frame(i, 640, 360)[:, 140:500], (320, 360))
+            right = cv2.resize(basketball_frame(i, 640, 360)[:, 0:320], (320, 360))
+            yield np.concatenate([left, right], axis=1)
+
+    media = write_video(tmp_path / "split.mp4", frames())
+    register_video(settings, "show", "split", media, [(0.0, 3.0, "host")])
+    lenient = ClipFilterConfig(max_back_facing_fraction=1.0, max_arms_missing_fraction=1.0)
+    found = {}
+    for detect in (False, True):
+        config = PoseStageConfig(filters=lenient, layout=LayoutConfig(detect=detect), workers=1)
+        estimate_video_poses("show", "split", settings, config)
+        found[detect] = io.read("clip_poses", settings, show="show", video_id="split").row(
+            0, named=True)
+    assert found[True]["kept"] and found[True]["layout"] == "split screen"
+    assert found[True]["two_person_fraction"] >= 0.95
+    # the full-frame detector on the same video (the baseline this replaces)
+    assert found[False]["two_person_fraction"] < found[True]["two_person_fraction"]
+    poses = io.read("poses", settings, show="show", video_id="split")
+    assert dict(poses.group_by("role").agg(pl.col("panel").first()).iter_rows()) == {
+        "host": "left", "guest": "right"}
+    assert host_left_in_every_frame(poses)
