@@ -14,8 +14,8 @@ depends on how busy the machine is, wall-clock frames/s does (2 cores shared wit
 Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`:
 the best of --repeat runs (the first run of a process also starts the worker server, ~1-2 s).
 
-With --before-after, at 640x360 it also runs the stage with camera-cut detection and the
-plausibility check off (`fps_640x360_before`) interleaved with the default stage
+With --before-after, at 640x360 it also runs the stage with camera-cut detection, shot layouts
+and the plausibility check off (`fps_640x360_before`) interleaved with the default stage
 (`fps_640x360_after`), and scores the implausible flag against the generator's truth: of the
 frames whose 2D elbow or wrist error exceeds 0.3 shoulder widths, the share flagged
 (`implausible_recall`), and of the other frames, the share flagged (`implausible_false_rate`).
@@ -166,6 +166,7 @@ def flag_scores(poses, truth) -> tuple[float, float, int, int]:
 def before_after(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
+    from tasks.pose.layout import LayoutConfig
     from tasks.pose.plausibility import PlausibilityConfig
     from tasks.pose.shots import ShotConfig
     from tasks.sources.synth_show import read_truth
@@ -174,7 +175,8 @@ def before_after(args: argparse.Namespace) -> None:
     ensure_pose_bundle()
     after = PoseStageConfig(workers=args.workers)
     before = replace(after, shots=ShotConfig(detect_cuts=False),
-                     plausibility=PlausibilityConfig(enabled=False))
+                     plausibility=PlausibilityConfig(enabled=False),
+                     layout=LayoutConfig(detect=False))
     print(f"# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; "
           f"workers={after.workers}")
     files = episode(640, 360, 600.0, args.seconds)
