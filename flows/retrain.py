@@ -14,7 +14,7 @@ from flows.evaluate import DEFAULT_EVAL, evaluate_models
 from flows.reporting import outcomes, publish_summary, raise_if_failed
 from flows.runtime import default_task_runner, resolve_settings, results_under_data_root
 from flows.train import DEFAULT_METHODS, train_models
-from storage_schemas.core.vocab import KINDS
+from storage_schemas.core.vocab import BOTH, KINDS
 from tasks.core.naming import flow_run_name
 from tasks.learning.evaluate import EvalConfig
 from tasks.learning.registry import PromotionResult, promote_champion
@@ -24,7 +24,7 @@ from tasks.sources.plan import load_manifest
 @flow(name="retrain", flow_run_name=flow_run_name, task_runner=default_task_runner())
 def retrain(manifest: str, data_root: str | None = None, overrides: list[str] | None = None,
             kinds: tuple[str, ...] = KINDS, methods: tuple[str, ...] = DEFAULT_METHODS,
-            learning_target: str = "both",
+            learning_target: str = BOTH,
             eval_config: EvalConfig = DEFAULT_EVAL) -> list[PromotionResult]:
     """Build the show incrementally, train, evaluate, and promote only the models that win.
 

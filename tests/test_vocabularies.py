@@ -117,6 +117,17 @@ def retyped(path: Path) -> list[str]:
         if isinstance(node, ast.Dict) and (table := _hand_typed_row(node)):
             found.append(f"{where}: a {table} row typed as a dict; build it with "
                          f"get_table({table!r}).row(...)")
+        # A default value: models/ may not import storage_schemas (pure torch), so its configs
+        # name their own labels; everywhere else a default is the vocabulary's constant.
+        if rel != VOCAB_MODULE and not rel.startswith("models/"):
+            defaults = [*node.args.defaults, *node.args.kw_defaults] \
+                if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) else \
+                [node.value] if isinstance(node, ast.AnnAssign) and node.value else []
+            for value in defaults:
+                word = _word(value) if value is not None else None
+                if word is not None and word[1]:
+                    found.append(f"{where}: default {word[0]!r}; use the storage_schemas."
+                                 "core.vocab constant")
         if rel != IDS_MODULE and isinstance(node, ast.JoinedStr) and (spelled := _id_format(node)):
             found.append(f"{where}: spells the id format {spelled}; use storage_schemas.core.ids")
         if rel != LAYOUT_MODULE and isinstance(node, ast.Constant) and node.value in FOLDERS:
@@ -143,6 +154,8 @@ def test_no_module_retypes_a_vocabulary_an_id_format_or_a_folder_name() -> None:
     ("out = settings.local_path('synthesis', name)", "folder name 'synthesis'"),
     ("row = {'show': s, 'video_id': v, 'clip_id': c, 'word_index': 0, 'word': w}",
      "a words row typed as a dict"),
+    ("def scene(method: str = 'vector'): pass", "default 'vector'"),
+    ("class C:\n    kind: str = 'speaking'", "default 'speaking'"),
 ])
 def test_the_scan_finds_each_kind_of_copy(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                           source: str, expected: str) -> None:

@@ -23,7 +23,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS
-from storage_schemas.core.vocab import GLOBAL, LISTENING, SPEAKING
+from storage_schemas.core.vocab import GLOBAL, LISTENING, SPEAKING, VECTOR
 from tasks.learning.served_model import frames_to_vectors, global_stats, text_words
 from tasks.motion.avatar import Word
 from tasks.motion.champion import RegisteredModel, load_registered_model
@@ -42,7 +42,7 @@ def _clip_words(settings: Settings, clip_id: str, start_s: float, end_s: float
 
 
 def sample_scene(settings: Settings, sample_id: str, model: RegisteredModel | None = None,
-                 method: str = "vector") -> Scene:
+                 method: str = VECTOR) -> Scene:
     """A `samples` row: ground truth, and the model's prediction from the row's own inputs."""
     method = model.method if model else method
     rows = io.scan("samples", settings).filter(
@@ -132,7 +132,7 @@ def _features(person: pl.DataFrame) -> np.ndarray:
     return np.asarray(person.get_column("features").to_list(), dtype=np.float64)  # (T, 36)
 
 
-def clip_scene(settings: Settings, clip_id: str, method: str = "vector") -> Scene:
+def clip_scene(settings: Settings, clip_id: str, method: str = VECTOR) -> Scene:
     """A clip's speaker and listener as the pose stage saw them (ground truth)."""
     rows = _clip_poses(settings, clip_id, method)
     stats = global_stats(settings, rows["show"][0]) if method == GLOBAL else None
@@ -197,7 +197,7 @@ def sample_kind(settings: Settings, sample_id: str, method: str) -> str:
 
 def build_scene(settings: Settings, *, text: str | None = None, listen_to: str | None = None,
                 sample: str | None = None, clip: str | None = None, model: str = "champion",
-                method: str = "vector") -> Scene:
+                method: str = VECTOR) -> Scene:
     """The scene one of the CLI's sources asks for (exactly one of text/listen_to/sample/clip).
 
     `model` is a registry alias or version of the kind the source needs, or "none" (sample and

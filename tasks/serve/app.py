@@ -70,8 +70,8 @@ class Models:
 
     speaking: MotionGenerator
     listening: MotionGenerator
-    speaking_label: str = "speaking"
-    listening_label: str = "listening"
+    speaking_label: str = SPEAKING
+    listening_label: str = LISTENING
 
 
 class MotionRequest(BaseModel):
