@@ -242,6 +242,17 @@ class GeneratedMotion:
         return vectors_to_coordinates(self.vectors)
 
 
+@dataclass(frozen=True, eq=False)
+class StepRequest:
+    """One live step to compute: step `n_steps` of the window over `words` (<= 7) and, for
+    the listening model, the speaker's (7, 360) steps and (7,) step mask (paper V)."""
+
+    words: tuple[str, ...]
+    n_steps: int
+    speaker_steps: np.ndarray | None = None
+    step_mask: np.ndarray | None = None
+
+
 class MotionGenerator:
     """A listening or speaking network with its vocabulary and card: words -> motion."""
 
@@ -306,6 +317,67 @@ class MotionGenerator:
                 previous = decoder.project(top)  # (1, 360)
                 out.append(previous)
             return torch.cat(out).numpy()  # (n_steps, 360)
+
+    def last_steps(self, requests: Sequence[StepRequest]) -> np.ndarray:
+        """(B, 360): for each request, step `n_steps` of its window, all in one network call.
+
+        A live service's steps: many conversations each need the next step of their own
+        window (paper V: one 0.4 s step per word, 7 per window). On a CPU one step costs
+        mostly the fixed overhead of each LSTM-cell call, not its arithmetic, so the requests
+        run as one batch: the masked encoders take each row's own number of words (and
+        speaker steps), the decoder runs the longest request's steps and each row's step is
+        read where it ends. Row i equals ``first_steps(*requests[i])[-1]`` (up to float
+        rounding). Other networks and attention variants run one request at a time.
+        """
+        if not requests:
+            return np.empty((0, STEP_DIM), dtype=np.float32)
+        for r in requests:
+            if not 1 <= r.n_steps <= MAX_STEPS:
+                raise InputError(f"a step request asks for step {r.n_steps} of a window of "
+                                 f"{MAX_STEPS}")
+        network = self.network
+        if type(network) not in (SpeakingModel, ListeningModel) or getattr(
+                network.config, "attention", False):
+            return np.stack([self.first_steps(r.words, r.n_steps, r.speaker_steps,
+                                              r.step_mask)[-1] for r in requests])
+        b = len(requests)
+        vectors = np.zeros((b, MAX_STEPS, WORD_DIM), dtype=np.float32)
+        mask = np.zeros((b, MAX_STEPS), dtype=bool)
+        for i, r in enumerate(requests):
+            vectors[i], mask[i] = self.vocabulary.window(r.words)
+        config = network.config
+        with torch.inference_mode():
+            n_words = int(mask.sum(axis=1).max())
+            if n_words:
+                h, c = network.text_encoder(torch.from_numpy(vectors[:, :n_words]),
+                                            torch.from_numpy(mask[:, :n_words]))
+            else:
+                h = torch.zeros(config.num_layers, b, config.hidden_size)
+                c = torch.zeros_like(h)
+            if self.kind == "listening":
+                steps = np.zeros((b, MAX_STEPS, STEP_DIM), dtype=np.float32)
+                step_mask = np.zeros((b, MAX_STEPS), dtype=bool)
+                for i, r in enumerate(requests):
+                    if r.speaker_steps is None or r.step_mask is None:
+                        raise InputError("the listening model needs the speaker's steps and "
+                                         "mask")
+                    steps[i] = np.asarray(r.speaker_steps, np.float32).reshape(MAX_STEPS,
+                                                                               STEP_DIM)
+                    step_mask[i] = np.asarray(r.step_mask, bool)
+                n_in = int(step_mask.sum(axis=1).max())
+                if n_in:
+                    h_k, c_k = network.keypoint_encoder(torch.from_numpy(steps[:, :n_in]),
+                                                        torch.from_numpy(step_mask[:, :n_in]))
+                    h, c = h + h_k, c + c_k  # paper V: element-wise addition
+            decoder = network.decoder
+            wanted = torch.tensor([r.n_steps for r in requests])
+            previous = h.new_zeros(b, STEP_DIM)  # the "go" input
+            state, out = (h, c), h.new_zeros(b, STEP_DIM)
+            for t in range(int(wanted.max())):
+                top, state = decoder.lstm(previous, state)
+                previous = decoder.project(top)  # (B, 360)
+                out = torch.where((wanted == t + 1).unsqueeze(1), previous, out)
+            return out.numpy()
 
     def generate(self, word_vectors: np.ndarray, word_mask: np.ndarray,
                  speaker_steps: np.ndarray | None = None,

@@ -11,6 +11,11 @@ Endpoints:
   ``motion`` steps ahead of playback and answers a bad event with an ``error`` message (the
   session goes on).
 
+Steps are made by one `StepEngine` (tasks/serve/engine.py) for all sessions: every `tick_s` the
+due steps of every session are computed in one batched model call per model on a worker
+thread, so the event loop only moves messages (pings, new sessions and slow clients never wait
+for the models).
+
 The champion models are loaded once, when the service starts; sessions share them read-only
 and nothing else: a session has no name another can address, and no event names a file.
 
@@ -27,7 +32,7 @@ import json
 import logging
 import secrets
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
@@ -40,6 +45,7 @@ from pydantic import BaseModel, Field
 from storage_schemas.core.errors import GesturebotError
 from tasks.learning.served_model import MotionGenerator, pepper_timeline, text_words
 from tasks.pepper import JOINT_NAMES, PEPPER_LIMITS
+from tasks.serve.engine import StepEngine
 from tasks.serve.session import STEP_S, ProtocolError, Session, SessionConfig, Step
 
 log = logging.getLogger(__name__)
@@ -54,7 +60,8 @@ class ServiceConfig:
     """Limits of the service (per session unless said)."""
 
     session: SessionConfig = field(default_factory=SessionConfig)
-    tick_s: float = 0.02  # how often each session checks its clock for due steps
+    tick_s: float = 0.05  # how often the engine makes the due steps of all sessions (batched)
+    max_batch_steps: int = 64  # steps per batch at most (the rest in the next tick)
     outbox_steps: int = 8  # steps queued for a slow client
     max_dropped: int = 25  # steps a client may lose (10 s) before the session is closed
     max_message_bytes: int = 64 * 1024
@@ -89,10 +96,20 @@ def create_app(models: Models, config: ServiceConfig | None = None,
                robot_sink: Callable[[], StepSink | None] | None = None) -> FastAPI:
     """The service over already-loaded models. `robot_sink` gives a session's robot (or None)."""
     config = config or ServiceConfig()
-    app = FastAPI(title="gesturebot", version="1",
+    engine = StepEngine(config.tick_s, config.max_batch_steps)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        try:
+            yield
+        finally:
+            engine.close()
+
+    app = FastAPI(title="gesturebot", version="1", lifespan=lifespan,
                   description="Live body gestures for robots and avatars (seq2seq, Hua et al.)")
     app.state.sessions = 0
     app.state.started = time.time()
+    app.state.engine = engine
 
     @app.get("/", response_class=HTMLResponse)
     def page() -> str:
@@ -103,7 +120,7 @@ def create_app(models: Models, config: ServiceConfig | None = None,
         return {"status": "ok", "sessions": app.state.sessions,
                 "models": {"speaking": models.speaking_label,
                            "listening": models.listening_label},
-                "method": models.speaking.card.method}
+                "method": models.speaking.card.method, "engine": engine.stats()}
 
     @app.post("/motion")
     def motion(request: MotionRequest) -> JSONResponse:
@@ -131,7 +148,7 @@ def create_app(models: Models, config: ServiceConfig | None = None,
         app.state.sessions += 1
         try:
             await _run_session(websocket, models, config,
-                               robot_sink() if robot_sink is not None else None)
+                               robot_sink() if robot_sink is not None else None, engine)
         finally:
             app.state.sessions -= 1
 
@@ -139,28 +156,42 @@ def create_app(models: Models, config: ServiceConfig | None = None,
 
 
 async def _run_session(websocket: WebSocket, models: Models, config: ServiceConfig,
-                       robot: StepSink | None) -> None:
+                       robot: StepSink | None, engine: StepEngine | None = None) -> None:
+    """One conversation on `websocket`; its steps are made by the service's `engine` (a
+    private one when None, as in tests)."""
+    own_engine = engine is None
+    engine = engine or StepEngine(config.tick_s, config.max_batch_steps)
     conversation = Session(models.speaking, models.listening, config.session)
     session_id = secrets.token_hex(8)
     outbox: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=config.outbox_steps)
-    state = {"dropped": 0, "errors": 0, "close": None}
+    state: dict[str, Any] = {"dropped": 0, "errors": 0, "close": None}
     opened = time.monotonic()
+    closing = asyncio.Event()
 
     def clock() -> float:
         return time.monotonic() - opened
+
+    def close(code: int, reason: str) -> None:
+        if state["close"] is None:
+            state["close"] = (code, reason)
+        closing.set()
 
     def emit(steps: list[Step]) -> None:
         for step in steps:
             if robot is not None:
                 robot(step, clock())
-            message = step.to_message(state["dropped"])
+            message = step.to_message(state["dropped"], conversation.skipped)
             while outbox.full():  # the client is slow: the oldest step is stale, drop it
                 outbox.get_nowait()
                 state["dropped"] += 1
             outbox.put_nowait(message)
-        if state["dropped"] > config.max_dropped and state["close"] is None:
-            state["close"] = (CLOSE_TRY_LATER, f"client too slow: {state['dropped']} motion "
-                                               "steps were not read in time")
+        if state["dropped"] > config.max_dropped:
+            close(CLOSE_TRY_LATER, f"client too slow: {state['dropped']} motion steps were not "
+                                   "read in time")
+
+    def fail(exc: BaseException) -> None:
+        log.error("session %s: its steps failed: %s", session_id, exc)
+        close(CLOSE_ERROR, f"internal error: {exc}"[:120])
 
     await websocket.send_json({
         "type": "ready", "session": session_id, "step_s": STEP_S, "fps": 25.0,
@@ -168,13 +199,14 @@ async def _run_session(websocket: WebSocket, models: Models, config: ServiceConf
         "limits": {n: [lim.lower, lim.upper] for n, lim in PEPPER_LIMITS.items()},
         "models": {"speaking": models.speaking_label, "listening": models.listening_label},
     })
+    key = engine.add(conversation, clock, emit, fail)
 
     async def receive() -> None:
         while state["close"] is None:
             try:
                 text = await websocket.receive_text()
             except WebSocketDisconnect:
-                state["close"] = (CLOSE_NORMAL, "client left")
+                close(CLOSE_NORMAL, "client left")
                 return
             except KeyError:  # a binary frame: starlette has no 'text' in the message
                 text = None
@@ -192,47 +224,44 @@ async def _run_session(websocket: WebSocket, models: Models, config: ServiceConf
                 await _error(websocket, state, config, str(exc))
                 continue
             if conversation.ended:
-                emit(conversation.due(clock()))
-                state["close"] = (CLOSE_NORMAL, "conversation ended")
+                await engine.settle()  # the steps due now go out before the close
+                close(CLOSE_NORMAL, "conversation ended")
                 return
-            emit(conversation.due(clock()))  # a robot turn's first word: motion now
-
-    async def produce() -> None:
-        while state["close"] is None:
-            emit(conversation.due(clock()))
-            await asyncio.sleep(config.tick_s)
+            if conversation.urgent:  # a robot turn's first word: motion now, not next tick
+                engine.wake()
+        closing.set()
 
     async def send() -> None:
         while True:
-            try:
-                message = await asyncio.wait_for(outbox.get(), timeout=config.tick_s * 5)
-            except TimeoutError:
-                if state["close"] is not None:
-                    return
-                continue
+            message = await outbox.get()
             await websocket.send_json(message)
 
-    tasks = [asyncio.create_task(t()) for t in (receive, produce, send)]
+    tasks = [asyncio.create_task(t()) for t in (receive, send)]
     try:
-        while state["close"] is None and not any(t.done() for t in tasks):
-            await asyncio.sleep(config.tick_s)
+        await asyncio.wait([*tasks, asyncio.create_task(closing.wait())],
+                           return_when=asyncio.FIRST_COMPLETED)
+        engine.remove(key)
         for t in tasks:
             if t.done() and not t.cancelled() and t.exception() is not None:
                 raise t.exception()  # type: ignore[misc]
         # a clean end delivers every step already produced (a slow client gets no more time)
         if state["close"] is not None and state["close"][0] == CLOSE_NORMAL:
+            tasks[1].cancel()
             with contextlib.suppress(Exception):
                 while not outbox.empty():
                     await asyncio.wait_for(websocket.send_json(outbox.get_nowait()),
                                            timeout=1.0)
     except (WebSocketDisconnect, RuntimeError):
-        state["close"] = state["close"] or (CLOSE_NORMAL, "client left")
+        close(CLOSE_NORMAL, "client left")
     except GesturebotError as exc:
         log.exception("session %s failed", session_id)
-        state["close"] = (CLOSE_ERROR, f"internal error: {exc}"[:120])
+        close(CLOSE_ERROR, f"internal error: {exc}"[:120])
     finally:
+        engine.remove(key)
         for t in tasks:
             t.cancel()
+        if own_engine:
+            engine.close()
         code, reason = state["close"] or (CLOSE_NORMAL, "done")
         with contextlib.suppress(Exception):
             await websocket.close(code, reason[:120])
@@ -244,5 +273,5 @@ async def _error(websocket: WebSocket, state: dict[str, Any], config: ServiceCon
                  message: str) -> None:
     state["errors"] += 1
     await websocket.send_json({"type": "error", "message": message})
-    if state["errors"] >= config.max_errors:
+    if state["errors"] >= config.max_errors and state["close"] is None:
         state["close"] = (CLOSE_POLICY, f"{state['errors']} bad events: fix the client")

@@ -42,7 +42,12 @@ from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_S
 from tasks.gesture.normalize import vectors_to_coordinates
 from tasks.gesture.packing import pack_steps
 from tasks.learning.samples import words_in_window
-from tasks.learning.served_model import MotionGenerator, keypoints_to_features, text_words
+from tasks.learning.served_model import (
+    MotionGenerator,
+    StepRequest,
+    keypoints_to_features,
+    text_words,
+)
 from tasks.pepper import JOINT_NAMES, NEUTRAL_POSE, PEPPER_LIMITS, TimelineConfig, retarget
 
 STEP_S = FRAMES_PER_STEP / FPS  # 0.4 s
@@ -98,16 +103,19 @@ class Step:
     key_times_s: np.ndarray  # (K,) session time of each Pepper key
     key_angles: np.ndarray  # (K, J) rad, JOINT_NAMES order, within limits
     words: tuple[str, ...]  # the words this step's model call saw (speaking: ends with its own)
-    compute_ms: float
+    compute_ms: float  # this step's share of the compute of the batch that made it
+    batch_ms: float = 0.0  # wall time of that batch (what the step waited for)
+    batch_steps: int = 1  # steps in that batch (all sessions)
 
-    def to_message(self, dropped: int = 0) -> dict[str, Any]:
+    def to_message(self, dropped: int = 0, skipped: int = 0) -> dict[str, Any]:
         return {
             "type": "motion", "step": self.index, "t0_s": round(self.t0_s, 4), "fps": FPS,
             "mode": self.mode, "words": list(self.words),
             "keypoints": np.round(self.keypoints, 4).tolist(),
             "pepper": {"times_s": np.round(self.key_times_s, 4).tolist(),
                        "angles": np.round(self.key_angles, 5).tolist()},
-            "compute_ms": round(self.compute_ms, 3), "dropped": dropped,
+            "compute_ms": round(self.compute_ms, 3), "batch_ms": round(self.batch_ms, 3),
+            "batch_steps": self.batch_steps, "dropped": dropped, "skipped": skipped,
         }
 
 
@@ -119,6 +127,18 @@ def _number(event: dict[str, Any], name: str, required: bool = True) -> float | 
         raise ProtocolError(f"{event.get('type')} event: {name!r} must be a finite number of "
                             f"seconds, got {value!r}")
     return float(value)
+
+
+@dataclass(frozen=True, eq=False)
+class StepPlan:
+    """A step decided but not yet computed: its model request and whether the model restarts
+    there (a new window or a turn change: the first frames blend from the previous pose)."""
+
+    index: int
+    mode: str  # speaking | listening
+    words: tuple[str, ...]
+    request: StepRequest
+    restart: bool
 
 
 @dataclass
@@ -142,6 +162,7 @@ class Session:
         self.speaking, self.listening = speaking, listening
         self.config = config or SessionConfig()
         self.next_step = 0
+        self.skipped = 0  # steps not made because their playback was over (plan(skip_late))
         self.robot_words: deque[Word] = deque()
         self.human_words: list[Word] = []
         self._last_start = dict.fromkeys(SPEAKERS, -math.inf)
@@ -253,18 +274,59 @@ class Session:
             del self._human_frames[stale]
 
     # --- steps -------------------------------------------------------------------------------
+    #
+    # A step is made in two parts so that a service can batch the model calls of many
+    # sessions: `plan` (the window bookkeeping and the model's inputs, in grid order) and
+    # `finish` (blending, Pepper retargeting and rate limits, in the same order). `due` does
+    # both for this session alone.
+
+    @property
+    def urgent(self) -> bool:
+        """A robot turn's first word has arrived: its step should be made now, not next tick."""
+        return self._robot_word_for(self.next_step) is not None and (
+            self._window is None or self._window.mode != SPEAKING)
 
     def due(self, now_s: float) -> list[Step]:
         """Every step whose start is within `lead_steps` of `now_s`, plus the first step of a
         robot turn whose word has arrived (first motion without waiting for the tick)."""
-        horizon = now_s + self.config.lead_steps * STEP_S
+        plans = self.plan(now_s)
         steps = []
-        while self.next_step * STEP_S <= horizon + 1e-9:
-            steps.append(self.produce())
-        if self._robot_word_for(self.next_step) is not None and (
-                self._window is None or self._window.mode != SPEAKING):
-            steps.append(self.produce())
+        for plan in plans:
+            started = time.perf_counter()
+            generator = self.speaking if plan.mode == SPEAKING else self.listening
+            features = generator.last_steps([plan.request])[0]
+            steps.append(self.finish(plan, features, started))
         return steps
+
+    def plan(self, now_s: float, ahead_s: float = 0.0, skip_late: bool = False
+             ) -> list[StepPlan]:
+        """The steps now due (their start within `lead_steps` + `ahead_s` of `now_s`, plus a
+        robot turn's first step), in order; the caller computes each plan's model request
+        and hands the result to `finish` in the same order.
+
+        With `skip_late`, steps whose playback is already over are not made (counted in
+        `skipped`, with the robot words they would have said): a service that fell behind
+        catches up with the present instead of spending its time on motion no one can play.
+        """
+        if skip_late:
+            self._skip_late(now_s)
+        horizon = now_s + self.config.lead_steps * STEP_S + ahead_s
+        plans = []
+        while self.next_step * STEP_S <= horizon + 1e-9:
+            plans.append(self._plan_next())
+        if self.urgent:
+            plans.append(self._plan_next())
+        return plans
+
+    def _skip_late(self, now_s: float) -> None:
+        playing = int(now_s // STEP_S)  # the step being played now
+        if self.next_step >= playing:
+            return
+        self.skipped += playing - self.next_step
+        self.next_step = playing
+        while self.robot_words and self.robot_words[0].start_s < playing * STEP_S:
+            self.robot_words.popleft()
+        self._window = None  # the model restarts: the next step blends from the last pose
 
     def _robot_word_for(self, step: int) -> Word | None:
         """The next robot word, if it is said by the end of `step`."""
@@ -275,28 +337,40 @@ class Session:
     def produce(self) -> Step:
         """The next step of the grid (speaking if the robot has a word for it)."""
         started = time.perf_counter()
+        plan = self._plan_next()
+        generator = self.speaking if plan.mode == SPEAKING else self.listening
+        return self.finish(plan, generator.last_steps([plan.request])[0], started)
+
+    def _plan_next(self) -> StepPlan:
         index = self.next_step
         word = self._robot_word_for(index)
         if word is not None:
             self.robot_words.popleft()
-            features, words, restart = self._speaking_step(index, word)
-            mode = SPEAKING
+            plan = self._speaking_step(index, word)
         else:
-            features, words, restart = self._listening_step(index)
-            mode = LISTENING
-        generator = self.speaking if mode == SPEAKING else self.listening
-        vectors = generator.vectors(features)  # (10, 12, 3)
-        vectors = self._blend(vectors) if restart else vectors
+            plan = self._listening_step(index)
+        self.next_step += 1
+        return plan
+
+    def finish(self, plan: StepPlan, features: np.ndarray, started: float | None = None,
+               compute_ms: float | None = None) -> Step:
+        """The step of `plan` from its model output `features` (360,) or (10, 36): body
+        vectors, blend where the model restarted, and Pepper's keys. Plans of one session
+        must be finished in the order they were planned."""
+        generator = self.speaking if plan.mode == SPEAKING else self.listening
+        vectors = generator.vectors(np.asarray(features).reshape(FRAMES_PER_STEP, FRAME_DIM))
+        vectors = self._blend(vectors) if plan.restart else vectors  # (10, 12, 3)
         self._last_vectors = vectors[-1]
         keys = np.arange(FRAMES_PER_STEP // self.config.keys_per_step - 1, FRAMES_PER_STEP,
                          FRAMES_PER_STEP // self.config.keys_per_step)
-        key_times = index * STEP_S + (keys + 1) / FPS
+        key_times = plan.index * STEP_S + (keys + 1) / FPS
         key_angles = self._pepper_keys(vectors[keys], key_times)
-        self.next_step += 1
-        return Step(index, index * STEP_S, mode, vectors_to_coordinates(vectors), key_times,
-                    key_angles, words, (time.perf_counter() - started) * 1e3)
+        if compute_ms is None:
+            compute_ms = 0.0 if started is None else (time.perf_counter() - started) * 1e3
+        return Step(plan.index, plan.index * STEP_S, plan.mode, vectors_to_coordinates(vectors),
+                    key_times, key_angles, plan.words, compute_ms, compute_ms)
 
-    def _speaking_step(self, index: int, word: Word) -> tuple[np.ndarray, tuple[str, ...], bool]:
+    def _speaking_step(self, index: int, word: Word) -> StepPlan:
         window = self._window
         restart = window is None or window.mode != SPEAKING or len(window.words) >= MAX_STEPS \
             or index != window.first_step + len(window.words)
@@ -304,11 +378,10 @@ class Session:
             window = self._window = _Window(SPEAKING, index)
         assert window is not None
         window.words.append(word.text)
-        steps = self.speaking.first_steps(window.words, len(window.words))  # (k, 360)
-        features = steps[-1].reshape(FRAMES_PER_STEP, FRAME_DIM)
-        return features, tuple(window.words), restart
+        words = tuple(window.words)
+        return StepPlan(index, SPEAKING, words, StepRequest(words, len(words)), restart)
 
-    def _listening_step(self, index: int) -> tuple[np.ndarray, tuple[str, ...], bool]:
+    def _listening_step(self, index: int) -> StepPlan:
         window = self._window
         restart = window is None or window.mode != LISTENING or \
             index >= window.first_step + MAX_STEPS
@@ -322,11 +395,10 @@ class Session:
         human = [w for w in self.human_words if w.midpoint_s >= first * STEP_S]
         chosen = words_in_window(np.array([w.midpoint_s for w in human]), first * FRAMES_PER_STEP,
                                  n_steps)[:MAX_STEPS]
-        words = [human[i].text for i in chosen]
-        out = self.listening.first_steps(words, n_steps, steps, step_mask)  # (n, 360)
+        words = tuple(human[i].text for i in chosen)
         self.human_words = [w for w in self.human_words if w.end_s >= first * STEP_S - 1.0]
-        features = out[-1].reshape(FRAMES_PER_STEP, FRAME_DIM)
-        return features, tuple(words), restart
+        return StepPlan(index, LISTENING, words, StepRequest(words, n_steps, steps, step_mask),
+                        restart)
 
     def _speaker_frames(self, first_frame: int, n_frames: int) -> np.ndarray:
         """(n, 36) the human's features; frames not received hold the previous one."""

@@ -103,28 +103,47 @@ def person(n: int, seed: int) -> np.ndarray:
 
 
 async def conversation(url: str, seconds: float, keypoint_fps: float, seed: int,
-                       stats: dict[str, list[float]]) -> None:
+                       stats: dict[str, list]) -> None:
+    """One client's dialogue; a session the service closes early is recorded, not raised."""
+    import websockets
+
+    counts = {"dropped": 0, "skipped": 0}  # the session's last reported totals
+    try:
+        await _conversation(url, seconds, keypoint_fps, seed, stats, counts)
+    except websockets.ConnectionClosed as exc:
+        rcvd = exc.rcvd
+        stats["closes"].append(f"{rcvd.code} {rcvd.reason}" if rcvd else "no close frame")
+    except (OSError, TimeoutError, websockets.InvalidHandshake) as exc:
+        stats["closes"].append(f"{type(exc).__name__}: {exc}")
+    finally:
+        stats["dropped"].append(counts["dropped"])
+        stats["skipped"].append(counts["skipped"])
+
+
+async def _conversation(url: str, seconds: float, keypoint_fps: float, seed: int,
+                        stats: dict[str, list], counts: dict[str, int]) -> None:
     import websockets
 
     from tasks.learning.served_model import text_words
 
-    async with websockets.connect(url, max_size=2 ** 22) as ws:
+    async with websockets.connect(url, max_size=2 ** 22, open_timeout=60) as ws:
         ready = json.loads(await ws.recv())
         opened = time.monotonic()
         assert ready["type"] == "ready"
         waiting: dict[str, float] = {}  # robot turn's first word -> when it was sent
-        dropped = [0]
 
         async def reader() -> None:
             async for raw in ws:
                 message = json.loads(raw)
                 now = time.monotonic() - opened
                 if message["type"] != "motion":
-                    stats["errors"].append(1.0)
+                    stats["errors"].append(message.get("message", ""))
                     continue
                 stats["compute_ms"].append(message["compute_ms"])
+                stats["batch_ms"].append(message["batch_ms"])
+                stats["batch_steps"].append(message["batch_steps"])
                 stats["late"].append(float(now > message["t0_s"] + 0.4))
-                dropped[0] = message["dropped"]
+                counts["dropped"], counts["skipped"] = message["dropped"], message["skipped"]
                 if message["mode"] == "speaking" and len(message["words"]) == 1:
                     sent = waiting.pop(message["words"][0], None)
                     if sent is not None:
@@ -136,7 +155,7 @@ async def conversation(url: str, seconds: float, keypoint_fps: float, seed: int,
         turn = seed % 2
         line = seed % len(DIALOGUE)
         frame = 0
-        while t < seconds:
+        while t < seconds and not read.done():
             who = "robot" if turn % 2 else "human"
             for i, word in enumerate(text_words(DIALOGUE[line % len(DIALOGUE)])[:6]):
                 start = t + 0.4 * i
@@ -158,17 +177,23 @@ async def conversation(url: str, seconds: float, keypoint_fps: float, seed: int,
             line += 1
         await ws.send(json.dumps({"type": "end"}))
         await asyncio.wait_for(read, timeout=30)
-        stats["dropped"].append(dropped[0])
         stats["sessions"].append(1.0)
+        if ws.close_code != 1000:
+            stats["closes"].append(f"{ws.close_code} {ws.close_reason}")
 
 
 async def load(url: str, sessions: int, seconds: float, keypoint_fps: float
-               ) -> dict[str, list[float]]:
-    stats: dict[str, list[float]] = {k: [] for k in ("compute_ms", "first_motion_ms", "late",
-                                                     "dropped", "errors", "sessions")}
+               ) -> dict[str, list]:
+    stats: dict[str, list] = {k: [] for k in ("compute_ms", "batch_ms", "batch_steps",
+                                              "first_motion_ms", "late", "dropped", "skipped",
+                                              "errors", "sessions", "closes")}
     await asyncio.gather(*(conversation(url, seconds, keypoint_fps, i, stats)
                            for i in range(sessions)))
     return stats
+
+
+def percentile(values: list[float], q: float) -> str:
+    return f"{np.percentile(values, q):.2f}" if len(values) else "nan"
 
 
 def main() -> None:
@@ -196,6 +221,7 @@ def main() -> None:
                 if time.monotonic() > deadline or server.poll() is not None:
                     raise SystemExit("the service did not start") from None
                 time.sleep(0.3)
+        load_before = os.getloadavg()
         started = time.monotonic()
         stats = asyncio.run(load(f"ws://127.0.0.1:{port}/session", args.sessions, args.seconds,
                                  args.keypoint_fps))
@@ -203,21 +229,31 @@ def main() -> None:
     finally:
         server.terminate()
         server.wait(10)
-    compute = np.asarray(stats["compute_ms"])
-    first = np.asarray(stats["first_motion_ms"])
+    load_after = os.getloadavg()
     print(f"{args.sessions} sessions x {args.seconds:.0f} s, keypoints at "
-          f"{args.keypoint_fps:.0f} fps, {wall:.1f} s wall; load average "
-          f"{os.getloadavg()[0]:.1f}")
-    print(f"RESULT sessions={int(sum(stats['sessions']))}")
-    print(f"RESULT steps={compute.size}")
-    print(f"RESULT step_compute_ms_p50={np.percentile(compute, 50):.2f}")
-    print(f"RESULT step_compute_ms_p99={np.percentile(compute, 99):.2f}")
-    if first.size:
-        print(f"RESULT first_motion_ms_p50={np.percentile(first, 50):.1f}")
-        print(f"RESULT first_motion_ms_p99={np.percentile(first, 99):.1f}")
+          f"{args.keypoint_fps:.0f} fps, {wall:.1f} s wall; load average (1, 5 min) "
+          f"{load_before[0]:.1f}/{load_before[1]:.1f} before, "
+          f"{load_after[0]:.1f}/{load_after[1]:.1f} after, on {os.cpu_count()} cores")
+    for reason in sorted(set(stats["closes"])):
+        print(f"closed early ({stats['closes'].count(reason)} sessions): {reason}")
+    for error in sorted(set(stats["errors"]))[:5]:
+        print(f"error message: {error}")
+    print(f"RESULT sessions={args.sessions}")
+    print(f"RESULT sessions_completed={int(sum(stats['sessions']))}")
+    print(f"RESULT sessions_closed_early={len(stats['closes'])}")
+    print(f"RESULT steps={len(stats['compute_ms'])}")
+    print(f"RESULT step_compute_ms_p50={percentile(stats['compute_ms'], 50)}")
+    print(f"RESULT step_compute_ms_p99={percentile(stats['compute_ms'], 99)}")
+    print(f"RESULT batch_ms_p50={percentile(stats['batch_ms'], 50)}")
+    print(f"RESULT batch_ms_p99={percentile(stats['batch_ms'], 99)}")
+    print(f"RESULT batch_steps_mean={np.mean(stats['batch_steps'] or [np.nan]):.1f}")
+    print(f"RESULT first_motion_ms_p50={percentile(stats['first_motion_ms'], 50)}")
+    print(f"RESULT first_motion_ms_p99={percentile(stats['first_motion_ms'], 99)}")
     print(f"RESULT late_steps={int(sum(stats['late']))}")
     print(f"RESULT dropped_steps={int(sum(stats['dropped']))}")
+    print(f"RESULT skipped_steps={int(sum(stats['skipped']))}")
     print(f"RESULT error_messages={len(stats['errors'])}")
+    print(f"RESULT load_average_1min={load_after[0]:.1f}")
 
 
 if __name__ == "__main__":

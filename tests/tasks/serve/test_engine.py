@@ -1,0 +1,120 @@
+"""The step engine: many sessions' steps made in one batched model call, equal to each alone."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from tasks.gesture.packing import pack_steps
+from tasks.learning.served_model import StepRequest, keypoints_to_features
+from tasks.serve.engine import StepEngine
+from tasks.serve.session import SPEAKING, Session
+from tests.models.factories import VOCAB
+from tests.tasks.learning.test_served_model import _generator, _person
+from tests.tasks.serve.test_session import session, word
+
+
+@pytest.mark.parametrize("kind", ["speaking", "listening"])
+def test_a_batch_of_step_requests_equals_each_request_alone(kind):
+    generator = _generator(kind, seed=3)
+    rng = np.random.default_rng(0)
+    words = list(VOCAB)
+    requests = []
+    for i in range(9):
+        n = 1 + i % 7
+        k = i % (n + 1)  # listening windows may hold fewer words than steps, or none
+        if kind == "speaking":
+            requests.append(StepRequest(tuple(words[:n]), n))
+        else:
+            steps, mask = pack_steps(keypoints_to_features(_person(n * 10, seed=i), "vector"))
+            requests.append(StepRequest(tuple(rng.choice(words, k)), n, steps, mask))
+    batched = generator.last_steps(requests)
+    alone = np.stack([generator.first_steps(r.words, r.n_steps, r.speaker_steps, r.step_mask)[-1]
+                      for r in requests])
+    assert batched.shape == (9, 360)
+    np.testing.assert_allclose(batched, alone, atol=1e-5)
+    assert np.abs(np.diff(batched, axis=0)).max() > 1e-3  # the rows differ: no mix-up
+
+
+def test_sessions_stepped_together_by_the_engine_move_as_each_alone():
+    """Two conversations batched in one engine get the same steps (and the same Pepper
+    keys) as when each runs alone, in grid order, without a step lost or repeated."""
+    scripts = {
+        "a": [word("human", "hi", 0.1), word("robot", "hello", 0.9), word("robot", "you", 1.3)],
+        "b": [word("robot", "big", 0.0), word("robot", "show", 0.4), word("human", "so", 1.7)],
+    }
+
+    def alone(name: str) -> list:
+        s = session()
+        for e in scripts[name]:
+            s.accept(e, 0.0)
+        steps = []
+        for now in np.arange(0.0, 2.4, 0.05):
+            steps += s.due(float(now) + 0.05)  # the engine plans one tick ahead
+        return steps
+
+    async def together() -> dict[str, list]:
+        engine = StepEngine(tick_s=0.05)
+        clock = {"now": 0.0}
+        got: dict[str, list] = {"a": [], "b": []}
+        sessions: dict[str, Session] = {}
+        for name in scripts:
+            sessions[name] = session()
+            for e in scripts[name]:
+                sessions[name].accept(e, 0.0)
+            engine.add(sessions[name], lambda: clock["now"], got[name].extend,
+                       lambda exc: pytest.fail(str(exc)))
+        # drive the sessions' clock by hand: one settled tick per 0.05 s of session time
+        for now in np.arange(0.0, 2.4, 0.05):
+            clock["now"] = float(now)
+            await engine.settle()
+        engine.close()
+        return got
+
+    got = asyncio.run(together())
+    for name in scripts:
+        expected = alone(name)
+        steps = got[name]
+        assert [s.index for s in steps] == [s.index for s in expected] == list(range(len(steps)))
+        for x, y in zip(steps, expected, strict=True):
+            assert (x.mode, x.words) == (y.mode, y.words)
+            np.testing.assert_allclose(x.keypoints, y.keypoints, atol=1e-4)
+            np.testing.assert_allclose(x.key_angles, y.key_angles, atol=1e-4)
+        assert any(s.mode == SPEAKING for s in steps)
+    assert max(s.batch_steps for s in got["a"]) >= 2  # both sessions in one batch
+
+
+def test_a_session_whose_steps_fail_is_closed_alone():
+    async def run() -> tuple[list, list, int]:
+        engine = StepEngine(tick_s=0.02)
+        good, bad = session(), session()
+
+        def broken(*_args: object, **_kwargs: object) -> list:
+            raise RuntimeError("broken window")
+
+        bad.plan = broken  # type: ignore[method-assign]
+        got: list = []
+        failures: list = []
+        engine.add(good, lambda: 0.0, got.extend, failures.append)
+        engine.add(bad, lambda: 0.0, got.extend, failures.append)
+        await engine.settle()
+        await engine.settle()
+        engine.close()
+        return got, failures, engine.sessions
+
+    got, failures, left = asyncio.run(run())
+    assert [str(f) for f in failures] == ["broken window"]
+    assert [s.index for s in got] == [0, 1] and left == 1
+
+
+def test_a_session_that_fell_behind_skips_the_steps_whose_playback_is_over():
+    s = session()
+    s.accept(word("robot", "hello", 0.5), 0.0)  # its step is long over at 3.0 s
+    s.accept(word("robot", "you", 3.3), 0.0)
+    plans = s.plan(3.0, skip_late=True)
+    assert [p.index for p in plans] == [7, 8] and s.skipped == 7  # step 7 plays at 2.8-3.2 s
+    assert plans[0].mode != SPEAKING and plans[0].restart  # the model restarts there
+    assert plans[1].mode == SPEAKING and plans[1].words == ("you",)  # "hello" was skipped
+    assert session().plan(3.0) and session().plan(3.0)[0].index == 0  # default: every step
