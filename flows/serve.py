@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import typer
-from rich.console import Console
 
-console = Console(stderr=True)
+from flows import console
+
 DEFAULT_PORT = 8765
 
 
@@ -34,8 +34,9 @@ def serve(
     bridge = NaoqiStream(robot) if robot else None
     config = ServiceConfig(session=SessionConfig(lead_steps=lead_steps))
     app = create_app(models, config, (lambda: bridge.play) if bridge else None)
-    console.print(f"gesturebot serve: {speaking.label} + {listening.label} on "
-                  f"http://{host}:{port}/ (WebSocket /session, POST /motion)", highlight=False)
+    where = f"http://{host}:{port}/" if port else f"{host}, a free port (uvicorn says which)"
+    console.note(f"gesturebot serve: {speaking.label} + {listening.label} on {where} "
+                 "(WebSocket /session, POST /motion)")
     uvicorn.run(app, host=host, port=port, ws_max_size=config.max_message_bytes,
                 log_level="info")
 

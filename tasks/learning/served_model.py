@@ -369,15 +369,24 @@ class MotionGenerator:
                     h_k, c_k = network.keypoint_encoder(torch.from_numpy(steps[:, :n_in]),
                                                         torch.from_numpy(step_mask[:, :n_in]))
                     h, c = h + h_k, c + c_k  # paper V: element-wise addition
-            decoder = network.decoder
-            wanted = torch.tensor([r.n_steps for r in requests])
+            # the decoder, longest request first: the rows still running are a prefix
+            wanted = np.array([r.n_steps for r in requests])
+            order = np.argsort(-wanted, kind="stable")
+            ends = wanted[order]
+            index = torch.from_numpy(order)
+            state = (h[:, index], c[:, index])
             previous = h.new_zeros(b, STEP_DIM)  # the "go" input
-            state, out = (h, c), h.new_zeros(b, STEP_DIM)
-            for t in range(int(wanted.max())):
-                top, state = decoder.lstm(previous, state)
-                previous = decoder.project(top)  # (B, 360)
-                out = torch.where((wanted == t + 1).unsqueeze(1), previous, out)
-            return out.numpy()
+            out = np.empty((b, STEP_DIM), dtype=np.float32)
+            for t in range(int(ends[0])):
+                running = int((ends > t).sum())
+                if running < previous.shape[0]:
+                    previous = previous[:running]
+                    state = (state[0][:, :running], state[1][:, :running])
+                top, state = network.decoder.lstm(previous, state)
+                previous = network.decoder.project(top)  # (running, 360)
+                done = np.flatnonzero(ends[:running] == t + 1)
+                out[order[done]] = previous[done].numpy()
+            return out
 
     def generate(self, word_vectors: np.ndarray, word_mask: np.ndarray,
                  speaker_steps: np.ndarray | None = None,

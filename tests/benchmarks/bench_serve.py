@@ -6,13 +6,18 @@ gestures), or the registry's champions with `--champion`. Each client runs a two
 dialogue over real loopback WebSockets: human turns send a word every 0.4 s and the human's
 keypoints at `--keypoint-fps`, robot turns a word every 0.4 s; turns change every few words.
 
-Prints `RESULT` lines:
-* `step_compute_ms_p50/p99`: the service's compute per 10-frame step (model + retargeting +
-  blending; the `compute_ms` of every step message), target <= 10 ms p99;
+Prints `RESULT` lines (a session the service closes early is counted, never raised):
+* `step_compute_ms_p50/p99`: the service's compute per 10-frame step, i.e. each step's share
+  of the batch that made it (model + retargeting + blending; `compute_ms` of every step
+  message), target <= 10 ms p99; `batch_ms_p50/p99` and `batch_steps_mean`: the wall time of
+  those batches (what a step waited for) and their size (steps of all sessions);
 * `first_motion_ms_p50/p99`: from sending the first word of a robot turn to receiving its
   speaking step (wall clock, client side), target <= 150 ms;
 * `late_steps`: steps received after their playback time; `dropped_steps`: steps the service
-  dropped because a client read too slowly; `steps`: all steps received; `sessions`.
+  dropped because a client read too slowly; `skipped_steps`: steps the service did not make
+  because their playback was over when their turn came (it fell behind);
+  `sessions_completed` / `sessions_closed_early` (with each close reason printed above);
+  `load_average_1min` of the machine when the run ended.
 
 The machine may be shared: say so when you quote the numbers. Usage:
 
