@@ -10,8 +10,8 @@ third voices and the crowd. Every ordered pair of the three long speakers is use
 
 Conditions (the truth is exact: every turn's samples are placed by this script):
 - clean;
-- babble20 / babble15 / babble10: a crowd of 8 other voices plus stationary noise at 20, 15 and
-  10 dB below the dialogue's speech;
+- babble20 / babble15 / babble10: a crowd of `--crowd` (16) other voices talking at once plus
+  stationary noise, at 20, 15 and 10 dB below the dialogue's speech;
 - overlap: 3-4 changes of turn where the next speaker starts 0.3-0.5 s early;
 - third: a third voice (one of the 40) with 3-4 turns of 2-7 s;
 - two_guests: host and two guests (all three long speakers), guest-to-guest changes included;
@@ -22,12 +22,16 @@ Scored per dialogue: frame label accuracy over single-speaker speech (two guests
 the two namings of the guests), boundary F1 at +-0.5 s, collapsed (the output gives >= 97% of
 the speech to one role while the truth has two voices with >= 15% each), the third voice's time
 labelled `other` and the host/guest time labelled `other`, F1 of guest-to-guest changes, the
-video verdict, the calibration of the per-clip confidence (expected calibration error over
-clips, and the accuracy of the least confident fifth of clips against the rest), and CPU time.
+video verdict, the calibration of the per-clip confidence (clip accuracy per confidence bin,
+expected calibration error over clips, the accuracy of the least confident fifth of clips
+against the rest; per condition and pooled over all), accuracy of same-sex and mixed-sex
+pairs apart, and CPU time as real-time factor per core (torch on one thread, so process time
+is one core's time).
 
 The simple baseline: resemblyzer embeddings of 1.6 s windows (hop 0.4 s) inside the same VAD's
 speech, agglomerative clustering (cosine, average linkage) into two, the cluster nearer the
-enrollment is the host, each frame takes the label of the nearest window.
+enrollment is the host, each frame takes the label of the nearest window, and consecutive turns
+meet in the middle of the pause between them (as the project's do).
 
 Run: .venv/bin/python tests/benchmarks/bench_speakers_broadcast.py [--dialogues 20]
      [--conditions clean,babble15,...]
@@ -246,7 +250,7 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
         sexes += sex
     audio, truth = _place(pieces)
     if condition.startswith("babble"):
-        audio = add_babble(audio, truth, third_pool, float(condition[6:]), rng)
+        audio = add_babble(audio, truth, third_pool, float(condition[6:]), rng, CROWD[0])
     if condition == "enroll3s":
         enrollment = enrollment[: 3 * SR]
     if condition == "absent":
@@ -257,11 +261,24 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
                     main_roles=tuple(roles), sexes=sexes)
 
 
+CROWD = [16]  # voices in the babble (--crowd)
+
+
+def build_sexes(index: int, condition: str) -> str:
+    """The sexes of a dialogue's main voices (host, guest[, guest2]), as `build_dialogue`."""
+    host_id, guest_id = PAIRS[index % len(PAIRS)]
+    sexes = LONG_SEX[host_id] + LONG_SEX[guest_id]
+    if condition == "two_guests":
+        sexes += next(LONG_SEX[s] for s in LONG_SEX if s not in (host_id, guest_id))
+    return sexes
+
+
 def add_babble(audio: np.ndarray, truth, pool, snr_db: float,
-               rng: np.random.Generator) -> np.ndarray:
-    """A crowd of 8 voices (each looped from a random offset) + pink-ish noise, at `snr_db`."""
+               rng: np.random.Generator, voices: int = 16) -> np.ndarray:
+    """A crowd of `voices` voices (each looped from a random offset) + pink-ish noise, at
+    `snr_db` below the dialogue's speech."""
     crowd = np.zeros_like(audio)
-    for k in rng.choice(len(pool), size=8, replace=False):
+    for k in rng.choice(len(pool), size=min(voices, len(pool)), replace=False):
         utt = pool[k][2]
         reps = int(np.ceil(len(audio) / len(utt))) + 1
         loop = np.roll(np.tile(utt, reps), -int(rng.integers(len(utt))))[: len(audio)]
@@ -312,7 +329,18 @@ def baseline_turns(wav: np.ndarray, enrollment: np.ndarray, models, config) -> l
                 hi = b if i == len(times) else times[i] - step / 2
                 turns.append(Turn(float(lo), float(hi), str(names[start]), 1.0))
                 start = i
-    return turns
+    # Like the project's turns, consecutive turns meet in the middle of the pause between
+    # them (a pause inside one speaker's turn is that speaker's), so neither system loses the
+    # frames of short pauses the reference counts as speech.
+    merged: list = []
+    for t in turns:
+        if merged and merged[-1].speaker == t.speaker:
+            merged[-1] = Turn(merged[-1].start_s, t.end_s, t.speaker, 1.0)
+        else:
+            merged.append(t)
+    return [Turn((merged[k - 1].end_s + t.start_s) / 2 if k else t.start_s,
+                 (t.end_s + merged[k + 1].start_s) / 2 if k + 1 < len(merged) else t.end_s,
+                 t.speaker, 1.0) for k, t in enumerate(merged)]
 
 
 def project_turns(wav: np.ndarray, enrollment: np.ndarray, models, config, guests: int):
@@ -424,8 +452,14 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
     return out
 
 
-def calibration(clips: list[tuple[float, float, float]]) -> dict[str, float]:
-    """ECE over 10 confidence bins (clip-weighted) and accuracy of the least confident fifth."""
+CONFIDENCE_BINS = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0001)
+
+
+def calibration(clips: list[tuple[float, float, float]]) -> dict[str, float | str]:
+    """Does the per-clip confidence predict errors? ECE over 10 equal bins (clip-weighted),
+    clip accuracy per confidence bin (`CONFIDENCE_BINS`, with the clip count), the accuracy of
+    the least confident fifth against the rest, and the share of wrong clips (accuracy < 0.5)
+    found among the least confident fifth."""
     if len(clips) < 5:
         return {}
     conf = np.array([c for c, _, _ in clips])
@@ -434,9 +468,29 @@ def calibration(clips: list[tuple[float, float, float]]) -> dict[str, float]:
     ece = sum(abs(conf[bins == b].mean() - right[bins == b].mean()) * np.mean(bins == b)
               for b in range(10) if np.any(bins == b))
     low = conf <= np.quantile(conf, 0.2)
-    return {"confidence_ece": float(ece), "low_conf_clip_accuracy": float(right[low].mean()),
-            "other_clip_accuracy": float(right[~low].mean()) if (~low).any() else 1.0,
-            "mean_confidence": float(conf.mean()), "mean_clip_accuracy": float(right.mean())}
+    wrong = right < 0.5
+    out: dict[str, float | str] = {
+        "confidence_ece": float(ece), "low_conf_clip_accuracy": float(right[low].mean()),
+        "other_clip_accuracy": float(right[~low].mean()) if (~low).any() else 1.0,
+        "mean_confidence": float(conf.mean()), "mean_clip_accuracy": float(right.mean()),
+        "clips": float(len(clips)), "wrong_clips": float(wrong.sum()),
+        "wrong_clips_in_low_conf_fifth": float(wrong[low].sum() / wrong.sum())
+        if wrong.any() else 1.0}
+    cells = []
+    for lo, hi in zip(CONFIDENCE_BINS[:-1], CONFIDENCE_BINS[1:], strict=True):
+        inside = (conf >= lo) & (conf < hi)
+        if inside.any():
+            cells.append(f"{lo:.2f}-{min(hi, 1):.2f}:{right[inside].mean():.3f}"
+                         f"/n{int(inside.sum())}")
+    out["accuracy_by_confidence"] = ",".join(cells)
+    return out
+
+
+def _print_calibration(prefix: str, clips: list[tuple[float, float, float]]) -> None:
+    for key, value in calibration(clips).items():
+        shown = value if isinstance(value, str) else (
+            f"{int(value)}" if key in ("clips", "wrong_clips") else f"{value:.3f}")
+        print(f"RESULT {prefix}_{key}={shown}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -447,8 +501,10 @@ def main() -> int:
     parser.add_argument("--dialogues", type=int, default=20)
     parser.add_argument("--conditions", default=",".join(CONDITIONS))
     parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument("--crowd", type=int, default=16, help="voices in the babble")
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args()
+    CROWD[0] = args.crowd
     if not (FIXTURES / "librispeech" / "long").is_dir():
         print(f"fixtures {FIXTURES / 'librispeech'} not found: clone the project beside "
               "../shared", file=sys.stderr)
@@ -461,6 +517,7 @@ def main() -> int:
     config = SegmentationConfig()
     models = SpeakerModels.load()
     voices = load_voices()
+    pooled: list[tuple[float, float, float]] = []
     for condition in args.conditions.split(","):
         if condition not in CONDITIONS:
             print(f"unknown condition {condition!r}; known: {CONDITIONS}", file=sys.stderr)
@@ -489,6 +546,7 @@ def main() -> int:
                           + " ".join(f"{k}={v:.3f}" for k, v in s.items()
                                      if not k.startswith("_")), flush=True)
         print(f"# {condition}: {args.dialogues} dialogues, {audio_s / 60:.1f} min of audio")
+        sexes = [build_sexes(index, condition) for index in range(args.dialogues)]
         for system in systems:
             keys = [k for k in rows[system][0] if not k.startswith("_")]
             for key in keys:
@@ -499,12 +557,23 @@ def main() -> int:
                 else:
                     print(f"RESULT {condition}_{system}_{key}={np.mean(values):.3f} "
                           f"(min {np.min(values):.3f})")
-            print(f"RESULT {condition}_{system}_cpu_x_realtime={audio_s / cpu[system]:.1f} x")
+            for kind, same in (("same_sex", True), ("mixed_sex", False)):
+                values = [r["label_accuracy"] for r, sx in zip(rows[system], sexes, strict=True)
+                          if (len(set(sx)) == 1) == same]
+                if values:
+                    print(f"RESULT {condition}_{system}_label_accuracy_{kind}="
+                          f"{np.mean(values):.3f} (n {len(values)})")
+            print(f"RESULT {condition}_{system}_cpu_x_realtime_per_core="
+                  f"{audio_s / cpu[system]:.1f} x")
         clips = [c for r in rows["project"] for c in r["_clips"]]
-        for key, value in calibration(clips).items():
-            print(f"RESULT {condition}_project_{key}={value:.3f}")
+        _print_calibration(f"{condition}_project", clips)
+        if condition != "absent":  # an absent host's clips are dropped by the verdict
+            pooled += clips
         print(f"RESULT {condition}_project_verdicts="
               + ",".join(f"{k}:{v}" for k, v in sorted(verdicts.items())), flush=True)
+    if pooled:
+        print("# calibration pooled over the conditions run (absent host excluded)")
+        _print_calibration("all_project", pooled)
     return 0
 
 

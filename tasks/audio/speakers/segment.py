@@ -11,6 +11,8 @@ cut in the deepest pause near it.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,9 +45,31 @@ class Segmentation:
 def segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,
                    config: SegmentationConfig, guests: int = 1) -> Segmentation:
     """Turns, voices and verdicts of a 16 kHz mono signal, host identified by `enrollment`."""
+    with torch_threads(config.torch_threads):
+        return _segment_signal(wav, enrollment, models, config, guests)
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to `n` inside, and the caller's setting restored after.
+
+    The setting is global to the process: a build that segments with one thread per video
+    must not leave the trainer or the pose stage of the same process on one thread.
+    """
     import torch
 
-    torch.set_num_threads(config.torch_threads)
+    previous = torch.get_num_threads()
+    if previous != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != previous:
+            torch.set_num_threads(previous)
+
+
+def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,
+                    config: SegmentationConfig, guests: int) -> Segmentation:
     prob = models.vad.speech_probability(wav)
     regions = speech_regions(prob, models.vad.frame_s, config.vad_threshold)
     if len(regions) == 0:

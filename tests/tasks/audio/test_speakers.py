@@ -111,6 +111,21 @@ def test_viterbi_penalty_removes_blips() -> None:
     assert viterbi_two_states(score, 0.5).tolist() == [0, 0, 0, 0, 0, 0, 1, 1, 1, 1]
 
 
+def test_segmentation_restores_the_callers_torch_threads() -> None:
+    import torch
+
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 2.5)])
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, SegmentationConfig())
+    before = torch.get_num_threads()
+    wanted = 2 if before == 1 else 1
+    try:
+        torch.set_num_threads(wanted)
+        segment_audio(wav, enrollment, FAKE, SegmentationConfig(torch_threads=3))
+        assert torch.get_num_threads() == wanted
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_quietest_point_is_the_middle_of_the_pause() -> None:
     prob = np.ones(100)
     prob[40:50] = 0.0
