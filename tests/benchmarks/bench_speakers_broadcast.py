@@ -16,11 +16,17 @@ Conditions (the truth is exact: every turn's samples are placed by this script):
 - third: a third voice (one of the 40) with 3-4 turns of 2-7 s;
 - two_guests: host and two guests (all three long speakers), guest-to-guest changes included;
 - enroll3s: clean, enrollment cut to its first 3 s;
-- absent: clean, enrolled with a voice that is not in the dialogue (the host is absent).
+- absent: clean, enrolled with a voice that is not in the dialogue (the host is absent);
+- events: 6-9 broadcast sounds between turns (audience laughter and applause, a band's
+  music sting; 1-4 s each, at -6 to +3 dB of the speech) and a music bed 15 dB under the
+  first 30 s (the Synth Show's procedural sounds, tasks/sources/synth_show/sounds.py).
 
 Scored per dialogue: frame label accuracy over single-speaker speech (two guests: the better of
-the two namings of the guests), boundary F1 at +-0.5 s, collapsed (the output gives >= 97% of
-the speech to one role while the truth has two voices with >= 15% each), the third voice's time
+the two namings of the guests), boundary F1 at +-0.5 s, the share of overlapped speech (two
+voices at once) inside kept clips and of single-voice speech dropped as overlap, the share of
+the broadcast sounds' time inside kept clips and of the main voices' speech not kept,
+collapsed (the output gives >= 97% of the speech to one role while the truth has two voices
+with >= 15% each), the third voice's time
 labelled `other` and the host/guest time labelled `other`, F1 of guest-to-guest changes, the
 video verdict, the calibration of the per-clip confidence (clip accuracy per confidence bin,
 expected calibration error over clips, the accuracy of the least confident fifth of clips
@@ -53,7 +59,8 @@ LONG_SEX = {"533": "F", "1998": "F", "1688": "M"}
 PAIRS = [("533", "1688"), ("1998", "533"), ("1688", "1998"), ("1688", "533"), ("533", "1998"),
          ("1998", "1688")]
 CONDITIONS = ("clean", "babble20", "babble15", "babble10", "overlap", "third", "two_guests",
-              "enroll3s", "absent")
+              "enroll3s", "absent", "events")
+EVENT_KINDS = ("laughter", "applause", "music")
 TOLERANCE_S = 0.5
 
 
@@ -166,7 +173,7 @@ class Dialogue:
     guests: int = 1
     main_roles: tuple[str, ...] = ("host", "guest")
     sexes: str = ""
-    extra: dict[str, float] = field(default_factory=dict)
+    events: list[tuple[float, float, str]] = field(default_factory=list)  # non-speech sounds
 
 
 def _place(pieces: list[tuple[str, np.ndarray, float]]) -> tuple[np.ndarray, list]:
@@ -248,7 +255,13 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
         for offset, (slot, wav) in enumerate(zip(slots, turns, strict=True)):
             pieces.insert(slot + offset, ("other", wav, rng.uniform(0.2, 0.6)))
         sexes += sex
+    if condition == "events":
+        pieces = add_events(pieces, host_utts, rng)
     audio, truth = _place(pieces)
+    events = [item for item in truth if item[2] in EVENT_KINDS]
+    truth = [item for item in truth if item[2] not in EVENT_KINDS]
+    if condition == "events":
+        audio = add_music_bed(audio, truth, rng)
     if condition.startswith("babble"):
         audio = add_babble(audio, truth, third_pool, float(condition[6:]), rng, CROWD[0])
     if condition == "enroll3s":
@@ -258,7 +271,33 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
         enrollment = third_pool[(11 * index + 3) % len(third_pool)][2][: 10 * SR]
     return Dialogue(f"{condition}-{index:02d}", audio, enrollment, truth,
                     guests=2 if condition == "two_guests" else 1,
-                    main_roles=tuple(roles), sexes=sexes)
+                    main_roles=tuple(roles), sexes=sexes, events=events)
+
+
+def add_events(pieces: list, reference: list[np.ndarray], rng: np.random.Generator) -> list:
+    """6-9 laughter / applause / music pieces between turns, at -6..+3 dB of the speech."""
+    from tasks.sources.synth_show import sounds
+
+    rms = float(np.sqrt(np.mean(np.concatenate(reference) ** 2)))
+    slots = sorted(rng.choice(np.arange(2, len(pieces)), size=int(rng.integers(6, 10)),
+                              replace=False))
+    for offset, slot in enumerate(slots):
+        kind = str(rng.choice(EVENT_KINDS, p=[0.45, 0.35, 0.2]))
+        wav = sounds.make_event(kind, float(rng.uniform(1.0, 4.0)), SR, rng).astype(np.float64)
+        wav *= rms * 10 ** (rng.uniform(-6, 3) / 20) / (np.sqrt(np.mean(wav ** 2)) + 1e-9)
+        pieces.insert(slot + offset, (kind, wav.astype(np.float32), rng.uniform(0.2, 0.6)))
+    return pieces
+
+
+def add_music_bed(audio: np.ndarray, truth, rng: np.random.Generator) -> np.ndarray:
+    """A music bed 15 dB under the speech for the first 30 s (an opening under the talk)."""
+    from tasks.sources.synth_show import sounds
+
+    n = min(len(audio), 30 * SR)
+    bed = sounds.music(n / SR, SR, rng)
+    reference = sounds.speech_rms(audio, [(a, b) for a, b, _ in truth], SR)
+    mixed, _ = sounds.add_at(audio.astype(np.float64), bed, 0.0, -15.0, reference, SR)
+    return (mixed / max(1.0, np.abs(mixed).max())).astype(np.float32)
 
 
 CROWD = [16]  # voices in the babble (--crowd)
@@ -294,6 +333,19 @@ def add_babble(audio: np.ndarray, truth, pool, snr_db: float,
 
 # --------------------------------------------------------------------------------------------
 # Systems
+
+
+class CachedVAD:
+    """The VAD's probabilities of a signal computed once per dialogue, for both systems."""
+
+    def __init__(self, vad) -> None:
+        self.vad, self.frame_s, self.cache = vad, vad.frame_s, {}
+
+    def speech_probability(self, wav: np.ndarray) -> np.ndarray:
+        key = (len(wav), hash(wav[:: max(1, len(wav) // 4096)].tobytes()))
+        if key not in self.cache:
+            self.cache[key] = self.vad.speech_probability(wav)
+        return self.cache[key]
 
 
 def baseline_turns(wav: np.ndarray, enrollment: np.ndarray, models, config) -> list:
@@ -357,6 +409,7 @@ def project_turns(wav: np.ndarray, enrollment: np.ndarray, models, config, guest
 
 
 def _frames(turns, truth, end_s: float, step: float = 0.01):
+    """Per 10 ms: the reference role, how many voices speak, the predicted speaker."""
     times = np.arange(0, end_s, step) + step / 2
     ref = np.full(len(times), "", dtype=object)
     count = np.zeros(len(times), dtype=int)
@@ -398,7 +451,8 @@ GUEST_NAMES = ("guest", "guest2", "guest3")
 
 
 def score(turns, dialogue: Dialogue) -> dict[str, float]:
-    end = max([b for _, b, _ in dialogue.truth] + [t.end_s for t in turns] + [0.0])
+    end = max([b for _, b, _ in dialogue.truth + dialogue.events] + [t.end_s for t in turns]
+              + [0.0])
     times, ref, count, guess = _frames(turns, dialogue.truth, end)
     single = count == 1
     # Guests are interchangeable: score the naming of the predicted guests that fits best.
@@ -418,7 +472,9 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
     # Boundaries: changes between main roles, as the reference marks them (`other` excluded
     # from the main sequence; a change around a third voice counts at its edges).
     truth_items = sorted(dialogue.truth)
-    pred_items = [(t.start_s, t.end_s, t.speaker) for t in turns]
+    # A stretch cut out as non-speech (laughter, applause) is no one's turn: not a change.
+    pred_items = [(t.start_s, t.end_s, t.speaker) for t in turns
+                  if getattr(t, "reason", None) != "non-speech"]
     out["boundary_f1"] = _f1([c[0] for c in _changes(pred_items)],
                              [c[0] for c in _changes(truth_items)])
     main = single & np.isin(ref, list(dialogue.main_roles))
@@ -430,6 +486,21 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
     if other.any():
         out["other_recall"] = float(np.mean(guess[other] == "other"))
     out["main_marked_other"] = float(np.mean(guess[main] == "other")) if main.any() else 0.0
+    kept = np.zeros(len(times), dtype=bool)  # inside a clip the stage would keep
+    for t in turns:
+        if t.speaker not in ("other", "none") and getattr(t, "reason", None) is None:
+            kept |= (times >= t.start_s) & (times < t.end_s)
+    both = count >= 2
+    if both.any():
+        out["overlap_in_kept"] = float(np.mean(kept[both]))
+        out["single_dropped_as_overlap"] = float(np.mean(~kept[main] & (guess[main] != "other")))
+    if dialogue.events:
+        sound = np.zeros(len(times), dtype=bool)
+        for a, b, _ in dialogue.events:
+            sound |= (times >= a) & (times < b)
+        sound &= count == 0
+        out["events_in_kept"] = float(np.mean(kept[sound])) if sound.any() else 0.0
+        out["main_not_kept"] = float(np.mean(~kept[main])) if main.any() else 0.0
     if dialogue.guests >= 2:
         tg = [(c[0]) for c in _changes(truth_items) if c[1].startswith("guest")
               and c[2].startswith("guest")]
@@ -516,6 +587,8 @@ def main() -> int:
     torch.set_num_threads(1)
     config = SegmentationConfig()
     models = SpeakerModels.load()
+    vad = CachedVAD(models.vad)
+    models = SpeakerModels(vad=vad, embedder=models.embedder)
     voices = load_voices()
     pooled: list[tuple[float, float, float]] = []
     for condition in args.conditions.split(","):
@@ -530,7 +603,15 @@ def main() -> int:
         for index in range(args.dialogues):
             d = build_dialogue(voices, index, condition)
             audio_s += len(d.audio) / SR
+            # The VAD is the same model on the same audio for both systems: run once, its CPU
+            # time charged to each.
+            vad.cache.clear()
+            started = time.process_time()
+            vad.speech_probability(d.audio)
+            vad.speech_probability(d.enrollment)
+            vad_cpu = time.process_time() - started
             for system in systems:
+                cpu[system] += vad_cpu
                 started = time.process_time()
                 if system == "project":
                     turns, verdict = project_turns(d.audio, d.enrollment, models, config,
@@ -548,7 +629,8 @@ def main() -> int:
         print(f"# {condition}: {args.dialogues} dialogues, {audio_s / 60:.1f} min of audio")
         sexes = [build_sexes(index, condition) for index in range(args.dialogues)]
         for system in systems:
-            keys = [k for k in rows[system][0] if not k.startswith("_")]
+            keys = list(dict.fromkeys(k for r in rows[system] for k in r
+                                      if not k.startswith("_")))
             for key in keys:
                 values = [r[key] for r in rows[system] if key in r]
                 if key == "collapsed":

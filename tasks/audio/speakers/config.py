@@ -52,6 +52,16 @@ class SegmentationConfig:
     # from a speaker: tests/benchmarks/bench_speakers.py). 0 turns the rule off.
     unknown_z: float = 3.0
     min_unknown_s: float = 1.5
+    # A change of speaker with no pause at it (the VAD never falls to silence within
+    # `pause_search_s`) is where two people speak at once: so much either side of the cut
+    # becomes a clip of its own, dropped as overlap, so no kept clip holds both voices
+    # (tests/benchmarks/bench_speakers_broadcast.py, condition `overlap`). 0 turns it off.
+    overlap_guard_s: float = 0.5
+    # Loud sound the VAD does not call speech (laughter, applause, music: 10 dB over the
+    # room's floor, within 25 dB of the speech) for this long or longer is cut out of the
+    # turns as a clip of its own, dropped as non-speech (`speech.loud_non_speech`); a silence
+    # stays in its turn. 0 turns it off.
+    min_sound_s: float = 0.5
     # Clips shorter than this are kept in the table but dropped (too short to learn a gesture).
     min_clip_s: float = 1.0
     # Longer turns are split at their deepest pause so one clip never exceeds this.
@@ -88,6 +98,10 @@ class SegmentationConfig:
         if self.unknown_z < 0 or self.min_unknown_s < 0:
             problems.append(f"unknown_z={self.unknown_z}, min_unknown_s={self.min_unknown_s}: "
                             "both must be >= 0")
+        if self.min_sound_s < 0:
+            problems.append(f"min_sound_s={self.min_sound_s} must be >= 0")
+        if self.overlap_guard_s < 0:
+            problems.append(f"overlap_guard_s={self.overlap_guard_s} must be >= 0")
         if self.min_voice_s < 0:
             problems.append(f"min_voice_s={self.min_voice_s} must be >= 0")
         if self.min_clip_s < 0 or self.max_clip_s <= self.min_clip_s:

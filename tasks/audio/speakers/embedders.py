@@ -30,14 +30,31 @@ class SpeakerEmbedder(Protocol):
 
 
 class SileroVAD:
-    """silero-vad (shipped inside the silero-vad wheel), run over the whole signal at once."""
+    """silero-vad (shipped inside the silero-vad wheel), run over the whole signal at once.
+
+    The wheel ships the same network as TorchScript and as ONNX; through onnxruntime (a
+    project dependency) it gives the same probabilities (within 3e-5 on a 60 s dialogue) at a
+    third of the CPU time, so ONNX is used whenever onnxruntime imports.
+    """
 
     frame_s = 512 / SAMPLE_RATE  # silero's fixed chunk at 16 kHz
 
-    def __init__(self) -> None:
-        from silero_vad import load_silero_vad
+    def __init__(self, onnx: bool | None = None) -> None:
+        import torch
 
-        self._model = load_silero_vad()
+        threads = torch.get_num_threads()
+        from silero_vad import load_silero_vad  # its import sets torch to 1 thread, globally
+
+        torch.set_num_threads(threads)
+
+        if onnx is None:
+            try:
+                import onnxruntime  # noqa: F401
+                onnx = True
+            except ImportError:
+                onnx = False
+        self.onnx = onnx
+        self._model = load_silero_vad(onnx=onnx)
 
     def speech_probability(self, wav: np.ndarray) -> np.ndarray:
         import torch

@@ -27,9 +27,9 @@ from tasks.audio.speakers.clustering import (
     unit,
     viterbi,
 )
-from tasks.audio.speakers.config import SegmentationConfig
+from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
 from tasks.audio.speakers.embedders import SpeakerModels, embed_scales
-from tasks.audio.speakers.speech import speech_regions
+from tasks.audio.speakers.speech import loud_non_speech, speech_regions
 from tasks.audio.speakers.turns import Turn, turns_from_frames
 
 
@@ -116,7 +116,10 @@ def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerMode
     else:  # one voice: how clearly it is (or is not) the host's
         lead = np.full(len(path), abs(voices.enrollment_similarity[0] - config.host_match))
     agreement = 0.5 + 0.5 * np.tanh(10.0 * lead)
-    turns = turns_from_frames(times, names, agreement, prob, models.vad.frame_s, config)
+    sounds = loud_non_speech(wav, prob, models.vad.frame_s, config.vad_threshold,
+                             SAMPLE_RATE, config.min_sound_s) if config.min_sound_s > 0 else None
+    turns = turns_from_frames(times, names, agreement, prob, models.vad.frame_s, config,
+                              sounds)
     return Segmentation(tuple(turns), voices, voices.verdicts)
 
 

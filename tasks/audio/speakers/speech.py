@@ -60,3 +60,50 @@ def quietest_point(prob: np.ndarray, frame_s: float, lo_s: float, hi_s: float) -
                 best_start, best_len = run_start, i - run_start
             run_start = None
     return (lo + best_start + best_len / 2) * frame_s
+
+
+def loud_non_speech(wav: np.ndarray, prob: np.ndarray, frame_s: float, threshold: float,
+                    sample_rate: int, min_s: float = 0.5, above_floor_db: float = 10.0,
+                    below_speech_db: float = 25.0) -> np.ndarray:
+    """(S, 2) [start, end) seconds of loud sound that is not speech: laughter, applause, music.
+
+    A VAD frame below `threshold` is a non-speech frame; it is *sound* (not silence, not the
+    steady background of the room) when its energy is `above_floor_db` over the median of
+    every non-speech frame (the floor: silence, a murmur or a music bed) and at most
+    `below_speech_db` under the median speech frame. Runs of sound of `min_s` or more count
+    (a speech tail just outside a VAD region is shorter), grown through the neighbouring
+    non-speech frames 3 dB or more over the floor (the sound's swell and fade).
+    """
+    hop = int(round(frame_s * sample_rate))
+    n = min(len(prob), len(wav) // hop)
+    if n == 0:
+        return np.zeros((0, 2))
+    frames = np.asarray(wav[: n * hop], dtype=np.float64).reshape(n, hop)
+    energy = 10 * np.log10(np.mean(frames ** 2, axis=1) + 1e-12)
+    speech = prob[:n] >= threshold
+    if speech.all() or not speech.any():
+        return np.zeros((0, 2))
+    floor = float(np.median(energy[~speech]))
+    level = float(np.median(energy[speech]))
+    loud = ~speech & (energy > floor + above_floor_db) & (energy > level - below_speech_db)
+    # A sound's swell and fade are quieter than its body: from each loud run, the span grows
+    # through the non-speech frames still 3 dB over the floor.
+    audible = ~speech & (energy > floor + 3.0)
+    spans: list[tuple[float, float]] = []
+    start = None
+    for i, flag in enumerate([*loud, False]):
+        if flag and start is None:
+            start = i
+        elif not flag and start is not None:
+            if (i - start) * frame_s >= min_s:
+                lo, hi = start, i
+                while lo > 0 and audible[lo - 1]:
+                    lo -= 1
+                while hi < n and audible[hi]:
+                    hi += 1
+                if spans and lo * frame_s <= spans[-1][1]:
+                    spans[-1] = (spans[-1][0], hi * frame_s)
+                else:
+                    spans.append((lo * frame_s, hi * frame_s))
+            start = None
+    return np.array(spans, dtype=np.float64).reshape(-1, 2)

@@ -16,7 +16,7 @@ from tasks.audio.speakers.config import SegmentationConfig
 from tasks.audio.speakers.embedders import SpeakerModels, shared_models
 from tasks.audio.speakers.enrollment import embed_enrollment, load_enrollment
 from tasks.audio.speakers.segment import Segmentation, segment_signal
-from tasks.audio.speakers.turns import Turn
+from tasks.audio.speakers.turns import NON_SPEECH, OVERLAP, Turn
 from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
 
@@ -25,6 +25,10 @@ SEGMENTATIONS = get_table("segmentations")
 
 DROP_OTHER = ("not the host or a guest (a third voice, or laughter, applause or music unlike "
               "every voice of the video)")
+DROP_NON_SPEECH = ("not speech: a loud sound the VAD does not call speech (laughter, applause, "
+                   "music), cut out of the turns around it")
+DROP_OVERLAP = ("overlap: a change of speaker with no pause, where both people are likely heard "
+                "at once (overlap_guard_s either side of the cut)")
 DROP_HOST_NOT_FOUND = ("host not found: no voice in this video is clearly the enrolled host's "
                        "(check [host_enrollment], or the host is absent)")
 DROP_LATER_GUEST = ("a second or later guest: the pose and learning stages pair the host with "
@@ -39,14 +43,19 @@ def clip_rows(show: str, video_id: str, turns: Sequence[Turn], config: Segmentat
               verdicts: Sequence[str] = ()) -> list[dict[str, object]]:
     """Rows of the `clips` table: every turn, the ones not to learn from dropped with a reason.
 
-    Dropped: third voices, every clip of a video whose host was not found, the second and
-    later guests' turns (kept apart in `speaker`), and turns shorter than `min_clip_s`.
+    Dropped: loud non-speech sounds, third voices, the stretches either side of a change with
+    no pause (overlap), every clip of a video whose host was not found, the second and later
+    guests' turns (kept apart in `speaker`), and turns shorter than `min_clip_s`.
     """
     rows = []
     for index, turn in enumerate(turns):
         reason = None
-        if turn.speaker == OTHER:
+        if turn.reason == NON_SPEECH:
+            reason = DROP_NON_SPEECH
+        elif turn.speaker == OTHER:
             reason = DROP_OTHER
+        elif turn.reason == OVERLAP:
+            reason = DROP_OVERLAP
         elif HOST_NOT_FOUND in verdicts:
             reason = DROP_HOST_NOT_FOUND
         elif turn.speaker not in ROLES:

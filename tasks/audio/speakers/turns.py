@@ -10,6 +10,9 @@ import numpy as np
 from tasks.audio.speakers.config import SegmentationConfig
 from tasks.audio.speakers.speech import quietest_point
 
+OVERLAP = "overlap"
+NON_SPEECH = "non-speech"
+
 
 @dataclass(frozen=True)
 class Turn:
@@ -19,6 +22,11 @@ class Turn:
     end_s: float
     speaker: str  # host | guest | guest2 ... | other
     confidence: float
+    # Why this stretch is not to be learnt from: `OVERLAP` (two people speak at once at a
+    # change of speaker; `speaker` is whose turn it is) or `NON_SPEECH` (loud sound that is
+    # not speech inside a turn or between two: laughter, applause, music; `speaker` is
+    # other); None for an ordinary turn.
+    reason: str | None = None
 
     @property
     def duration_s(self) -> float:
@@ -26,12 +34,13 @@ class Turn:
 
 
 def turns_from_frames(times: np.ndarray, names: np.ndarray, agreement: np.ndarray,
-                      prob: np.ndarray, vad_frame_s: float,
-                      config: SegmentationConfig) -> list[Turn]:
+                      prob: np.ndarray, vad_frame_s: float, config: SegmentationConfig,
+                      sounds: np.ndarray | None = None) -> list[Turn]:
     """Group labelled speech frames into turns; each change of speaker is cut in a pause.
 
     `agreement` (T,) in [0, 1] is how sure each frame's label is; a turn's confidence is its
-    mean (0 for `other`).
+    mean (0 for `other`). `sounds` (S, 2): spans of loud non-speech (`loud_non_speech`), cut
+    out of the turns as turns of their own (`NON_SPEECH`).
     """
     if len(times) == 0:
         return []
@@ -43,14 +52,20 @@ def turns_from_frames(times: np.ndarray, names: np.ndarray, agreement: np.ndarra
             runs.append((start, i - 1))
             start = i
     cuts = [float(times[0] - half)]
+    paused = [True]  # per cut: is there a pause at it (silence between the two voices)?
+    silence = max(config.vad_threshold - 0.15, 0.01)  # silero's own end-of-speech level
     for (_, last), (first, _) in zip(runs[:-1], runs[1:], strict=True):
         end_prev, start_next = times[last] + half, times[first] - half
         if start_next - end_prev >= config.pause_search_s:
             cut = (end_prev + start_next) / 2  # a real silence between the turns: cut inside
+            paused.append(True)
         else:
             mid = (end_prev + start_next) / 2
             cut = quietest_point(prob, vad_frame_s, mid - config.pause_search_s,
                                  mid + config.pause_search_s)
+            lo = max(int(np.floor((mid - config.pause_search_s) / vad_frame_s)), 0)
+            hi = min(int(np.ceil((mid + config.pause_search_s) / vad_frame_s)), len(prob))
+            paused.append(hi <= lo or float(prob[lo:hi].min()) < silence)
         cuts.append(max(cut, cuts[-1]))
     cuts.append(float(times[-1] + half))
     turns = []
@@ -62,7 +77,73 @@ def turns_from_frames(times: np.ndarray, names: np.ndarray, agreement: np.ndarra
             confidence = float(np.clip(agreement[first:last + 1].mean(), 0.0, 1.0))
         if cuts[k + 1] > cuts[k]:
             turns.append(Turn(cuts[k], cuts[k + 1], name, confidence))
+        else:
+            paused[k + 1] = True  # no turn here: no change of speaker to guard
+    overlapped = {round(cuts[k], 6) for k in range(1, len(runs)) if not paused[k]}
+    turns = _guard_overlaps(turns, overlapped, config.overlap_guard_s)
+    if sounds is not None and len(sounds):
+        turns = _carve_sounds(turns, sounds)
     return _split_long(turns, prob, vad_frame_s, config.max_clip_s)
+
+
+def _carve_sounds(turns: list[Turn], sounds: np.ndarray) -> list[Turn]:
+    """Cut each span of loud non-speech out of the turns it falls in; it becomes a turn of
+    speaker `other` with reason `NON_SPEECH` (the spans hold no speech frame, so no one's
+    speech is lost)."""
+    out: list[Turn] = []
+    for turn in turns:
+        pieces = [turn]
+        for a, b in sounds:
+            nxt = []
+            for p in pieces:
+                lo, hi = max(a, p.start_s), min(b, p.end_s)
+                if hi <= lo or p.reason == NON_SPEECH:
+                    nxt.append(p)
+                    continue
+                if lo > p.start_s:
+                    nxt.append(Turn(p.start_s, lo, p.speaker, p.confidence, p.reason))
+                nxt.append(Turn(lo, hi, "other", 0.0, NON_SPEECH))
+                if p.end_s > hi:
+                    nxt.append(Turn(hi, p.end_s, p.speaker, p.confidence, p.reason))
+            pieces = nxt
+        out.extend(pieces)
+    merged: list[Turn] = []
+    for t in out:  # a sound that spans a cut is one turn, not two
+        if merged and t.reason == NON_SPEECH and merged[-1].reason == NON_SPEECH \
+                and abs(merged[-1].end_s - t.start_s) < 1e-9:
+            merged[-1] = Turn(merged[-1].start_s, t.end_s, "other", 0.0, NON_SPEECH)
+        else:
+            merged.append(t)
+    return merged
+
+
+def _guard_overlaps(turns: list[Turn], cuts: set[float], guard_s: float) -> list[Turn]:
+    """At each change of speaker between two people with no pause at it (`cuts`), `guard_s`
+    either side of the cut becomes a turn of its own with reason `OVERLAP`.
+
+    Without a pause, both voices are likely to be heard around the change (a reply that
+    starts before the question ends, cross-talk); a kept clip must hold one person's speech.
+    A turn keeps at least half of itself on each guarded side.
+    """
+    if guard_s <= 0 or not cuts:
+        return turns
+    out: list[Turn] = []
+    for k, turn in enumerate(turns):
+        head = tail = 0.0
+        if k > 0 and round(turn.start_s, 6) in cuts and "other" not in (
+                turn.speaker, turns[k - 1].speaker):
+            head = min(guard_s, turn.duration_s / 2)
+        if k + 1 < len(turns) and round(turn.end_s, 6) in cuts and "other" not in (
+                turn.speaker, turns[k + 1].speaker):
+            tail = min(guard_s, turn.duration_s / 2)
+        if head:
+            out.append(Turn(turn.start_s, turn.start_s + head, turn.speaker, turn.confidence,
+                            OVERLAP))
+        out.append(Turn(turn.start_s + head, turn.end_s - tail, turn.speaker, turn.confidence))
+        if tail:
+            out.append(Turn(turn.end_s - tail, turn.end_s, turn.speaker, turn.confidence,
+                            OVERLAP))
+    return [t for t in out if t.end_s > t.start_s]
 
 
 def _split_long(turns: Sequence[Turn], prob: np.ndarray, frame_s: float,
@@ -77,6 +158,6 @@ def _split_long(turns: Sequence[Turn], prob: np.ndarray, frame_s: float,
         # Cut at the quietest point of the middle half so both parts shrink.
         quarter = turn.duration_s / 4
         cut = quietest_point(prob, frame_s, turn.start_s + quarter, turn.end_s - quarter)
-        pending[:0] = [Turn(turn.start_s, cut, turn.speaker, turn.confidence),
-                       Turn(cut, turn.end_s, turn.speaker, turn.confidence)]
+        pending[:0] = [Turn(turn.start_s, cut, turn.speaker, turn.confidence, turn.reason),
+                       Turn(cut, turn.end_s, turn.speaker, turn.confidence, turn.reason)]
     return out

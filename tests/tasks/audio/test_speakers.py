@@ -9,7 +9,9 @@ import pytest
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.vocab import HOST_NOT_FOUND, ONE_VOICE
 from tasks.audio.speakers import (
+    DROP_NON_SPEECH,
     DROP_OTHER,
+    DROP_OVERLAP,
     MORE_VOICES,
     ReferenceTurn,
     SegmentationConfig,
@@ -17,6 +19,7 @@ from tasks.audio.speakers import (
     Turn,
     clip_rows,
     embed_enrollment,
+    loud_non_speech,
     pure_windows,
     quietest_point,
     read_rttm,
@@ -146,6 +149,56 @@ def test_two_voices_cut_in_the_pauses_and_host_found_by_enrollment() -> None:
     guest = embed_enrollment(voices([("guest", 2.0)], seed=2), FAKE, SegmentationConfig())
     swapped = segment_audio(wav, guest, FAKE, SegmentationConfig())
     assert [t.speaker for t in swapped] == ["guest", "host", "guest", "host"]
+
+
+def test_a_change_without_a_pause_is_dropped_as_overlap_either_side() -> None:
+    # The guest starts before the host stops (0.4 s of both at once), no pause anywhere.
+    host = voices([("host", 6.0)])
+    guest = voices([("guest", 6.0)], seed=3)
+    wav = np.zeros(int(11.6 * SR), np.float32)
+    wav[: len(host)] += host
+    wav[int(5.6 * SR): int(5.6 * SR) + len(guest)] += guest
+    config = SegmentationConfig()
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    turns = segment_audio(wav, enrollment, FAKE, config)
+    assert [(t.speaker, t.reason) for t in turns] == [
+        ("host", None), ("host", "overlap"), ("guest", "overlap"), ("guest", None)]
+    cut = turns[2].start_s
+    assert 5.3 < cut < 6.3
+    assert turns[1].duration_s == pytest.approx(0.5) and turns[2].duration_s == pytest.approx(0.5)
+    rows = clip_rows("s", "v", turns, config)
+    assert [r["kept"] for r in rows] == [True, False, False, True]
+    assert rows[1]["drop_reason"] == DROP_OVERLAP
+    # no kept clip reaches into the overlap (5.6-6.0 s)
+    assert rows[0]["end_s"] <= 5.6 + 0.1 and rows[3]["start_s"] >= 6.0 - 0.1
+    # off by setting
+    plain = segment_audio(wav, enrollment, FAKE, SegmentationConfig(overlap_guard_s=0))
+    assert [(t.speaker, t.reason) for t in plain] == [("host", None), ("guest", None)]
+
+
+def test_loud_non_speech_is_cut_out_of_the_turns_and_silence_is_not() -> None:
+    # host, 2 s of applause-like noise the VAD does not call speech, guest; then a 2 s silence
+    # inside the guest's turn, which stays in the turn.
+    rng = np.random.default_rng(5)
+    wav = voices([("host", 5.0), ("pause", 2.0), ("guest", 3.0), ("pause", 2.0),
+                  ("guest", 3.0)])
+    noise = 0.015 * rng.standard_normal(2 * SR)  # -36 dBFS: loud, but no speech to the VAD
+    wav[5 * SR: 7 * SR] += noise.astype(np.float32)
+    config = SegmentationConfig()
+    prob = FAKE.vad.speech_probability(wav)
+    sounds = loud_non_speech(wav, prob, FAKE.vad.frame_s, config.vad_threshold, SR)
+    assert len(sounds) == 1 and sounds[0] == pytest.approx([5.0, 7.0], abs=0.1)
+    enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), FAKE, config)
+    turns = segment_audio(wav, enrollment, FAKE, config)
+    assert [(t.speaker, t.reason) for t in turns] == [
+        ("host", None), ("other", "non-speech"), ("guest", None)]
+    assert turns[1].start_s == pytest.approx(5.0, abs=0.1)
+    assert turns[1].end_s == pytest.approx(7.0, abs=0.1)
+    assert turns[2].end_s > 14.5  # the guest's silent pause is still the guest's
+    rows = clip_rows("s", "v", turns, config)
+    assert rows[1]["drop_reason"] == DROP_NON_SPEECH and not rows[1]["kept"]
+    plain = segment_audio(wav, enrollment, FAKE, SegmentationConfig(min_sound_s=0))
+    assert [t.speaker for t in plain] == ["host", "guest"]
 
 
 def test_a_long_window_over_a_change_loses_its_vote() -> None:
