@@ -25,7 +25,12 @@ TABLE = TableSpec(
                doc="frame / 25 fps: time from the start of the video", unit="s"),
         Column("role", pa.string(), choices=ROLES, doc="whose keypoints: host | guest",
                unit=NO_UNIT),
-        Column("track_id", pa.int32(), doc="tracker identity within the clip", unit=NO_UNIT),
+        Column("track_id", pa.int32(), doc="tracker identity within the clip (never across a "
+               "camera cut)", unit=NO_UNIT),
+        Column("shot", pa.int32(), bounds=(0, None),
+               doc="camera shot within the clip: the number of cuts before this frame (a "
+                   "track, a run of frames or a training window never spans two shots)",
+               unit=NO_UNIT),
         Column("speaking", pa.bool_(), doc="this person is the clip's speaker", unit=NO_UNIT),
         Column("keypoints_2d", keypoints(2 * N_KEYPOINTS),
                doc="(12, 2) row-major in SKELETON order, x / width and y / height (a joint off "
@@ -41,6 +46,10 @@ TABLE = TableSpec(
                doc="(12,) per keypoint, MediaPipe's visibility (a derived keypoint: the "
                    "minimum of its sources)", unit="0-1"),
         Column("swap_repaired", pa.bool_(), doc="tracker swapped identities back in this frame",
+               unit=NO_UNIT),
+        Column("implausible", pa.bool_(),
+               doc="the 3D body cannot be real (a bone changed length, an elbow folded shut, a "
+                   "joint jumped: tasks/pose/plausibility.py); never valid training data",
                unit=NO_UNIT),
         Column("source", pa.string(), choices=SOURCES,
                doc="mediapipe (pose stage) | ground_truth (Synth Show fast mode)", unit=NO_UNIT),
