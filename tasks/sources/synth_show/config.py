@@ -24,6 +24,12 @@ STREAM_STYLE = 2
 STREAM_GESTURE = 3
 STREAM_VOICE = 4
 
+STREAM_SOUND = 6  # the broadcast sound (sounds.py): murmur, music bed, reactions, cross-talk
+
+# The broadcast-sound options and their "off" values.
+SOUND_OFF = {"audience_snr_db": None, "music_snr_db": None, "reactions_per_min": 0.0,
+             "cross_talk": 0.0}
+
 
 @dataclass(frozen=True)
 class SynthShowConfig:
@@ -41,6 +47,16 @@ class SynthShowConfig:
     focal_px: the camera's focal length at this resolution (~600 px: a 55 degree field).
     host_voice / guest_voice: espeak-ng voices (docs/design.md: these two worked through ctypes).
     turn_min_s / turn_max_s: spoken length of one turn (issue: 1-8 s).
+    audience_snr_db: an audience murmuring under the whole episode (a crowd of other espeak-ng
+        voices), this many dB below the speech; None: a silent studio.
+    music_snr_db: a band's music bed under the whole episode, this many dB below the speech;
+        None: no bed.
+    reactions_per_min: audience laughter, applause and band stings (1-4 s, -6..+3 dB of the
+        speech) after turns, per minute on average; the next turn waits for them. 0: none.
+    cross_talk: the share of changes of speaker where the next speaker starts 0.3-0.6 s
+        before the other stops (both heard at once). 0: never.
+    The four sound options are the audio mix only (the truth's `sounds` lists every sound);
+    off, an episode keeps the key it had before they existed.
     crf: H.264 quality (lower = better; 20 keeps MediaPipe's accuracy on the mannequin).
     """
 
@@ -57,6 +73,10 @@ class SynthShowConfig:
     guest_voice: str = "en+f3"
     turn_min_s: float = 1.0
     turn_max_s: float = 8.0
+    audience_snr_db: float | None = None
+    music_snr_db: float | None = None
+    reactions_per_min: float = 0.0
+    cross_talk: float = 0.0
     crf: int = 20
 
     def __post_init__(self) -> None:
@@ -93,6 +113,14 @@ class SynthShowConfig:
                 f"min_duration_s ({self.min_duration_s}) must exceed turn_max_s + 1 "
                 f"({self.turn_max_s + 1}) so that every episode holds at least one full turn"
             )
+        for name in ("audience_snr_db", "music_snr_db"):
+            value = getattr(self, name)
+            if value is not None and not -10.0 <= value <= 60.0:
+                problems.append(f"{name} must be in [-10, 60] dB (or unset), got {value}")
+        if not 0.0 <= self.reactions_per_min <= 12.0:
+            problems.append(f"reactions_per_min must be in [0, 12], got {self.reactions_per_min}")
+        if not 0.0 <= self.cross_talk <= 1.0:
+            problems.append(f"cross_talk must be in [0, 1], got {self.cross_talk}")
         if not 0 <= self.crf <= 51:
             problems.append(f"crf must be in [0, 51], got {self.crf}")
         if problems:
@@ -109,11 +137,19 @@ class SynthShowConfig:
         from tasks.core.caching import code_version
 
         fields = asdict(self)
+        for name, off in SOUND_OFF.items():  # sound options off = the key of before them
+            if fields[name] == off:
+                fields.pop(name)
         fields.pop("n_episodes")
         payload = json.dumps({"fields": fields, "index": index,
                               "version": code_version(GENERATOR_MODULE)},
                              sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+    @property
+    def broadcast_sound(self) -> bool:
+        """Whether any broadcast-sound option is on."""
+        return any(getattr(self, name) != off for name, off in SOUND_OFF.items())
 
     def rng(self, index: int, stream: int) -> np.random.Generator:
         """The independent random stream `stream` of episode `index`."""

@@ -60,10 +60,12 @@ from tasks.sources.synth_show.body import (
 from tasks.sources.synth_show.config import (
     STREAM_DIALOGUE,
     STREAM_GESTURE,
+    STREAM_SOUND,
     STREAM_STYLE,
     STREAM_VOICE,
     SynthShowConfig,
 )
+from tasks.sources.synth_show.sounds import EpisodeSound, Sound
 
 TRACK_IDS = {"host": 0, "guest": 1}
 SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
@@ -103,6 +105,7 @@ class EpisodeTruth:
     personas: dict[str, grammar.Persona]
     scene: SceneStyle
     voices: dict[str, dict[str, object]]
+    sounds: tuple[Sound, ...]  # broadcast sounds in the audio (none unless configured)
     channels: np.ndarray  # (frames, 2, N_CHANNELS) float64 pose channels (render input)
     landmarks_world: np.ndarray  # (frames, 2, 33, 3) float32
     landmarks_image: np.ndarray  # (frames, 2, 33, 2) float32, normalised
@@ -137,10 +140,13 @@ def _normalise(token: str) -> str:
 
 
 def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
-              speak: Callable[[str, str], Utterance], n_frames: int, rng: np.random.Generator):
+              speak: Callable[[str, str], Utterance], n_frames: int, rng: np.random.Generator,
+              sound: EpisodeSound | None = None):
     """Lay turns on the time line, speaking sentences as needed. Returns turns, words, tracks.
 
-    speak(text, role) -> the role's utterance of text, trimmed to its words.
+    speak(text, role) -> the role's utterance of text, trimmed to its words. `sound` (the
+    broadcast-sound options) may lengthen a pause for an audience reaction or make the next
+    speaker start early (cross-talk).
     """
     duration = n_frames / config.fps
     tracks: dict[str, np.ndarray] = {}
@@ -190,7 +196,10 @@ def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
             t += utt.duration_s
         spoken = [w for w in words if w.turn_index == len(turns)]
         turns.append(grammar.Turn(len(turns), plan.speaker, spoken[0].start_s, spoken[-1].end_s))
-        t += float(rng.uniform(*TURN_GAP_S))
+        gap = float(rng.uniform(*TURN_GAP_S))
+        if sound is not None:
+            gap = sound.gap_after(t, t - turns[-1].start_s, gap)
+        t += gap
     if len(turns) < 2:
         raise InputError(
             f"episode of {duration:.1f} s holds fewer than two turns: raise min_duration_s"
@@ -254,11 +263,18 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
         return trim_silence(engine.say(text, str(v["voice"]), int(v["rate_wpm"]),
                                        int(v["pitch"])))
 
-    turns, words, tracks = _assemble(config, plans, speak, n_frames, rng_dialogue)
+    sound = EpisodeSound(config, config.rng(index, STREAM_SOUND)) if config.broadcast_sound \
+        else None
+    turns, words, tracks = _assemble(config, plans, speak, n_frames, rng_dialogue, sound)
     host = voices["host"]
     enrollment = engine.say(dialogue.ENROLLMENT_TEXT, str(host["voice"]), int(host["rate_wpm"]),
                             int(host["pitch"]))
     sr = enrollment.sample_rate
+    audio, sounds = (tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32), ()
+    if sound is not None:
+        audio, sounds = sound.mix(
+            tracks["host"] + tracks["guest"], [(t.start_s, t.end_s) for t in turns], sr,
+            lambda text, voice, rate, pitch: engine.say(text, voice, rate, pitch).samples)
 
     scene = draw_scene(rng_style, config.width, config.height, config.focal_px)
     personas = grammar.draw_personas(rng_gesture)
@@ -278,14 +294,14 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
         show=config.show, video_id=config.video_id(index), index=index,
         config_hash=config.episode_hash(index), fps=config.fps, n_frames=n_frames,
         sample_rate=sr, turns=tuple(turns), words=tuple(words), events=tuple(events),
-        personas=personas, scene=scene, voices=voices,
+        personas=personas, scene=scene, voices=voices, sounds=tuple(sounds),
         channels=np.stack([channels[r] for r in ROLES], axis=1),
         landmarks_world=world_lm.astype(np.float32),
         landmarks_image=image_lm.astype(np.float32),
         keypoints_3d=mediapipe_world_to_paper(kp3).astype(np.float32),
         keypoints_2d=kp2.astype(np.float32),
         visibility=vis.astype(np.float32),
-        audio=(tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32),
+        audio=audio,
         enrollment=enrollment.samples,
     )
 
@@ -335,6 +351,7 @@ def truth_document(truth: EpisodeTruth) -> dict[str, object]:
         "personas": {r: asdict(p) for r, p in truth.personas.items()},
         "scene": asdict(truth.scene),
         "voices": truth.voices,
+        "sounds": [asdict(sound) for sound in truth.sounds],
         "arrays": {name: list(getattr(truth, name).shape) for name in _ARRAYS},
     }
 

@@ -189,3 +189,75 @@ def add_at(audio: np.ndarray, sound: np.ndarray, start_s: float, level_db: float
     if rms > 0:
         audio[first:first + len(piece)] += piece * reference_rms * 10 ** (level_db / 20) / rms
     return audio, (first + len(piece)) / sr
+
+
+# Other people in the audience, for the murmur (espeak-ng voice variants besides the two
+# main voices).
+MURMUR_VOICES = ("en+m1", "en+m2", "en+m4", "en+m7", "en+f1", "en+f2", "en+f4", "en-us+m5")
+REACTION_KINDS = (("laughter", 0.45), ("applause", 0.35), ("music", 0.20))
+
+
+class EpisodeSound:
+    """One episode's broadcast sound (`SynthShowConfig`'s sound options).
+
+    While the turns are laid out, `gap_after` decides, turn by turn, whether the audience
+    reacts (laughter, applause, a band sting: the next turn waits for it) or the next speaker
+    starts early (cross-talk); `mix` then adds the reactions, the music bed and the audience's
+    murmur to the speech and returns the truth of every sound. All draws come from the
+    episode's own sound stream, so the dialogue of an episode does not depend on its sound.
+    """
+
+    def __init__(self, config, rng: np.random.Generator) -> None:
+        self.config, self.rng = config, rng
+        self.reactions: list[tuple[str, float, float, float]] = []  # kind, start, s, dB
+
+    def gap_after(self, end_s: float, turn_s: float, gap_s: float) -> float:
+        """The time from the end of a turn (at `end_s`, `turn_s` long) to the next turn's
+        start: `gap_s`, or room for a reaction, or negative (cross-talk)."""
+        c, rng = self.config, self.rng
+        p_reaction = min(1.0, c.reactions_per_min * (turn_s + gap_s) / 60.0)
+        if c.reactions_per_min > 0 and rng.random() < p_reaction:
+            kinds, weights = zip(*REACTION_KINDS, strict=True)
+            kind = str(rng.choice(kinds, p=weights))
+            start = end_s + float(rng.uniform(0.1, 0.3))
+            seconds = float(rng.uniform(1.0, 4.0))
+            self.reactions.append((kind, start, seconds, float(rng.uniform(-6.0, 3.0))))
+            return start - end_s + seconds + float(rng.uniform(0.2, 0.5))
+        if c.cross_talk > 0 and rng.random() < c.cross_talk:
+            return -float(rng.uniform(0.3, 0.6))
+        return gap_s
+
+    def mix(self, speech: np.ndarray, spans_s: Sequence[tuple[float, float]], sr: int,
+            say) -> tuple[np.ndarray, tuple[Sound, ...]]:
+        """(speech + every sound, float32 within [-1, 1]; the sounds' truth, in time order).
+
+        `say(text, voice, rate_wpm, pitch) -> samples` speaks the murmur's sentences.
+        """
+        from tasks.sources.synth_show import dialogue
+
+        c, rng = self.config, self.rng
+        reference = speech_rms(speech, spans_s, sr)
+        out = speech.astype(np.float64).copy()
+        truth: list[Sound] = []
+        for kind, start, seconds, level in self.reactions:
+            out, end = add_at(out, make_event(kind, seconds, sr, rng), start, level, reference,
+                              sr)
+            truth.append(Sound(kind, round(start, 3), round(end, 3), level))
+        duration = len(out) / sr
+        if c.music_snr_db is not None:
+            out, _ = add_at(out, music(duration, sr, rng), 0.0, -c.music_snr_db, reference, sr)
+            truth.append(Sound("music_bed", 0.0, round(duration, 3), -c.music_snr_db))
+        if c.audience_snr_db is not None:
+            people = []
+            for voice in MURMUR_VOICES:
+                plans = dialogue.plan_turns(3, rng, max_sentences=2)
+                text = " ".join(s for plan in plans for s in plan.sentences)
+                people.append(np.asarray(say(text, voice, int(rng.integers(120, 170)),
+                                             int(rng.integers(30, 70))), dtype=np.float64))
+            out, _ = add_at(out, murmur(people, len(out), rng), 0.0, -c.audience_snr_db,
+                            reference, sr)
+            truth.append(Sound("murmur", 0.0, round(duration, 3), -c.audience_snr_db))
+        peak = float(np.max(np.abs(out))) if len(out) else 0.0
+        if peak > 1.0:
+            out /= peak
+        return out.astype(np.float32), tuple(sorted(truth, key=lambda s: s.start_s))
