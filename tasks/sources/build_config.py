@@ -101,11 +101,16 @@ class BuildConfig:
             table = as_table(getattr(self, name))
             if name in SPLIT_USERS:
                 table.pop("split", None)
+            for key in SET_ELSEWHERE.get(name, ()):
+                table.pop(key, None)
             _write_table(lines, name, table)
         return "\n".join(lines).strip() + "\n"
 
 
 SECTIONS = tuple(f.name for f in dataclasses.fields(BuildConfig))
+# Fields of a section's config that the manifest sets in another table (never written in the
+# section itself): the number of guests is a fact of the show, `[show] guests`.
+SET_ELSEWHERE: dict[str, tuple[str, ...]] = {"segmentation": ("guests",)}
 
 
 def parse_assignments(assignments: Sequence[str]) -> dict[str, Any]:
@@ -202,6 +207,8 @@ def _reference_rows(section: str, cls: type, default: Any, lines: list[str]) -> 
     lines += ["| field | type | default | meaning |", "| --- | --- | --- | --- |"]
     for name, kind in settable_fields(cls).items():
         if section in SPLIT_USERS and name == "split":
+            continue
+        if name in SET_ELSEWHERE.get(section, ()):
             continue
         value = getattr(default, name)
         if dataclasses.is_dataclass(value):

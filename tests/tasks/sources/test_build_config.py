@@ -17,6 +17,7 @@ from tasks.core.config_fields import settable_fields
 from tasks.sources.build_config import (
     RECOMMENDED_LEARNING_RATE,
     SECTIONS,
+    SET_ELSEWHERE,
     BuildConfig,
     parse_assignments,
 )
@@ -153,6 +154,9 @@ def test_every_config_field_is_printed() -> None:
     for section in SECTIONS:
         for name in settable_fields(type(getattr(BuildConfig(), section))):
             if section in ("word_vectors", "samples") and name == "split":
+                continue
+            if name in SET_ELSEWHERE.get(section, ()):  # [show] guests, not [segmentation]
+                assert f"\n{name} = " not in printed.split(f"[{section}]")[1].split("\n[")[0]
                 continue
             assert f"\n{name} = " in printed or f"# {name} = (unset)" in printed \
                 or f"[{section}.{name}]" in printed, (section, name)
