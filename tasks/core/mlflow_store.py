@@ -243,8 +243,10 @@ def log_sample_splits(splits: Mapping[str, Any], show: str, kind: str, method: s
     """
     import mlflow.data
     import pandas as pd
+    from mlflow.data.delta_dataset_source import DeltaDatasetSource
 
-    source = layout.table_uri(settings, "samples")
+    # An explicit source: a bare path string is ambiguous to MLflow's source registry (it warns).
+    source = DeltaDatasetSource(path=layout.table_uri(settings, "samples"))
     for split, samples in splits.items():
         if not len(samples):
             continue

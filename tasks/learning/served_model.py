@@ -42,6 +42,7 @@ from typing import Any
 import mlflow
 import mlflow.pyfunc
 import numpy as np
+import pandas as pd
 import polars as pl
 import torch
 from torch import nn
@@ -464,8 +465,10 @@ class GestureModel(mlflow.pyfunc.PythonModel):
     def load_context(self, context: Any) -> None:
         self.generator = MotionGenerator.load(context.artifacts)
 
-    # No type hints here: MLflow would read them as the input schema (the signature is it).
-    def predict(self, context, model_input, params=None):  # noqa: ANN001, ANN201
+    # `pd.DataFrame` is the one hint MLflow neither turns into a schema (the logged signature
+    # stays the schema) nor warns about at class definition, once in every process.
+    def predict(self, context: Any, model_input: pd.DataFrame,
+                params: dict[str, Any] | None = None) -> list[dict[str, Any]]:
         key_every = int((params or {}).get("key_every", 10))
         return [self.predict_row(model_input, i, key_every) for i in range(len(model_input))]
 

@@ -241,3 +241,15 @@ def test_first_steps_equal_the_full_window_computed_only_that_far(kind):
     if kind == "listening":  # a window without words (listeners react to pauses)
         np.testing.assert_allclose(generator.first_steps([], 2, speaker, mask),
                                    generator.window([], speaker, mask)[:2], rtol=1e-5, atol=1e-6)
+
+
+def test_importing_the_pyfunc_model_warns_nothing_in_a_fresh_process():
+    # MLflow checks a PythonModel's `predict` hints when the class is defined: without a hint it
+    # printed a yellow warning in every worker process (69 times in one demo).
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-W", "always", "-c",
+                           "import tasks.learning.served_model"],
+                          capture_output=True, text=True, timeout=300, check=True)
+    assert "type hints" not in done.stderr, done.stderr

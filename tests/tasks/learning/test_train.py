@@ -184,6 +184,7 @@ def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(setting
               for d in run.inputs.dataset_inputs}
     assert inputs["train"] == "samples/tiny/speaking/vector/train" and set(inputs) == {
         "train", "val", "test"}
+    assert {d.dataset.source_type for d in run.inputs.dataset_inputs} == {"delta_table"}
     data = load_samples(settings, "tiny", "speaking", "vector", "both")
     assert predict_all(model, data["test"]).shape == (16, 7, 360)
 
