@@ -355,7 +355,7 @@ class MotionGenerator:
             else:
                 h = torch.zeros(config.num_layers, b, config.hidden_size)
                 c = torch.zeros_like(h)
-            if self.kind == "listening":
+            if self.kind == LISTENING:
                 steps = np.zeros((b, MAX_STEPS, STEP_DIM), dtype=np.float32)
                 step_mask = np.zeros((b, MAX_STEPS), dtype=bool)
                 for i, r in enumerate(requests):

@@ -131,10 +131,10 @@ def _guard_overlaps(turns: list[Turn], cuts: set[float], guard_s: float) -> list
     out: list[Turn] = []
     for k, turn in enumerate(turns):
         head = tail = 0.0
-        if k > 0 and round(turn.start_s, 6) in cuts and "other" not in (
+        if k > 0 and round(turn.start_s, 6) in cuts and OTHER not in (
                 turn.speaker, turns[k - 1].speaker):
             head = min(guard_s, turn.duration_s / 2)
-        if k + 1 < len(turns) and round(turn.end_s, 6) in cuts and "other" not in (
+        if k + 1 < len(turns) and round(turn.end_s, 6) in cuts and OTHER not in (
                 turn.speaker, turns[k + 1].speaker):
             tail = min(guard_s, turn.duration_s / 2)
         if head:
