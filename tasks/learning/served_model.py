@@ -42,6 +42,7 @@ from typing import Any
 import mlflow
 import mlflow.pyfunc
 import numpy as np
+import pandas as pd
 import polars as pl
 import torch
 from torch import nn
@@ -59,7 +60,7 @@ from storage_schemas.core.skeleton import (
     STEP_DIM,
     WORD_DIM,
 )
-from storage_schemas.core.vocab import GLOBAL, VECTOR
+from storage_schemas.core.vocab import GLOBAL, LISTENING, SPEAKING, VECTOR
 from tasks.gesture.normalize import (
     GlobalStats,
     denormalize_global,
@@ -242,6 +243,17 @@ class GeneratedMotion:
         return vectors_to_coordinates(self.vectors)
 
 
+@dataclass(frozen=True, eq=False)
+class StepRequest:
+    """One live step to compute: step `n_steps` of the window over `words` (<= 7) and, for
+    the listening model, the speaker's (7, 360) steps and (7,) step mask (paper V)."""
+
+    words: tuple[str, ...]
+    n_steps: int
+    speaker_steps: np.ndarray | None = None
+    step_mask: np.ndarray | None = None
+
+
 class MotionGenerator:
     """A listening or speaking network with its vocabulary and card: words -> motion."""
 
@@ -288,7 +300,7 @@ class MotionGenerator:
             else:  # no words: the encoder's zero state (it never advances on padding)
                 h = torch.zeros(config.num_layers, 1, config.hidden_size)
                 c = torch.zeros_like(h)
-            if self.kind == "listening":
+            if self.kind == LISTENING:
                 if speaker_steps is None or step_mask is None:
                     raise InputError("the listening model needs the speaker's steps and mask")
                 n_in = int(np.asarray(step_mask, bool).sum())
@@ -307,13 +319,83 @@ class MotionGenerator:
                 out.append(previous)
             return torch.cat(out).numpy()  # (n_steps, 360)
 
+    def last_steps(self, requests: Sequence[StepRequest]) -> np.ndarray:
+        """(B, 360): for each request, step `n_steps` of its window, all in one network call.
+
+        A live service's steps: many conversations each need the next step of their own
+        window (paper V: one 0.4 s step per word, 7 per window). On a CPU one step costs
+        mostly the fixed overhead of each LSTM-cell call, not its arithmetic, so the requests
+        run as one batch: the masked encoders take each row's own number of words (and
+        speaker steps), the decoder runs the longest request's steps and each row's step is
+        read where it ends. Row i equals ``first_steps(*requests[i])[-1]`` (up to float
+        rounding). Other networks and attention variants run one request at a time.
+        """
+        if not requests:
+            return np.empty((0, STEP_DIM), dtype=np.float32)
+        for r in requests:
+            if not 1 <= r.n_steps <= MAX_STEPS:
+                raise InputError(f"a step request asks for step {r.n_steps} of a window of "
+                                 f"{MAX_STEPS}")
+        network = self.network
+        if type(network) not in (SpeakingModel, ListeningModel) or getattr(
+                network.config, "attention", False):
+            return np.stack([self.first_steps(r.words, r.n_steps, r.speaker_steps,
+                                              r.step_mask)[-1] for r in requests])
+        b = len(requests)
+        vectors = np.zeros((b, MAX_STEPS, WORD_DIM), dtype=np.float32)
+        mask = np.zeros((b, MAX_STEPS), dtype=bool)
+        for i, r in enumerate(requests):
+            vectors[i], mask[i] = self.vocabulary.window(r.words)
+        config = network.config
+        with torch.inference_mode():
+            n_words = int(mask.sum(axis=1).max())
+            if n_words:
+                h, c = network.text_encoder(torch.from_numpy(vectors[:, :n_words]),
+                                            torch.from_numpy(mask[:, :n_words]))
+            else:
+                h = torch.zeros(config.num_layers, b, config.hidden_size)
+                c = torch.zeros_like(h)
+            if self.kind == LISTENING:
+                steps = np.zeros((b, MAX_STEPS, STEP_DIM), dtype=np.float32)
+                step_mask = np.zeros((b, MAX_STEPS), dtype=bool)
+                for i, r in enumerate(requests):
+                    if r.speaker_steps is None or r.step_mask is None:
+                        raise InputError("the listening model needs the speaker's steps and "
+                                         "mask")
+                    steps[i] = np.asarray(r.speaker_steps, np.float32).reshape(MAX_STEPS,
+                                                                               STEP_DIM)
+                    step_mask[i] = np.asarray(r.step_mask, bool)
+                n_in = int(step_mask.sum(axis=1).max())
+                if n_in:
+                    h_k, c_k = network.keypoint_encoder(torch.from_numpy(steps[:, :n_in]),
+                                                        torch.from_numpy(step_mask[:, :n_in]))
+                    h, c = h + h_k, c + c_k  # paper V: element-wise addition
+            # the decoder, longest request first: the rows still running are a prefix
+            wanted = np.array([r.n_steps for r in requests])
+            order = np.argsort(-wanted, kind="stable")
+            ends = wanted[order]
+            index = torch.from_numpy(order)
+            state = (h[:, index], c[:, index])
+            previous = h.new_zeros(b, STEP_DIM)  # the "go" input
+            out = np.empty((b, STEP_DIM), dtype=np.float32)
+            for t in range(int(ends[0])):
+                running = int((ends > t).sum())
+                if running < previous.shape[0]:
+                    previous = previous[:running]
+                    state = (state[0][:, :running], state[1][:, :running])
+                top, state = network.decoder.lstm(previous, state)
+                previous = network.decoder.project(top)  # (running, 360)
+                done = np.flatnonzero(ends[:running] == t + 1)
+                out[order[done]] = previous[done].numpy()
+            return out
+
     def generate(self, word_vectors: np.ndarray, word_mask: np.ndarray,
                  speaker_steps: np.ndarray | None = None,
                  step_mask: np.ndarray | None = None) -> np.ndarray:
         """(7, 360) word vectors + (7,) mask [+ speaker steps and mask] -> (7, 360) steps."""
         w = torch.as_tensor(np.asarray(word_vectors, np.float32).reshape(1, MAX_STEPS, WORD_DIM))
         m = torch.as_tensor(np.asarray(word_mask, bool).reshape(1, MAX_STEPS))
-        if self.kind == "listening":
+        if self.kind == LISTENING:
             if speaker_steps is None or step_mask is None:
                 raise InputError("the listening model needs the speaker's steps and step mask")
             s = torch.as_tensor(np.asarray(speaker_steps, np.float32).reshape(
@@ -326,7 +408,7 @@ class MotionGenerator:
 
     def speak(self, words: Sequence[str]) -> GeneratedMotion:
         """Words -> the speaker's motion, one 0.4 s step per word, 7 words per window (V)."""
-        if self.kind != "speaking":
+        if self.kind != SPEAKING:
             raise ConfigError(f"speaking needs a speaking model, this one is {self.kind}")
         if not words:
             raise InputError("nothing to say: the text holds no words")
@@ -349,7 +431,7 @@ class MotionGenerator:
         one per 0.4 s step from 0; without end times a word lasts until the next one starts, at
         most 0.4 s.
         """
-        if self.kind != "listening":
+        if self.kind != LISTENING:
             raise ConfigError(f"listening needs a listening model, this one is {self.kind}")
         frames = np.asarray(speaker_features, np.float32).reshape(-1, FRAME_DIM)
         if word_starts_s is None:
@@ -464,8 +546,10 @@ class GestureModel(mlflow.pyfunc.PythonModel):
     def load_context(self, context: Any) -> None:
         self.generator = MotionGenerator.load(context.artifacts)
 
-    # No type hints here: MLflow would read them as the input schema (the signature is it).
-    def predict(self, context, model_input, params=None):  # noqa: ANN001, ANN201
+    # `pd.DataFrame` is the one hint MLflow neither turns into a schema (the logged signature
+    # stays the schema) nor warns about at class definition, once in every process.
+    def predict(self, context: Any, model_input: pd.DataFrame,
+                params: dict[str, Any] | None = None) -> list[dict[str, Any]]:
         key_every = int((params or {}).get("key_every", 10))
         return [self.predict_row(model_input, i, key_every) for i in range(len(model_input))]
 
@@ -473,7 +557,7 @@ class GestureModel(mlflow.pyfunc.PythonModel):
         generator = self.generator
         text = _column(model_input, "text", row)
         words = text_words(str(text or ""))
-        if generator.kind == "speaking":
+        if generator.kind == SPEAKING:
             motion = generator.speak(words)
         else:
             keypoints = _column(model_input, "speaker_keypoints", row)
@@ -507,7 +591,7 @@ def input_example(kind: str) -> Any:
     import pandas as pd
 
     row: dict[str, Any] = {"text": EXAMPLE_TEXT}
-    if kind == "listening":
+    if kind == LISTENING:
         from tasks.gesture.normalize import vectors_to_coordinates as to_xyz
 
         rest = np.zeros((N_KEYPOINTS, 3))
@@ -522,7 +606,7 @@ def _signature(kind: str, example_output: list[dict[str, Any]]):
     from mlflow.types.schema import Array, ColSpec, ParamSchema, ParamSpec, Schema
 
     columns = [ColSpec("string", "text")]
-    if kind == "listening":
+    if kind == LISTENING:
         columns += [ColSpec(Array(Array(Array("double"))), "speaker_keypoints"),
                     ColSpec(Array("double"), "word_starts_s", required=False)]
     params = ParamSchema([ParamSpec("key_every", "long", 10)])
@@ -548,14 +632,14 @@ def _requirements() -> list[str]:
 
 def describe(card: ModelCard) -> str:
     """The model version's description (shown in the MLflow UI)."""
-    what = ("the speaker's words -> the speaker's body motion" if card.kind == "speaking" else
+    what = ("the speaker's words -> the speaker's body motion" if card.kind == SPEAKING else
             "the speaker's words and motion -> the listener's body motion")
     return (f"gesturebot {card.kind} model (Hua et al., seq2seq LSTM, paper V): {what}, plus a "
             f"Pepper angleInterpolation timeline. Trained on show {card.show!r}, "
             f"{card.method} normalisation, word model {card.word_model_id or '-'}, samples "
             f"fingerprint {card.dataset_fingerprint[:12] or '-'}. Input: `text`"
             + (", `speaker_keypoints` (T, 12, 3) at 25 fps, optional `word_starts_s`"
-               if card.kind == "listening" else "")
+               if card.kind == LISTENING else "")
             + "; output: `keypoints` (T, 12, 3), `pepper_timeline`, `words`, `fps`.")
 
 
