@@ -214,3 +214,41 @@ def test_a_client_that_does_not_read_loses_stale_steps_then_is_closed_with_a_rea
     asyncio.run(asyncio.wait_for(_run_session(socket, models(), config, None), timeout=30))
     code, reason = socket.closed
     assert code == CLOSE_TRY_LATER and "client too slow" in reason
+
+
+def test_no_request_or_event_reads_a_file_or_reaches_another_session(service):
+    """Paths and other sessions' ids in requests and events are only text: refused or
+    treated as words, never opened; the files' contents never come back."""
+    from websockets.sync.client import connect
+
+    secret = open("/etc/passwd").read().splitlines()[0]  # noqa: SIM115 - a file that exists
+    for path in ("/../../etc/passwd", "/%2e%2e/%2e%2e/etc/passwd", "/static/../etc/passwd",
+                 "/file:///etc/passwd"):
+        try:
+            with urllib.request.urlopen(f"{service.http}{path}", timeout=10) as response:
+                body = response.read().decode(errors="replace")
+        except urllib.error.HTTPError as exc:
+            assert exc.code in (404, 405), path
+            body = exc.read().decode(errors="replace")
+        assert secret not in body, path
+    status, answer = post(f"{service.http}/motion", {"text": "/etc/passwd"})
+    assert status == 200 and [w["word"] for w in answer["words"]] == ["etc", "passwd"]
+    with connect(service.ws) as other, connect(service.ws) as ws:
+        other_id = json.loads(other.recv(timeout=10))["session"]
+        json.loads(ws.recv(timeout=10))
+        replies = []
+        for event in ({"type": "load", "path": "/etc/passwd"},
+                      {"type": "keypoints", "t_s": 0.1, "keypoints": "/etc/passwd"},
+                      {"type": "word", "who": "robot", "word": "/etc/passwd", "start_s": 0.0},
+                      {"type": "word", "who": other_id, "word": "hi", "start_s": 0.0}):
+            ws.send(json.dumps(event))
+            replies += receive_until(ws, lambda m: m["type"] == "error")
+        errors = [m["message"] for m in replies if m["type"] == "error"]
+        assert len(errors) == 4 and "unknown event type" in errors[0]
+        assert "must be 12" in errors[1] and "one word" in errors[2] and "'who'" in errors[3]
+        ws.send(json.dumps({"type": "word", "who": "robot", "word": "hello", "start_s": 0.5,
+                            "session": other_id}))  # naming another session changes nothing
+        mine = receive_until(ws, lambda m: m["type"] == "motion" and m["mode"] == SPEAKING)
+        theirs = receive_until(other, lambda m: m["type"] == "motion" and m["step"] >= 2)
+        assert all(secret not in json.dumps(m) for m in replies + mine)
+        assert all(m["mode"] == LISTENING for m in theirs if m["type"] == "motion")

@@ -12,6 +12,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tasks.core import mlflow_store
@@ -59,9 +60,8 @@ def test_the_readme_names_one_command_and_valid_events():
     assert kinds[0] == "word" and kinds[-1] == "end"
 
 
-@pytest.mark.slow
-def test_talk_to_it_as_the_readme_says(settings, tmp_path):
-    # the champions, as `make demo` leaves them: both models registered, alias `champion`
+def register_champions(settings) -> dict[str, str]:  # noqa: ANN001
+    """The champions as `make demo` leaves them (both models, alias `champion`); the env."""
     write_samples(settings)
     config = TrainConfig(model=model_config(hidden_size=16), max_epochs=2, batch_size=16,
                          progress=False)
@@ -72,21 +72,31 @@ def test_talk_to_it_as_the_readme_says(settings, tmp_path):
                                           trained.model_version)
     env = {**os.environ, "GESTUREBOT_DATA": settings.data_root}
     env.pop("MLFLOW_TRACKING_URI", None)  # the registry under the data root
-    log = tmp_path / "serve.log"
-    # the README's command verbatim, from the repository root; only the port is free here
-    # (tests never bind fixed ports): the service says which one it got
-    command = readme_command() + ["--port", "0"]
+    return env
+
+
+def start(command: list[str], env: dict[str, str], log: Path) -> tuple[subprocess.Popen, str]:
+    """Run `command` from the repository root; wait for uvicorn's address (host:port)."""
     with log.open("wb") as out:
         process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=out,
                                    stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + 180
+    while not (found := re.search(r"Uvicorn running on http://127\.0\.0\.1:(\d+)",
+                                  log.read_text(errors="replace"))):
+        if process.poll() is not None or time.monotonic() > deadline:
+            stop(process)
+            raise AssertionError(log.read_text()[-3000:])
+        time.sleep(0.3)
+    return process, f"127.0.0.1:{found.group(1)}"
+
+
+@pytest.mark.slow
+def test_talk_to_it_as_the_readme_says(settings, tmp_path):
+    env = register_champions(settings)
+    # the README's command verbatim, from the repository root; only the port is free here
+    # (tests never bind fixed ports): the service says which one it got
+    process, base = start(readme_command() + ["--port", "0"], env, tmp_path / "serve.log")
     try:
-        deadline = time.monotonic() + 180
-        while not (found := re.search(r"Uvicorn running on http://127\.0\.0\.1:(\d+)",
-                                      log.read_text(errors="replace"))):
-            assert process.poll() is None, log.read_text()[-3000:]
-            assert time.monotonic() < deadline, log.read_text()[-3000:]
-            time.sleep(0.3)
-        base = f"127.0.0.1:{found.group(1)}"
         with urllib.request.urlopen(f"http://{base}/health", timeout=10) as response:
             health = json.loads(response.read())
         assert health["models"] == {"speaking": "gesturebot-speaking v1",
@@ -125,3 +135,83 @@ def test_talk_to_it_as_the_readme_says(settings, tmp_path):
             assert ws.close_code == 1000 and ws.close_reason == "conversation ended"
     finally:
         stop(process)
+
+
+QI_STUB = """
+import json, os, time
+
+class _Post:
+    def angleInterpolation(self, names, angles, times, absolute):
+        with open(os.environ["QI_STUB_LOG"], "a") as out:
+            out.write(json.dumps({"at": time.monotonic(), "names": names, "angles": angles,
+                                  "times": times, "absolute": absolute}) + "\\n")
+
+class _Motion:
+    post = _Post()
+    def wakeUp(self):
+        pass
+
+class Session:
+    def connect(self, url):
+        if not url.startswith("tcp://"):
+            raise RuntimeError("not a NAOqi address")
+    def service(self, name):
+        assert name == "ALMotion"
+        return _Motion()
+"""
+
+
+@pytest.mark.slow
+def test_serve_with_robot_streams_every_key_ahead_within_limits_to_the_simulated_pepper(
+        settings, tmp_path):
+    """`gesturebot serve --robot tcp://...`: the NAOqi client posts each step's keys (a stand-in
+    `qi` module records them); replayed on the simulated Pepper (URDF limits and velocities),
+    every key arrived before its time, inside the limits, never too fast, turn changes too."""
+    from websockets.sync.client import connect
+
+    from tasks.pepper import JOINT_NAMES
+    from tasks.serve.robot import SimulatedPepper
+    from tasks.serve.session import Step
+
+    env = register_champions(settings)
+    (tmp_path / "stub").mkdir()
+    (tmp_path / "stub" / "qi.py").write_text(QI_STUB)
+    calls = tmp_path / "qi.jsonl"
+    paths = [str(tmp_path / "stub"), *filter(None, [env.get("PYTHONPATH")])]
+    env |= {"PYTHONPATH": os.pathsep.join(paths), "QI_STUB_LOG": str(calls)}
+    process, base = start(readme_command() + ["--port", "0", "--robot", "tcp://127.0.0.1:9559"],
+                          env, tmp_path / "serve.log")
+    try:
+        with connect(f"ws://{base}/session") as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] == "ready"
+            opened = time.monotonic()
+            script = [("human", "so", 0.2), ("human", "tell", 0.6), ("robot", "hello", 1.2),
+                      ("robot", "big", 1.6), ("robot", "show", 2.0), ("human", "wow", 2.6)]
+            for who, word, start_s in script:
+                while time.monotonic() - opened < start_s - 0.3:
+                    time.sleep(0.02)
+                ws.send(json.dumps({"type": "word", "who": who, "word": word,
+                                    "start_s": start_s}))
+            while time.monotonic() - opened < 3.4:
+                time.sleep(0.05)
+            ws.send(json.dumps({"type": "end"}))
+            with pytest.raises(Exception):  # noqa: B017 - the server closes the socket
+                while True:
+                    ws.recv(timeout=10)
+    finally:
+        stop(process)
+    posted = [json.loads(line) for line in calls.read_text().splitlines()]
+    assert len(posted) >= 8, posted  # one post per 0.4 s step
+    robot = SimulatedPepper()
+    origin = posted[0]["at"]
+    for i, call in enumerate(posted):
+        assert call["names"] == list(JOINT_NAMES) and call["absolute"] is True
+        ahead = np.asarray(call["times"])  # (J, K) seconds from the post
+        angles = np.asarray(call["angles"]).T  # (K, J)
+        now = call["at"] - origin
+        robot.play(Step(i, now, "?", np.zeros((10, 12, 3)), now + ahead[0], angles, (), 0.0),
+                   now)
+    assert robot.problems == []
+    assert (robot.lead_s > 0).all()
+    # the keys keep the session's 0.4 s grid on the robot's clock (none skipped or doubled)
+    np.testing.assert_allclose(np.diff(robot.times), 0.4, atol=0.05)
