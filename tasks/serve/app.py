@@ -228,7 +228,7 @@ async def _run_session(websocket: WebSocket, models: Models, config: ServiceConf
                 close(CLOSE_NORMAL, "conversation ended")
                 return
             if conversation.urgent:  # a robot turn's first word: motion now, not next tick
-                engine.wake()
+                engine.wake(urgent=True)
         closing.set()
 
     async def send() -> None:

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from tasks.serve.session import SPEAKING, Session, Step, StepPlan
+from tasks.serve.session import SPEAKING, STEP_S, Session, Step, StepPlan
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +68,7 @@ class StepEngine:
         self._wake: asyncio.Event | None = None
         self._task: asyncio.Task[None] | None = None
         self._waiters: list[asyncio.Future[None]] = []
+        self._urgent_wake = self._full_wake = False
         self.batch_ms: deque[float] = deque(maxlen=history)  # wall time of recent batches
         self.batch_sizes: deque[int] = deque(maxlen=history)
         self.steps = 0
@@ -90,8 +91,14 @@ class StepEngine:
     def sessions(self) -> int:
         return len(self._entries)
 
-    def wake(self) -> None:
-        """Make the due steps now instead of at the next tick (a robot turn has started)."""
+    def wake(self, urgent: bool = False) -> None:
+        """Make the due steps now instead of at the next tick. `urgent`: a robot turn has
+        started; unless a full tick is also asked for, that tick makes only the steps of the
+        sessions whose turn starts (first motion does not wait for everyone's batch)."""
+        if urgent:
+            self._urgent_wake = True
+        else:
+            self._full_wake = True
         if self._wake is not None:
             self._wake.set()
 
@@ -132,12 +139,17 @@ class StepEngine:
         assert self._wake is not None
         loop = asyncio.get_running_loop()
         while True:
-            with contextlib.suppress(TimeoutError):
+            timed_out = False
+            try:
                 await asyncio.wait_for(self._wake.wait(), self.tick_s)
+            except TimeoutError:
+                timed_out = True
             self._wake.clear()
+            urgent_only = self._urgent_wake and not self._full_wake and not timed_out
+            self._urgent_wake = self._full_wake = False
             waiters, self._waiters = self._waiters, []
             try:
-                work = self._plan()
+                work = self._plan(urgent_only)
                 if work:
                     results = await loop.run_in_executor(self._executor, self._compute, work)
                     for key, entry, steps in results:
@@ -152,11 +164,13 @@ class StepEngine:
                     if not waiter.done():
                         waiter.set_result(None)
 
-    def _plan(self) -> Work:
+    def _plan(self, urgent_only: bool = False) -> Work:
         """Each session's due steps, at most `max_batch_steps` in all: sessions left out
         (taken in turn, so none waits twice) are planned at once in the next tick."""
         work: Work = []
         entries = list(self._entries.items())
+        if urgent_only:
+            entries = [(k, e) for k, e in entries if e.session.urgent]
         if not entries:
             return work
         first = self._turn % len(entries)
@@ -167,7 +181,8 @@ class StepEngine:
                 self.wake()
                 break
             try:
-                plans = entry.session.plan(entry.clock(), ahead_s=self.tick_s, skip_late=True)
+                plans = entry.session.plan(entry.clock(), ahead_s=min(self.tick_s, STEP_S),
+                                           skip_late=True)
             except Exception as exc:  # noqa: BLE001 - one session's failure is its own
                 self._fail(key, entry, exc)
                 continue

@@ -118,3 +118,33 @@ def test_a_session_that_fell_behind_skips_the_steps_whose_playback_is_over():
     assert plans[0].mode != SPEAKING and plans[0].restart  # the model restarts there
     assert plans[1].mode == SPEAKING and plans[1].words == ("you",)  # "hello" was skipped
     assert session().plan(3.0) and session().plan(3.0)[0].index == 0  # default: every step
+
+
+def test_a_robot_turn_that_starts_is_made_at_once_without_the_others_batch():
+    async def run() -> tuple[list, list, list, list]:
+        engine = StepEngine(tick_s=30.0)  # no timer tick during the test
+        a, b = session(), session()
+        clock_b = {"now": 0.0}
+        got_a: list = []
+        got_b: list = []
+        engine.add(a, lambda: 0.0, got_a.extend, lambda exc: pytest.fail(str(exc)))
+        engine.add(b, lambda: clock_b["now"], got_b.extend, lambda exc: pytest.fail(str(exc)))
+        await engine.settle()  # steps 0-2 of both (one step of lead, planned 0.4 s ahead)
+        before = (len(got_a), len(got_b))
+        clock_b["now"] = 0.8  # b's steps 3 and 4 are due too
+        a.accept(word("robot", "hello", 0.5), 0.0)
+        assert a.urgent
+        engine.wake(urgent=True)
+        for _ in range(500):
+            if len(got_a) > before[0]:
+                break
+            await asyncio.sleep(0.01)
+        after_urgent = (list(got_a[before[0]:]), list(got_b[before[1]:]))
+        await engine.settle()  # a full tick: b's steps now
+        engine.close()
+        return *after_urgent, got_a, got_b
+
+    urgent_a, urgent_b, got_a, got_b = asyncio.run(run())
+    assert [(s.index, s.mode, s.words) for s in urgent_a] == [(3, SPEAKING, ("hello",))]
+    assert urgent_b == []  # the other session waited for the full tick
+    assert [s.index for s in got_b] == [0, 1, 2, 3, 4]
