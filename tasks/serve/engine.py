@@ -24,7 +24,6 @@ reason; the others go on.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import logging
 import time
