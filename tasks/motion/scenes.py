@@ -23,6 +23,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS
+from storage_schemas.core.vocab import GLOBAL, LISTENING, SPEAKING, VECTOR
 from tasks.learning.served_model import frames_to_vectors, global_stats, text_words
 from tasks.motion.avatar import Word
 from tasks.motion.champion import RegisteredModel, load_registered_model
@@ -41,7 +42,7 @@ def _clip_words(settings: Settings, clip_id: str, start_s: float, end_s: float
 
 
 def sample_scene(settings: Settings, sample_id: str, model: RegisteredModel | None = None,
-                 method: str = "vector") -> Scene:
+                 method: str = VECTOR) -> Scene:
     """A `samples` row: ground truth, and the model's prediction from the row's own inputs."""
     method = model.method if model else method
     rows = io.scan("samples", settings).filter(
@@ -54,23 +55,59 @@ def sample_scene(settings: Settings, sample_id: str, model: RegisteredModel | No
                          "; list them with `gesturebot query \"select sample_id, kind from "
                          "samples\"`")
     row = rows.row(0, named=True)
-    stats = global_stats(settings, row["show"]) if method == "global" else None
+    stats = global_stats(settings, row["show"]) if method == GLOBAL else None
     mask = np.asarray(row["step_mask"], bool)
     motions = []
-    if row["kind"] == "listening":
+    if row["kind"] == LISTENING:
         motions.append(Motion(f"speaker ({row['speaker_role']})",
                               steps_to_vectors(row["input_steps"], mask, method, stats)))
     truth = steps_to_vectors(row["target_steps"], mask, method, stats)
     motions.append(Motion(f"ground truth ({row['target_role']})", truth))
     if model is not None:
-        listening = row["kind"] == "listening"
-        steps = model.generator.generate(row["word_vectors"], row["word_mask"],
-                                         row["input_steps"] if listening else None,
-                                         row["step_mask"] if listening else None)
-        predicted = steps_to_vectors(steps, mask, method, stats)[: truth.shape[0]]
+        listening = row["kind"] == LISTENING
+        if listening:
+            require_training_statistics(settings, model, row["show"])
+        steps = _predict_sample(model, row)
+        predicted = steps_to_vectors(steps, mask, method,
+                                     model.generator.card.stats or stats)[: truth.shape[0]]
         motions.append(Motion(f"prediction ({model.label})", predicted, drives_robot=True))
     words = _clip_words(settings, row["clip_id"], row["start_s"], row["end_s"])
     return Scene(name=sample_id, motions=tuple(motions), words=words)
+
+
+def _predict_sample(model: RegisteredModel, row: dict) -> np.ndarray:
+    """The model's (7, 360) steps from a samples row's own inputs, in the model's lineage.
+
+    The row's word vectors are used as they are when the word model that embedded them is the
+    one the model was trained with; otherwise the row's words are embedded again with the
+    model's own vocabulary (the word vectors it was trained with travel with it), never fed
+    through another word model's space.
+    """
+    card = model.generator.card
+    listening = row["kind"] == LISTENING
+    if card.word_model_id and row["word_model_id"] != card.word_model_id:
+        words = [w for w, real in zip(row["words"], row["word_mask"], strict=False) if real]
+        return model.generator.window(words, row["input_steps"] if listening else None,
+                                      row["step_mask"] if listening else None)
+    return model.generator.generate(row["word_vectors"], row["word_mask"],
+                                    row["input_steps"] if listening else None,
+                                    row["step_mask"] if listening else None)
+
+
+def require_training_statistics(settings: Settings, model: RegisteredModel, show: str) -> None:
+    """Refuse (InputError) to feed a global-method model motion normalised with statistics
+    other than those it was trained with (its card's), or when the show has none any more."""
+    card = model.generator.card
+    if card.method != GLOBAL or card.stats is None:
+        return
+    now = global_stats(settings, show)
+    if now is None:
+        raise InputError(f"{model.label}: show {show} has no normalisation statistics any more "
+                         "(table normalization_stats); rebuild the show (`gesturebot build`)")
+    if not (np.allclose(now.k_min, card.stats.k_min) and np.allclose(now.k_max, card.stats.k_max)):
+        raise InputError(f"{model.label}: show {show}'s poses are now normalised with other "
+                         "global statistics than the model was trained with; retrain it on "
+                         "the current data (`gesturebot retrain`) or use a vector-method model")
 
 
 def _clip_poses(settings: Settings, clip_id: str, method: str) -> pl.DataFrame:
@@ -95,10 +132,10 @@ def _features(person: pl.DataFrame) -> np.ndarray:
     return np.asarray(person.get_column("features").to_list(), dtype=np.float64)  # (T, 36)
 
 
-def clip_scene(settings: Settings, clip_id: str, method: str = "vector") -> Scene:
+def clip_scene(settings: Settings, clip_id: str, method: str = VECTOR) -> Scene:
     """A clip's speaker and listener as the pose stage saw them (ground truth)."""
     rows = _clip_poses(settings, clip_id, method)
-    stats = global_stats(settings, rows["show"][0]) if method == "global" else None
+    stats = global_stats(settings, rows["show"][0]) if method == GLOBAL else None
     motions = []
     for speaking, label in ((True, "speaker"), (False, "listener")):
         person = _person(rows, speaking)
@@ -115,10 +152,11 @@ def listen_scene(settings: Settings, clip_id: str, model: RegisteredModel) -> Sc
 
     The listener's ground truth, when the clip has one, is shown beside the prediction.
     """
-    if model.kind != "listening":
+    if model.kind != LISTENING:
         raise ConfigError(f"--listen-to needs a listening model, got {model.name}")
     generator = model.generator
     rows = _clip_poses(settings, clip_id, model.method)
+    require_training_statistics(settings, model, str(rows["show"][0]))
     speaker = _person(rows, True)
     frames = _features(speaker)
     start_s = float(speaker["time_s"][0])
@@ -136,7 +174,7 @@ def listen_scene(settings: Settings, clip_id: str, model: RegisteredModel) -> Sc
 
 def text_scene(text: str, model: RegisteredModel) -> Scene:
     """A sentence through the speaking model, 7 words per window, one 0.4 s step per word."""
-    if model.kind != "speaking":
+    if model.kind != SPEAKING:
         raise ConfigError(f"--text needs a speaking model, got {model.name}")
     words = text_words(text)
     if not words:
@@ -159,7 +197,7 @@ def sample_kind(settings: Settings, sample_id: str, method: str) -> str:
 
 def build_scene(settings: Settings, *, text: str | None = None, listen_to: str | None = None,
                 sample: str | None = None, clip: str | None = None, model: str = "champion",
-                method: str = "vector") -> Scene:
+                method: str = VECTOR) -> Scene:
     """The scene one of the CLI's sources asks for (exactly one of text/listen_to/sample/clip).
 
     `model` is a registry alias or version of the kind the source needs, or "none" (sample and

@@ -184,6 +184,7 @@ def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(setting
               for d in run.inputs.dataset_inputs}
     assert inputs["train"] == "samples/tiny/speaking/vector/train" and set(inputs) == {
         "train", "val", "test"}
+    assert {d.dataset.source_type for d in run.inputs.dataset_inputs} == {"delta_table"}
     data = load_samples(settings, "tiny", "speaking", "vector", "both")
     assert predict_all(model, data["test"]).shape == (16, 7, 360)
 
@@ -210,8 +211,6 @@ KILL_CONFIG = TrainConfig(model=model_config(hidden_size=16), max_epochs=120, pa
 
 
 @pytest.mark.slow
-@pytest.mark.skip(reason="quarantined: on the merged tree the resumed run is not found in MLflow "
-                         "('Run with id=... not found'); resume-in-the-same-run to be fixed")
 def test_a_killed_training_resumes_from_its_last_epoch_in_the_same_run(settings):
     write_samples(settings, kinds=("speaking",), per_video=4)
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
