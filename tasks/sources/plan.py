@@ -18,20 +18,27 @@ from prefect.cache_policies import NO_CACHE
 
 from storage_schemas.core.errors import ConfigError
 from tasks.core.retries import transient_only
+from tasks.learning.train import TrainConfig
+from tasks.sources.build_config import RECOMMENDED_TRAIN
 from tasks.sources.download import synth_source
 from tasks.sources.listing import unique_sources
-from tasks.sources.manifest import ShowManifest, Source, enrollment_input
+from tasks.sources.manifest import (
+    ShowManifest,
+    Source,
+    check_enrollment_video,
+    enrollment_input,
+    synth_options,
+)
 from tasks.sources.synth_show import EpisodeFiles, SynthShowConfig
+from tasks.sources.video_rows import VideoRecord
+
 
 # The manifest's `synth = { episodes = 4, seed = 0, ... }` options are SynthShowConfig fields;
 # `episodes` is the manifest's friendlier name for n_episodes.
-_SYNTH_ALIASES = {"episodes": "n_episodes"}
-
-
 def synth_config(show: str, options: Mapping[str, Any]) -> SynthShowConfig:
     """The SynthShowConfig a manifest's `synth` source asks for."""
     known = {f.name for f in fields(SynthShowConfig)} - {"show"}
-    named = {_SYNTH_ALIASES.get(k, k): v for k, v in options.items()}
+    named = synth_options(dict(options))
     unknown = sorted(set(named) - known)
     if unknown:
         raise ConfigError(f"show {show}: unknown synth options {unknown}; use episodes, "
@@ -59,6 +66,47 @@ def load_manifest(path: str, overrides: Sequence[str] = ()) -> ShowManifest:
     return ShowManifest.load(path, overrides=tuple(overrides))
 
 
+@dataclass(frozen=True)
+class TrainingSettings:
+    """Which show a training run is for and with what settings (`[train]` of its manifest)."""
+
+    show: str
+    config: TrainConfig
+
+
+@task(name="training_settings", retry_condition_fn=transient_only, retries=1,
+      retry_delay_seconds=[2], cache_policy=NO_CACHE)
+def training_settings(show: str | None, manifest: str | None, overrides: Sequence[str] = (),
+                      default: TrainConfig = RECOMMENDED_TRAIN) -> TrainingSettings:
+    """Stage: the show and training settings of a `train` / `evaluate` run.
+
+    With a manifest: its show and its `[train]` section (the README's recommended settings
+    where it says nothing), with `--set train.field=value` overrides, exactly as `retrain`
+    and the build read them. Without one: `show` and `default`.
+    """
+    if manifest is None:
+        if overrides:
+            raise ConfigError(f"--set {list(overrides)}: overrides apply to a manifest's "
+                              "settings; give the show's manifest too (--manifest)")
+        if not show:
+            raise ConfigError("give the show to train: its name (the `show` partition of the "
+                              "tables) or its manifest (--manifest infra/shows/<show>.toml)")
+        return TrainingSettings(show, default)
+    # Training reads only the settings: the show's media and host sample need not be here.
+    loaded = ShowManifest.load(manifest, check_files=False, overrides=tuple(overrides))
+    if show and show != loaded.name:
+        raise ConfigError(f"show {show!r} does not match manifest {manifest} (show "
+                          f"{loaded.name!r}); give one of the two")
+    return TrainingSettings(loaded.name, loaded.config.train)
+
+
+@task(name="check_enrollment", cache_policy=NO_CACHE)
+def check_enrollment(manifest: ShowManifest, listed: Sequence[Source]) -> None:
+    """Stage: once channels and playlists are listed, a `video` host enrollment must name one
+    of the show's videos (a ConfigError naming the manifest's [host_enrollment] otherwise)."""
+    check_enrollment_video(manifest.enrollment, listed, f"{manifest.path} [host_enrollment]")
+
+
 @task(name="synth_configs", cache_policy=NO_CACHE)
 def synth_configs(manifest: ShowManifest) -> list[SynthShowConfig]:
     """Stage: the Synth Show configs of the manifest's `synth` sources."""
@@ -78,20 +126,19 @@ def merge_sources(listed: Sequence[Source], episodes: Sequence[EpisodeFiles]) ->
 
 
 @task(name="plan_videos", cache_policy=NO_CACHE)
-def plan_videos(manifest: ShowManifest, rows: Sequence[Mapping[str, Any]],
+def plan_videos(manifest: ShowManifest, records: Sequence[VideoRecord],
                 episodes: Sequence[EpisodeFiles]) -> list[VideoInput]:
     """Stage: the downloaded videos (status ok) with the inputs of their per-video stages.
 
     A Synth Show episode brings its own host sample; other shows name one in the manifest.
     """
     generated = {e.video_id: e for e in episodes}
-    ok = [dict(r) for r in rows if r["status"] == "ok"]
+    ok = [r for r in records if r.ok]
     planned = []
-    for row in ok:
-        episode = generated.get(row["video_id"])
+    for record in ok:
+        episode = generated.get(record.video_id)
         path, span = enrollment_input(manifest, ok, generated=str(Path(episode.enrollment))
                                       if episode else None)
-        planned.append(VideoInput(row["video_id"], str(row["media_path"]),
-                                  row.get("captions_path"), row.get("captions_format"),
-                                  path, span))
+        planned.append(VideoInput(record.video_id, str(record.media_path),
+                                  record.captions_path, record.captions_format, path, span))
     return planned

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from storage_schemas.core.vocab import OTHER
 from tasks.audio.speakers.config import SegmentationConfig
 from tasks.audio.speakers.speech import quietest_point
 
@@ -71,7 +72,7 @@ def turns_from_frames(times: np.ndarray, names: np.ndarray, agreement: np.ndarra
     turns = []
     for k, (first, last) in enumerate(runs):
         name = str(names[first])
-        if name == "other":
+        if name == OTHER:
             confidence = 0.0
         else:
             confidence = float(np.clip(agreement[first:last + 1].mean(), 0.0, 1.0))
@@ -130,10 +131,10 @@ def _guard_overlaps(turns: list[Turn], cuts: set[float], guard_s: float) -> list
     out: list[Turn] = []
     for k, turn in enumerate(turns):
         head = tail = 0.0
-        if k > 0 and round(turn.start_s, 6) in cuts and "other" not in (
+        if k > 0 and round(turn.start_s, 6) in cuts and OTHER not in (
                 turn.speaker, turns[k - 1].speaker):
             head = min(guard_s, turn.duration_s / 2)
-        if k + 1 < len(turns) and round(turn.end_s, 6) in cuts and "other" not in (
+        if k + 1 < len(turns) and round(turn.end_s, 6) in cuts and OTHER not in (
                 turn.speaker, turns[k + 1].speaker):
             tail = min(guard_s, turn.duration_s / 2)
         if head:

@@ -30,20 +30,21 @@ import json
 import zipfile
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
-from storage_schemas.core.vocab import ROLES
+from storage_schemas.core.vocab import GUEST, HOST, ROLES
 from tasks.audio.speech import (
     Utterance,
     fresh_process_context,
     speaker,
     trim_silence,
 )
+from tasks.core.processes import owned_pool
 from tasks.gesture.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
@@ -67,7 +68,7 @@ from tasks.sources.synth_show.config import (
 )
 from tasks.sources.synth_show.sounds import EpisodeSound, Sound
 
-TRACK_IDS = {"host": 0, "guest": 1}
+TRACK_IDS = {HOST: 0, GUEST: 1}
 SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
 TURN_GAP_S = (0.25, 0.9)  # silence between turns
 LEAD_S = (0.3, 0.6)  # silence before the first turn
@@ -128,9 +129,9 @@ def _voices(rng: np.random.Generator, config: SynthShowConfig) -> dict[str, dict
     # makes one 10-frame step ~ one word; at 150-185 wpm it was 0.29 s and the 7-word cap
     # dropped words in half of all windows.
     return {
-        "host": {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
+        HOST: {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
                  "pitch": int(rng.integers(38, 56))},
-        "guest": {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
+        GUEST: {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
                   "pitch": int(rng.integers(48, 66))},
     }
 
@@ -241,7 +242,7 @@ def generate_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     the same sequence of calls in a fresh process is identical run after run. The same seed
     must give the same episode, so every episode speaks its script in a process of its own.
     """
-    with ProcessPoolExecutor(1, mp_context=fresh_process_context()) as pool:
+    with owned_pool(1, fresh_process_context()) as pool:
         return pool.submit(build_truth, config, index).result()
 
 
@@ -316,8 +317,7 @@ def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = Non
     todo = list(range(config.n_episodes) if indices is None else indices)
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
-    with ProcessPoolExecutor(workers, mp_context=fresh_process_context(),
-                             max_tasks_per_child=1) as pool:
+    with owned_pool(workers, fresh_process_context(), max_tasks_per_child=1) as pool:
         # A window of 2 episodes per worker in flight: hundreds of episodes never pile up in
         # memory (each holds its audio) while the caller writes them out.
         pending: deque[Future[EpisodeTruth]] = deque()
