@@ -164,9 +164,21 @@ def prefect_api() -> Iterator[str]:
     process, url = start_api()
     try:
         with temporary_settings({PREFECT_API_URL: url}):
-            yield url
+            try:
+                yield url
+            finally:
+                _send_queued_logs()
     finally:
         stop_api(process)
+
+
+def _send_queued_logs(timeout_s: float = 10.0) -> None:
+    """Send the run logs still queued for the API before the API stops: otherwise Prefect's
+    log worker posts them to a stopped server and prints '--- Error logging to API ---'."""
+    from prefect.logging.handlers import APILogWorker
+
+    with suppress(Exception):  # the run is over: a log line that cannot be sent is no error
+        APILogWorker.drain_all(timeout=timeout_s)
 
 
 # --------------------------------------------------------------------------------------------

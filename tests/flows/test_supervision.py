@@ -78,3 +78,37 @@ def test_prefects_own_startup_setting_is_honoured_where_longer() -> None:
     assert supervision.startup_timeout_s() == supervision.STARTUP_TIMEOUT_S
     with temporary_settings({PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS: 900}):
         assert supervision.startup_timeout_s() == 900
+
+
+_LOGGING_FLOW = """
+from prefect import flow, get_run_logger
+
+from flows.supervision import prefect_api
+
+
+@flow
+def chatty() -> None:
+    for i in range(300):
+        get_run_logger().info("line %d", i)
+
+
+with prefect_api():
+    chatty()
+print("done")
+"""
+
+
+@pytest.mark.slow
+def test_the_run_logs_are_sent_before_the_temporary_api_stops(tmp_path: Path) -> None:
+    # The demo ended with '--- Error logging to API ---': Prefect's log worker still held the
+    # last lines when the CLI stopped its temporary API.
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PREFECT_LOGGING_LEVEL="INFO")
+    done = subprocess.run([sys.executable, "-c", _LOGGING_FLOW], cwd=Path(__file__).parents[2],
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stderr[-2000:]
+    assert "Error logging to API" not in done.stderr, done.stderr[-2000:]
