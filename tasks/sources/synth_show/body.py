@@ -108,9 +108,31 @@ class SceneStyle:
     wall: tuple[float, float, float]
     accent: tuple[float, float, float]
     chair: tuple[float, float, float]
+    # who of host and guest this camera's room holds (a split screen's panel: one of them)
+    roles: tuple[str, ...] = ("host", "guest")
+    # a walk-on third person in the studio (drawn in the frames the episode says), or None
+    third: PersonStyle | None = None
 
     def person(self, role: str) -> PersonStyle:
+        if role == "third":
+            if self.third is None:
+                raise ValueError("this scene has no third person")
+            return self.third
         return self.host if role == "host" else self.guest
+
+
+def draw_third_person(rng: np.random.Generator, scene: SceneStyle) -> PersonStyle:
+    """A walk-on guest seated between and behind the two (as big as them: not background)."""
+    depth = 0.5 * (scene.host.position[2] + scene.guest.position[2]) + rng.uniform(0.5, 0.7)
+    pick = rng.permutation(len(SHIRTS))
+    return PersonStyle(
+        role="third", position=(rng.uniform(-0.05, 0.05), rng.uniform(-0.03, 0.03), depth),
+        yaw=float(np.radians(rng.uniform(-5, 5))), scale=float(rng.uniform(0.95, 1.05)),
+        skin=_colour(rng, SKIN_TONES[int(rng.integers(len(SKIN_TONES)))], 0.04),
+        shirt=_colour(rng, SHIRTS[int(pick[0])], 0.06),
+        trousers=_colour(rng, (0.18, 0.18, 0.22), 0.05),
+        hair=_colour(rng, HAIR[int(rng.integers(len(HAIR)))], 0.04),
+    )
 
 
 def _colour(rng: np.random.Generator, base: tuple[float, float, float], spread: float):

@@ -23,6 +23,7 @@ STREAM_DIALOGUE = 1
 STREAM_STYLE = 2
 STREAM_GESTURE = 3
 STREAM_VOICE = 4
+STREAM_CAMERA = 5
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,12 @@ class SynthShowConfig:
     host_voice / guest_voice: espeak-ng voices (docs/design.md: these two worked through ctypes).
     turn_min_s / turn_max_s: spoken length of one turn (issue: 1-8 s).
     crf: H.264 quality (lower = better; 20 keeps MediaPipe's accuracy on the mannequin).
+    camera_cuts: the studio camera cuts between the two-shot and close-ups of the speaker
+        (shots of 2-6 s; cameras.py); the truth has each frame's view and the cuts.
+    split_screen: every frame is a remote interview: the host's camera in the left half, the
+        guest's in the right half (each in a room of their own).
+    third_person: a walk-on guest, as big as the two, takes a seat between and behind them at
+        the start of a turn in the episode's second half and stays (truth: third_present).
     """
 
     show: str = "synth"  # infra/shows/synth.toml names the demo show "synth"
@@ -58,6 +65,9 @@ class SynthShowConfig:
     turn_min_s: float = 1.0
     turn_max_s: float = 8.0
     crf: int = 20
+    camera_cuts: bool = False
+    split_screen: bool = False
+    third_person: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -93,6 +103,9 @@ class SynthShowConfig:
                 f"min_duration_s ({self.min_duration_s}) must exceed turn_max_s + 1 "
                 f"({self.turn_max_s + 1}) so that every episode holds at least one full turn"
             )
+        if self.split_screen and (self.camera_cuts or self.third_person):
+            problems.append("split_screen shows each person in their own room: it cannot be "
+                            "combined with camera_cuts or third_person (use separate shows)")
         if not 0 <= self.crf <= 51:
             problems.append(f"crf must be in [0, 51], got {self.crf}")
         if problems:
@@ -110,6 +123,9 @@ class SynthShowConfig:
 
         fields = asdict(self)
         fields.pop("n_episodes")
+        for name in ("camera_cuts", "split_screen", "third_person"):  # filming options: off =
+            if not fields[name]:  # the key episodes had before these options existed
+                fields.pop(name)
         payload = json.dumps({"fields": fields, "index": index,
                               "version": code_version(GENERATOR_MODULE)},
                              sort_keys=True)

@@ -86,9 +86,19 @@ class EpisodeFiles:
             p.exists() for p in self.data_files)
 
 
-def _render_chunk(truth_scene, channels: np.ndarray) -> np.ndarray:
-    frames, _ = render_frames(truth_scene, channels)
+def _render_chunk(truth_scene, channels: np.ndarray, schedule: np.ndarray | None = None,
+                  panels: tuple | None = None, third: np.ndarray | None = None) -> np.ndarray:
+    frames, _ = render_frames(truth_scene, channels, schedule, panels, third)
     return frames
+
+
+def _chunk_args(truth: EpisodeTruth, s: int) -> tuple:
+    """What `_render_chunk` needs for frames [s, s + CHUNK_FRAMES) of the episode."""
+    part = slice(s, s + CHUNK_FRAMES)
+    views = truth.views
+    third = None if truth.third_channels is None else truth.third_channels[part]
+    return (truth.scene, truth.channels[part], None if views is None else views.schedule[part],
+            None if views is None else views.panels, third)
 
 
 def _rendered(truth: EpisodeTruth, pool: ProcessPoolExecutor | None, workers: int
@@ -97,21 +107,19 @@ def _rendered(truth: EpisodeTruth, pool: ProcessPoolExecutor | None, workers: in
     starts = range(0, truth.n_frames, CHUNK_FRAMES)
     if pool is None:
         for s in starts:
-            yield from _render_chunk(truth.scene, truth.channels[s:s + CHUNK_FRAMES])
+            yield from _render_chunk(*_chunk_args(truth, s))
         return
     pending: deque[Future] = deque()
     todo = iter(starts)
     for s in todo:
-        pending.append(pool.submit(_render_chunk, truth.scene,
-                                   truth.channels[s:s + CHUNK_FRAMES]))
+        pending.append(pool.submit(_render_chunk, *_chunk_args(truth, s)))
         if len(pending) >= 2 * workers:
             break
     while pending:
         frames = pending.popleft().result()
         nxt = next(todo, None)
         if nxt is not None:
-            pending.append(pool.submit(_render_chunk, truth.scene,
-                                       truth.channels[nxt:nxt + CHUNK_FRAMES]))
+            pending.append(pool.submit(_render_chunk, *_chunk_args(truth, nxt)))
         yield from frames
 
 

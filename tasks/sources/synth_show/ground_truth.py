@@ -31,7 +31,7 @@ import zipfile
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,13 +51,19 @@ from tasks.gesture.keypoints import (
 )
 from tasks.sources.synth_show import dialogue, grammar
 from tasks.sources.synth_show.body import (
+    N_CHANNELS,
     SceneStyle,
     body_points,
+    channel,
     draw_scene,
+    draw_third_person,
     project,
+    rest_pose,
     to_camera,
 )
+from tasks.sources.synth_show.cameras import VIEW_NAMES, Views, draw_views
 from tasks.sources.synth_show.config import (
+    STREAM_CAMERA,
     STREAM_DIALOGUE,
     STREAM_GESTURE,
     STREAM_STYLE,
@@ -111,6 +117,10 @@ class EpisodeTruth:
     visibility: np.ndarray  # (frames, 2, 12) float32
     audio: np.ndarray  # (samples,) float32 mono, the whole episode
     enrollment: np.ndarray  # (samples,) float32: the host saying other text
+    views: Views | None = None  # how each frame is filmed (cameras.py); None: the two-shot
+    view: np.ndarray | None = None  # (frames,) int8 view code per frame (cameras.VIEW_NAMES)
+    third_channels: np.ndarray | None = None  # (frames, N_CHANNELS), NaN where absent
+    third_present: np.ndarray | None = None  # (frames,) bool: the walk-on guest is in shot
 
     @property
     def duration_s(self) -> float:
@@ -223,6 +233,55 @@ def _landmarks(scene: SceneStyle, role: str, channels: np.ndarray):
     return in_camera - hips[:, None, :], image
 
 
+def _filmed_landmarks(views: Views, role: str, channels: np.ndarray):
+    """`_landmarks` of one role through each frame's view: world (frames, 33, 3), image
+    (frames, 33, 2) in full-frame fractions, and whether each landmark is inside its panel."""
+    n = len(channels)
+    world = np.zeros((n, len(MEDIAPIPE_LANDMARKS), 3))
+    image = np.zeros((n, len(MEDIAPIPE_LANDMARKS), 2))
+    inside = np.zeros((n, len(MEDIAPIPE_LANDMARKS)))
+    for view in np.unique(views.schedule).tolist():
+        ks = np.flatnonzero(views.schedule == view)
+        panel = views.panel_of(view, role)
+        w, i = _landmarks(panel.scene, role, channels[ks])
+        shown = role in panel.scene.roles
+        inside[ks] = np.all((i >= 0.0) & (i <= 1.0), axis=-1) & shown
+        i = i.copy()
+        i[..., 0] = (i[..., 0] * panel.scene.camera.width + panel.x0) / views.width
+        world[ks], image[ks] = w, i
+    return world, image, inside
+
+
+def _speaker_at(turns: list[grammar.Turn], n_frames: int, fps: float) -> np.ndarray:
+    """(frames,) 0 the host speaks, 1 the guest, -1 nobody."""
+    out = np.full(n_frames, -1, np.int64)
+    for turn in turns:
+        out[int(turn.start_s * fps):int(np.ceil(turn.end_s * fps))] = ROLES.index(turn.speaker)
+    return out
+
+
+def _third_person(turns: list[grammar.Turn], n_frames: int, fps: float,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The walk-on guest: (frames,) present from the gap before a turn of the episode's second
+    half on; (frames, N_CHANNELS) seated idle motion (NaN before they arrive)."""
+    later = [t for t in turns[1:] if t.start_s * fps >= n_frames / 2] or list(turns[-1:])
+    arrival = later[int(rng.integers(len(later)))]
+    index = turns.index(arrival)
+    gap_start = turns[index - 1].end_s if index else 0.0
+    first = int(round(0.5 * (gap_start + arrival.start_s) * fps))
+    present = np.arange(n_frames) >= first
+    t = np.arange(n_frames) / fps
+    phase = rng.uniform(0, 2 * np.pi, 4)
+    motion = np.tile(rest_pose(), (n_frames, 1))
+    motion[:, channel("head_yaw")] += 0.15 * np.sin(0.7 * t + phase[0])
+    motion[:, channel("head_pitch")] += 0.05 * np.sin(1.1 * t + phase[1])
+    motion[:, channel("torso_roll")] += 0.03 * np.sin(0.5 * t + phase[2])
+    motion[:, channel("right_elbow")] += 0.25 * np.sin(0.9 * t + phase[3])
+    motion[~present] = np.nan
+    assert motion.shape[1] == N_CHANNELS
+    return present, motion
+
+
 def generate_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     """The ground truth of episode `index` of `config`'s show, without rendering.
 
@@ -268,10 +327,18 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     channels = grammar.animate(events, turns, words, personas, signs, mouth, n_frames,
                                config.fps, rng_gesture)
 
-    world, image = zip(*(_landmarks(scene, role, channels[role]) for role in ROLES), strict=True)
+    rng_camera = config.rng(index, STREAM_CAMERA)
+    third_present = third_channels = None
+    if config.third_person:
+        scene = replace(scene, third=draw_third_person(rng_camera, scene))
+        third_present, third_channels = _third_person(turns, n_frames, config.fps, rng_camera)
+    views = draw_views(scene, n_frames, _speaker_at(turns, n_frames, config.fps),
+                       config.camera_cuts, config.split_screen, rng_camera)
+    world, image, seen = zip(*(_filmed_landmarks(views, role, channels[role])
+                               for role in ROLES), strict=True)
     world_lm = np.stack(world, axis=1)  # (frames, 2, 33, 3)
     image_lm = np.stack(image, axis=1)  # (frames, 2, 33, 2)
-    inside = np.all((image_lm >= 0.0) & (image_lm <= 1.0), axis=-1).astype(np.float64)
+    inside = np.stack(seen, axis=1).astype(np.float64)
     kp3, vis = landmarks_to_keypoints(world_lm, inside)
     kp2, _ = landmarks_to_keypoints(image_lm, inside)
     return EpisodeTruth(
@@ -287,6 +354,8 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
         visibility=vis.astype(np.float32),
         audio=(tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32),
         enrollment=enrollment.samples,
+        views=views, view=views.schedule.copy(), third_channels=third_channels,
+        third_present=third_present if third_present is not None else np.zeros(n_frames, bool),
     )
 
 
@@ -318,7 +387,7 @@ def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = Non
 TRUTH_JSON = "truth.json"
 TRUTH_ARRAYS = "truth_arrays.npz"
 _ARRAYS = ("channels", "landmarks_world", "landmarks_image", "keypoints_3d", "keypoints_2d",
-           "visibility")
+           "visibility", "view", "third_present")
 
 
 def truth_document(truth: EpisodeTruth) -> dict[str, object]:
@@ -336,6 +405,8 @@ def truth_document(truth: EpisodeTruth) -> dict[str, object]:
         "scene": asdict(truth.scene),
         "voices": truth.voices,
         "arrays": {name: list(getattr(truth, name).shape) for name in _ARRAYS},
+        "views": list(VIEW_NAMES),
+        "cuts": [] if truth.views is None else truth.views.cuts().tolist(),
     }
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from storage_schemas.core.vocab import ROLES
 from tasks.sources.synth_show.body import CameraStyle, PersonStyle, SceneStyle, body_points
 
-MASK_IDS = {"host": 1, "guest": 2}
+MASK_IDS = {"host": 1, "guest": 2, "third": 3}
 _LIGHT = np.array([-0.45, -0.65, -0.6])
 _LIGHT = _LIGHT / np.linalg.norm(_LIGHT)
 _FILL = np.array([0.6, -0.2, -0.75])
@@ -131,7 +131,10 @@ def person_ellipsoids(builder: _Builder, person: PersonStyle, points: dict, k: i
 
 def _studio(builder: _Builder, scene: SceneStyle) -> None:
     """Chairs behind each person and a low table between them (static scene objects)."""
-    for person in (scene.host, scene.guest):
+    seated = [scene.person(role) for role in scene.roles]
+    if scene.third is not None:
+        seated.append(scene.third)
+    for person in seated:
         c = np.asarray(person.position)
         yaw = person.yaw
         back = np.array([np.sin(yaw), 0.0, np.cos(yaw)])  # the person's +z (behind them)
@@ -144,6 +147,8 @@ def _studio(builder: _Builder, scene: SceneStyle) -> None:
         for sgn in (-1.0, 1.0):
             builder.add(c + side * sgn * 0.38 + up * -0.02 + back * 0.08, axes,
                         (0.045, 0.10, 0.22), scene.chair, 0.1)
+    if len(scene.roles) < 2:
+        return  # a remote guest's own room: one chair
     depth = 0.5 * (scene.host.position[2] + scene.guest.position[2])
     table = np.array([0.0, 0.14, depth - 0.25])
     builder.add(table, np.eye(3), (0.22, 0.03, 0.18), scene.accent, 0.4)
@@ -241,32 +246,62 @@ class Renderer:
         return rgb, depth, mask
 
     def render(self, points: dict[str, dict], k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Frame k of per-role `body_points` -> (H, W, 3) uint8 RGB and (H, W) person mask."""
+        """Frame k of per-role `body_points` -> (H, W, 3) uint8 RGB and (H, W) person mask.
+
+        points: the people to draw (host, guest, third), each as `body_points` of the frames.
+        """
         builder = _Builder(self.scene.camera)
-        for role in ROLES:
-            person_ellipsoids(builder, self.scene.person(role), points[role], k)
+        for role, person_points in points.items():
+            person_ellipsoids(builder, self.scene.person(role), person_points, k)
         rgb, _, mask = self._trace(builder.build(), self.static_rgb, self.static_depth)
         return (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), mask
 
 
-_RENDERERS: dict[int, Renderer] = {}
+_RENDERERS: dict[str, Renderer] = {}
+_MAX_RENDERERS = 8  # an episode has at most 5 cameras (two-shot, 2 close-ups, 2 panels)
 
 
-def render_frames(scene: SceneStyle, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 2, N_CHANNELS) channels (roles host, guest) -> (n, H, W, 3) RGB, (n, H, W) masks.
-
-    A module-level cache keeps one Renderer per scene per process (worker processes render
-    many chunks of the same episode).
-    """
-    key = hash(repr(scene))
+def renderer_for(scene: SceneStyle) -> Renderer:
+    """One Renderer per scene per process (worker processes render many chunks of an episode)."""
+    key = repr(scene)
     renderer = _RENDERERS.get(key)
     if renderer is None:
-        _RENDERERS.clear()
+        if len(_RENDERERS) >= _MAX_RENDERERS:
+            _RENDERERS.clear()
         renderer = _RENDERERS[key] = Renderer(scene)
-    points = {role: body_points(scene.person(role), channels[:, i])
-              for i, role in enumerate(ROLES)}
-    frames = np.empty((len(channels), renderer.height, renderer.width, 3), np.uint8)
-    masks = np.empty((len(channels), renderer.height, renderer.width), np.uint8)
-    for k in range(len(channels)):
-        frames[k], masks[k] = renderer.render(points, k)
+    return renderer
+
+
+def render_frames(scene: SceneStyle, channels: np.ndarray, schedule: np.ndarray | None = None,
+                  panels: tuple | None = None, third: np.ndarray | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2, N_CHANNELS) channels (roles host, guest) -> (n, H, W, 3) RGB, (n, H, W) masks.
+
+    schedule: (n,) the view of each frame and panels: per view its `cameras.Panel`s (None: every
+    frame through `scene`'s own camera). third: (n, N_CHANNELS) the walk-on third person's
+    channels, NaN rows where they are not in the studio (None: nobody).
+    """
+    width, height = scene.camera.width, scene.camera.height
+    if schedule is None or panels is None:
+        from tasks.sources.synth_show.cameras import Panel
+
+        schedule, panels = np.zeros(len(channels), np.int8), ((Panel(scene, 0, 0),),)
+    frames = np.empty((len(channels), height, width, 3), np.uint8)
+    masks = np.empty((len(channels), height, width), np.uint8)
+    present = np.zeros(len(channels), bool) if third is None else ~np.isnan(third).any(axis=1)
+    for view in np.unique(schedule).tolist():
+        ks = np.flatnonzero(schedule == view)
+        for panel in panels[view]:
+            renderer = renderer_for(panel.scene)
+            points = {role: body_points(panel.scene.person(role), channels[ks, i])
+                      for i, role in enumerate(ROLES) if role in panel.scene.roles}
+            walk_on = None
+            if third is not None and panel.scene.third is not None and present[ks].any():
+                walk_on = body_points(panel.scene.third, np.nan_to_num(third[ks]))
+            x0, x1 = panel.x0, panel.x0 + panel.scene.camera.width
+            for j, k in enumerate(ks.tolist()):
+                drawn = dict(points)
+                if walk_on is not None and present[k]:
+                    drawn["third"] = walk_on
+                frames[k, :, x0:x1], masks[k, :, x0:x1] = renderer.render(drawn, j)
     return frames, masks

@@ -3,11 +3,13 @@
 Rows are those the real pipeline writes for the same episode, with `source='ground_truth'`:
 * clips: one per speaker turn (clip_id `<video_id>-c<NNNN>`, NNNN = the turn's index), the
   turn's speech span, confidence 1, kept;
-* clip_poses: every clip kept, n_frames = its frames, two_person_fraction 1, one shot;
+* clip_poses: every clip kept, n_frames = its frames, two_person_fraction 1, its camera shots
+  and layout as filmed (cameras.py; the truth holds both people also where one is off camera);
 * words: every word with its espeak-ng time, assigned to its turn's clip, `approximate=False`;
 * poses: both people in every frame of every clip, frames chosen as the pose stage chooses
   them (`FrameRange.of_span`: the 25 fps instants in [start_s, end_s)), track_id 0 for the host
-  and 1 for the guest, `speaking` = the clip's speaker, `swap_repaired=False`.
+  and 1 for the guest, `speaking` = the clip's speaker, `swap_repaired=False`, `shot` = the
+  camera cuts before the frame within its clip, `panel` left / right on a split screen.
 Only the pose estimator's error separates these rows from the rendered path's. Each table is
 written through its owning stage's writer (`write_clips`, `write_words`, `write_pose_outputs`).
 """
@@ -83,20 +85,39 @@ def clip_rows(truth: LoadedTruth, show: str) -> list[dict]:
     return rows
 
 
+def _views(truth: LoadedTruth) -> np.ndarray:
+    """(frames,) the view of every frame (cameras.VIEW_NAMES; all two-shot in older episodes)."""
+    view = truth.arrays.get("view")
+    return np.zeros(int(truth.document["n_frames"]), np.int8) if view is None else view
+
+
+def _shots(view: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(len(idx),) the camera shot of each of a clip's frames: cuts since its first frame."""
+    if len(idx) == 0:
+        return np.zeros(0, np.int32)
+    changes = np.concatenate([[0], (np.diff(view[idx].astype(np.int16)) != 0).astype(np.int32)])
+    return np.cumsum(changes).astype(np.int32)
+
+
 def clip_pose_rows(truth: LoadedTruth) -> list[dict]:
     """The pose verdict of every clip: kept, with all its frames (both people in each)."""
+    from tasks.sources.synth_show.cameras import LAYOUT_OF_VIEW
+
     doc = truth.document
+    view = _views(truth)
     rows = []
     for turn in doc["turns"]:
         frames = _frames(turn)
+        idx = np.arange(frames.first, min(frames.stop, int(doc["n_frames"])))
+        names = [LAYOUT_OF_VIEW[v] for v in view[idx].tolist()]
         rows.append({
             "clip_id": clip_id(truth.video_id, int(turn["index"])), "kept": True,
             "drop_reason": None,
             "n_frames": max(0, min(frames.stop, int(doc["n_frames"])) - frames.first),
             "two_person_fraction": 1.0,
-            "n_shots": 1,
+            "n_shots": int(_shots(view, idx)[-1]) + 1 if len(idx) else 0,
             "short_shot_frames": 0,
-            "layout": "two-shot",
+            "layout": "+".join(dict.fromkeys(names)) or None,
             "closeup_frames": 0,
         })
     return rows
@@ -124,8 +145,11 @@ def _fixed(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
     """Both people in every frame of every clip, as an Arrow table of the `poses` schema."""
+    from tasks.sources.synth_show.cameras import SPLIT
+
     doc, arrays = truth.document, truth.arrays
     fps, n_frames = float(doc["fps"]), int(doc["n_frames"])
+    view = _views(truth)
     parts = []
     for turn in doc["turns"]:
         frames = _frames(turn)
@@ -140,8 +164,9 @@ def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
                 "time_s": pa.array(idx / fps),
                 "role": pa.array([role] * n, pa.string()),
                 "track_id": pa.array(np.full(n, TRACK_IDS[role], np.int32)),
-                "shot": pa.array(np.zeros(n, np.int32)),
-                "panel": pa.array(["full"] * n, pa.string()),
+                "shot": pa.array(_shots(view, idx)),
+                "panel": pa.array(np.where(view[idx] == SPLIT, "left" if r == 0 else "right",
+                                           "full").tolist(), pa.string()),
                 "speaking": pa.array(np.full(n, turn["speaker"] == role)),
                 "keypoints_2d": _fixed(arrays["keypoints_2d"][idx, r], 2 * N_KEYPOINTS),
                 "keypoints_3d": _fixed(arrays["keypoints_3d"][idx, r], 3 * N_KEYPOINTS),
