@@ -34,8 +34,9 @@ TABLE = TableSpec(
                unit="frames"),
         Column("layout", pa.string(), nullable=True,
                doc="the layouts of the clip's usable shots in order of first appearance, joined "
-                   "by '+': two-shot | split screen | close-up (tasks/pose/layout.py); null when "
-                   "no shot was looked at (unreadable, too short)", unit=NO_UNIT),
+                   "by '+': two-shot | split screen | picture-in-picture | close-up "
+                   "(tasks/pose/layout.py); null when no shot was looked at (unreadable, too "
+                   "short)", unit=NO_UNIT),
         Column("closeup_frames", pa.int32(), bounds=(0, None),
                doc="frames in close-up shots of one person (left out: not judged, not written)",
                unit="frames"),

@@ -9,8 +9,8 @@ from storage_schemas.table import NO_UNIT, Column, TableSpec, increasing, keypoi
 SOURCES = ("mediapipe", "ground_truth")
 # Where in the picture a person was found: the whole frame (a two-shot), or one panel of a split
 # screen (tasks/pose/layout.py); keypoints_2d are full-frame coordinates either way.
-PANEL_FULL, PANEL_LEFT, PANEL_RIGHT = "full", "left", "right"
-PANELS = (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT)
+PANEL_FULL, PANEL_LEFT, PANEL_RIGHT, PANEL_INSET = "full", "left", "right", "inset"
+PANELS = (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT, PANEL_INSET)
 
 TABLE = TableSpec(
     name="poses",
@@ -36,8 +36,9 @@ TABLE = TableSpec(
                    "track, a run of frames or a training window never spans two shots)",
                unit=NO_UNIT),
         Column("panel", pa.string(), choices=PANELS,
-               doc="the picture the person was found in: full (the whole frame: a two-shot) "
-                   "| left / right (that panel of a split screen, estimated on its own); "
+               doc="the picture the person was found in: full (the whole frame: a two-shot; "
+                   "with an inset: the frame around it) | left / right (that panel of a split "
+                   "screen, estimated on its own) | inset (a picture-in-picture inset); "
                    "keypoints_2d are full-frame coordinates either way",
                unit=NO_UNIT),
         Column("speaking", pa.bool_(), doc="this person is the clip's speaker", unit=NO_UNIT),

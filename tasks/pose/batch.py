@@ -24,8 +24,22 @@ import numpy as np
 
 from storage_schemas.core.skeleton import FPS
 from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
-from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
-from tasks.pose.layout import LEFT, RIGHT, LayoutConfig, panel_bounds, shot_seam
+from tasks.pose.estimator import (
+    Detections,
+    EstimatorConfig,
+    MediaPipePoseEstimator,
+    PoseEstimator,
+)
+from tasks.pose.layout import (
+    FULL,
+    INSET,
+    LEFT,
+    RIGHT,
+    LayoutConfig,
+    panel_bounds,
+    shot_inset,
+    shot_seam,
+)
 from tasks.pose.native_log import filtered_native_stderr
 from tasks.pose.shots import SHOT_THUMBNAIL_WIDTH, CutDetector, ShotConfig
 
@@ -62,6 +76,9 @@ class RangeResult:
     # Pieces of the range (between cuts) shown as a split screen and estimated per panel:
     # (first frame, stop frame, seam as a fraction of the width)
     split: tuple[tuple[int, int, float], ...] = ()
+    # Pieces with a picture-in-picture inset, estimated as the inset and the frame around it:
+    # (first frame, stop frame, (x0, y0, x1, y1) of the inset as fractions)
+    insets: tuple[tuple[int, int, tuple[float, float, float, float]], ...] = ()
 
     @classmethod
     def unreadable(cls, job: RangeJob, error: VideoDecodeError) -> RangeResult:
@@ -127,6 +144,13 @@ def timestamp_ms(frame: int) -> int:
     return round(frame * 1000 / FPS)
 
 
+def _pieces(frames: np.ndarray, cuts: np.ndarray) -> list[tuple[int, int]]:
+    """Positions [a, b) of a range's pieces between its cuts."""
+    starts = np.searchsorted(frames, np.asarray(cuts, np.int64))
+    bounds = sorted({0, len(frames), *[int(s) for s in starts if 0 < s < len(frames)]})
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
+
+
 def split_pieces(frames: np.ndarray, cuts: np.ndarray, thumbnails: np.ndarray,
                  config: LayoutConfig) -> list[tuple[int, int, float]]:
     """The pieces of a range (between its cuts) that show a split screen: (first, stop, seam).
@@ -136,22 +160,40 @@ def split_pieces(frames: np.ndarray, cuts: np.ndarray, thumbnails: np.ndarray,
     """
     if not config.detect or len(frames) == 0:
         return []
-    starts = np.searchsorted(frames, np.asarray(cuts, np.int64))
-    bounds = sorted({0, len(frames), *[int(s) for s in starts if 0 < s < len(frames)]})
     found = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in _pieces(frames, cuts):
         seam = shot_seam(thumbnails[a:b], config)
         if seam is not None:
             found.append((int(frames[a]), int(frames[b - 1]) + 1, seam))
     return found
 
 
+def inset_pieces(frames: np.ndarray, cuts: np.ndarray, thumbnails: np.ndarray,
+                 config: LayoutConfig, split: list[tuple[int, int, float]]
+                 ) -> list[tuple[int, int, tuple[float, float, float, float]]]:
+    """The pieces (not split screens) with a picture-in-picture inset: (first, stop, box)."""
+    if not config.detect or len(frames) == 0:
+        return []
+    taken = {first for first, _, _ in split}
+    found = []
+    for a, b in _pieces(frames, cuts):
+        if int(frames[a]) in taken:
+            continue
+        box = shot_inset(thumbnails[a:b], config)
+        if box is not None:
+            found.append((int(frames[a]), int(frames[b - 1]) + 1, box))
+    return found
+
+
 def estimate_panels(job: RangeJob, first: int, stop: int, seam: float,
-                    open_estimator: Callable[[], MediaPipePoseEstimator] | None = None,
+                    open_estimator: Callable[[], PoseEstimator] | None = None,
                     ) -> dict[int, Detections]:
     """Frames [first, stop) of a split screen, each panel through a landmarker of its own;
-    per frame, the people of both panels in full-frame coordinates (`Detections.panel` set)."""
-    def fresh() -> MediaPipePoseEstimator:
+    per frame, the people of both panels in full-frame coordinates (`Detections.panel` set).
+
+    open_estimator: a fresh estimator per panel (default: the job's MediaPipe landmarker).
+    """
+    def fresh() -> PoseEstimator:
         if open_estimator is not None:
             return open_estimator()
         return MediaPipePoseEstimator(job.estimator, job.model_path)
@@ -168,6 +210,36 @@ def estimate_panels(job: RangeJob, first: int, stop: int, seam: float,
                 panel = np.ascontiguousarray(rgb[:, x0:x1])
                 parts.append(estimator.estimate(panel, timestamp_ms(frame))
                              .in_frame(x0, x1, width, code))
+            found[frame] = Detections.joined(parts)
+    return found
+
+
+def estimate_inset(job: RangeJob, first: int, stop: int, box: tuple[float, float, float, float],
+                   open_estimator: Callable[[], PoseEstimator] | None = None,
+                   ) -> dict[int, Detections]:
+    """Frames [first, stop) with a picture-in-picture inset: the inset through a landmarker of
+    its own, the frame around it (the inset painted over in the frame's mean colour) through
+    another; per frame, both pictures' people in full-frame coordinates."""
+    def fresh() -> PoseEstimator:
+        if open_estimator is not None:
+            return open_estimator()
+        return MediaPipePoseEstimator(job.estimator, job.model_path)
+
+    found: dict[int, Detections] = {}
+    decoded = sample_frames(job.media_path, FrameRange(first, stop),
+                            max_width=job.estimator.inference_width)
+    with fresh() as around, fresh() as inset:
+        for frame, rgb in prefetch(decoded):
+            height, width = rgb.shape[:2]
+            x0, x1 = (min(max(int(round(f * width)), 0), width) for f in (box[0], box[2]))
+            y0, y1 = (min(max(int(round(f * height)), 0), height) for f in (box[1], box[3]))
+            if x1 - x0 < 8 or y1 - y0 < 8:
+                continue
+            rest = rgb.copy()
+            rest[y0:y1, x0:x1] = rgb.reshape(-1, 3).mean(axis=0).astype(np.uint8)
+            parts = [around.estimate(rest, timestamp_ms(frame)).in_frame(0, width, width, FULL),
+                     inset.estimate(np.ascontiguousarray(rgb[y0:y1, x0:x1]), timestamp_ms(frame))
+                     .in_frame(x0, x1, width, INSET, rows=(y0, y1, height))]
             found[frame] = Detections.joined(parts)
     return found
 
@@ -206,15 +278,18 @@ def estimate_range(job: RangeJob) -> RangeResult:
     found = found[(found >= job.frames.first) & (found < job.frames.stop)]
     frames = np.asarray(indices, dtype=np.int64)
     split = split_pieces(frames, found, stacked, job.layout)
-    if split:
+    insets = inset_pieces(frames, found, stacked, job.layout, split)
+    if split or insets:
         position = {f: i for i, f in enumerate(indices)}
         with filtered_native_stderr():
-            for first, stop, seam in split:
-                for frame, people in estimate_panels(job, first, stop, seam).items():
+            redone = [estimate_panels(job, first, stop, seam) for first, stop, seam in split]
+            redone += [estimate_inset(job, first, stop, box) for first, stop, box in insets]
+            for piece in redone:
+                for frame, people in piece.items():
                     if frame in position:
                         detections[position[frame]] = people
     return RangeResult(job, frames, detections, stacked, time.process_time() - cpu_start,
-                       os.getpid(), cuts=found, split=tuple(split))
+                       os.getpid(), cuts=found, split=tuple(split), insets=tuple(insets))
 
 
 def worker_context() -> BaseContext:

@@ -96,11 +96,16 @@ class Detections:
         return Detections(self.landmarks[indices], self.world[indices], self.visibility[indices],
                           None if self.panel is None else self.panel[indices])
 
-    def in_frame(self, x0: int, x1: int, width: int, code: int) -> Detections:
-        """People found in the panel of columns [x0, x1) of a `width` px frame, with their 2D
-        landmarks mapped to full-frame coordinates (y and the 3D world landmarks unchanged)."""
+    def in_frame(self, x0: int, x1: int, width: int, code: int,
+                 rows: tuple[int, int, int] | None = None) -> Detections:
+        """People found in the panel of columns [x0, x1) of a `width` px frame (and rows
+        [y0, y1) of a `height` px frame: rows = (y0, y1, height); None = every row), with their
+        2D landmarks mapped to full-frame coordinates (the 3D world landmarks unchanged)."""
         landmarks = self.landmarks.copy()
         landmarks[..., 0] = (landmarks[..., 0] * (x1 - x0) + x0) / width
+        if rows is not None:
+            y0, y1, height = rows
+            landmarks[..., 1] = (landmarks[..., 1] * (y1 - y0) + y0) / height
         return Detections(landmarks, self.world, self.visibility,
                           np.full(self.count, code, np.int8))
 

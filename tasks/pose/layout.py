@@ -31,13 +31,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError
-from storage_schemas.poses import PANEL_FULL, PANEL_LEFT, PANEL_RIGHT, PANELS
+from storage_schemas.poses import PANEL_FULL, PANEL_INSET, PANEL_LEFT, PANEL_RIGHT, PANELS
 
 TWO_SHOT = "two-shot"
 SPLIT_SCREEN = "split screen"
 CLOSE_UP = "close-up"
+PICTURE_IN_PICTURE = "picture-in-picture"
 # Panel codes carried by Detections.panel (index into storage_schemas.poses.PANELS).
-FULL, LEFT, RIGHT = (PANELS.index(p) for p in (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT))
+FULL, LEFT, RIGHT, INSET = (PANELS.index(p) for p in (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT,
+                                                      PANEL_INSET))
 
 
 @dataclass(frozen=True)
@@ -85,11 +87,76 @@ def find_seam(thumbnails: np.ndarray, config: SeamConfig = SeamConfig()) -> floa
 
 
 @dataclass(frozen=True)
+class InsetConfig:
+    """Where a picture-in-picture inset may lie and how clear its two inner edges must be."""
+
+    # the inset's inner edges lie this far into the frame (fractions of width / height)
+    band: tuple[float, float] = (0.5, 0.9)
+    step_ratio: float = 4.0
+    # share of the inset's rows (columns) that must step at its inner vertical (horizontal) edge
+    min_edge: float = 0.55
+    # ... and at most this share of the rows (columns) beyond the inset (else: a split screen)
+    max_outside: float = 0.3
+
+
+def _steps(thumbnails: np.ndarray, axis: int, ratio: float) -> np.ndarray:
+    """Mean over thumbnails of 'steps sharply here' along `axis` (2: columns, 1: rows)."""
+    grey = thumbnails.astype(np.float32)
+    step = np.abs(np.diff(grey, axis=axis))
+    typical = np.median(step, axis=axis, keepdims=True) + 2.0
+    return (step > ratio * typical).mean(axis=0)
+
+
+def find_inset(thumbnails: np.ndarray, config: InsetConfig = InsetConfig()
+               ) -> tuple[float, float, float, float] | None:
+    """A picture-in-picture inset in a corner: (x0, y0, x1, y1) as fractions, or None.
+
+    The inset's inner vertical edge steps in the rows the inset covers and not above (below)
+    it; its inner horizontal edge steps in the columns it covers and not beside them. Each of
+    the four corners is tried; the clearest inset wins.
+    """
+    if thumbnails.ndim != 3 or thumbnails.shape[0] == 0 or min(thumbnails.shape[1:]) < 8:
+        return None
+    vertical = _steps(thumbnails, 2, config.step_ratio)  # (h, w - 1): edge right of column c
+    horizontal = _steps(thumbnails, 1, config.step_ratio)  # (h - 1, w): edge below row r
+    h, w = thumbnails.shape[1:]
+    best, best_score = None, 0.0
+    for flip_x in (False, True):
+        for flip_y in (False, True):
+            v = vertical[::-1 if flip_y else 1, ::-1 if flip_x else 1]
+            hz = horizontal[::-1 if flip_y else 1, ::-1 if flip_x else 1]
+            # in the flipped picture the inset sits bottom-right: columns > c, rows > r
+            cs = range(int(config.band[0] * (w - 1)), int(config.band[1] * (w - 1)))
+            rs = range(int(config.band[0] * (h - 1)), int(config.band[1] * (h - 1)))
+            for c in cs:
+                column = v[:, c]
+                for r in rs:
+                    inner_v = float(column[r + 1:].mean())
+                    if inner_v < config.min_edge or float(column[:r].mean()) > config.max_outside:
+                        continue
+                    row = hz[r, :]
+                    inner_h = float(row[c + 1:].mean())
+                    if inner_h < config.min_edge or float(row[:c].mean()) > config.max_outside:
+                        continue
+                    score = inner_v + inner_h
+                    if score > best_score:
+                        x0, y0 = (c + 1) / w, (r + 1) / h
+                        box = (x0, y0, 1.0, 1.0)
+                        if flip_x:
+                            box = (0.0, box[1], 1.0 - x0, box[3])
+                        if flip_y:
+                            box = (box[0], 0.0, box[2], 1.0 - y0)
+                        best, best_score = box, score
+    return best
+
+
+@dataclass(frozen=True)
 class LayoutConfig:
     """Shot layout detection: split screens (estimated per panel) and one-person close-ups."""
 
     detect: bool = True
     seam: SeamConfig = field(default_factory=SeamConfig)
+    inset: InsetConfig = field(default_factory=InsetConfig)
     # thumbnails of a shot the seam is looked for in (spread evenly over the shot)
     seam_samples: int = 10
     # A shot in which one person (no second one) has shoulders at least this wide, as a
@@ -114,6 +181,16 @@ def shot_seam(thumbnails: np.ndarray, config: LayoutConfig) -> float | None:
     return find_seam(thumbnails[picks], config.seam)
 
 
+def shot_inset(thumbnails: np.ndarray, config: LayoutConfig
+               ) -> tuple[float, float, float, float] | None:
+    """The picture-in-picture inset of one shot, from `seam_samples` thumbnails spread over it."""
+    if len(thumbnails) == 0:
+        return None
+    picks = np.unique(np.linspace(0, len(thumbnails) - 1, config.seam_samples).round()
+                      .astype(int))
+    return find_inset(thumbnails[picks], config.inset)
+
+
 def panel_bounds(width: int, seam: float) -> tuple[tuple[int, int], tuple[int, int]]:
     """Pixel columns [x0, x1) of the left and right panel of a `width` px frame."""
     x = min(max(int(round(seam * width)), 1), width - 1)
@@ -131,3 +208,4 @@ def is_close_up(shoulder_widths: list[np.ndarray], config: LayoutConfig) -> bool
     single_big = [len(w) == 1 and float(w[0]) >= config.closeup_shoulder_width
                   for w in shoulder_widths]
     return sum(single_big) * 2 > len(shoulder_widths)
+

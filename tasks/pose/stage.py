@@ -59,7 +59,14 @@ from tasks.pose.filters import (
     ClipVerdict,
     judge_clip,
 )
-from tasks.pose.layout import CLOSE_UP, SPLIT_SCREEN, TWO_SHOT, LayoutConfig, is_close_up
+from tasks.pose.layout import (
+    CLOSE_UP,
+    PICTURE_IN_PICTURE,
+    SPLIT_SCREEN,
+    TWO_SHOT,
+    LayoutConfig,
+    is_close_up,
+)
 from tasks.pose.person_tracks import (
     HOST_SIDES,
     MISSING,
@@ -268,17 +275,24 @@ def shoulder_widths(found: Detections, aspect: float) -> np.ndarray:
 
 
 def shot_layouts(runs: list[tuple[int, int]], frames: np.ndarray, detections: list[Detections],
-                 split: list[tuple[int, int, float]], aspect: float, config: LayoutConfig
-                 ) -> list[str]:
-    """The layout of each shot (tasks/pose/layout.py): split screen where the estimator ran per
-    panel on most of its frames, close-up of one person, else two-shot."""
-    in_split = np.zeros(len(frames), bool)
-    for first, stop, _ in split:
-        in_split |= (frames >= first) & (frames < stop)
+                 split: list[tuple[int, int, Any]], aspect: float, config: LayoutConfig,
+                 insets: list[tuple[int, int, Any]] = ()) -> list[str]:
+    """The layout of each shot (tasks/pose/layout.py): split screen / picture-in-picture where
+    the estimator ran per panel / on the inset on most of its frames, close-up of one person,
+    else two-shot."""
+    def covered(pieces: list[tuple[int, int, Any]]) -> np.ndarray:
+        inside = np.zeros(len(frames), bool)
+        for first, stop, _ in pieces:
+            inside |= (frames >= first) & (frames < stop)
+        return inside
+
+    in_split, in_inset = covered(split), covered(list(insets))
     layouts = []
     for a, b in runs:
         if b > a and in_split[a:b].mean() > 0.5:
             layouts.append(SPLIT_SCREEN)
+        elif b > a and in_inset[a:b].mean() > 0.5:
+            layouts.append(PICTURE_IN_PICTURE)
         elif config.detect and is_close_up(
                 [shoulder_widths(d, aspect) for d in detections[a:b]], config):
             layouts.append(CLOSE_UP)
@@ -308,7 +322,8 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
                       if b - a < config.shots.min_shot_frames)
     short_frames = sum(runs[i][1] - runs[i][0] for i in short)
     split = [piece for r in results for piece in r.split]
-    layouts = shot_layouts(runs, frames, detections, split, aspect, config.layout)
+    insets = [piece for r in results for piece in r.insets]
+    layouts = shot_layouts(runs, frames, detections, split, aspect, config.layout, insets)
     closeups = frozenset(i for i in range(len(runs))
                          if i not in short and layouts[i] == CLOSE_UP)
     closeup_frames = sum(runs[i][1] - runs[i][0] for i in closeups)

@@ -127,3 +127,17 @@ def fake_estimate_split(job: RangeJob) -> RangeResult:
              for _ in result.frames]
     return replace(result, detections=found,
                    split=((int(job.frames.first), int(job.frames.stop), 0.5),))
+
+
+def fake_estimate_inset(job: RangeJob) -> RangeResult:
+    """A picture-in-picture: the host full size on the left, the guest in an inset bottom right
+    (box x 0.7-1.0, y 0.5-1.0), every frame estimated as the inset and the frame around it."""
+    from dataclasses import replace
+
+    result = fake_estimate(job)
+    found = [Detections.joined([frame(person(0.35, width=0.18)).in_frame(0, 640, 640, 0),
+                                frame(person(0.5, width=0.4)).in_frame(
+                                    448, 640, 640, 3, rows=(180, 360, 360))])
+             for _ in result.frames]
+    return replace(result, detections=found,
+                   insets=((int(job.frames.first), int(job.frames.stop), (0.7, 0.5, 1.0, 1.0)),))

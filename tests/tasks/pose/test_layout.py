@@ -15,10 +15,22 @@ from storage_schemas.core.settings import Settings
 from tasks.pose.batch import thumbnail
 from tasks.pose.estimator import Detections
 from tasks.pose.filters import ClipFilterConfig
-from tasks.pose.layout import LEFT, RIGHT, LayoutConfig, find_seam, is_close_up, panel_bounds
+from tasks.pose.layout import (
+    FULL,
+    INSET,
+    LEFT,
+    RIGHT,
+    LayoutConfig,
+    SeamConfig,
+    find_inset,
+    find_seam,
+    is_close_up,
+    panel_bounds,
+)
 from tasks.pose.stage import PoseStageConfig, estimate_video_poses
 from tests.tasks.pose.fakes import (
     CLOSE_UP,
+    fake_estimate_inset,
     fake_estimate_split,
     fake_estimate_with_close_up,
     frame,
@@ -135,3 +147,112 @@ def test_a_real_split_screen_keeps_both_people_where_the_full_frame_loses_one(
     assert dict(poses.group_by("role").agg(pl.col("panel").first()).iter_rows()) == {
         "host": "left", "guest": "right"}
     assert host_left_in_every_frame(poses)
+
+
+class _PanelEstimator:
+    """A PoseEstimator that finds one person in the middle of whatever picture it is given."""
+
+    def __init__(self) -> None:
+        self.sizes: list[tuple[int, int]] = []
+
+    def estimate(self, rgb: np.ndarray, timestamp_ms: int) -> Detections:
+        self.sizes.append(rgb.shape[:2])
+        return frame(person(0.5))
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> _PanelEstimator:
+        return self
+
+    def __exit__(self, *_: object) -> None: ...
+
+
+def test_each_panel_gets_its_own_estimator_and_its_people_map_back(tmp_path: Path) -> None:
+    from tasks.pose.batch import RangeJob, estimate_panels, split_pieces
+    from tasks.pose.decode import FrameRange
+    from tasks.pose.estimator import EstimatorConfig
+
+    media = write_video(tmp_path / "v.mp4", (_split(i) for i in range(12)))
+    job = RangeJob(str(media), FrameRange(0, 12), EstimatorConfig(), "unused")
+    made: list[_PanelEstimator] = []
+
+    def open_estimator() -> _PanelEstimator:
+        made.append(_PanelEstimator())
+        return made[-1]
+
+    found = estimate_panels(job, 2, 10, 300 / 640, open_estimator)
+    assert sorted(found) == list(range(2, 10)) and len(made) == 2
+    assert made[0].sizes[0] == (360, 300) and made[1].sizes[0] == (360, 340)
+    people = found[5]
+    assert people.panels.tolist() == [LEFT, RIGHT]
+    assert np.allclose(people.landmarks[:, 0, 0], [150 / 640, (300 + 170) / 640], atol=1e-6)
+    # a piece is split screen when its thumbnails show the seam; the cut splits the range
+    thumbs = np.stack([thumbnail(_split(4 * i)) for i in range(12)])  # the photos' motion
+    # (these two photos meet in a weak seam: some rows of both are the same grey)
+    lenient = LayoutConfig(seam=SeamConfig(min_rows=0.6))
+    pieces = split_pieces(np.arange(12), np.array([6]), thumbs, lenient)
+    assert [(a, b) for a, b, _ in pieces] == [(0, 6), (6, 12)]
+    plain = np.stack([thumbnail(basketball_frame(i, 640, 360)) for i in range(12)])
+    assert split_pieces(np.arange(12), np.zeros(0), plain, LayoutConfig()) == []
+
+
+def _pip(i: int, corner: str) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """basketball2 in motion with the astronaut in a 160 px inset in `corner` (e.g. 'br')."""
+    base = basketball_frame(i, 640, 360).copy()
+    inset = cv2.resize(astronaut_frame(i, 640, 360)[:, 140:500], (160, 160))
+    y = 360 - 160 - 16 if corner[0] == "b" else 16
+    x = 640 - 160 - 16 if corner[1] == "r" else 16
+    base[y:y + 160, x:x + 160] = inset
+    return base, (x / 640, y / 360, (x + 160) / 640, (y + 160) / 360)
+
+
+@pytest.mark.parametrize("corner", ["br", "bl", "tr", "tl"])
+def test_a_picture_in_picture_inset_is_found_in_any_corner(corner: str) -> None:
+    thumbs = np.stack([thumbnail(_pip(i, corner)[0]) for i in range(0, 40, 4)])
+    box = find_inset(thumbs)
+    truth = _pip(0, corner)[1]
+    assert box is not None
+    # the inner edges are exact (to a thumbnail pixel); the outer ones run to the frame's edge
+    inner_x = truth[0] if corner[1] == "r" else truth[2]
+    inner_y = truth[1] if corner[0] == "b" else truth[3]
+    assert abs((box[0] if corner[1] == "r" else box[2]) - inner_x) <= 2 / 160
+    assert abs((box[1] if corner[0] == "b" else box[3]) - inner_y) <= 2 / 90
+    assert find_seam(thumbs) is None
+
+
+def test_no_inset_in_a_two_shot_or_a_split_screen() -> None:
+    for make in (lambda i: basketball_frame(i, 640, 360), lambda i: astronaut_frame(i, 640, 360),
+                 _split):
+        assert find_inset(np.stack([thumbnail(make(i)) for i in range(0, 40, 4)])) is None
+
+
+def test_the_inset_and_the_frame_around_it_get_their_own_estimators(tmp_path: Path) -> None:
+    from tasks.pose.batch import RangeJob, estimate_inset
+    from tasks.pose.decode import FrameRange
+    from tasks.pose.estimator import EstimatorConfig
+
+    media = write_video(tmp_path / "pip.mp4", (_pip(i, "br")[0] for i in range(8)))
+    job = RangeJob(str(media), FrameRange(0, 8), EstimatorConfig(), "unused")
+    made: list[_PanelEstimator] = []
+
+    def open_estimator() -> _PanelEstimator:
+        made.append(_PanelEstimator())
+        return made[-1]
+
+    found = estimate_inset(job, 0, 8, (0.75, 0.5, 1.0, 1.0), open_estimator)
+    assert len(found) == 8 and made[0].sizes[0] == (360, 640) and made[1].sizes[0] == (180, 160)
+    people = found[3]
+    assert people.panels.tolist() == [FULL, INSET]
+    # the inset's person (centre of the inset) lands at the inset's centre in the frame
+    centre = people.landmarks[1].mean(axis=0)
+    assert abs(centre[0] - 0.875) < 0.02 and abs(centre[1] - 0.75) < 0.05
+
+
+def test_a_picture_in_picture_is_written_with_its_panels(settings: Settings, video: str) -> None:
+    estimate_video_poses("show", "vid", settings, PoseStageConfig(workers=1), "left",
+                         estimate=fake_estimate_inset)
+    verdicts = io.read("clip_poses", settings, show="show", video_id="vid")
+    assert set(verdicts["layout"]) == {"picture-in-picture"}
+    poses = io.read("poses", settings, show="show", video_id="vid")
+    assert dict(poses.group_by("role").agg(pl.col("panel").first()).iter_rows()) == {
+        "host": "full", "guest": "inset"}
