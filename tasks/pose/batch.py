@@ -214,6 +214,22 @@ def estimate_panels(job: RangeJob, first: int, stop: int, seam: float,
     return found
 
 
+def panels_from_full_frame(found: list[Detections], seam: float, enough: float
+                           ) -> list[Detections] | None:
+    """A split screen's full-frame detections tagged with their panel (the side of the seam the
+    torso is on), when a person was found on each side in at least `enough` of the frames;
+    None: the panels must be estimated on their own."""
+    from tasks.pose.person_tracks import torso_centres
+
+    tagged, both = [], 0
+    for people in found:
+        left = torso_centres(people, 1.0)[:, 0] < seam
+        both += bool(left.any() and (~left).any())
+        tagged.append(Detections(people.landmarks, people.world, people.visibility,
+                                 np.where(left, LEFT, RIGHT).astype(np.int8)))
+    return tagged if found and both >= enough * len(found) else None
+
+
 def estimate_inset(job: RangeJob, first: int, stop: int, box: tuple[float, float, float, float],
                    open_estimator: Callable[[], PoseEstimator] | None = None,
                    ) -> dict[int, Detections]:
@@ -281,8 +297,19 @@ def estimate_range(job: RangeJob) -> RangeResult:
     insets = inset_pieces(frames, found, stacked, job.layout, split)
     if split or insets:
         position = {f: i for i, f in enumerate(indices)}
+        redone: list[dict[int, Detections]] = []
+        split_again = []
+        for first, stop, seam in split:
+            mine = [position[f] for f in range(first, stop) if f in position]
+            kept = panels_from_full_frame([detections[i] for i in mine], seam,
+                                          job.layout.full_frame_enough)
+            if kept is None:
+                split_again.append((first, stop, seam))
+            else:
+                redone.append({int(frames[i]): d for i, d in zip(mine, kept, strict=True)})
         with filtered_native_stderr():
-            redone = [estimate_panels(job, first, stop, seam) for first, stop, seam in split]
+            redone += [estimate_panels(job, first, stop, seam)
+                       for first, stop, seam in split_again]
             redone += [estimate_inset(job, first, stop, box) for first, stop, box in insets]
             for piece in redone:
                 for frame, people in piece.items():

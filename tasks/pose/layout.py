@@ -159,12 +159,19 @@ class LayoutConfig:
     inset: InsetConfig = field(default_factory=InsetConfig)
     # thumbnails of a shot the seam is looked for in (spread evenly over the shot)
     seam_samples: int = 10
+    # A split screen whose full-frame pass already found a person on each side of the seam in
+    # this share of its frames keeps those detections (tagged with their panel by the side of
+    # the seam their torso is on) instead of estimating each panel again (3x the inference).
+    full_frame_enough: float = 0.95
     # A shot in which one person (no second one) has shoulders at least this wide, as a
     # fraction of the frame width, in most frames is a close-up. Measured: Synth Show two-shots
     # 0.09-0.13, a split-screen panel's person 0.10-0.14, a head-and-shoulders close-up >= 0.3.
     closeup_shoulder_width: float = 0.2
 
     def __post_init__(self) -> None:
+        if not 0 < self.full_frame_enough <= 1:
+            raise ConfigError(f"full_frame_enough must lie in (0, 1], got "
+                              f"{self.full_frame_enough}")
         if self.seam_samples < 1:
             raise ConfigError(f"seam_samples must be >= 1, got {self.seam_samples}")
         if not 0 < self.closeup_shoulder_width <= 1:

@@ -256,3 +256,15 @@ def test_a_picture_in_picture_is_written_with_its_panels(settings: Settings, vid
     poses = io.read("poses", settings, show="show", video_id="vid")
     assert dict(poses.group_by("role").agg(pl.col("panel").first()).iter_rows()) == {
         "host": "full", "guest": "inset"}
+
+
+def test_a_split_screen_the_full_frame_already_sees_whole_keeps_those_detections() -> None:
+    from tasks.pose.batch import panels_from_full_frame
+
+    both = [frame(person(0.3), person(0.7))] * 19 + [frame(person(0.3))]
+    tagged = panels_from_full_frame(both, 0.5, 0.95)
+    assert tagged is not None and tagged[0].panels.tolist() == [LEFT, RIGHT]
+    assert tagged[-1].panels.tolist() == [LEFT]
+    # one panel only in most frames (what real split screens give): estimate the panels
+    assert panels_from_full_frame([frame(person(0.3))] * 20, 0.5, 0.95) is None
+    assert panels_from_full_frame([frame(person(0.3), person(0.4))] * 20, 0.5, 0.95) is None
