@@ -112,6 +112,9 @@ class SceneStyle:
     roles: tuple[str, ...] = ("host", "guest")
     # a walk-on third person in the studio (drawn in the frames the episode says), or None
     third: PersonStyle | None = None
+    # the painted backdrop as this camera sees it: (zoom, horizontal shift in half-widths,
+    # brightness); a close-up camera sees a magnified, darker part of the set
+    backdrop: tuple[float, float, float] = (1.0, 0.0, 1.0)
 
     def person(self, role: str) -> PersonStyle:
         if role == "third":

@@ -89,7 +89,12 @@ def close_up_scene(scene: SceneStyle, role: str) -> SceneStyle:
     """The studio zoomed on one person (chest centred); the other is off camera."""
     person = scene.person(role)
     chest = np.asarray(person.position) + np.array([0.0, -0.5 * person.scale, 0.0])
-    return replace(scene, camera=_aimed(scene.camera, chest, CLOSE_UP_ZOOM))
+    u = project(scene.camera, to_camera(scene.camera, chest[None]))[0, 0]
+    shift = (u - scene.camera.width / 2) / (scene.camera.width / 2)
+    # a close-up camera stands elsewhere on the set: the backdrop behind the person is the
+    # magnified part behind them, in the darker light of that side of the studio
+    return replace(scene, camera=_aimed(scene.camera, chest, CLOSE_UP_ZOOM), third=None,
+                   backdrop=(CLOSE_UP_ZOOM, shift, 0.7))
 
 
 def panel_scene(scene: SceneStyle, role: str, rng: np.random.Generator) -> SceneStyle:

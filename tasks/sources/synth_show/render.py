@@ -170,9 +170,10 @@ class Renderer:
 
     def _backdrop(self) -> np.ndarray:
         cam = self.scene.camera
-        rows = np.linspace(0.0, 1.0, cam.height)[:, None, None]
-        cols = np.linspace(-1.0, 1.0, cam.width)[None, :, None]
-        wall = np.asarray(self.scene.wall)
+        zoom, shift, tone = self.scene.backdrop
+        rows = 0.5 + (np.linspace(0.0, 1.0, cam.height)[:, None, None] - 0.5) / zoom
+        cols = np.linspace(-1.0, 1.0, cam.width)[None, :, None] / zoom + shift
+        wall = np.asarray(self.scene.wall) * tone
         image = wall * (1.15 - 0.45 * rows) * (1.0 - 0.25 * cols**2)
         stripes = (np.sin(cols * 9.0 + 0.7) > 0.93) * 0.12
         image = image + stripes * np.asarray(self.scene.accent)
