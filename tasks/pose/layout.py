@@ -164,9 +164,9 @@ class LayoutConfig:
     # the seam their torso is on) instead of estimating each panel again (3x the inference).
     full_frame_enough: float = 0.95
     # A shot in which one person (no second one) has shoulders at least this wide, as a
-    # fraction of the frame width, in most frames is a close-up. Measured: Synth Show two-shots
-    # 0.09-0.13, a split-screen panel's person 0.10-0.14, a head-and-shoulders close-up >= 0.3.
-    closeup_shoulder_width: float = 0.2
+    # fraction of the frame width, in most frames is a close-up. Measured on the Synth Show's
+    # truth: two-shots 0.09-0.11, a split-screen panel's person 0.13, close-ups 0.18-0.25.
+    closeup_shoulder_width: float = 0.16
 
     def __post_init__(self) -> None:
         if not 0 < self.full_frame_enough <= 1:
