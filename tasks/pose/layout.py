@@ -165,8 +165,9 @@ class LayoutConfig:
     full_frame_enough: float = 0.95
     # A shot in which one person (no second one) has shoulders at least this wide, as a
     # fraction of the frame width, in most frames is a close-up. Measured on the Synth Show's
-    # truth: two-shots 0.09-0.11, a split-screen panel's person 0.13, close-ups 0.18-0.25.
-    closeup_shoulder_width: float = 0.16
+    # truth: two-shots 0.09-0.11, a split-screen panel's person 0.13, close-ups 0.18-0.25; the
+    # astronaut photo (one person filling the height of a 640x360 frame) 0.16-0.17.
+    closeup_shoulder_width: float = 0.175
 
     def __post_init__(self) -> None:
         if not 0 < self.full_frame_enough <= 1:
