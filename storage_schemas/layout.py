@@ -7,7 +7,11 @@
   media/<show>/<video_id>/...                                   (downloads, decoded audio)
   synth/<show>/<episode>/...                                    (generated Synth Show)
   models/...                                                    (word vectors, pose bundle)
+  models/word2vec/<word model>/, models/fgd/<key>/              (word vectors, FGD encoders)
   checkpoints/<run>/...                                         (training checkpoints)
+  synthesis/<name>/                                             (`gesturebot synthesize` outputs)
+  reports/<show>/index.html                                     (the dataset report)
+  locks/                                                        (one build per show)
   prefect-results/                                              (persisted task results)
   mlflow.db, mlruns/                                            (embedded MLflow)
 ```
@@ -30,6 +34,9 @@ CHECKPOINTS_DIR = "checkpoints"
 PREFECT_RESULTS_DIR = "prefect-results"
 WORD_VECTORS_DIR = "word2vec"  # under MODELS_DIR, and the MLflow artifact folder of a word model
 SYNTHESIS_DIR = "synthesis"  # `gesturebot synthesize` outputs, one folder per name
+FGD_DIR = "fgd"  # under MODELS_DIR: the FGD feature encoders, one folder per training split key
+REPORTS_DIR = "reports"  # the dataset report, one folder per show
+LOCKS_DIR = "locks"  # one build per show: the build-slot lock files
 TEMP_PREFIX = ".tmp-"
 
 # Safe path component: letters, digits, '.', '_', '-', not starting with '.' ('..', hidden
@@ -47,7 +54,7 @@ SHOW_NAME_MAX = ID_MAX - RUN_KEY_CHARS - 4 - max(map(len, vocab.KINDS)) \
 
 def validate_show_name(value: object, what: str = "show name") -> str:
     """A show name: a safe id of at most SHOW_NAME_MAX characters (so every id built on it fits)."""
-    text = validate_id(value, what)
+    text = validate_id(value, what, max_chars=SHOW_NAME_MAX)
     if len(text) > SHOW_NAME_MAX:
         raise InvalidIdError(
             f"{what} {text!r} is {len(text)} characters long: at most {SHOW_NAME_MAX} (ids "
@@ -55,13 +62,16 @@ def validate_show_name(value: object, what: str = "show name") -> str:
     return text
 
 
-def validate_id(value: object, what: str = "id") -> str:
-    """Return `value` if it is safe as one path component, else raise InvalidIdError."""
+def validate_id(value: object, what: str = "id", max_chars: int = ID_MAX) -> str:
+    """Return `value` if it is safe as one path component, else raise InvalidIdError.
+
+    `max_chars`: the length the message quotes (a show name's limit is SHOW_NAME_MAX)."""
     text = str(value)
     if not _ID_RE.fullmatch(text) or text in {".", ".."}:
         raise InvalidIdError(
             f"{what} {text!r} cannot be used as a path component: use letters, digits, '.', '_' "
-            "and '-' only (no '/', '..', spaces or control characters), at most 128 characters"
+            f"and '-' only (no '/', '..', spaces or control characters), at most {max_chars} "
+            "characters"
         )
     return text
 
@@ -89,6 +99,11 @@ def synth_dir(settings: Settings, show: str) -> str:
 
 def models_dir(settings: Settings, *parts: str) -> str:
     return str(settings.local_path(MODELS_DIR, *(validate_id(p, "model path") for p in parts)))
+
+
+def synthesis_dir(settings: Settings, name: str) -> Path:
+    """The folder of one `gesturebot synthesize` output (`name` must be a safe id)."""
+    return settings.local_path(SYNTHESIS_DIR, validate_id(name, "synthesis name"))
 
 
 def checkpoints_dir(settings: Settings, run: str) -> str:

@@ -10,24 +10,34 @@ third voices and the crowd. Every ordered pair of the three long speakers is use
 
 Conditions (the truth is exact: every turn's samples are placed by this script):
 - clean;
-- babble20 / babble15 / babble10: a crowd of 8 other voices plus stationary noise at 20, 15 and
-  10 dB below the dialogue's speech;
+- babble20 / babble15 / babble10: a crowd of `--crowd` (16) other voices talking at once plus
+  stationary noise, at 20, 15 and 10 dB below the dialogue's speech;
 - overlap: 3-4 changes of turn where the next speaker starts 0.3-0.5 s early;
 - third: a third voice (one of the 40) with 3-4 turns of 2-7 s;
 - two_guests: host and two guests (all three long speakers), guest-to-guest changes included;
 - enroll3s: clean, enrollment cut to its first 3 s;
-- absent: clean, enrolled with a voice that is not in the dialogue (the host is absent).
+- absent: clean, enrolled with a voice that is not in the dialogue (the host is absent);
+- events: 6-9 broadcast sounds between turns (audience laughter and applause, a band's
+  music sting; 1-4 s each, at -6 to +3 dB of the speech) and a music bed 15 dB under the
+  first 30 s (the Synth Show's procedural sounds, tasks/sources/synth_show/sounds.py).
 
 Scored per dialogue: frame label accuracy over single-speaker speech (two guests: the better of
-the two namings of the guests), boundary F1 at +-0.5 s, collapsed (the output gives >= 97% of
-the speech to one role while the truth has two voices with >= 15% each), the third voice's time
+the two namings of the guests), boundary F1 at +-0.5 s, the share of overlapped speech (two
+voices at once) inside kept clips and of single-voice speech dropped as overlap, the share of
+the broadcast sounds' time inside kept clips and of the main voices' speech not kept,
+collapsed (the output gives >= 97% of the speech to one role while the truth has two voices
+with >= 15% each), the third voice's time
 labelled `other` and the host/guest time labelled `other`, F1 of guest-to-guest changes, the
-video verdict, the calibration of the per-clip confidence (expected calibration error over
-clips, and the accuracy of the least confident fifth of clips against the rest), and CPU time.
+video verdict, the calibration of the per-clip confidence (clip accuracy per confidence bin,
+expected calibration error over clips, the accuracy of the least confident fifth of clips
+against the rest; per condition and pooled over all), accuracy of same-sex and mixed-sex
+pairs apart, and CPU time as real-time factor per core (torch on one thread, so process time
+is one core's time).
 
 The simple baseline: resemblyzer embeddings of 1.6 s windows (hop 0.4 s) inside the same VAD's
 speech, agglomerative clustering (cosine, average linkage) into two, the cluster nearer the
-enrollment is the host, each frame takes the label of the nearest window.
+enrollment is the host, each frame takes the label of the nearest window, and consecutive turns
+meet in the middle of the pause between them (as the project's do).
 
 Run: .venv/bin/python tests/benchmarks/bench_speakers_broadcast.py [--dialogues 20]
      [--conditions clean,babble15,...]
@@ -49,7 +59,8 @@ LONG_SEX = {"533": "F", "1998": "F", "1688": "M"}
 PAIRS = [("533", "1688"), ("1998", "533"), ("1688", "1998"), ("1688", "533"), ("533", "1998"),
          ("1998", "1688")]
 CONDITIONS = ("clean", "babble20", "babble15", "babble10", "overlap", "third", "two_guests",
-              "enroll3s", "absent")
+              "enroll3s", "absent", "events")
+EVENT_KINDS = ("laughter", "applause", "music")
 TOLERANCE_S = 0.5
 
 
@@ -162,7 +173,7 @@ class Dialogue:
     guests: int = 1
     main_roles: tuple[str, ...] = ("host", "guest")
     sexes: str = ""
-    extra: dict[str, float] = field(default_factory=dict)
+    events: list[tuple[float, float, str]] = field(default_factory=list)  # non-speech sounds
 
 
 def _place(pieces: list[tuple[str, np.ndarray, float]]) -> tuple[np.ndarray, list]:
@@ -244,9 +255,15 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
         for offset, (slot, wav) in enumerate(zip(slots, turns, strict=True)):
             pieces.insert(slot + offset, ("other", wav, rng.uniform(0.2, 0.6)))
         sexes += sex
+    if condition == "events":
+        pieces = add_events(pieces, host_utts, rng)
     audio, truth = _place(pieces)
+    events = [item for item in truth if item[2] in EVENT_KINDS]
+    truth = [item for item in truth if item[2] not in EVENT_KINDS]
+    if condition == "events":
+        audio = add_music_bed(audio, truth, rng)
     if condition.startswith("babble"):
-        audio = add_babble(audio, truth, third_pool, float(condition[6:]), rng)
+        audio = add_babble(audio, truth, third_pool, float(condition[6:]), rng, CROWD[0])
     if condition == "enroll3s":
         enrollment = enrollment[: 3 * SR]
     if condition == "absent":
@@ -254,14 +271,53 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
         enrollment = third_pool[(11 * index + 3) % len(third_pool)][2][: 10 * SR]
     return Dialogue(f"{condition}-{index:02d}", audio, enrollment, truth,
                     guests=2 if condition == "two_guests" else 1,
-                    main_roles=tuple(roles), sexes=sexes)
+                    main_roles=tuple(roles), sexes=sexes, events=events)
+
+
+def add_events(pieces: list, reference: list[np.ndarray], rng: np.random.Generator) -> list:
+    """6-9 laughter / applause / music pieces between turns, at -6..+3 dB of the speech."""
+    from tasks.sources.synth_show import sounds
+
+    rms = float(np.sqrt(np.mean(np.concatenate(reference) ** 2)))
+    slots = sorted(rng.choice(np.arange(2, len(pieces)), size=int(rng.integers(6, 10)),
+                              replace=False))
+    for offset, slot in enumerate(slots):
+        kind = str(rng.choice(EVENT_KINDS, p=[0.45, 0.35, 0.2]))
+        wav = sounds.make_event(kind, float(rng.uniform(1.0, 4.0)), SR, rng).astype(np.float64)
+        wav *= rms * 10 ** (rng.uniform(-6, 3) / 20) / (np.sqrt(np.mean(wav ** 2)) + 1e-9)
+        pieces.insert(slot + offset, (kind, wav.astype(np.float32), rng.uniform(0.2, 0.6)))
+    return pieces
+
+
+def add_music_bed(audio: np.ndarray, truth, rng: np.random.Generator) -> np.ndarray:
+    """A music bed 15 dB under the speech for the first 30 s (an opening under the talk)."""
+    from tasks.sources.synth_show import sounds
+
+    n = min(len(audio), 30 * SR)
+    bed = sounds.music(n / SR, SR, rng)
+    reference = sounds.speech_rms(audio, [(a, b) for a, b, _ in truth], SR)
+    mixed, _ = sounds.add_at(audio.astype(np.float64), bed, 0.0, -15.0, reference, SR)
+    return (mixed / max(1.0, np.abs(mixed).max())).astype(np.float32)
+
+
+CROWD = [16]  # voices in the babble (--crowd)
+
+
+def build_sexes(index: int, condition: str) -> str:
+    """The sexes of a dialogue's main voices (host, guest[, guest2]), as `build_dialogue`."""
+    host_id, guest_id = PAIRS[index % len(PAIRS)]
+    sexes = LONG_SEX[host_id] + LONG_SEX[guest_id]
+    if condition == "two_guests":
+        sexes += next(LONG_SEX[s] for s in LONG_SEX if s not in (host_id, guest_id))
+    return sexes
 
 
 def add_babble(audio: np.ndarray, truth, pool, snr_db: float,
-               rng: np.random.Generator) -> np.ndarray:
-    """A crowd of 8 voices (each looped from a random offset) + pink-ish noise, at `snr_db`."""
+               rng: np.random.Generator, voices: int = 16) -> np.ndarray:
+    """A crowd of `voices` voices (each looped from a random offset) + pink-ish noise, at
+    `snr_db` below the dialogue's speech."""
     crowd = np.zeros_like(audio)
-    for k in rng.choice(len(pool), size=8, replace=False):
+    for k in rng.choice(len(pool), size=min(voices, len(pool)), replace=False):
         utt = pool[k][2]
         reps = int(np.ceil(len(audio) / len(utt))) + 1
         loop = np.roll(np.tile(utt, reps), -int(rng.integers(len(utt))))[: len(audio)]
@@ -277,6 +333,19 @@ def add_babble(audio: np.ndarray, truth, pool, snr_db: float,
 
 # --------------------------------------------------------------------------------------------
 # Systems
+
+
+class CachedVAD:
+    """The VAD's probabilities of a signal computed once per dialogue, for both systems."""
+
+    def __init__(self, vad) -> None:
+        self.vad, self.frame_s, self.cache = vad, vad.frame_s, {}
+
+    def speech_probability(self, wav: np.ndarray) -> np.ndarray:
+        key = (len(wav), hash(wav[:: max(1, len(wav) // 4096)].tobytes()))
+        if key not in self.cache:
+            self.cache[key] = self.vad.speech_probability(wav)
+        return self.cache[key]
 
 
 def baseline_turns(wav: np.ndarray, enrollment: np.ndarray, models, config) -> list:
@@ -312,7 +381,18 @@ def baseline_turns(wav: np.ndarray, enrollment: np.ndarray, models, config) -> l
                 hi = b if i == len(times) else times[i] - step / 2
                 turns.append(Turn(float(lo), float(hi), str(names[start]), 1.0))
                 start = i
-    return turns
+    # Like the project's turns, consecutive turns meet in the middle of the pause between
+    # them (a pause inside one speaker's turn is that speaker's), so neither system loses the
+    # frames of short pauses the reference counts as speech.
+    merged: list = []
+    for t in turns:
+        if merged and merged[-1].speaker == t.speaker:
+            merged[-1] = Turn(merged[-1].start_s, t.end_s, t.speaker, 1.0)
+        else:
+            merged.append(t)
+    return [Turn((merged[k - 1].end_s + t.start_s) / 2 if k else t.start_s,
+                 (t.end_s + merged[k + 1].start_s) / 2 if k + 1 < len(merged) else t.end_s,
+                 t.speaker, 1.0) for k, t in enumerate(merged)]
 
 
 def project_turns(wav: np.ndarray, enrollment: np.ndarray, models, config, guests: int):
@@ -329,6 +409,7 @@ def project_turns(wav: np.ndarray, enrollment: np.ndarray, models, config, guest
 
 
 def _frames(turns, truth, end_s: float, step: float = 0.01):
+    """Per 10 ms: the reference role, how many voices speak, the predicted speaker."""
     times = np.arange(0, end_s, step) + step / 2
     ref = np.full(len(times), "", dtype=object)
     count = np.zeros(len(times), dtype=int)
@@ -370,7 +451,8 @@ GUEST_NAMES = ("guest", "guest2", "guest3")
 
 
 def score(turns, dialogue: Dialogue) -> dict[str, float]:
-    end = max([b for _, b, _ in dialogue.truth] + [t.end_s for t in turns] + [0.0])
+    end = max([b for _, b, _ in dialogue.truth + dialogue.events] + [t.end_s for t in turns]
+              + [0.0])
     times, ref, count, guess = _frames(turns, dialogue.truth, end)
     single = count == 1
     # Guests are interchangeable: score the naming of the predicted guests that fits best.
@@ -390,7 +472,9 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
     # Boundaries: changes between main roles, as the reference marks them (`other` excluded
     # from the main sequence; a change around a third voice counts at its edges).
     truth_items = sorted(dialogue.truth)
-    pred_items = [(t.start_s, t.end_s, t.speaker) for t in turns]
+    # A stretch cut out as non-speech (laughter, applause) is no one's turn: not a change.
+    pred_items = [(t.start_s, t.end_s, t.speaker) for t in turns
+                  if getattr(t, "reason", None) != "non-speech"]
     out["boundary_f1"] = _f1([c[0] for c in _changes(pred_items)],
                              [c[0] for c in _changes(truth_items)])
     main = single & np.isin(ref, list(dialogue.main_roles))
@@ -402,6 +486,21 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
     if other.any():
         out["other_recall"] = float(np.mean(guess[other] == "other"))
     out["main_marked_other"] = float(np.mean(guess[main] == "other")) if main.any() else 0.0
+    kept = np.zeros(len(times), dtype=bool)  # inside a clip the stage would keep
+    for t in turns:
+        if t.speaker not in ("other", "none") and getattr(t, "reason", None) is None:
+            kept |= (times >= t.start_s) & (times < t.end_s)
+    both = count >= 2
+    if both.any():
+        out["overlap_in_kept"] = float(np.mean(kept[both]))
+        out["single_dropped_as_overlap"] = float(np.mean(~kept[main] & (guess[main] != "other")))
+    if dialogue.events:
+        sound = np.zeros(len(times), dtype=bool)
+        for a, b, _ in dialogue.events:
+            sound |= (times >= a) & (times < b)
+        sound &= count == 0
+        out["events_in_kept"] = float(np.mean(kept[sound])) if sound.any() else 0.0
+        out["main_not_kept"] = float(np.mean(~kept[main])) if main.any() else 0.0
     if dialogue.guests >= 2:
         tg = [(c[0]) for c in _changes(truth_items) if c[1].startswith("guest")
               and c[2].startswith("guest")]
@@ -424,8 +523,14 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
     return out
 
 
-def calibration(clips: list[tuple[float, float, float]]) -> dict[str, float]:
-    """ECE over 10 confidence bins (clip-weighted) and accuracy of the least confident fifth."""
+CONFIDENCE_BINS = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0001)
+
+
+def calibration(clips: list[tuple[float, float, float]]) -> dict[str, float | str]:
+    """Does the per-clip confidence predict errors? ECE over 10 equal bins (clip-weighted),
+    clip accuracy per confidence bin (`CONFIDENCE_BINS`, with the clip count), the accuracy of
+    the least confident fifth against the rest, and the share of wrong clips (accuracy < 0.5)
+    found among the least confident fifth."""
     if len(clips) < 5:
         return {}
     conf = np.array([c for c, _, _ in clips])
@@ -434,9 +539,29 @@ def calibration(clips: list[tuple[float, float, float]]) -> dict[str, float]:
     ece = sum(abs(conf[bins == b].mean() - right[bins == b].mean()) * np.mean(bins == b)
               for b in range(10) if np.any(bins == b))
     low = conf <= np.quantile(conf, 0.2)
-    return {"confidence_ece": float(ece), "low_conf_clip_accuracy": float(right[low].mean()),
-            "other_clip_accuracy": float(right[~low].mean()) if (~low).any() else 1.0,
-            "mean_confidence": float(conf.mean()), "mean_clip_accuracy": float(right.mean())}
+    wrong = right < 0.5
+    out: dict[str, float | str] = {
+        "confidence_ece": float(ece), "low_conf_clip_accuracy": float(right[low].mean()),
+        "other_clip_accuracy": float(right[~low].mean()) if (~low).any() else 1.0,
+        "mean_confidence": float(conf.mean()), "mean_clip_accuracy": float(right.mean()),
+        "clips": float(len(clips)), "wrong_clips": float(wrong.sum()),
+        "wrong_clips_in_low_conf_fifth": float(wrong[low].sum() / wrong.sum())
+        if wrong.any() else 1.0}
+    cells = []
+    for lo, hi in zip(CONFIDENCE_BINS[:-1], CONFIDENCE_BINS[1:], strict=True):
+        inside = (conf >= lo) & (conf < hi)
+        if inside.any():
+            cells.append(f"{lo:.2f}-{min(hi, 1):.2f}:{right[inside].mean():.3f}"
+                         f"/n{int(inside.sum())}")
+    out["accuracy_by_confidence"] = ",".join(cells)
+    return out
+
+
+def _print_calibration(prefix: str, clips: list[tuple[float, float, float]]) -> None:
+    for key, value in calibration(clips).items():
+        shown = value if isinstance(value, str) else (
+            f"{int(value)}" if key in ("clips", "wrong_clips") else f"{value:.3f}")
+        print(f"RESULT {prefix}_{key}={shown}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -447,8 +572,10 @@ def main() -> int:
     parser.add_argument("--dialogues", type=int, default=20)
     parser.add_argument("--conditions", default=",".join(CONDITIONS))
     parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument("--crowd", type=int, default=16, help="voices in the babble")
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args()
+    CROWD[0] = args.crowd
     if not (FIXTURES / "librispeech" / "long").is_dir():
         print(f"fixtures {FIXTURES / 'librispeech'} not found: clone the project beside "
               "../shared", file=sys.stderr)
@@ -460,7 +587,10 @@ def main() -> int:
     torch.set_num_threads(1)
     config = SegmentationConfig()
     models = SpeakerModels.load()
+    vad = CachedVAD(models.vad)
+    models = SpeakerModels(vad=vad, embedder=models.embedder)
     voices = load_voices()
+    pooled: list[tuple[float, float, float]] = []
     for condition in args.conditions.split(","):
         if condition not in CONDITIONS:
             print(f"unknown condition {condition!r}; known: {CONDITIONS}", file=sys.stderr)
@@ -473,7 +603,15 @@ def main() -> int:
         for index in range(args.dialogues):
             d = build_dialogue(voices, index, condition)
             audio_s += len(d.audio) / SR
+            # The VAD is the same model on the same audio for both systems: run once, its CPU
+            # time charged to each.
+            vad.cache.clear()
+            started = time.process_time()
+            vad.speech_probability(d.audio)
+            vad.speech_probability(d.enrollment)
+            vad_cpu = time.process_time() - started
             for system in systems:
+                cpu[system] += vad_cpu
                 started = time.process_time()
                 if system == "project":
                     turns, verdict = project_turns(d.audio, d.enrollment, models, config,
@@ -489,8 +627,10 @@ def main() -> int:
                           + " ".join(f"{k}={v:.3f}" for k, v in s.items()
                                      if not k.startswith("_")), flush=True)
         print(f"# {condition}: {args.dialogues} dialogues, {audio_s / 60:.1f} min of audio")
+        sexes = [build_sexes(index, condition) for index in range(args.dialogues)]
         for system in systems:
-            keys = [k for k in rows[system][0] if not k.startswith("_")]
+            keys = list(dict.fromkeys(k for r in rows[system] for k in r
+                                      if not k.startswith("_")))
             for key in keys:
                 values = [r[key] for r in rows[system] if key in r]
                 if key == "collapsed":
@@ -499,12 +639,23 @@ def main() -> int:
                 else:
                     print(f"RESULT {condition}_{system}_{key}={np.mean(values):.3f} "
                           f"(min {np.min(values):.3f})")
-            print(f"RESULT {condition}_{system}_cpu_x_realtime={audio_s / cpu[system]:.1f} x")
+            for kind, same in (("same_sex", True), ("mixed_sex", False)):
+                values = [r["label_accuracy"] for r, sx in zip(rows[system], sexes, strict=True)
+                          if (len(set(sx)) == 1) == same]
+                if values:
+                    print(f"RESULT {condition}_{system}_label_accuracy_{kind}="
+                          f"{np.mean(values):.3f} (n {len(values)})")
+            print(f"RESULT {condition}_{system}_cpu_x_realtime_per_core="
+                  f"{audio_s / cpu[system]:.1f} x")
         clips = [c for r in rows["project"] for c in r["_clips"]]
-        for key, value in calibration(clips).items():
-            print(f"RESULT {condition}_project_{key}={value:.3f}")
+        _print_calibration(f"{condition}_project", clips)
+        if condition != "absent":  # an absent host's clips are dropped by the verdict
+            pooled += clips
         print(f"RESULT {condition}_project_verdicts="
               + ",".join(f"{k}:{v}" for k, v in sorted(verdicts.items())), flush=True)
+    if pooled:
+        print("# calibration pooled over the conditions run (absent host excluded)")
+        _print_calibration("all_project", pooled)
     return 0
 
 

@@ -30,20 +30,21 @@ import json
 import zipfile
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
-from storage_schemas.core.vocab import ROLES
+from storage_schemas.core.vocab import GUEST, HOST, ROLES
 from tasks.audio.speech import (
     Utterance,
     fresh_process_context,
     speaker,
     trim_silence,
 )
+from tasks.core.processes import owned_pool
 from tasks.gesture.keypoints import (
     MEDIAPIPE_LANDMARKS,
     landmarks_to_keypoints,
@@ -66,12 +67,14 @@ from tasks.sources.synth_show.config import (
     STREAM_CAMERA,
     STREAM_DIALOGUE,
     STREAM_GESTURE,
+    STREAM_SOUND,
     STREAM_STYLE,
     STREAM_VOICE,
     SynthShowConfig,
 )
+from tasks.sources.synth_show.sounds import EpisodeSound, Sound
 
-TRACK_IDS = {"host": 0, "guest": 1}
+TRACK_IDS = {HOST: 0, GUEST: 1}
 SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
 TURN_GAP_S = (0.25, 0.9)  # silence between turns
 LEAD_S = (0.3, 0.6)  # silence before the first turn
@@ -109,6 +112,7 @@ class EpisodeTruth:
     personas: dict[str, grammar.Persona]
     scene: SceneStyle
     voices: dict[str, dict[str, object]]
+    sounds: tuple[Sound, ...]  # broadcast sounds in the audio (none unless configured)
     channels: np.ndarray  # (frames, 2, N_CHANNELS) float64 pose channels (render input)
     landmarks_world: np.ndarray  # (frames, 2, 33, 3) float32
     landmarks_image: np.ndarray  # (frames, 2, 33, 2) float32, normalised
@@ -135,9 +139,9 @@ def _voices(rng: np.random.Generator, config: SynthShowConfig) -> dict[str, dict
     # makes one 10-frame step ~ one word; at 150-185 wpm it was 0.29 s and the 7-word cap
     # dropped words in half of all windows.
     return {
-        "host": {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
+        HOST: {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
                  "pitch": int(rng.integers(38, 56))},
-        "guest": {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
+        GUEST: {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
                   "pitch": int(rng.integers(48, 66))},
     }
 
@@ -147,10 +151,13 @@ def _normalise(token: str) -> str:
 
 
 def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
-              speak: Callable[[str, str], Utterance], n_frames: int, rng: np.random.Generator):
+              speak: Callable[[str, str], Utterance], n_frames: int, rng: np.random.Generator,
+              sound: EpisodeSound | None = None):
     """Lay turns on the time line, speaking sentences as needed. Returns turns, words, tracks.
 
-    speak(text, role) -> the role's utterance of text, trimmed to its words.
+    speak(text, role) -> the role's utterance of text, trimmed to its words. `sound` (the
+    broadcast-sound options) may lengthen a pause for an audience reaction or make the next
+    speaker start early (cross-talk).
     """
     duration = n_frames / config.fps
     tracks: dict[str, np.ndarray] = {}
@@ -200,7 +207,10 @@ def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
             t += utt.duration_s
         spoken = [w for w in words if w.turn_index == len(turns)]
         turns.append(grammar.Turn(len(turns), plan.speaker, spoken[0].start_s, spoken[-1].end_s))
-        t += float(rng.uniform(*TURN_GAP_S))
+        gap = float(rng.uniform(*TURN_GAP_S))
+        if sound is not None:
+            gap = sound.gap_after(t, t - turns[-1].start_s, gap)
+        t += gap
     if len(turns) < 2:
         raise InputError(
             f"episode of {duration:.1f} s holds fewer than two turns: raise min_duration_s"
@@ -291,7 +301,7 @@ def generate_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     the same sequence of calls in a fresh process is identical run after run. The same seed
     must give the same episode, so every episode speaks its script in a process of its own.
     """
-    with ProcessPoolExecutor(1, mp_context=fresh_process_context()) as pool:
+    with owned_pool(1, fresh_process_context()) as pool:
         return pool.submit(build_truth, config, index).result()
 
 
@@ -313,11 +323,18 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
         return trim_silence(engine.say(text, str(v["voice"]), int(v["rate_wpm"]),
                                        int(v["pitch"])))
 
-    turns, words, tracks = _assemble(config, plans, speak, n_frames, rng_dialogue)
+    sound = EpisodeSound(config, config.rng(index, STREAM_SOUND)) if config.broadcast_sound \
+        else None
+    turns, words, tracks = _assemble(config, plans, speak, n_frames, rng_dialogue, sound)
     host = voices["host"]
     enrollment = engine.say(dialogue.ENROLLMENT_TEXT, str(host["voice"]), int(host["rate_wpm"]),
                             int(host["pitch"]))
     sr = enrollment.sample_rate
+    audio, sounds = (tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32), ()
+    if sound is not None:
+        audio, sounds = sound.mix(
+            tracks["host"] + tracks["guest"], [(t.start_s, t.end_s) for t in turns], sr,
+            lambda text, voice, rate, pitch: engine.say(text, voice, rate, pitch).samples)
 
     scene = draw_scene(rng_style, config.width, config.height, config.focal_px)
     personas = grammar.draw_personas(rng_gesture)
@@ -345,14 +362,14 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
         show=config.show, video_id=config.video_id(index), index=index,
         config_hash=config.episode_hash(index), fps=config.fps, n_frames=n_frames,
         sample_rate=sr, turns=tuple(turns), words=tuple(words), events=tuple(events),
-        personas=personas, scene=scene, voices=voices,
+        personas=personas, scene=scene, voices=voices, sounds=tuple(sounds),
         channels=np.stack([channels[r] for r in ROLES], axis=1),
         landmarks_world=world_lm.astype(np.float32),
         landmarks_image=image_lm.astype(np.float32),
         keypoints_3d=mediapipe_world_to_paper(kp3).astype(np.float32),
         keypoints_2d=kp2.astype(np.float32),
         visibility=vis.astype(np.float32),
-        audio=(tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32),
+        audio=audio,
         enrollment=enrollment.samples,
         views=views, view=views.schedule.copy(), third_channels=third_channels,
         third_present=third_present if third_present is not None else np.zeros(n_frames, bool),
@@ -369,8 +386,7 @@ def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = Non
     todo = list(range(config.n_episodes) if indices is None else indices)
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
-    with ProcessPoolExecutor(workers, mp_context=fresh_process_context(),
-                             max_tasks_per_child=1) as pool:
+    with owned_pool(workers, fresh_process_context(), max_tasks_per_child=1) as pool:
         # A window of 2 episodes per worker in flight: hundreds of episodes never pile up in
         # memory (each holds its audio) while the caller writes them out.
         pending: deque[Future[EpisodeTruth]] = deque()
@@ -404,6 +420,7 @@ def truth_document(truth: EpisodeTruth) -> dict[str, object]:
         "personas": {r: asdict(p) for r, p in truth.personas.items()},
         "scene": asdict(truth.scene),
         "voices": truth.voices,
+        "sounds": [asdict(sound) for sound in truth.sounds],
         "arrays": {name: list(getattr(truth, name).shape) for name in _ARRAYS},
         "views": list(VIEW_NAMES),
         "cuts": [] if truth.views is None else truth.views.cuts().tolist(),

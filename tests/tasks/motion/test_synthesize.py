@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 
 import av
@@ -9,8 +10,9 @@ import numpy as np
 import pytest
 
 from models.seq2seq import Seq2SeqConfig
-from storage_schemas import io, views
-from storage_schemas.core.errors import ConfigError, InputError
+from storage_schemas import io, layout, views
+from storage_schemas.core.errors import ConfigError, InputError, InvalidIdError
+from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, MAX_STEPS, SKELETON, STEP_DIM, WORD_DIM
 from tasks import pepper
 from tasks.gesture.normalize import GlobalStats, normalize_global, normalize_vector, rotate
@@ -228,6 +230,80 @@ def test_listen_scene_runs_the_model_window_by_window(settings):
     assert fake.generator.vocabulary.calls == [["so", "big", "right"]]
 
 
+def _with_card(model: RegisteredModel, **changes) -> RegisteredModel:
+    import dataclasses
+
+    generator = model.generator
+    card = dataclasses.replace(generator.card, **changes)
+    return dataclasses.replace(model, generator=MotionGenerator(generator.network,
+                                                                generator.vocabulary, card))
+
+
+def test_a_sample_scene_embeds_words_with_the_models_own_word_model(settings):
+    """The prediction uses the word model the registered model was trained with: the row's
+    stored vectors when the same one embedded them, its own vocabulary otherwise."""
+    write_listening_sample(settings)
+    write_words(settings)
+    same = _with_card(registered(_EchoModel(), "listening"), word_model_id="w2v-test")
+    SC.sample_scene(settings, f"{CLIP}-f000250", same)
+    assert "calls" not in same.generator.vocabulary.__dict__  # the row's vectors, as stored
+    other = _with_card(registered(_EchoModel(), "listening"), word_model_id="w2v-older")
+    SC.sample_scene(settings, f"{CLIP}-f000250", other)
+    assert other.generator.vocabulary.calls == [["so", "big", "right"]]
+
+
+def test_a_global_model_refuses_motion_normalised_with_other_statistics(settings):
+    trained_with = GlobalStats(k_min=(-1.0, -1.0, -1.0), k_max=(1.0, 1.0, 1.0))
+    model = _with_card(registered(_EchoModel(), "listening", "4"), method="global",
+                       stats=trained_with)
+    with pytest.raises(InputError, match="no normalisation statistics any more"):
+        SC.require_training_statistics(settings, model, SHOW)
+
+    def write_stats(k_min, k_max):
+        io.write_partition("normalization_stats", [{
+            "stats_id": "s1", "show": SHOW, "split": "train", "k_min": list(k_min),
+            "k_max": list(k_max), "n_frames": 10, "n_videos": 2,
+            "created_at": dt.datetime(2026, 1, 1, tzinfo=dt.UTC)}], settings, show=SHOW)
+
+    write_stats(trained_with.k_min, trained_with.k_max)
+    SC.require_training_statistics(settings, model, SHOW)  # the same: accepted
+    write_stats((-2.0, -1.0, -1.0), trained_with.k_max)
+    with pytest.raises(InputError, match="gesturebot-listening v4.*other global statistics"):
+        SC.require_training_statistics(settings, model, SHOW)
+    vector = registered(_EchoModel(), "listening")
+    SC.require_training_statistics(settings, vector, SHOW)  # vector models need none
+
+
+def test_listening_synthesis_assigns_words_to_windows_by_the_samples_rule(monkeypatch):
+    """One word-assignment implementation (paper V-A): the listening model's windows take
+    exactly the words `samples.window_words` gives the same windows in the training data."""
+    from tasks.learning import samples, served_model
+
+    calls = []
+    real = samples.words_in_window
+
+    def spy(*args):
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(served_model, "words_in_window", spy)
+    starts = [0.1 + 0.25 * i for i in range(9)] + [3.0, 4.0, 5.7]  # 9 words in window 1
+    words = [f"w{i}" for i in range(len(starts))]
+    ends = [t + 0.2 for t in starts]
+    model = registered(_EchoModel(), "listening")
+    frames = vector_frames(person_coordinates(150)).reshape(150, -1)  # 70 + 70 + 10 frames
+    model.generator.listen(frames, words, starts, ends)
+    midpoints = (np.array(starts) + np.array(ends)) / 2
+    expected = []
+    for lo, n_steps in ((0, 7), (70, 7), (140, 1)):
+        kept = samples.window_words(np.zeros((len(words), WORD_DIM), np.float32),
+                                    np.zeros(len(words), bool), midpoints, lo, n_steps).indices
+        expected.append([words[i] for i in kept])
+    assert len(calls) == 3, "listen() no longer uses samples.words_in_window"
+    assert model.generator.vocabulary.calls == [w for w in expected if w]
+    assert expected[0] == words[:7]  # at most 7 words per window, the first in time
+
+
 class _ConstantSpeaker:
     """Test double for a speaking model: the same step (a fixed pose) for every unit."""
 
@@ -301,8 +377,12 @@ def test_champions_from_the_real_registry_served_and_legacy(settings, monkeypatc
 @pytest.mark.slow
 def test_synthesize_task_runs_under_prefect(prefect_harness, tmp_path):
     motion = Motion("m", vector_frames(person_coordinates(20)).reshape(20, 12, 3))
-    result = S.synthesize_task(Scene("p", (motion,)), str(tmp_path))
+    settings = Settings(data_root=str(tmp_path))
+    result = S.synthesize_task(Scene("p", (motion,)), settings, "p")
     assert result.video.is_file() and result.n_frames == 20
+    assert result.video.parent == layout.synthesis_dir(settings, "p")
+    with pytest.raises(InvalidIdError, match="synthesis name"):
+        S.synthesize_task.fn(Scene("p", (motion,)), settings, "../outside")
 
 
 # --- the command line -------------------------------------------------------------------------
