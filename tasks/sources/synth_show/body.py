@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage_schemas.core.vocab import HOST
+from storage_schemas.core.vocab import HOST, ROLES
 
 CHANNELS = (
     "torso_pitch", "torso_roll", "torso_yaw",
@@ -111,7 +111,7 @@ class SceneStyle:
     accent: tuple[float, float, float]
     chair: tuple[float, float, float]
     # who of host and guest this camera's room holds (a split screen's panel: one of them)
-    roles: tuple[str, ...] = ("host", "guest")
+    roles: tuple[str, ...] = ROLES
     # a walk-on third person in the studio (drawn in the frames the episode says), or None
     third: PersonStyle | None = None
     # the painted backdrop as this camera sees it: (zoom, horizontal shift in half-widths,

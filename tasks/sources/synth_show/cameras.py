@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from storage_schemas.core.skeleton import FPS
+from storage_schemas.core.vocab import GUEST, HOST, ROLES
 from tasks.sources.synth_show.body import CameraStyle, PersonStyle, SceneStyle, project, to_camera
 
 TWO_SHOT, HOST_CLOSE, GUEST_CLOSE, SPLIT = 0, 1, 2, 3
@@ -106,10 +107,9 @@ def panel_scene(scene: SceneStyle, role: str, rng: np.random.Generator) -> Scene
     camera = replace(scene.camera, centre=(0.0, -rng.uniform(0.50, 0.60), 0.0),
                      width=scene.camera.width // 2, yaw=float(np.radians(rng.uniform(-2, 2))))
     wall = tuple(float(np.clip(c + rng.uniform(-0.15, 0.15), 0.05, 0.95)) for c in scene.wall)
-    other = replace(scene.person("guest" if role == "host" else "host"),
+    other = replace(scene.person(GUEST if role == HOST else HOST),
                     position=(9.0, 0.0, 9.0))  # nowhere near the camera (not drawn anyway)
-    people = {"host": alone, "guest": other} if role == "host" else {"host": other,
-                                                                     "guest": alone}
+    people = dict(zip(ROLES, (alone, other) if role == HOST else (other, alone), strict=True))
     return replace(scene, camera=camera, wall=wall, roles=(role,), third=None, **people)
 
 
@@ -121,10 +121,10 @@ def draw_views(scene: SceneStyle, n_frames: int, speaker_at: np.ndarray, camera_
     """
     width = scene.camera.width
     full = (Panel(scene, 0, 0),)
-    host_panel = Panel(panel_scene(scene, "host", rng), 0, 1)
-    guest_panel = Panel(panel_scene(scene, "guest", rng), width // 2, 2)
-    panels = (full, (Panel(close_up_scene(scene, "host"), 0, 0),),
-              (Panel(close_up_scene(scene, "guest"), 0, 0),), (host_panel, guest_panel))
+    host_panel = Panel(panel_scene(scene, HOST, rng), 0, 1)
+    guest_panel = Panel(panel_scene(scene, GUEST, rng), width // 2, 2)
+    panels = (full, (Panel(close_up_scene(scene, HOST), 0, 0),),
+              (Panel(close_up_scene(scene, GUEST), 0, 0),), (host_panel, guest_panel))
     schedule = np.full(n_frames, SPLIT if split_screen else TWO_SHOT, np.int8)
     if camera_cuts and not split_screen:
         start, previous = 0, TWO_SHOT
