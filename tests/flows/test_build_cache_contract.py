@@ -23,11 +23,6 @@ from tasks.core import caching
 from tests.flows.conftest import tiny_manifest
 
 pytestmark = pytest.mark.slow
-# Skipped until run to the end on the merged tree: the copied-root scenario failed on one cause
-# (a cached WordModel's absolute folder in build_samples' key), fixed since, but the shared box's
-# test slots ran out before the rerun; the withdrawn-video scenario has not been reached yet.
-NOT_YET = pytest.mark.skip(reason="not yet rerun to the end on the merged tree; run this "
-                                  "module alone (see the comment above NOT_YET)")
 
 VIDEOS = ("tiny-7-e000", "tiny-7-e001")
 PER_VIDEO = ("decode_audio", "segment_speakers", "transcribe", "estimate_poses")
@@ -160,7 +155,6 @@ def test_a_code_change_with_the_same_output_leaves_the_tables_identical(
     assert_same_tables(built, snapshot(shared))
 
 
-@NOT_YET
 def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest: Path,
                                               root: Path) -> None:
     copy = Settings(data_root=str(root / "moved" / "data"))
@@ -177,7 +171,6 @@ def test_a_copied_data_root_is_all_cache_hits(built, shared: Settings, manifest:
         away.rename(shared.data_root)
 
 
-@NOT_YET
 def test_a_video_withdrawn_from_the_manifest_leaves_every_table(
         built, shared: Settings, root: Path) -> None:
     assert VIDEOS[1] in set(io.read("clips", shared, show="tiny").get_column("video_id"))

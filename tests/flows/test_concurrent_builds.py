@@ -16,8 +16,7 @@ from storage_schemas.core.settings import Settings
 from tests.flows.conftest import REPO_ROOT, tiny_manifest
 from tests.flows.test_build_cache_contract import assert_same_tables, snapshot
 
-pytestmark = [pytest.mark.slow, pytest.mark.skip(reason="not yet run to the end on the merged tree "
-                                                "(the test slots ran out this session)")]
+pytestmark = pytest.mark.slow
 
 BIN = Path(sys.executable).parent
 
