@@ -186,6 +186,20 @@ def inset_pieces(frames: np.ndarray, cuts: np.ndarray, thumbnails: np.ndarray,
     return found
 
 
+def _estimator_opener(job: RangeJob, open_estimator: Callable[[], PoseEstimator] | None
+                      ) -> Callable[[], PoseEstimator]:
+    """What opens one more estimator for a panel: the caller's, or the job's MediaPipe one."""
+    if open_estimator is not None:
+        return open_estimator
+    return lambda: MediaPipePoseEstimator(job.estimator, job.model_path)
+
+
+def _decoded(job: RangeJob, first: int, stop: int) -> Iterator[tuple[int, np.ndarray]]:
+    """Frames [first, stop) of the job's video at the estimator's inference width."""
+    return sample_frames(job.media_path, FrameRange(first, stop),
+                         max_width=job.estimator.inference_width)
+
+
 def estimate_panels(job: RangeJob, first: int, stop: int, seam: float,
                     open_estimator: Callable[[], PoseEstimator] | None = None,
                     ) -> dict[int, Detections]:
@@ -194,14 +208,9 @@ def estimate_panels(job: RangeJob, first: int, stop: int, seam: float,
 
     open_estimator: a fresh estimator per panel (default: the job's MediaPipe landmarker).
     """
-    def fresh() -> PoseEstimator:
-        if open_estimator is not None:
-            return open_estimator()
-        return MediaPipePoseEstimator(job.estimator, job.model_path)
-
+    fresh = _estimator_opener(job, open_estimator)
     found: dict[int, Detections] = {}
-    decoded = sample_frames(job.media_path, FrameRange(first, stop),
-                            max_width=job.estimator.inference_width)
+    decoded = _decoded(job, first, stop)
     with fresh() as left, fresh() as right:
         for frame, rgb in prefetch(decoded):
             width = rgb.shape[1]
@@ -237,14 +246,9 @@ def estimate_inset(job: RangeJob, first: int, stop: int, box: tuple[float, float
     """Frames [first, stop) with a picture-in-picture inset: the inset through a landmarker of
     its own, the frame around it (the inset painted over in the frame's mean colour) through
     another; per frame, both pictures' people in full-frame coordinates."""
-    def fresh() -> PoseEstimator:
-        if open_estimator is not None:
-            return open_estimator()
-        return MediaPipePoseEstimator(job.estimator, job.model_path)
-
+    fresh = _estimator_opener(job, open_estimator)
     found: dict[int, Detections] = {}
-    decoded = sample_frames(job.media_path, FrameRange(first, stop),
-                            max_width=job.estimator.inference_width)
+    decoded = _decoded(job, first, stop)
     with fresh() as around, fresh() as inset:
         for frame, rgb in prefetch(decoded):
             height, width = rgb.shape[:2]
