@@ -176,9 +176,15 @@ def test_sessions_are_isolated(service):
         steps_b = [m for m in receive_until(b, done) if m["type"] == "motion"]
     spoken_a = [m["words"] for m in steps_a if m["mode"] == SPEAKING]
     spoken_b = [m["words"] for m in steps_b if m["mode"] == SPEAKING]
-    assert spoken_a == spoken_b == [["so"], ["so", "big"], ["so", "big", "you"],
-                                    ["so", "big", "you", "know"]]
+    # Isolation, not timing: on a loaded box a late step is skipped and a session's steps may
+    # split the words differently (seen: ['so'], ['big'], ...), so compare what each heard.
+    words = [event["word"] for event in script]
+    for spoken in (spoken_a, spoken_b):
+        heard = [w for step in spoken for w in step]
+        assert spoken and spoken[-1][-1] == "know" and set(heard) <= set(words), spoken
+        assert list(dict.fromkeys(heard)) == [w for w in words if w in heard], spoken  # in order
     assert all("other" not in m["words"] for m in steps_a)
+    assert all("other" not in m["words"] for m in steps_b if m["mode"] == SPEAKING)
 
 
 class _SlowSocket:
