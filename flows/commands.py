@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -82,6 +83,21 @@ SET_OPTION = typer.Option(
     [], "--set", help="override a manifest setting: --set train.max_epochs=50 (repeatable)")
 
 
+METHOD_OPTION = typer.Option(["vector"], help="normalisation method(s)")
+TARGET_OPTION = typer.Option("both", help="host | guest | both")
+
+
+def _run(flow: Any, runner: Any, **parameters: Any) -> None:
+    """Run one flow from the CLI: Ctrl-C stops it cleanly (exit 130), then its summary."""
+    from flows.runtime import resolve_settings, run_flow
+    from flows.supervision import interruptible
+
+    settings = resolve_settings()
+    with interruptible():
+        state = run_flow(flow, settings, runner, **parameters)
+    _report(state)
+
+
 def _training(show: str | None, manifest: Path | None, set_: list[str]) -> dict[str, object]:
     """The flow parameters naming the show and its training settings (checked here first)."""
     from tasks.sources.plan import training_settings
@@ -96,8 +112,8 @@ def train(
     show: str | None = SHOW_ARGUMENT,
     manifest: Path | None = MANIFEST_OPTION,
     set_: list[str] = SET_OPTION,
-    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
-    learning_target: str = typer.Option("both", help="host | guest | both"),
+    method: list[str] = METHOD_OPTION,
+    learning_target: str = TARGET_OPTION,
     task_runner: TaskRunnerKind = RUNNER_OPTION,
     dask_address: str | None = ADDRESS_OPTION,
     workers: int = WORKERS_OPTION,
@@ -107,24 +123,18 @@ def train(
     With --manifest, the training settings are the manifest's [train] section (the same as
     `retrain` uses), with --set overrides; without one, the README's recommended settings.
     """
-    from flows.runtime import resolve_settings, run_flow
-    from flows.supervision import interruptible
     from flows.train import train as train_flow
 
-    which = _training(show, manifest, set_)
-    settings = resolve_settings()
-    with interruptible():
-        state = run_flow(train_flow, settings, _runner(task_runner, dask_address, workers),
-                         **which, methods=tuple(method), learning_target=learning_target)
-    _report(state)
+    _run(train_flow, _runner(task_runner, dask_address, workers),
+         **_training(show, manifest, set_), methods=tuple(method), learning_target=learning_target)
 
 
 def evaluate(
     show: str | None = SHOW_ARGUMENT,
     manifest: Path | None = MANIFEST_OPTION,
     set_: list[str] = SET_OPTION,
-    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
-    learning_target: str = typer.Option("both", help="host | guest | both"),
+    method: list[str] = METHOD_OPTION,
+    learning_target: str = TARGET_OPTION,
     task_runner: TaskRunnerKind = RUNNER_OPTION,
     dask_address: str | None = ADDRESS_OPTION,
     workers: int = WORKERS_OPTION,
@@ -135,30 +145,24 @@ def evaluate(
     are trained first. With --manifest, the settings are the manifest's [train], as for `train`.
     """
     from flows.evaluate import evaluate as evaluate_flow
-    from flows.runtime import resolve_settings, run_flow
 
-    which = _training(show, manifest, set_)
-    settings = resolve_settings()
-    _report(run_flow(evaluate_flow, settings, _runner(task_runner, dask_address, workers),
-                     **which, methods=tuple(method), learning_target=learning_target))
+    _run(evaluate_flow, _runner(task_runner, dask_address, workers),
+         **_training(show, manifest, set_), methods=tuple(method), learning_target=learning_target)
 
 
 def retrain(
     manifest: Path = typer.Argument(..., help="show manifest, e.g. infra/shows/synth.toml"),
-    method: list[str] = typer.Option(["vector"], help="normalisation method(s)"),
-    learning_target: str = typer.Option("both", help="host | guest | both"),
+    method: list[str] = METHOD_OPTION,
+    learning_target: str = TARGET_OPTION,
     task_runner: TaskRunnerKind = RUNNER_OPTION,
     dask_address: str | None = ADDRESS_OPTION,
     workers: int = WORKERS_OPTION,
 ) -> None:
     """Run the retrain flow: incremental build, train, evaluate, promote only models that win."""
     from flows.retrain import retrain as retrain_flow
-    from flows.runtime import resolve_settings, run_flow
 
-    settings = resolve_settings()
-    _report(run_flow(retrain_flow, settings, _runner(task_runner, dask_address, workers),
-                     manifest=str(manifest), methods=tuple(method),
-                     learning_target=learning_target))
+    _run(retrain_flow, _runner(task_runner, dask_address, workers), manifest=str(manifest),
+         methods=tuple(method), learning_target=learning_target)
 
 
 def demo() -> None:
