@@ -12,6 +12,20 @@ SOURCES = ("mediapipe", "ground_truth")
 PANEL_FULL, PANEL_LEFT, PANEL_RIGHT, PANEL_INSET = "full", "left", "right", "inset"
 PANELS = (PANEL_FULL, PANEL_LEFT, PANEL_RIGHT, PANEL_INSET)
 
+# One person in one frame: the key columns `poses` and `poses_normalized` share.
+PERSON_FRAME: tuple[Column, ...] = (
+    Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
+    Column("video_id", pa.string(), doc="the frame's video (videos.video_id)", unit=NO_UNIT),
+    Column("clip_id", pa.string(), doc="the clip the frame belongs to (clips.clip_id)",
+           unit=NO_UNIT),
+    Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video",
+           unit="frames"),
+    Column("time_s", pa.float64(), bounds=(0, None),
+           doc="frame / 25 fps: time from the start of the video", unit="s"),
+    Column("role", pa.string(), choices=ROLES, doc="whose keypoints: host | guest",
+           unit=NO_UNIT),
+)
+
 TABLE = TableSpec(
     name="poses",
     doc=(
@@ -19,16 +33,7 @@ TABLE = TableSpec(
         "coordinates (x, y per keypoint), 3D in metres in the paper's frame (z up), visibility."
     ),
     columns=(
-        Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
-        Column("video_id", pa.string(), doc="the frame's video (videos.video_id)", unit=NO_UNIT),
-        Column("clip_id", pa.string(), doc="the clip the frame belongs to (clips.clip_id)",
-               unit=NO_UNIT),
-        Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video",
-               unit="frames"),
-        Column("time_s", pa.float64(), bounds=(0, None),
-               doc="frame / 25 fps: time from the start of the video", unit="s"),
-        Column("role", pa.string(), choices=ROLES, doc="whose keypoints: host | guest",
-               unit=NO_UNIT),
+        *PERSON_FRAME,
         Column("track_id", pa.int32(), doc="tracker identity within the clip (never across a "
                "camera cut)", unit=NO_UNIT),
         Column("shot", pa.int32(), bounds=(0, None),

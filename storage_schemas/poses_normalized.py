@@ -3,7 +3,8 @@
 import pyarrow as pa
 
 from storage_schemas.core.skeleton import FRAME_DIM
-from storage_schemas.core.vocab import METHODS, ROLES
+from storage_schemas.core.vocab import METHODS
+from storage_schemas.poses import PERSON_FRAME
 from storage_schemas.table import NO_UNIT, Column, TableSpec, increasing, keypoints
 
 TABLE = TableSpec(
@@ -12,16 +13,7 @@ TABLE = TableSpec(
     columns=(
         Column("method", pa.string(), choices=METHODS,
                doc="normalisation (paper IV-E): individual | global | vector", unit=NO_UNIT),
-        Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
-        Column("video_id", pa.string(), doc="the frame's video (videos.video_id)", unit=NO_UNIT),
-        Column("clip_id", pa.string(), doc="the clip the frame belongs to (clips.clip_id)",
-               unit=NO_UNIT),
-        Column("frame", pa.int32(), bounds=(0, None), doc="frame index at 25 fps in the video",
-               unit="frames"),
-        Column("time_s", pa.float64(), bounds=(0, None),
-               doc="frame / 25 fps: time from the start of the video", unit="s"),
-        Column("role", pa.string(), choices=ROLES, doc="whose keypoints: host | guest",
-               unit=NO_UNIT),
+        *PERSON_FRAME,
         Column("speaking", pa.bool_(), doc="this person is the clip's speaker", unit=NO_UNIT),
         Column("features", keypoints(FRAME_DIM),
                doc="(12, 3) row-major in SKELETON order, flattened: individual/global scaled "
