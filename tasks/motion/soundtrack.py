@@ -9,17 +9,16 @@ video, which is copied untouched.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from storage_schemas.core.errors import InputError
+from tasks.audio.encode import mux_mono_aac
 from tasks.audio.speech import speaker, trim_silence
 from tasks.motion.avatar import Word
 
 VOICE = "en-us+m3"  # espeak-ng voices that work through ctypes: docs/design.md
-AAC_FRAME = 1024  # samples per AAC frame
 
 
 def speak_words(words: Sequence[Word], duration_s: float, voice: str = VOICE,
@@ -57,15 +56,6 @@ def add_audio(video: Path, samples: np.ndarray, sample_rate: int) -> Path:
                 continue
             packet.stream = out_video
             out.mux(packet)
-        for start in range(0, len(samples), AAC_FRAME):
-            block = av.AudioFrame.from_ndarray(samples[None, start:start + AAC_FRAME],
-                                               format="fltp", layout="mono")
-            block.sample_rate = sample_rate
-            block.pts = start
-            block.time_base = Fraction(1, sample_rate)
-            for packet in sound.encode(block):
-                out.mux(packet)
-        for packet in sound.encode():
-            out.mux(packet)
+        mux_mono_aac(out, sound, samples, sample_rate)
     temp.replace(video)
     return video

@@ -11,9 +11,8 @@ import av
 import numpy as np
 
 from storage_schemas.core.vocab import GUEST, HOST
+from tasks.audio.encode import mux_mono_aac
 from tasks.sources.synth_show.grammar import Word
-
-AAC_FRAME = 1024  # samples per AAC frame
 
 
 def write_mp4(
@@ -38,17 +37,7 @@ def write_mp4(
                 container.mux(packet)
         for packet in video.encode():
             container.mux(packet)
-        samples = np.asarray(audio, np.float32)
-        for start in range(0, len(samples), AAC_FRAME):
-            chunk = samples[start:start + AAC_FRAME]
-            block = av.AudioFrame.from_ndarray(chunk[None, :], format="fltp", layout="mono")
-            block.sample_rate = sample_rate
-            block.pts = start
-            block.time_base = Fraction(1, sample_rate)
-            for packet in sound.encode(block):
-                container.mux(packet)
-        for packet in sound.encode():
-            container.mux(packet)
+        mux_mono_aac(container, sound, audio, sample_rate)
     temp.replace(path)
 
 
