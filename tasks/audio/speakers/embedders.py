@@ -6,6 +6,8 @@ docs/architecture.md rule 9: the real models are the default, fakes serve unit t
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -56,13 +58,40 @@ class SileroVAD:
         self.onnx = onnx
         self._model = load_silero_vad(onnx=onnx)
 
+    CHUNK = 512  # samples per step at 16 kHz
+    CONTEXT = 64  # samples of the previous chunk each step sees again
+
     def speech_probability(self, wav: np.ndarray) -> np.ndarray:
         import torch
 
+        if self.onnx:
+            return self._onnx_probability(wav)
         self._model.reset_states()
         with torch.inference_mode():
             probs = self._model.audio_forward(torch.from_numpy(wav)[None], SAMPLE_RATE)
         return probs[0].numpy().astype(np.float32)
+
+    def _onnx_probability(self, wav: np.ndarray) -> np.ndarray:
+        """silero's `OnnxWrapper.audio_forward` for one signal, with numpy arrays throughout.
+
+        The same steps (zero-padded to whole chunks; each chunk preceded by the last 64 samples
+        of the one before; the recurrent state carried over) and so the same probabilities,
+        without the wrapper's per-chunk torch conversions (a quarter of the VAD's CPU time).
+        The chunks must run one after another: the network's state remembers the signal for
+        tens of seconds, so splitting it into parallel streams changes the probabilities.
+        """
+        session = self._model.session
+        n = -(-len(wav) // self.CHUNK)
+        x = np.zeros(self.CONTEXT + n * self.CHUNK, np.float32)
+        x[self.CONTEXT:self.CONTEXT + len(wav)] = wav
+        state = np.zeros((2, 1, 128), np.float32)
+        rate = np.array(SAMPLE_RATE, dtype=np.int64)
+        out = np.zeros(n, np.float32)
+        for i in range(n):
+            chunk = x[None, i * self.CHUNK:(i + 1) * self.CHUNK + self.CONTEXT]
+            prob, state = session.run(None, {"input": chunk, "state": state, "sr": rate})
+            out[i] = prob[0, 0]
+        return out
 
 
 class ResemblyzerEmbedder:
@@ -175,3 +204,28 @@ def embed_scales(wav: np.ndarray, regions: np.ndarray, models: SpeakerModels,
     bounds = np.cumsum([0] + [len(x) for x in spans])
     return [(x, embeddings[lo:hi]) for x, lo, hi in zip(spans, bounds[:-1], bounds[1:],
                                                          strict=True)]
+
+
+@contextmanager
+def compute_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads and the BLAS's threads (numpy, scipy) set to `n` inside, and
+    the caller's settings restored after.
+
+    torch's setting is global to the process: a build that segments with one thread per video
+    must not leave the trainer or the pose stage of the same process on one thread. The BLAS
+    bound matters as much: OpenBLAS's idle threads spin while they wait, so on a busy machine
+    the voice count's eigenvalues (`clustering.count_voices`) cost 10x the CPU time with two
+    BLAS threads than with one (tests/benchmarks/bench_speakers_broadcast.py, speed).
+    """
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    previous = torch.get_num_threads()
+    if previous != n:
+        torch.set_num_threads(n)
+    try:
+        with threadpool_limits(limits=n, user_api="blas"):
+            yield
+    finally:
+        if torch.get_num_threads() != previous:
+            torch.set_num_threads(previous)

@@ -9,7 +9,7 @@ import numpy as np
 from storage_schemas.core.errors import InputError
 from tasks.audio.speakers.clustering import unit
 from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
-from tasks.audio.speakers.embedders import SpeakerModels, embed_scales
+from tasks.audio.speakers.embedders import SpeakerModels, compute_threads, embed_scales
 from tasks.audio.speakers.speech import speech_regions
 
 
@@ -37,6 +37,12 @@ def load_enrollment(path: str | Path, span: tuple[float, float] | None) -> np.nd
 def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
                      config: SegmentationConfig) -> np.ndarray:
     """(D,) the host's voice: mean embedding of the speech windows of an enrollment sample."""
+    with compute_threads(config.torch_threads):
+        return _embed_enrollment(wav, models, config)
+
+
+def _embed_enrollment(wav: np.ndarray, models: SpeakerModels,
+                      config: SegmentationConfig) -> np.ndarray:
     prob = models.vad.speech_probability(wav)
     regions = speech_regions(prob, models.vad.frame_s, config.vad_threshold)
     if len(regions) == 0:

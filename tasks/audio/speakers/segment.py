@@ -11,8 +11,6 @@ cut in the deepest pause near it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +26,7 @@ from tasks.audio.speakers.clustering import (
     viterbi,
 )
 from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
-from tasks.audio.speakers.embedders import SpeakerModels, embed_scales
+from tasks.audio.speakers.embedders import SpeakerModels, compute_threads, embed_scales
 from tasks.audio.speakers.speech import loud_non_speech, speech_regions
 from tasks.audio.speakers.turns import Turn, turns_from_frames
 
@@ -45,27 +43,8 @@ class Segmentation:
 def segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,
                    config: SegmentationConfig, guests: int = 1) -> Segmentation:
     """Turns, voices and verdicts of a 16 kHz mono signal, host identified by `enrollment`."""
-    with torch_threads(config.torch_threads):
+    with compute_threads(config.torch_threads):
         return _segment_signal(wav, enrollment, models, config, guests)
-
-
-@contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    """torch's intra-op threads set to `n` inside, and the caller's setting restored after.
-
-    The setting is global to the process: a build that segments with one thread per video
-    must not leave the trainer or the pose stage of the same process on one thread.
-    """
-    import torch
-
-    previous = torch.get_num_threads()
-    if previous != n:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        if torch.get_num_threads() != previous:
-            torch.set_num_threads(previous)
 
 
 def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,

@@ -129,6 +129,47 @@ def test_segmentation_restores_the_callers_torch_threads() -> None:
         torch.set_num_threads(before)
 
 
+def test_segmentation_bounds_the_blas_threads_inside_and_restores_them() -> None:
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    seen: list[int] = []
+
+    class Recording(BandEmbedder):
+        def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
+            seen.extend(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+            return super().embed_windows(wav, spans)
+
+    models = SpeakerModels(vad=EnergyVAD(), embedder=Recording())
+    wav = voices([("host", 3.0), ("pause", 0.3), ("guest", 2.5)])
+    with threadpool_limits(limits=2, user_api="blas"):
+        enrollment = embed_enrollment(voices([("host", 2.0)], seed=1), models,
+                                      SegmentationConfig())
+        segment_audio(wav, enrollment, models, SegmentationConfig(torch_threads=1))
+        after = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    assert seen and set(seen) == {1}
+    assert set(after) == {2}
+
+
+def test_silero_onnx_probabilities_are_the_wrappers() -> None:
+    """The VAD's own chunk loop gives silero's OnnxWrapper.audio_forward probabilities."""
+    import torch
+
+    from tasks.audio.speakers import SileroVAD
+    from tasks.audio.speech import speaker
+
+    vad = SileroVAD(onnx=True)
+    said = speaker().say("so tell me, how many dogs did you have?", "en-us+m3", 165, 45)
+    wav = np.concatenate([np.zeros(SR // 2, np.float32), said.samples.astype(np.float32),
+                          np.zeros(1000, np.float32)])  # not a whole number of chunks
+    vad._model.reset_states()
+    with torch.inference_mode():
+        expected = vad._model.audio_forward(torch.from_numpy(wav)[None], SR)[0].numpy()
+    probs = vad.speech_probability(wav)
+    assert probs.shape == expected.shape == (-(-len(wav) // 512),)
+    np.testing.assert_allclose(probs, expected, atol=1e-6)
+    assert probs.max() > 0.9 and probs[:10].max() < 0.5  # speech found, leading silence not
+
+
 def test_quietest_point_is_the_middle_of_the_pause() -> None:
     prob = np.ones(100)
     prob[40:50] = 0.0
