@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from storage_schemas.core.errors import InputError
-from storage_schemas.core.vocab import OTHER, ROLES
+from storage_schemas.core.vocab import OTHER, SPEAKERS
 
 FORMATS = ("json3", "vtt", "srt", "synth")
 
@@ -171,7 +171,8 @@ def _speaker_of(line: str) -> str | None:
     if match is None:
         return None
     name = match.group(1).strip().lower()
-    return name if name in ROLES else OTHER  # `<v Host>` / `<v Guest>`, else a third voice
+    # `<v Host>` / `<v Guest>` / `<v Guest2>` (a second guest), else a third voice
+    return name if name in SPEAKERS else OTHER
 
 
 def parse_vtt(text: str, where: str = "vtt") -> list[CaptionWord]:

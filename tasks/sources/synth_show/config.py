@@ -65,6 +65,13 @@ class SynthShowConfig:
         guest's in the right half (each in a room of their own).
     third_person: a walk-on guest, as big as the two, takes a seat between and behind them at
         the start of a turn in the episode's second half and stays (truth: third_present).
+    guests: 1 or 2. With 2, a second guest (`guest2`, voice `guest2_voice`) sits in the third
+        seat, between and behind the two, from the first frame, and takes turns: after the
+        host, and now and then straight after the first guest. Its turns are in the truth
+        (`turns`, `words`, speaker `guest2`), its body in `third_channels` (idle motion, the
+        mouth moving with its own voice). Set the show's `[show] guests = 2` as well, so the
+        speaker stage tells the two guests apart.
+    guest2_voice: the second guest's espeak-ng voice.
     """
 
     show: str = "synth"  # infra/shows/synth.toml names the demo show "synth"
@@ -88,6 +95,8 @@ class SynthShowConfig:
     camera_cuts: bool = False
     split_screen: bool = False
     third_person: bool = False
+    guests: int = 1
+    guest2_voice: str = "en+m7"
 
     def __post_init__(self) -> None:
         try:
@@ -126,6 +135,11 @@ class SynthShowConfig:
         if self.split_screen and (self.camera_cuts or self.third_person):
             problems.append("split_screen shows each person in their own room: it cannot be "
                             "combined with camera_cuts or third_person (use separate shows)")
+        if self.guests not in (1, 2):
+            problems.append(f"guests must be 1 or 2, got {self.guests}")
+        if self.guests == 2 and (self.third_person or self.split_screen):
+            problems.append("guests = 2 seats the second guest in the third seat: it cannot be "
+                            "combined with third_person or split_screen")
         for name in ("audience_snr_db", "music_snr_db"):
             value = getattr(self, name)
             if value is not None and not -10.0 <= value <= 60.0:
@@ -157,6 +171,9 @@ class SynthShowConfig:
         for name in ("camera_cuts", "split_screen", "third_person"):  # filming options: off =
             if not fields[name]:  # the key episodes had before these options existed
                 fields.pop(name)
+        if fields["guests"] == 1:  # one guest: the key of before the option existed
+            fields.pop("guests")
+            fields.pop("guest2_voice")
         payload = json.dumps({"fields": fields, "index": index,
                               "version": code_version(GENERATOR_MODULE)},
                              sort_keys=True)

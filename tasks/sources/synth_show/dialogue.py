@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage_schemas.core.vocab import HOST
+from storage_schemas.core.vocab import GUESTS, HOST
 
 FIELDS = (
     "cooking", "music", "painting", "running", "science", "comedy", "gardening", "sailing",
@@ -173,18 +173,39 @@ def _sentence(speaker: str, first: bool, after_question: bool, rng: np.random.Ge
     return _fill(pool[int(rng.integers(len(pool)))], rng)
 
 
-def plan_turns(n_turns: int, rng: np.random.Generator, max_sentences: int = 5) -> list[TurnPlan]:
-    """`n_turns` alternating turns (host first), each with up to `max_sentences` candidates."""
-    turns = []
+def plan_turns(n_turns: int, rng: np.random.Generator, max_sentences: int = 5,
+               guests: int = 1) -> list[TurnPlan]:
+    """`n_turns` turns (host first), each with up to `max_sentences` candidates.
+
+    One guest: host and guest alternate. Two guests: after the host, either guest (even odds);
+    after a guest, the host, or (one time in three) the other guest straight away, so both
+    host-to-guest and guest-to-guest changes occur.
+    """
+    turns: list[TurnPlan] = []
     after_question = False
     for i in range(n_turns):
-        speaker = "host" if i % 2 == 0 else "guest"
+        if guests == 1:
+            speaker = "host" if i % 2 == 0 else "guest"
+        else:
+            speaker = _next_speaker(turns[-1].speaker if turns else None, rng)
         sentences = [
             _sentence(speaker, j == 0, after_question, rng) for j in range(max_sentences)
         ]
         turns.append(TurnPlan(speaker, tuple(sentences)))
         after_question = sentences[0].endswith("?")
     return turns
+
+
+def _next_speaker(previous: str | None, rng: np.random.Generator) -> str:
+    """Who speaks after `previous` in a show with two guests (GUESTS[:2])."""
+    first, second = GUESTS[:2]
+    if previous is None:
+        return HOST
+    if previous == HOST:
+        return first if rng.random() < 0.5 else second
+    if rng.random() < 1 / 3:
+        return second if previous == first else first
+    return HOST
 
 
 def vocabulary() -> set[str]:

@@ -19,7 +19,9 @@ Joint representation (identical to what the real pose path produces from MediaPi
   surface ~5-15 px above the centre (docs/design.md); the pose-model test reports errors raw and
   after
   removing that constant offset.
-Role axis order is `ROLES` = (host, guest); host sits on the image's left.
+Role axis order is `ROLES` = (host, guest); host sits on the image's left. A second guest
+(`guests = 2`) has turns and words of its own (speaker `guest2`) and its body in
+``third_channels`` (the third seat).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
-from storage_schemas.core.vocab import GUEST, HOST, ROLES
+from storage_schemas.core.vocab import GUEST, GUESTS, HOST, ROLES
 from tasks.audio.speech import (
     Utterance,
     fresh_process_context,
@@ -75,6 +77,7 @@ from tasks.sources.synth_show.config import (
 from tasks.sources.synth_show.sounds import EpisodeSound, Sound
 
 TRACK_IDS = {HOST: 0, GUEST: 1}
+SECOND_GUEST = GUESTS[1]  # `guests = 2`: speaks from the third seat (third_channels)
 SENTENCE_GAP_S = (0.15, 0.45)  # pause between sentences of one turn (listener nods react)
 TURN_GAP_S = (0.25, 0.9)  # silence between turns
 LEAD_S = (0.3, 0.6)  # silence before the first turn
@@ -123,8 +126,9 @@ class EpisodeTruth:
     enrollment: np.ndarray  # (samples,) float32: the host saying other text
     views: Views | None = None  # how each frame is filmed (cameras.py); None: the two-shot
     view: np.ndarray | None = None  # (frames,) int8 view code per frame (cameras.VIEW_NAMES)
+    # The third seat: the walk-on guest (`third_person`) or the second guest (`guests = 2`).
     third_channels: np.ndarray | None = None  # (frames, N_CHANNELS), NaN where absent
-    third_present: np.ndarray | None = None  # (frames,) bool: the walk-on guest is in shot
+    third_present: np.ndarray | None = None  # (frames,) bool: the third seat's person in shot
 
     @property
     def duration_s(self) -> float:
@@ -138,12 +142,17 @@ def _voices(rng: np.random.Generator, config: SynthShowConfig) -> dict[str, dict
     # Rates chosen so speech averages ~0.4 s per word, the paper's measured rate (V) that
     # makes one 10-frame step ~ one word; at 150-185 wpm it was 0.29 s and the 7-word cap
     # dropped words in half of all windows.
-    return {
+    voices: dict[str, dict[str, object]] = {
         HOST: {"voice": config.host_voice, "rate_wpm": int(rng.integers(105, 126)),
                  "pitch": int(rng.integers(38, 56))},
         GUEST: {"voice": config.guest_voice, "rate_wpm": int(rng.integers(110, 136)),
                   "pitch": int(rng.integers(48, 66))},
     }
+    if config.guests == 2:  # drawn after the others: host and guest keep their voices
+        voices[SECOND_GUEST] = {"voice": config.guest2_voice,
+                                "rate_wpm": int(rng.integers(110, 136)),
+                                "pitch": int(rng.integers(30, 46))}
+    return voices
 
 
 def _normalise(token: str) -> str:
@@ -190,7 +199,7 @@ def _assemble(config: SynthShowConfig, plans: list[dialogue.TurnPlan],
             if n_in_turn:
                 t += float(gaps[n_in_turn])
             sr = utt.sample_rate
-            for role in ROLES:
+            for role in (*ROLES, plan.speaker):
                 tracks.setdefault(role, np.zeros(int(np.ceil(duration * sr)) + 1, np.float32))
             first = int(round(t * sr))
             tracks[plan.speaker][first:first + len(utt.samples)] += utt.samples
@@ -263,9 +272,11 @@ def _filmed_landmarks(views: Views, role: str, channels: np.ndarray):
 
 
 def _speaker_at(turns: list[grammar.Turn], n_frames: int, fps: float) -> np.ndarray:
-    """(frames,) 0 the host speaks, 1 the guest, -1 nobody."""
+    """(frames,) 0 the host speaks, 1 the guest, -1 nobody (or a second guest)."""
     out = np.full(n_frames, -1, np.int64)
     for turn in turns:
+        if turn.speaker not in ROLES:
+            continue
         out[int(turn.start_s * fps):int(np.ceil(turn.end_s * fps))] = ROLES.index(turn.speaker)
     return out
 
@@ -280,6 +291,13 @@ def _third_person(turns: list[grammar.Turn], n_frames: int, fps: float,
     gap_start = turns[index - 1].end_s if index else 0.0
     first = int(round(0.5 * (gap_start + arrival.start_s) * fps))
     present = np.arange(n_frames) >= first
+    motion = _seated_motion(n_frames, fps, rng)
+    motion[~present] = np.nan
+    return present, motion
+
+
+def _seated_motion(n_frames: int, fps: float, rng: np.random.Generator) -> np.ndarray:
+    """(frames, N_CHANNELS) the third seat's idle motion: slow head turns, sway, one arm."""
     t = np.arange(n_frames) / fps
     phase = rng.uniform(0, 2 * np.pi, 4)
     motion = np.tile(rest_pose(), (n_frames, 1))
@@ -287,9 +305,25 @@ def _third_person(turns: list[grammar.Turn], n_frames: int, fps: float,
     motion[:, channel("head_pitch")] += 0.05 * np.sin(1.1 * t + phase[1])
     motion[:, channel("torso_roll")] += 0.03 * np.sin(0.5 * t + phase[2])
     motion[:, channel("right_elbow")] += 0.25 * np.sin(0.9 * t + phase[3])
-    motion[~present] = np.nan
     assert motion.shape[1] == N_CHANNELS
-    return present, motion
+    return motion
+
+
+def _second_guest(n_frames: int, fps: float, mouth: np.ndarray,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The second guest in the third seat: (frames,) present from the first frame; (frames,
+    N_CHANNELS) seated idle motion with the mouth moving with the second guest's voice."""
+    motion = _seated_motion(n_frames, fps, rng)
+    motion[:, channel("mouth")] = mouth
+    return np.ones(n_frames, bool), motion
+
+
+def _grammar_inputs(turns: list[grammar.Turn], words: list[grammar.Word]
+                    ) -> tuple[list[grammar.Turn], list[grammar.Word], list[int]]:
+    """The host's and the first guest's turns and words (the gesture grammar animates the two
+    of them; a second guest's turns are pauses to it), and each kept word's index in `words`."""
+    keep = [i for i, w in enumerate(words) if w.speaker in ROLES]
+    return [t for t in turns if t.speaker in ROLES], [words[i] for i in keep], keep
 
 
 def generate_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
@@ -314,7 +348,7 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     duration = float(rng_dialogue.uniform(config.min_duration_s, config.max_duration_s))
     n_frames = int(round(duration * config.fps))
     n_plans = int(np.ceil(n_frames / config.fps / 2.0)) + 2  # turns are >= 1 s plus gaps
-    plans = dialogue.plan_turns(n_plans, rng_dialogue)
+    plans = dialogue.plan_turns(n_plans, rng_dialogue, guests=config.guests)
     engine = speaker()
 
     def speak(text: str, role: str) -> Utterance:
@@ -330,25 +364,38 @@ def build_truth(config: SynthShowConfig, index: int) -> EpisodeTruth:
     enrollment = engine.say(dialogue.ENROLLMENT_TEXT, str(host["voice"]), int(host["rate_wpm"]),
                             int(host["pitch"]))
     sr = enrollment.sample_rate
-    audio, sounds = (tracks["host"] + tracks["guest"]).clip(-1.0, 1.0).astype(np.float32), ()
+    speech = tracks[HOST] + tracks[GUEST]
+    for role in tracks.keys() - set(ROLES):  # a second guest
+        speech = speech + tracks[role]
+    audio, sounds = speech.clip(-1.0, 1.0).astype(np.float32), ()
     if sound is not None:
         audio, sounds = sound.mix(
-            tracks["host"] + tracks["guest"], [(t.start_s, t.end_s) for t in turns], sr,
+            speech, [(t.start_s, t.end_s) for t in turns], sr,
             lambda text, voice, rate, pitch: engine.say(text, voice, rate, pitch).samples)
 
     scene = draw_scene(rng_style, config.width, config.height, config.focal_px)
     personas = grammar.draw_personas(rng_gesture)
-    events = grammar.plan_events(turns, words, personas, rng_gesture)
+    pair_turns, pair_words, word_index = _grammar_inputs(turns, words)
+    events = grammar.plan_events(pair_turns, pair_words, personas, rng_gesture)
+    if len(pair_words) < len(words):  # events name their trigger word's index in `words`
+        events = [replace(e, word_index=word_index[e.word_index]) if e.word_index >= 0 else e
+                  for e in events]
     mouth = {role: _mouth(tracks[role], sr, n_frames, config.fps) for role in ROLES}
     signs = {role: scene.person(role).partner_sign for role in ROLES}
-    channels = grammar.animate(events, turns, words, personas, signs, mouth, n_frames,
-                               config.fps, rng_gesture)
+    channels = grammar.animate(events, pair_turns, pair_words, personas, signs, mouth,
+                               n_frames, config.fps, rng_gesture)
 
     rng_camera = config.rng(index, STREAM_CAMERA)
     third_present = third_channels = None
     if config.third_person:
         scene = replace(scene, third=draw_third_person(rng_camera, scene))
         third_present, third_channels = _third_person(turns, n_frames, config.fps, rng_camera)
+    elif config.guests == 2:
+        scene = replace(scene, third=draw_third_person(rng_camera, scene))
+        third_present, third_channels = _second_guest(
+            n_frames, config.fps,
+            _mouth(tracks.get(SECOND_GUEST, np.zeros(1, np.float32)), sr, n_frames, config.fps),
+            rng_camera)
     views = draw_views(scene, n_frames, _speaker_at(turns, n_frames, config.fps),
                        config.camera_cuts, config.split_screen, rng_camera)
     world, image, seen = zip(*(_filmed_landmarks(views, role, channels[role])

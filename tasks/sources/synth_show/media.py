@@ -10,7 +10,7 @@ from pathlib import Path
 import av
 import numpy as np
 
-from storage_schemas.core.vocab import GUEST, HOST
+from storage_schemas.core.vocab import GUESTS, HOST
 from tasks.audio.encode import mux_mono_aac
 from tasks.sources.synth_show.grammar import Word
 
@@ -61,7 +61,8 @@ def vtt_time(seconds: float) -> str:
     return f"{h:02d}:{m:02d}:{s:02d}.{ms:03d}"
 
 
-SPEAKER_LABELS = {HOST: "Host", GUEST: "Guest"}
+# `<v Host>`, `<v Guest>` and, with two guests, `<v Guest2>`
+SPEAKER_LABELS = {role: role.capitalize() for role in (HOST, *GUESTS)}
 
 
 def vtt_text(words: Iterable[Word]) -> str:

@@ -2,7 +2,8 @@
 
 Rows are those the real pipeline writes for the same episode, with `source='ground_truth'`:
 * clips: one per speaker turn (clip_id `<video_id>-c<NNNN>`, NNNN = the turn's index), the
-  turn's speech span, confidence 1, kept;
+  turn's speech span, confidence 1, kept (a second guest's turns dropped, as the speaker stage
+  drops them, and given no poses);
 * clip_poses: every clip kept, n_frames = its frames, two_person_fraction 1, its camera shots
   and layout as filmed (cameras.py; the truth holds both people also where one is off camera);
 * words: every word with its espeak-ng time, assigned to its turn's clip, `approximate=False`;
@@ -31,6 +32,7 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.io import WriteResult
 from tasks.audio.speakers import write_clips
+from tasks.audio.speakers.stage import DROP_LATER_GUEST
 from tasks.audio.transcripts import write_words
 from tasks.pose.decode import FrameRange
 from tasks.pose.stage import write_pose_outputs
@@ -76,15 +78,22 @@ def _frames(turn: dict) -> FrameRange:
     return FrameRange.of_span(float(turn["start_s"]), float(turn["end_s"]))
 
 
+def _pair_turns(truth: LoadedTruth) -> list[dict]:
+    """The host's and the first guest's turns: the clips the speaker stage keeps."""
+    return [turn for turn in truth.document["turns"] if turn["speaker"] in ROLES]
+
+
 def clip_rows(truth: LoadedTruth, show: str) -> list[dict]:
+    """Every turn; a second guest's dropped as the speaker stage drops it."""
     rows = []
     for turn in truth.document["turns"]:
+        kept = turn["speaker"] in ROLES
         rows.append(CLIPS.row(
             show=show, video_id=truth.video_id,
             clip_id=clip_id(truth.video_id, int(turn["index"])),
             clip_index=int(turn["index"]), start_s=float(turn["start_s"]),
             end_s=float(turn["end_s"]), speaker=turn["speaker"], confidence=1.0,
-            source=SOURCE, kept=True, drop_reason=None,
+            source=SOURCE, kept=kept, drop_reason=None if kept else DROP_LATER_GUEST,
         ))
     return rows
 
@@ -110,7 +119,7 @@ def clip_pose_rows(truth: LoadedTruth) -> list[dict]:
     doc = truth.document
     view = _views(truth)
     rows = []
-    for turn in doc["turns"]:
+    for turn in _pair_turns(truth):
         frames = _frames(turn)
         idx = np.arange(frames.first, min(frames.stop, int(doc["n_frames"])))
         names = [LAYOUT_OF_VIEW[v] for v in view[idx].tolist()]
@@ -155,7 +164,7 @@ def pose_table(truth: LoadedTruth, show: str) -> pa.Table:
     fps, n_frames = float(doc["fps"]), int(doc["n_frames"])
     view = _views(truth)
     parts = []
-    for turn in doc["turns"]:
+    for turn in _pair_turns(truth):
         frames = _frames(turn)
         idx = np.arange(frames.first, min(frames.stop, n_frames))
         n = len(idx)
