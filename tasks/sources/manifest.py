@@ -192,6 +192,14 @@ class ShowManifest:
         for i, entry in enumerate(raw_sources):
             sources.extend(_sources(entry, path.parent, f"{where} [[sources]] #{i + 1}"))
         sources, duplicates = _unique_sources(sources, where)
+        for source in sources:
+            wanted = synth_options(source.options).get("guests", 1) if source.kind == "synth" \
+                else 1
+            if wanted > guests:
+                raise ConfigError(
+                    f"{where} [[sources]] synth guests = {wanted} but [show] guests = {guests}: "
+                    f"write [show] guests = {wanted}, or the speaker stage takes the second "
+                    "guest for a third voice (`other`)")
         _check_enrollment(enrollment, sources, f"{where} [host_enrollment]", check_files)
         title = _string(show, "title", f"{where} [show]") if "title" in show else name
         return cls(path=path, name=name, title=title,

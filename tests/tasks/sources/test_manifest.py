@@ -167,3 +167,16 @@ def test_sidecar_prefers_json3_then_exact_stem(tmp_path: Path) -> None:
     assert sidecar_captions(media) == tmp_path / "show.srt"
     (tmp_path / "show.en.json3").write_text("x")
     assert sidecar_captions(media) == tmp_path / "show.en.json3"
+
+
+def test_a_synth_show_with_two_guests_needs_show_guests_two(tmp_path) -> None:
+    text = (SHOWS / "synth.toml").read_text().replace(
+        "synth = { n_episodes = 4, seed = 0 }", "synth = { n_episodes = 1, seed = 0, guests = 2 }")
+    path = tmp_path / "panel.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"synth guests = 2 but \[show\] guests = 1"):
+        ShowManifest.load(path)
+    path.write_text(text.replace('host_side = "left"', 'host_side = "left"\nguests = 2'))
+    manifest = ShowManifest.load(path)
+    assert manifest.config.segmentation.guests == 2
+    assert manifest.sources[0].options["guests"] == 2
