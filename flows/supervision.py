@@ -271,10 +271,16 @@ def interruptible() -> Iterator[None]:
             _stop_children()
 
         def hard_stop() -> None:
-            finish()
-            sys.stderr.write("error: interrupted: stopped without waiting for running tasks; "
-                             "completed work is cached, rerun the command to go on\n")
+            # The main thread is still unwinding (releasing the build slot, reporting the
+            # run): once the API stops, its calls fail and Prefect prints their tracebacks.
+            # This process ends in a moment, so from here on only our one line is shown.
             sys.stderr.flush()
+            terminal = os.dup(2)
+            with open(os.devnull, "w") as devnull:
+                os.dup2(devnull.fileno(), 2)
+            finish()
+            os.write(terminal, b"error: interrupted: stopped without waiting for running tasks;"
+                     b" completed work is cached, rerun the command to go on\n")
             os._exit(INTERRUPTED_EXIT)
 
         def on_signal(signum: int, frame: object) -> None:

@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import socket
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
@@ -115,16 +116,30 @@ def _prefect_slot(show: str, wait_s: float | None,
     # suppress: another build may have created the limit a moment ago
     with get_client(sync_client=True) as client, suppress(ObjectAlreadyExists):
         client.upsert_global_concurrency_limit_by_name(name, limit=1)
+    # A 60 s lease, renewed while the build runs: a build whose process died frees the
+    # slot within a minute.
+    slot = concurrency(name, occupy=1, timeout_seconds=wait_s, strict=True,
+                       lease_duration=LEASE_S)
     try:
-        # A 60 s lease, renewed while the build runs: a build whose process died frees the
-        # slot within a minute.
-        with concurrency(name, occupy=1, timeout_seconds=wait_s, strict=True,
-                         lease_duration=LEASE_S):
-            yield
+        slot.__enter__()
     except TimeoutError:
         raise ShowBusy(
             f"show {show}: another build holds the Prefect concurrency limit {name!r}; waited "
             f"{wait_s:.0f} s. Wait for it to finish or rerun later") from None
+    try:
+        yield
+    except BaseException:
+        # The build failed or was interrupted (Ctrl-C stops the API server too): a slot that
+        # cannot be released now expires with its lease; the build's own error is the one
+        # to report, not the release's.
+        try:
+            slot.__exit__(*sys.exc_info())
+        except Exception as error:  # noqa: BLE001 - any release failure, see above
+            logger.debug("show %s: build slot %s not released (%s); its lease expires in %.0f s",
+                         show, name, error, LEASE_S)
+        raise
+    else:
+        slot.__exit__(None, None, None)
 
 
 @contextmanager

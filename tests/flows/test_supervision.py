@@ -112,3 +112,52 @@ def test_the_run_logs_are_sent_before_the_temporary_api_stops(tmp_path: Path) ->
                           env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stderr[-2000:]
     assert "Error logging to API" not in done.stderr, done.stderr[-2000:]
+
+
+_SLOW_UNWIND = """
+import subprocess, sys, time
+from flows.supervision import INTERRUPT_GRACE_S, interruptible
+
+# a worker that ignores SIGTERM: the hard stop takes its 3 s grace to kill it
+worker = subprocess.Popen([sys.executable, "-c", "import signal, time; "
+                           "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(60)"])
+with interruptible():
+    try:
+        print("ready", flush=True)
+        time.sleep(60)
+    except KeyboardInterrupt:
+        # a run still unwinding when the grace period ends: its clean-up calls the stopped
+        # API, fails, and the failure is printed while the hard stop is stopping processes
+        time.sleep(INTERRUPT_GRACE_S + 0.5)
+        for _ in range(100):
+            print("Traceback (most recent call last): unwinding", file=sys.stderr, flush=True)
+            time.sleep(0.05)
+        raise
+"""
+
+
+def test_a_run_still_unwinding_after_the_grace_period_prints_only_the_interrupt_line(
+        tmp_path: Path) -> None:
+    # CI saw a Ctrl-C'd build print the concurrency slot's release traceback: the hard stop had
+    # stopped the API while the build was still releasing its slot.
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    # a configured API: nothing is started, and recording the run as cancelled fails quietly
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PREFECT_API_URL="http://127.0.0.1:9/api")
+    process = subprocess.Popen([sys.executable, "-c", _SLOW_UNWIND], cwd=Path(__file__).parents[2],
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout is not None
+        assert process.stdout.readline().strip() == "ready"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == supervision.INTERRUPTED_EXIT, stderr[-2000:]
+    assert "Traceback" not in stderr and "unwinding" not in stderr, stderr[-2000:]
+    assert stderr.strip().endswith("completed work is cached, rerun the command to go on"), stderr
