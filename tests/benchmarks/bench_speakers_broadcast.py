@@ -606,6 +606,9 @@ def main() -> int:
             # The VAD is the same model on the same audio for both systems: run once, its CPU
             # time charged to each.
             vad.cache.clear()
+            # Each dialogue pays for its enrollment, as the baseline does (a build embeds a
+            # show's one enrollment once: SpeakerModels.enrollments).
+            models.enrollments.clear()
             started = time.process_time()
             vad.speech_probability(d.audio)
             vad.speech_probability(d.enrollment)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -175,10 +175,16 @@ class ResemblyzerEmbedder:
 
 @dataclass
 class SpeakerModels:
-    """The VAD and embedder, loaded once and shared by every video of a build."""
+    """The VAD and embedder, loaded once and shared by every video of a build.
+
+    `enrollments` remembers the host's voice per enrollment sample and setting
+    (`enrollment.embed_enrollment`): every video of a show names its host from the same sample.
+    """
 
     vad: VoiceActivityDetector
     embedder: SpeakerEmbedder
+    enrollments: dict[tuple, np.ndarray] = field(default_factory=dict, repr=False,
+                                                 compare=False)
 
     @classmethod
     def load(cls) -> SpeakerModels:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -36,9 +37,22 @@ def load_enrollment(path: str | Path, span: tuple[float, float] | None) -> np.nd
 
 def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
                      config: SegmentationConfig) -> np.ndarray:
-    """(D,) the host's voice: mean embedding of the speech windows of an enrollment sample."""
-    with compute_threads(config.torch_threads):
-        return _embed_enrollment(wav, models, config)
+    """(D,) the host's voice: mean embedding of the speech windows of an enrollment sample.
+
+    Computed once per sample and setting for `models` (every video of a show is named from
+    the same sample: a 15 s enrollment beside 60 s episodes was a fifth of the stage's time).
+    """
+    samples = np.ascontiguousarray(wav, dtype=np.float32)
+    key = (hashlib.sha256(samples.tobytes()).hexdigest(), len(samples), config.vad_threshold,
+           config.windows_s, config.hop_s)
+    cached = models.enrollments.get(key)
+    if cached is None:
+        with compute_threads(config.torch_threads):
+            cached = _embed_enrollment(samples, models, config)
+        if len(models.enrollments) >= 8:  # a few shows' hosts at most in one process
+            models.enrollments.pop(next(iter(models.enrollments)))
+        models.enrollments[key] = cached
+    return cached.copy()
 
 
 def _embed_enrollment(wav: np.ndarray, models: SpeakerModels,

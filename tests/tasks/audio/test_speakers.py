@@ -150,6 +150,26 @@ def test_segmentation_bounds_the_blas_threads_inside_and_restores_them() -> None
     assert set(after) == {2}
 
 
+def test_an_enrollment_is_embedded_once_per_sample_and_setting() -> None:
+    calls: list[int] = []
+
+    class Counting(BandEmbedder):
+        def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
+            calls.append(len(spans))
+            return super().embed_windows(wav, spans)
+
+    models = SpeakerModels(vad=EnergyVAD(), embedder=Counting())
+    sample = voices([("host", 2.0)], seed=1)
+    first = embed_enrollment(sample, models, SegmentationConfig())
+    again = embed_enrollment(sample.copy(), models, SegmentationConfig())
+    assert len(calls) == 1 and np.array_equal(first, again)
+    embed_enrollment(sample, models, SegmentationConfig(hop_s=0.1))  # another setting
+    embed_enrollment(voices([("guest", 2.0)], seed=2), models, SegmentationConfig())
+    assert len(calls) == 3
+    again[:] = 0  # the caller's copy: the remembered voice is unchanged
+    assert np.array_equal(embed_enrollment(sample, models, SegmentationConfig()), first)
+
+
 def test_silero_onnx_probabilities_are_the_wrappers() -> None:
     """The VAD's own chunk loop gives silero's OnnxWrapper.audio_forward probabilities."""
     import torch
