@@ -39,8 +39,9 @@ def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
                      config: SegmentationConfig) -> np.ndarray:
     """(D,) the host's voice: mean embedding of the speech windows of an enrollment sample.
 
-    Computed once per sample and setting for `models` (every video of a show is named from
-    the same sample: a 15 s enrollment beside 60 s episodes was a fifth of the stage's time).
+    Computed once per sample and setting for `models`: every video of a show is named from
+    the same sample, and embedding it again for each video cost as much CPU per second of
+    enrollment as a second of the video does (VAD and embeddings alike).
     """
     samples = np.ascontiguousarray(wav, dtype=np.float32)
     key = (hashlib.sha256(samples.tobytes()).hexdigest(), len(samples), config.vad_threshold,
