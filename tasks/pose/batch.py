@@ -8,6 +8,7 @@ so spawned workers start quickly.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import threading
@@ -24,6 +25,7 @@ import numpy as np
 
 from storage_schemas.core.skeleton import FPS
 from tasks.core.processes import owned_pool
+from tasks.pose.crowd import CrowdConfig
 from tasks.pose.decode import FrameRange, VideoDecodeError, sample_frames
 from tasks.pose.estimator import (
     Detections,
@@ -60,6 +62,7 @@ class RangeJob:
     model_path: str
     shots: ShotConfig = ShotConfig()
     layout: LayoutConfig = LayoutConfig()
+    crowd: CrowdConfig = CrowdConfig()
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,9 @@ class RangeResult:
     # Pieces with a picture-in-picture inset, estimated as the inset and the frame around it:
     # (first frame, stop frame, (x0, y0, x1, y1) of the inset as fractions)
     insets: tuple[tuple[int, int, tuple[float, float, float, float]], ...] = ()
+    # The people counted in the range's counted frames (tasks/pose/crowd.py): (frame, (P,)
+    # torso sizes in frame widths), whatever the layout
+    crowd: tuple[tuple[int, np.ndarray], ...] = ()
 
     @classmethod
     def unreadable(cls, job: RangeJob, error: VideoDecodeError) -> RangeResult:
@@ -280,12 +286,14 @@ def estimate_range(job: RangeJob) -> RangeResult:
     detect_cuts = job.shots.detect_cuts
     lead_in = 1 if detect_cuts and job.frames.first > 0 else 0
     cuts = CutDetector(job.shots) if detect_cuts else None
+    counted: list[tuple[int, np.ndarray]] = []
     decoded = sample_frames(job.media_path, FrameRange(job.frames.first - lead_in,
                                                        job.frames.stop),
                             max_width=job.estimator.inference_width)
     # MediaPipe/LiteRT write ~45 informational lines per landmarker to fd 2 (native_log.py).
     with filtered_native_stderr(), \
-            MediaPipePoseEstimator(job.estimator, job.model_path) as estimator:
+            MediaPipePoseEstimator(job.estimator, job.model_path) as estimator, \
+            _counter(job) as counter:
         for frame, rgb in prefetch(decoded):
             if cuts is not None:
                 cuts.add(frame, colour_thumbnail(rgb))
@@ -294,6 +302,9 @@ def estimate_range(job: RangeJob) -> RangeResult:
             indices.append(frame)
             detections.append(estimator.estimate(rgb, timestamp_ms(frame)))
             thumbnails.append(thumbnail(rgb))
+            if counter is not None and job.crowd.counted(frame):
+                counted.append((frame, _torso_sizes(counter.estimate(rgb, timestamp_ms(frame)),
+                                                    rgb.shape[0] / rgb.shape[1])))
     stacked = np.stack(thumbnails) if thumbnails else np.zeros((0, 1, THUMBNAIL_WIDTH), np.uint8)
     found = np.asarray(cuts.finish() if cuts is not None else [], dtype=np.int64)
     found = found[(found >= job.frames.first) & (found < job.frames.stop)]
@@ -321,7 +332,22 @@ def estimate_range(job: RangeJob) -> RangeResult:
                     if frame in position:
                         detections[position[frame]] = people
     return RangeResult(job, frames, detections, stacked, time.process_time() - cpu_start,
-                       os.getpid(), cuts=found, split=tuple(split), insets=tuple(insets))
+                       os.getpid(), cuts=found, split=tuple(split), insets=tuple(insets),
+                       crowd=tuple(counted))
+
+
+def _counter(job: RangeJob) -> contextlib.AbstractContextManager[PoseEstimator | None]:
+    """The job's people-counting landmarker (IMAGE mode, tasks/pose/crowd.py), or nothing."""
+    if not job.crowd.enabled:
+        return contextlib.nullcontext()
+    return MediaPipePoseEstimator(job.crowd.estimator(job.estimator), job.model_path,
+                                  video=False)
+
+
+def _torso_sizes(found: Detections, aspect: float) -> np.ndarray:
+    from tasks.pose.person_tracks import torso_sizes
+
+    return torso_sizes(found, aspect).astype(np.float32)
 
 
 def worker_context() -> BaseContext:

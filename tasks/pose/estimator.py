@@ -34,8 +34,8 @@ class EstimatorConfig:
     # A user's official pose_landmarker_{full,heavy}.task; None = the offline bundle (bundle.py).
     model_path: str | None = None
     # The landmarker returns at most this many people per frame. 2 (the paper's two people): at
-    # 3 or 4 MediaPipe 1.2.3 loses people it keeps at 2 (docs/design.md, measured), so the
-    # "more than two people" rule (filters.py), which needs 3+, is opt-in through this setting.
+    # 3 or 4 MediaPipe 1.2.3 loses people it keeps at 2 (docs/design.md, measured); the "more
+    # than two people" rule (filters.py) counts people in a pass of its own (crowd.py).
     num_poses: int = 2
     min_detection_confidence: float = 0.5
     min_presence_confidence: float = 0.5
@@ -172,15 +172,21 @@ def _resize_for_inference(rgb: np.ndarray, width: int | None) -> np.ndarray:
 
 
 class MediaPipePoseEstimator:
-    """MediaPipe Tasks PoseLandmarker in VIDEO mode (tracks between frames, so it is fast)."""
+    """MediaPipe Tasks PoseLandmarker in VIDEO mode (tracks between frames, so it is fast).
 
-    def __init__(self, config: EstimatorConfig, model_path: str | Path) -> None:
+    video=False: IMAGE mode, the person detector on every frame with no tracking between
+    frames (slower; used to count the people in sampled frames, tasks/pose/crowd.py).
+    """
+
+    def __init__(self, config: EstimatorConfig, model_path: str | Path, video: bool = True
+                 ) -> None:
         from mediapipe.tasks.python import BaseOptions, vision
 
         self.config = config
+        self._video = video
         options = vision.PoseLandmarkerOptions(
             base_options=BaseOptions(model_asset_path=str(model_path)),
-            running_mode=vision.RunningMode.VIDEO,
+            running_mode=vision.RunningMode.VIDEO if video else vision.RunningMode.IMAGE,
             num_poses=config.num_poses,
             min_pose_detection_confidence=config.min_detection_confidence,
             min_pose_presence_confidence=config.min_presence_confidence,
@@ -213,7 +219,8 @@ class MediaPipePoseEstimator:
         self._last_ms = timestamp_ms
         small = np.ascontiguousarray(_resize_for_inference(rgb, self.config.inference_width))
         image = mp.Image(image_format=mp.ImageFormat.SRGB, data=small)
-        result = self._landmarker.detect_for_video(image, timestamp_ms)
+        result = (self._landmarker.detect_for_video(image, timestamp_ms) if self._video
+                  else self._landmarker.detect(image))
         if not result.pose_landmarks:
             return Detections.empty()
         landmarks = np.array(

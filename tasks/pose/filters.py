@@ -10,7 +10,8 @@ in this order, and that rule's reason goes into `clip_poses.drop_reason`:
   other is off camera: tasks/pose/layout.py); judged by the stage before these rules;
 * "more than two people": a third person as big as the two (not a small background figure:
   `TrackingConfig.background_size_ratio`) in more than `max_third_person_fraction` of the
-  frames (paper IV-B keeps clips with exactly two people; the estimator looks for up to 4);
+  frames (paper IV-B keeps clips with exactly two people; a counting pass looks for up to 4:
+  tasks/pose/crowd.py);
 * "not two people": both people tracked in fewer than `min_two_person_fraction` of the clip's
   frames (the paper discards clips without exactly two people);
 * "person too small": shoulder width below `min_shoulder_width_px` source pixels (far shots);

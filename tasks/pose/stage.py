@@ -49,6 +49,7 @@ from tasks.gesture.keypoints import (
 )
 from tasks.pose.batch import RangeJob, RangeResult, estimate_range, run_jobs
 from tasks.pose.bundle import ensure_pose_bundle
+from tasks.pose.crowd import CrowdConfig, crowded_fraction
 from tasks.pose.decode import FrameRange, VideoDecodeError, VideoProbe, probe_video
 from tasks.pose.estimator import Detections, EstimatorConfig
 from tasks.pose.filters import (
@@ -102,6 +103,7 @@ class PoseStageConfig:
     shots: ShotConfig = field(default_factory=ShotConfig)
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     layout: LayoutConfig = field(default_factory=LayoutConfig)
+    crowd: CrowdConfig = field(default_factory=CrowdConfig)
     # One landmarker per worker process (the landmarker keeps about one core busy).
     workers: int = field(default_factory=_default_workers)
     # Clips longer than this are cut into pieces for the workers (a fresh landmarker each).
@@ -247,24 +249,46 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
     return pa.concat_tables(blocks)
 
 
+def main_torso(detections: list[Detections], roles: RoleTracks, aspect: float) -> float:
+    """The host's and guest's median torso size (frame widths); 0 when neither was found."""
+    sizes = [torso_sizes(d, aspect) for d in detections]
+    main = [sizes[t][i] for t in range(len(detections))
+            for i in (roles.host[t], roles.guest[t]) if i != MISSING]
+    return float(np.median(main)) if main else 0.0
+
+
 def third_person_frames(detections: list[Detections], roles: RoleTracks, aspect: float,
                         ratio: float, used: np.ndarray) -> np.ndarray:
-    """(T,) bool: frames (of the `used` ones) with three or more people as big as the two.
+    """(T,) bool: frames (of the `used` ones) with three or more people as big as the two,
+    among the tracking pass's detections (it sees a third only with num_poses >= 3).
 
     "As big": a torso at least `ratio` x the host's and guest's median torso, so a small figure
     in the background (audience, passers-by) is no third person. Counting people per frame, not
     identities, keeps a tracker's lost-and-found person from looking like a third one.
     """
     crowded = np.zeros(len(detections), dtype=bool)
-    sizes = [torso_sizes(d, aspect) for d in detections]
-    main = [sizes[t][i] for t in range(len(detections))
-            for i in (roles.host[t], roles.guest[t]) if i != MISSING]
-    if not main:
+    reference = main_torso(detections, roles, aspect)
+    if reference <= 0:
         return crowded
-    reference = float(np.median(main))
     for t in np.flatnonzero(used):
-        crowded[t] = int((sizes[t] >= ratio * reference).sum()) >= 3
+        crowded[t] = int((torso_sizes(detections[t], aspect) >= ratio * reference).sum()) >= 3
     return crowded
+
+
+def third_person_fraction(results: list[RangeResult], frames: np.ndarray,
+                          detections: list[Detections], roles: RoleTracks, aspect: float,
+                          ratio: float, used: np.ndarray, expected: int) -> float:
+    """The share of the clip's usable frames with a third person as big as the two: the larger
+    of the tracking pass's (of `expected` frames) and the counting pass's (of its counted
+    frames, tasks/pose/crowd.py)."""
+    tracked = third_person_frames(detections, roles, aspect, ratio, used)
+    fraction = int(tracked.sum()) / expected if expected else 0.0
+    counted = [c for r in results for c in r.crowd]
+    if counted:
+        usable = set(frames[used].tolist())
+        fraction = max(fraction, crowded_fraction(counted, usable,
+                                                  main_torso(detections, roles, aspect), ratio))
+    return fraction
 
 
 def shoulder_widths(found: Detections, aspect: float) -> np.ndarray:
@@ -350,11 +374,12 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
     if closeup_frames and expected < config.filters.min_frames:
         verdict = ClipVerdict(False, CLOSE_UP_ONE, 0.0, {"closeup_frames": float(closeup_frames)})
     else:
-        crowded = third_person_frames(detections, roles, aspect,
-                                      config.tracking.background_size_ratio, usable_frames)
+        third = third_person_fraction(results, frames, detections, roles, aspect,
+                                      config.tracking.background_size_ratio, usable_frames,
+                                      expected)
         verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[usable_frames]
                              if len(thumbnails) == len(frames) else thumbnails, frame_size,
-                             config.filters, int(crowded.sum()) / expected if expected else 0.0)
+                             config.filters, third)
     rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility) \
         if verdict.kept else None
     return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0, rows,
@@ -411,7 +436,7 @@ def estimate_video_poses(
         for position, clip in enumerate(candidates):
             for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
                 jobs.append(RangeJob(media_path, piece, config.estimator, model_path,
-                                     config.shots, config.layout))
+                                     config.shots, config.layout, config.crowd))
                 owner.append(position)
         results = _run_with_progress(jobs, config.workers, estimate, progress,
                                      f"poses {video_id}")

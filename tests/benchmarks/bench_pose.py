@@ -14,9 +14,10 @@ depends on how busy the machine is, wall-clock frames/s does (2 cores shared wit
 Prints `RESULT fps_1280x720=<v> fps` and, last (the headline), `RESULT fps_640x360=<v> fps`:
 the best of --repeat runs (the first run of a process also starts the worker server, ~1-2 s).
 
-With --before-after, at 640x360 it also runs the stage with camera-cut detection, shot layouts
-and the plausibility check off (`fps_640x360_before`) interleaved with the default stage
-(`fps_640x360_after`), and scores the implausible flag against the generator's truth: of the
+With --before-after, at 640x360 it also runs the stage with camera-cut detection, shot layouts,
+the plausibility check and the people count off (`fps_640x360_before`) interleaved with the
+default stage without the people count (`fps_640x360_after_no_count`) and the whole default
+stage (`fps_640x360_after`), and scores the implausible flag against the generator's truth: of the
 frames whose 2D elbow or wrist error exceeds 0.3 shoulder widths, the share flagged
 (`implausible_recall`), and of the other frames, the share flagged (`implausible_false_rate`).
 """
@@ -166,6 +167,7 @@ def flag_scores(poses, truth) -> tuple[float, float, int, int]:
 def before_after(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
+    from tasks.pose.crowd import CrowdConfig
     from tasks.pose.layout import LayoutConfig
     from tasks.pose.plausibility import PlausibilityConfig
     from tasks.pose.shots import ShotConfig
@@ -176,15 +178,17 @@ def before_after(args: argparse.Namespace) -> None:
     after = PoseStageConfig(workers=args.workers)
     before = replace(after, shots=ShotConfig(detect_cuts=False),
                      plausibility=PlausibilityConfig(enabled=False),
-                     layout=LayoutConfig(detect=False))
+                     layout=LayoutConfig(detect=False), crowd=CrowdConfig(enabled=False))
+    no_count = replace(after, crowd=CrowdConfig(enabled=False))
     print(f"# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start; "
           f"workers={after.workers}")
     files = episode(640, 360, 600.0, args.seconds)
     truth = read_truth(files.folder)
-    fps: dict[str, list[float]] = {"before": [], "after": []}
+    fps: dict[str, list[float]] = {"before": [], "after_no_count": [], "after": []}
     scores = None
     for _ in range(args.repeat):
-        for name, config in (("before", before), ("after", after)):
+        for name, config in (("before", before), ("after_no_count", no_count),
+                             ("after", after)):
             with tempfile.TemporaryDirectory() as root:
                 settings = Settings(data_root=root)
                 register_video(settings, "bench", files.video_id, files.video)
@@ -204,8 +208,8 @@ def before_after(args: argparse.Namespace) -> None:
     print(f"# implausible flag: {n_bad} bad frame-persons, {n_good} good")
     print(f"RESULT implausible_recall={recall:.3f}")
     print(f"RESULT implausible_false_rate={false_rate:.4f}")
-    print(f"RESULT fps_640x360_before={max(fps['before']):.1f} fps")
-    print(f"RESULT fps_640x360_after={max(fps['after']):.1f} fps")
+    for name, values in fps.items():
+        print(f"RESULT fps_640x360_{name}={max(values):.1f} fps")
 
 
 if __name__ == "__main__":

@@ -11,10 +11,12 @@ cache, never committed), their speaker turns as clips, through `estimate_video_p
   of every frame) against the truth's cuts, precision / recall at +-1 frame (`cut_precision`,
   `cut_recall`, >= 0.95), and the close-up frames the stage left out (`closeup_recall`: of the
   clips' close-up frames, the share in `closeup_frames`);
-* a walk-on third person (`third_person=True`), with `--third-num-poses` (default 4: the rule
-  needs >= 3): of the clips with the third person in > 20% of their frames, the share dropped as
-  "more than two people" (`third_dropped`, target 1.0), and of the clips without, the share
-  dropped so (`two_shot_wrongly_dropped`, target 0);
+* a walk-on third person (`third_person=True`), the stage's default tracking pass (2 poses,
+  `--third-num-poses` to change it) and its people-counting pass (tasks/pose/crowd.py;
+  `--no-crowd` turns it off, the baseline): of the clips with the third person in > 20% of
+  their frames, the share dropped as "more than two people" (`third_dropped`, target 1.0),
+  and of the clips without, the share dropped so (`two_shot_wrongly_dropped`, target 0);
+  the two-shot episodes of the other kinds count as clips without too;
 * the plain two-shot: the implausible flag (`implausible_recall` on frame-persons whose elbow or
   wrist is > 0.3 shoulder widths from the truth, `implausible_false_rate` on the others: the
   same scoring as bench_pose.py --before-after), and the share of the clips' frames with both
@@ -22,7 +24,7 @@ cache, never committed), their speaker turns as clips, through `estimate_video_p
   people can be the default) with the stage's wall time.
 
     .venv/bin/python tests/benchmarks/bench_pose_conditions.py [--seconds 30] [--episodes 1]
-        [--kinds split,cuts,third,plain] [--third-num-poses 4]
+        [--kinds split,cuts,third,plain] [--third-num-poses 2] [--no-crowd]
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from storage_schemas import io  # noqa: E402
 from storage_schemas.core.settings import Settings  # noqa: E402
 from storage_schemas.core.skeleton import SKELETON  # noqa: E402
 from tasks.pose.bundle import cache_dir, ensure_pose_bundle  # noqa: E402
+from tasks.pose.crowd import CrowdConfig  # noqa: E402
 from tasks.pose.estimator import EstimatorConfig  # noqa: E402
 from tasks.pose.layout import LayoutConfig  # noqa: E402
 from tasks.pose.stage import PoseStageConfig, estimate_video_poses  # noqa: E402
@@ -62,8 +65,16 @@ def episodes(kind: str, seconds: float, n: int):
     return generate_show(config, cache_dir() / "bench-media" / "conditions" / kind, workers=2)
 
 
-def run_stage(files, truth, config: PoseStageConfig) -> tuple[pl.DataFrame, pl.DataFrame, float]:
-    """(poses, clip_poses, seconds) of one episode through the stage, in a fresh data root."""
+# Clips of episodes with no third person at all (every kind but "third") that went through the
+# stage with the people count on, and those of them dropped as "more than two people".
+NO_THIRD = {"clips": 0, "dropped": 0}
+
+
+def run_stage(files, truth, config: PoseStageConfig, no_third: bool = True
+              ) -> tuple[pl.DataFrame, pl.DataFrame, float]:
+    """(poses, clip_poses, seconds) of one episode through the stage, in a fresh data root.
+
+    no_third: the episode has no third person (its clips are tallied in NO_THIRD)."""
     from tasks.sources.synth_show.tables import clip_rows
 
     with tempfile.TemporaryDirectory() as root:
@@ -76,6 +87,10 @@ def run_stage(files, truth, config: PoseStageConfig) -> tuple[pl.DataFrame, pl.D
         seconds = time.perf_counter() - started
         poses = io.read("poses", settings, show="bench", video_id=files.video_id)
         verdicts = io.read("clip_poses", settings, show="bench", video_id=files.video_id)
+    if no_third and config.crowd.enabled:
+        NO_THIRD["clips"] += verdicts.height
+        NO_THIRD["dropped"] += verdicts.filter(
+            pl.col("drop_reason") == "more than two people").height
     print(f"# {files.video_id}: {result.frames_decoded} frames, {seconds:.1f} s, "
           f"{1000 * result.cpu_s / max(result.frames_decoded, 1):.1f} ms CPU/frame, "
           f"{result.clips_kept}/{result.clips_judged} kept, dropped {result.drop_reasons}, "
@@ -192,7 +207,7 @@ def score_third(files_list, base: PoseStageConfig, num_poses: int) -> None:
     for files in files_list:
         truth = read_truth(files.folder)
         present = truth.arrays["third_present"]
-        _, verdicts, _ = run_stage(files, truth, config)
+        _, verdicts, _ = run_stage(files, truth, config, no_third=False)
         by_clip = {r["clip_id"]: r for r in verdicts.to_dicts()}
         for clip, frames in clip_frames(truth).items():
             row = by_clip[clip]
@@ -248,11 +263,16 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=30.0, help="episode length")
     parser.add_argument("--episodes", type=int, default=1, help="episodes per kind")
     parser.add_argument("--kinds", default=",".join(KINDS), help="which kinds, comma-separated")
-    parser.add_argument("--third-num-poses", type=int, default=4)
+    parser.add_argument("--third-num-poses", type=int,
+                        default=EstimatorConfig().num_poses)
+    parser.add_argument("--no-crowd", action="store_true",
+                        help="without the people-counting pass (the baseline)")
     parser.add_argument("--workers", type=int, default=PoseStageConfig().workers)
     args = parser.parse_args()
     ensure_pose_bundle()
     base = PoseStageConfig(workers=args.workers)
+    if args.no_crowd:
+        base = dataclasses.replace(base, crowd=CrowdConfig(enabled=False))
     print(f"# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
     for kind in args.kinds.split(","):
         started = time.perf_counter()
@@ -267,6 +287,10 @@ def main() -> None:
             score_third(files_list, base, args.third_num_poses)
         else:
             score_plain(files_list, base)
+    if NO_THIRD["clips"]:
+        print(f"# clips of the episodes without a third person: {NO_THIRD['clips']}, dropped as "
+              f"more than two people: {NO_THIRD['dropped']}")
+        print(f"RESULT no_third_wrongly_dropped={NO_THIRD['dropped'] / NO_THIRD['clips']:.3f}")
     print(f"# load average {os.getloadavg()[0]:.1f} at the end")
 
 

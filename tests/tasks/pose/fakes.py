@@ -9,6 +9,7 @@ import numpy as np
 from tasks.gesture.keypoints import N_LANDMARKS, landmark_index
 from tasks.pose.batch import RangeJob, RangeResult
 from tasks.pose.estimator import Detections
+from tasks.pose.person_tracks import torso_sizes
 
 LS, RS = landmark_index("left_shoulder"), landmark_index("right_shoulder")
 LH, RH = landmark_index("left_hip"), landmark_index("right_hip")
@@ -141,3 +142,32 @@ def fake_estimate_inset(job: RangeJob) -> RangeResult:
              for _ in result.frames]
     return replace(result, detections=found,
                    insets=((int(job.frames.first), int(job.frames.stop), (0.7, 0.5, 1.0, 1.0)),))
+
+
+def fake_estimate_counted(job: RangeJob, third_size: float = 1.0, third_from: int = 0
+                          ) -> RangeResult:
+    """fake_estimate's two people (host and guest in every frame before 100), while the
+    people-counting pass (tasks/pose/crowd.py) sees a third of `third_size` x their torso
+    between them from frame `third_from` on, in the frames the job's CrowdConfig counts."""
+    from dataclasses import replace
+
+    result = fake_estimate(job)
+    counted = []
+    for k in result.frames.tolist():
+        if not job.crowd.counted(k):
+            continue
+        people = [person(0.3), person(0.7)]
+        if k >= third_from:
+            people.append(scaled(person(0.5, y=0.45), third_size))
+        counted.append((k, torso_sizes(frame(*people), 9 / 16)))
+    return replace(result, crowd=tuple(counted))
+
+
+def fake_estimate_counted_background(job: RangeJob) -> RangeResult:
+    """fake_estimate_counted with a small background figure (0.3 x) instead of a third."""
+    return fake_estimate_counted(job, third_size=0.3)
+
+
+def fake_estimate_counted_late(job: RangeJob) -> RangeResult:
+    """fake_estimate_counted with the third walking on at frame 60 (inside the second clip)."""
+    return fake_estimate_counted(job, third_from=60)

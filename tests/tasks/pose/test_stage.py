@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from storage_schemas import io
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, SKELETON
+from tasks.pose.crowd import CrowdConfig
 from tasks.pose.filters import ClipFilterConfig
 from tasks.pose.stage import (
     PoseStageConfig,
@@ -211,3 +213,30 @@ def test_a_third_person_drops_the_clip_a_background_figure_does_not(settings: Se
          [:, 2 * belly] for role in ("host", "guest")}
     # the two big people are host and guest, never the figure between them
     assert np.allclose(x["host"], 0.25, atol=0.02) and np.allclose(x["guest"], 0.75, atol=0.02)
+
+
+def test_the_counting_pass_drops_clips_with_a_third_person(settings: Settings,
+                                                           video: str) -> None:
+    """The tracking pass sees two people; the counting pass (every 5th frame) sees a third as
+    big as them, or a small background figure, or a third walking on in the second clip."""
+    from tests.tasks.pose.fakes import (
+        fake_estimate_counted,
+        fake_estimate_counted_background,
+        fake_estimate_counted_late,
+    )
+
+    def reasons(estimate) -> list[str | None]:
+        estimate_video_poses("show", "vid", settings, CONFIG, "left", estimate=estimate)
+        return io.read("clip_poses", settings, show="show", video_id="vid").sort(
+            "clip_id")["drop_reason"].to_list()
+
+    assert reasons(fake_estimate_counted) == ["more than two people"] * 3
+    assert reasons(fake_estimate_counted_background) == [None, None, "not two people"]
+    # clip 1 spans frames 50-97: the third in frames 60-97, 8 of its 10 counted frames
+    assert reasons(fake_estimate_counted_late) == [None, "more than two people",
+                                                   "more than two people"]
+    # without the counting pass the third goes unseen (the tracking pass looks for two)
+    off = replace(CONFIG, crowd=CrowdConfig(enabled=False))
+    estimate_video_poses("show", "vid", settings, off, "left", estimate=fake_estimate_counted)
+    assert io.read("clip_poses", settings, show="show", video_id="vid").sort(
+        "clip_id")["drop_reason"].to_list() == [None, None, "not two people"]

@@ -150,3 +150,37 @@ def test_a_still_picture_is_dropped(settings: Settings, tmp_path: Path) -> None:
     register_video(settings, "show", "still", still, [(0.0, 2.0, "host")])
     result = estimate_video_poses("show", "still", settings, PoseStageConfig())
     assert result.drop_reasons == {"still picture": 1}
+
+
+def test_a_walk_on_third_person_drops_the_clips_it_is_in(settings: Settings) -> None:
+    """The people-counting pass (tasks/pose/crowd.py) sees the Synth Show's walk-on guest, as
+    big as the two, that the tracking pass (2 poses) cannot: clips it sits in are dropped as
+    "more than two people", the clips before it walks on are not."""
+    from tasks.pose.decode import FrameRange
+    from tasks.sources.synth_show import SynthShowConfig, generate_episode, read_truth
+    from tasks.sources.synth_show.tables import clip_rows
+
+    config = SynthShowConfig(show="synth3", n_episodes=1, min_duration_s=8.0,
+                             max_duration_s=8.0, turn_min_s=1.5, turn_max_s=3.0,
+                             third_person=True)
+    episode = generate_episode(config, 0, cache_dir() / "test-media", workers=2)
+    truth = read_truth(episode.folder)
+    register_video(settings, "synth3", episode.video_id, episode.video)
+    io.write_partition("clips", clip_rows(truth, "synth3"), settings, show="synth3",
+                       video_id=episode.video_id)
+    estimate_video_poses("synth3", episode.video_id, settings, PoseStageConfig())
+    verdicts = io.read("clip_poses", settings, show="synth3", video_id=episode.video_id)
+    reason = dict(zip(verdicts["clip_id"].to_list(), verdicts["drop_reason"].to_list(),
+                      strict=True))
+    clips = io.read("clips", settings, show="synth3", video_id=episode.video_id)
+    present = truth.arrays["third_present"]
+    shares = {}
+    for clip, start, end in zip(clips["clip_id"], clips["start_s"], clips["end_s"],
+                                strict=True):
+        span = FrameRange.of_span(start, end)
+        shares[clip] = float(present[span.first:min(span.stop, len(present))].mean())
+    with_third = [c for c, s in shares.items() if s > 0.5]
+    without = [c for c, s in shares.items() if s == 0]
+    assert with_third and without, shares
+    assert all(reason[c] == "more than two people" for c in with_third), (shares, reason)
+    assert not any(reason[c] == "more than two people" for c in without), (shares, reason)
