@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.vocab import HOST
@@ -133,6 +132,9 @@ def link_tracks(
     # prediction keeps two people apart when they pass each other
     last_seen: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
     next_id = 0
+    # Imported here: scipy.optimize takes ~0.5 s to import, and a cached build never links.
+    from scipy.optimize import linear_sum_assignment
+
     for t, found in enumerate(frames):
         centres = torso_centres(found, aspect)
         live = [k for k, (seen, _, _) in last_seen.items()

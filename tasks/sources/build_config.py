@@ -29,7 +29,7 @@ from tasks.core.config_fields import as_table, from_table, sub_table, toml_value
 from tasks.core.splits import SplitConfig
 from tasks.gesture.normalize import NormalizeConfig
 from tasks.learning.samples import SampleConfig
-from tasks.learning.train import TrainConfig
+from tasks.learning.train_config import TrainConfig
 from tasks.learning.word_vectors import WordVectorConfig
 from tasks.pose.stage import PoseStageConfig
 from tasks.sources.ytdlp import DownloadConfig

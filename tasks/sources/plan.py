@@ -18,7 +18,7 @@ from prefect.cache_policies import NO_CACHE
 
 from storage_schemas.core.errors import ConfigError
 from tasks.core.retries import transient_only
-from tasks.learning.train import TrainConfig
+from tasks.learning.train_config import TrainConfig
 from tasks.sources.build_config import RECOMMENDED_TRAIN
 from tasks.sources.download import synth_source
 from tasks.sources.listing import unique_sources

@@ -1,0 +1,46 @@
+"""The seq2seq models' sizes (Hua et al., V; VI-A), apart from the torch modules.
+
+A plain dataclass with no torch import: the build and the command line read training settings
+(a manifest's `[train.model]`) without loading torch. `models.seq2seq` builds the modules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Seq2SeqConfig:
+    """Sizes of the listening/speaking models.
+
+    The data sizes have no defaults: the caller takes them from the data it trains on (the
+    paper's are 360 / 360 / 7, declared with the skeleton in `storage_schemas.core.skeleton`).
+    """
+
+    # Word vector size (360-D Word2Vec in the paper, equal to the step size by design, V).
+    word_dim: int
+    # One step = 10 frames x 36 coordinates (paper V): 360.
+    step_dim: int
+    # LSTM units in encoder and decoder: 7 words / 70 frames (paper VI-A).
+    max_steps: int
+    # The paper does not state the LSTM width; 360 matches its 360-D features (its decoder fed
+    # each output straight back as the next input). A linear output layer maps H -> S, so any
+    # width works; the benchmark's "paper size" is this default.
+    hidden_size: int = 360
+    # The paper uses one LSTM layer per encoder/decoder.
+    num_layers: int = 1
+    # Beyond the paper (off = the paper's model). Attention over the words: each decoder step
+    # also reads a softmax-weighted sum of the text encoder's per-word outputs (dot-product
+    # attention, as in the speaking model of Yoon et al. 2019), so a gesture can follow the
+    # word that triggers it instead of one sentence summary.
+    attention: bool = False
+    # Dropout on the decoder's inputs and outputs in training (0: none, the paper).
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"Seq2SeqConfig.{name} must be a positive integer, got {value!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"Seq2SeqConfig.dropout must be in [0, 1), got {self.dropout!r}")

@@ -1,0 +1,87 @@
+"""How a model is trained (paper VI-A), apart from the training code.
+
+No torch or MLflow import: the build, its manifest (`[train]`, `[train.model]`) and the command
+line read these settings without loading either (a cached rebuild's start-up); the training
+itself is `tasks.learning.train`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from models.config import Seq2SeqConfig
+from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
+from tasks.core.caching import canonical
+
+
+def model_config(hidden_size: int = 360, num_layers: int = 1, attention: bool = False,
+                 dropout: float = 0.0) -> Seq2SeqConfig:
+    """The seq2seq sizes for gesturebot's samples (paper V: 360-D words and steps, 7 steps)."""
+    return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=STEP_DIM, max_steps=MAX_STEPS,
+                         hidden_size=hidden_size, num_layers=num_layers, attention=attention,
+                         dropout=dropout)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How a model is trained; every field is logged as an MLflow param."""
+
+    model: Seq2SeqConfig = field(default_factory=lambda: model_config())
+    learning_rate: float = 0.01  # paper VI-A
+    batch_size: int = 64  # paper VI-A
+    # Early stopping replaces the paper's 40000 epochs: stop after `patience` epochs without a
+    # validation-L improvement larger than `min_delta`.
+    max_epochs: int = 300
+    patience: int = 20
+    min_delta: float = 1e-4
+    # Not in the paper: clips the gradient norm, which keeps Adam at lr 0.01 from the LSTM
+    # gradient spikes seen in early epochs. None disables it.
+    grad_clip_norm: float | None = 5.0
+    seed: int = 0
+    # Beyond the paper (defaults = the paper's training). Scheduled sampling (Bengio et al.
+    # 2015): in epoch e each decoder step takes the TRUE previous step with probability
+    # teacher_forcing x (1 - (e - 1) / teacher_forcing_epochs), else its own prediction, so
+    # early epochs learn the motion and later ones the free-running generation the robot runs.
+    teacher_forcing: float = 0.0
+    teacher_forcing_epochs: int = 50
+    # Add every training sample's left/right mirror image (same words, mirrored motion).
+    mirror_augment: bool = False
+    # Intra-op threads while fitting. 1 by default: these small LSTM products gain little
+    # from more, and on busy cores OpenMP threads spin-wait for each other (measured here:
+    # 20 tiny epochs took 12-28 s with 2 threads on 2 loaded cores, 1.6-3.8 s with 1).
+    num_threads: int = 1
+    eval_batch_size: int = 1024
+    progress: bool = True  # epochs in the run log + a Prefect progress artifact
+    resume: bool = True  # continue from a checkpoint with the same run key
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not self.learning_rate > 0:
+            problems.append(f"learning_rate must be > 0, got {self.learning_rate}")
+        for name in ("batch_size", "max_epochs", "patience", "eval_batch_size", "num_threads"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.teacher_forcing <= 1.0:
+            problems.append(f"teacher_forcing must be in [0, 1], got {self.teacher_forcing}")
+        if self.teacher_forcing_epochs < 1:
+            problems.append("teacher_forcing_epochs must be >= 1, got "
+                            f"{self.teacher_forcing_epochs}")
+        if self.min_delta < 0:
+            problems.append(f"min_delta must be >= 0, got {self.min_delta}")
+        if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
+            problems.append(f"grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
+        if problems:
+            raise ConfigError("TrainConfig: " + "; ".join(problems))
+
+    def teacher_probability(self, epoch: int) -> float:
+        """Scheduled sampling's probability of feeding the true previous step in `epoch`."""
+        return self.teacher_forcing * max(0.0, 1.0 - (epoch - 1) / self.teacher_forcing_epochs)
+
+    def run_key_fields(self) -> dict[str, Any]:
+        """The fields that change the trained model (progress/resume do not)."""
+        fields = canonical(self)
+        fields.pop("progress")
+        fields.pop("resume")
+        return fields
