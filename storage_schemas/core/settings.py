@@ -37,7 +37,8 @@ ENV_VARS: dict[str, tuple[str | None, str]] = {
     "GESTUREBOT_S3_ENDPOINT_URL": (None, "S3-compatible endpoint (MinIO, moto)"),
     "AWS_ENDPOINT_URL": (None, "the same, as the AWS tools name it (GESTUREBOT_S3_... wins)"),
     "GESTUREBOT_CACHE": ("~/.cache/gesturebot",
-                         "the offline pose bundle and its source wheel, shared by data roots"),
+                         "the offline pose bundle and its source wheel, shared by data roots; "
+                         "the parsed imports of the code (cache keys)"),
     "GESTUREBOT_TASK_RUNNER": (None, "threads (default) or dask (prefect-dask)"),
     "GESTUREBOT_DASK_ADDRESS": (None, "an existing Dask scheduler (implies dask)"),
     "GESTUREBOT_WORKERS": ("2", "task-runner threads, or LocalCluster worker processes"),

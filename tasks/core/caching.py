@@ -61,7 +61,7 @@ from prefect.context import TaskRunContext
 
 from storage_schemas import io, layout
 from storage_schemas.core.errors import ConfigError, InputError
-from storage_schemas.core.settings import Settings
+from storage_schemas.core.settings import Settings, env
 from tasks.core.naming import stage_run_name
 
 log = logging.getLogger(__name__)
@@ -79,10 +79,19 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 # numerical kernels). A stage's key holds the versions of those its import closure imports;
 # libraries that only move data (polars, pyarrow, prefect, deltalake) are left out so that
 # upgrading them does not rebuild every table.
-RESULT_CHANGING = frozenset({
-    "av", "cv2", "espeakng_loader", "faster_whisper", "gensim", "librosa", "mediapipe", "numpy",
-    "PIL", "resemblyzer", "scipy", "silero_vad", "sklearn", "torch", "webrtcvad",
-})
+# Import name -> the distributions that may provide it (every installed one enters the key).
+# Declared, not looked up with `importlib.metadata.packages_distributions()`: that reads the
+# file list of every installed distribution (~0.7 s on each command's first cache check).
+RESULT_CHANGING_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
+    "av": ("av",), "cv2": ("opencv-python-headless", "opencv-python", "opencv-contrib-python",
+                           "opencv-contrib-python-headless"),
+    "espeakng_loader": ("espeakng-loader",), "faster_whisper": ("faster-whisper",),
+    "gensim": ("gensim",), "librosa": ("librosa",), "mediapipe": ("mediapipe",),
+    "numpy": ("numpy",), "PIL": ("pillow",), "resemblyzer": ("Resemblyzer",),
+    "scipy": ("scipy",), "silero_vad": ("silero-vad",), "sklearn": ("scikit-learn",),
+    "torch": ("torch",), "webrtcvad": ("webrtcvad-wheels", "webrtcvad"),
+}
+RESULT_CHANGING = frozenset(RESULT_CHANGING_DISTRIBUTIONS)
 
 # Dataclass field metadata: `field(metadata={CACHE_KEY_FIELD: False})` leaves it out of keys.
 CACHE_KEY_FIELD = "cache_key"
@@ -233,13 +242,65 @@ def read_source(path: Path) -> bytes:
     return path.read_bytes()
 
 
-def _imports_of(name: str, path: Path) -> set[str]:
+# "<module>:<sha256 of its source>" -> what it imports. Parsing every module of a closure
+# (`ast.parse`) was ~1.5 s of CPU in each command's cache checks, so the answers persist in
+# $GESTUREBOT_CACHE/code-imports.json: a source is parsed once per content, on any machine
+# that has the file (an edited source has another digest; the memo is only a shortcut).
+_IMPORTS: dict[str, list[str]] = {}
+_IMPORTS_STATE = {"loaded": False, "dirty": False}
+IMPORTS_MEMO_MAX = 4000  # entries kept (old digests of edited modules are dropped first)
+
+
+def _imports_memo_path() -> Path:
+    return Path(env("GESTUREBOT_CACHE") or "~/.cache/gesturebot").expanduser() / \
+        "code-imports.json"
+
+
+def _load_imports_memo() -> None:
+    if _IMPORTS_STATE["loaded"]:
+        return
+    _IMPORTS_STATE["loaded"] = True
+    try:
+        stored = json.loads(_imports_memo_path().read_text())
+    except (OSError, ValueError):
+        return  # absent or unreadable: parse, and write a fresh one
+    if isinstance(stored, dict):
+        _IMPORTS.update({k: v for k, v in stored.items() if isinstance(v, list)})
+
+
+def _save_imports_memo() -> None:
+    """Write the memo back when this process parsed anything new (atomic; best effort)."""
+    if not _IMPORTS_STATE["dirty"]:
+        return
+    _IMPORTS_STATE["dirty"] = False
+    path = _imports_memo_path()
+    kept = dict(list(_IMPORTS.items())[-IMPORTS_MEMO_MAX:])
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        temp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        temp.write_text(json.dumps(kept))
+        temp.replace(path)
+    except OSError as exc:  # a read-only home only costs the next command the parsing
+        log.debug("cache: could not write %s: %s", path, exc)
+
+
+def _imports_of(name: str, path: Path) -> frozenset[str]:
     """Every module name `name`'s source imports (anywhere in it, lazy imports included).
 
     `from pkg import a, b` where a and b are submodules uses a and b, not what pkg/__init__.py
     imports for its own users: pkg then counts as a parent (its source only, see below).
     """
-    tree = ast.parse(read_source(path), filename=str(path))
+    source = read_source(path)
+    memo = f"{name}:{hashlib.sha256(source).hexdigest()}"
+    _load_imports_memo()
+    if memo not in _IMPORTS:
+        _IMPORTS[memo] = sorted(_parse_imports(name, path, source))
+        _IMPORTS_STATE["dirty"] = True
+    return frozenset(_IMPORTS[memo])
+
+
+def _parse_imports(name: str, path: Path, source: bytes) -> frozenset[str]:
+    tree = ast.parse(source, filename=str(path))
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found: set[str] = set()
     for node in ast.walk(tree):
@@ -255,7 +316,7 @@ def _imports_of(name: str, path: Path) -> set[str]:
             found.update(submodules)
             if not all(_module_file(m) is not None for m in submodules):
                 found.add(base)  # an attribute of `base` is imported: base itself is used
-    return {n for n in found if n}
+    return frozenset(n for n in found if n)
 
 
 _CLOSURE_LOCK = threading.Lock()
@@ -304,12 +365,8 @@ def _import_closure(module_name: str) -> CodeClosure:
         raise ConfigError(f"cache key: {module_name} is not a module of this project "
                           f"(looked under {PROJECT_ROOT})")
     modules = set(seen) | {p for p in parents if _module_file(p) is not None}
+    _save_imports_memo()
     return CodeClosure(tuple(sorted(modules)), tuple(sorted(third)))
-
-
-@cache
-def _distributions() -> Mapping[str, list[str]]:
-    return metadata.packages_distributions()
 
 
 def package_versions(tops: Sequence[str]) -> dict[str, str]:
@@ -321,11 +378,14 @@ def package_versions(tops: Sequence[str]) -> dict[str, str]:
 def _package_versions(tops: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
     versions = {}
     for top in tops:
-        for dist in _distributions().get(top, [top]):
+        candidates = RESULT_CHANGING_DISTRIBUTIONS[top]
+        for dist in candidates:
             try:
                 versions[dist] = metadata.version(dist)
             except metadata.PackageNotFoundError:
-                versions[dist] = "not installed"
+                continue
+        if not any(dist in versions for dist in candidates):
+            versions[candidates[0]] = "not installed"
     return tuple(sorted(versions.items()))
 
 

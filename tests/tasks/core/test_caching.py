@@ -173,6 +173,41 @@ def test_editing_a_module_changes_exactly_the_code_of_the_stages_importing_it(
     assert after["tasks.pose.stage"] == before["tasks.pose.stage"]
 
 
+def test_parsed_imports_persist_per_source_content(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The imports of each source are parsed once per content and kept in
+    $GESTUREBOT_CACHE/code-imports.json; an edit is a new entry; a broken memo is ignored."""
+    monkeypatch.setenv("GESTUREBOT_CACHE", str(tmp_path))
+    monkeypatch.setattr(caching, "_IMPORTS", {})
+    monkeypatch.setattr(caching, "_IMPORTS_STATE", {"loaded": False, "dirty": False})
+    memo = tmp_path / "code-imports.json"
+    memo.write_text("{not json")
+    caching._import_closure.cache_clear()
+    expected = caching._import_closure("tasks.audio.decode")
+    stored = json.loads(memo.read_text())
+    source = caching._module_file("tasks.audio.decode").read_bytes()
+    key = f"tasks.audio.decode:{caching.hashlib.sha256(source).hexdigest()}"
+    assert "tasks.core.caching" in stored[key]
+
+    # A fresh process reads the memo instead of parsing: a planted answer is believed...
+    stored[key] = [*stored[key], "gensim"]
+    memo.write_text(json.dumps(stored))
+    monkeypatch.setattr(caching, "_IMPORTS", {})
+    monkeypatch.setattr(caching, "_IMPORTS_STATE", {"loaded": False, "dirty": False})
+    monkeypatch.setattr(caching, "_parse_imports", lambda *a: pytest.fail("parsed again"))
+    caching._import_closure.cache_clear()
+    assert "gensim" in caching._import_closure("tasks.audio.decode").third_party
+    # ...and an edited source is another digest: parsed, not taken from the memo.
+    monkeypatch.undo()
+    monkeypatch.setenv("GESTUREBOT_CACHE", str(tmp_path))
+    original = caching.read_source
+    monkeypatch.setattr(caching, "read_source", lambda path: original(path) + (
+        b"\n# edited\n" if path.name == "decode.py" else b""))
+    caching._import_closure.cache_clear()
+    assert caching._import_closure("tasks.audio.decode") == expected
+    caching._import_closure.cache_clear()
+
+
 def test_canonical_hashes_dataclasses_by_field_and_rejects_opaque_objects() -> None:
     assert caching.canonical(ToyConfig(2.0)) == {
         "__type__": f"{ToyConfig.__module__}.ToyConfig", "scale": 2.0}
