@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import sys
@@ -347,6 +348,16 @@ def hoist_data_root(argv: list[str]) -> list[str]:
 
 
 def main() -> None:
+    try:
+        _run_app()
+    finally:
+        # The command is done: keep the interpreter's last garbage collection from walking the
+        # millions of objects Prefect, polars and friends leave behind (1-2 s on a busy box).
+        # Frozen objects are still freed when the process ends.
+        gc.freeze()
+
+
+def _run_app() -> None:
     try:
         app(args=hoist_data_root(sys.argv[1:]))
     except Interrupted as exc:
