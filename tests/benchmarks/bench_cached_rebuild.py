@@ -11,13 +11,15 @@ imports included):
     .venv/bin/python tests/benchmarks/bench_cached_rebuild.py [--repeat 3] [--keep DIR]
 
 Prints `RESULT cached_rebuild_server_s=...` and `RESULT cached_rebuild_ephemeral_s=...` (the
-best of --repeat, with every run), plus the CLI's bare start-up (`gesturebot --help`).
+best of --repeat, with every run and the command's CPU time, which a busy box does not
+stretch), the CLI's bare start-up (`gesturebot --help`) and the load average.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import socket
 import subprocess
@@ -82,14 +84,30 @@ def _start_server(home: Path, env: dict[str, str]) -> tuple[subprocess.Popen, st
     raise RuntimeError("prefect server did not become healthy in 180 s")
 
 
+CPU: list[float] = []  # CPU seconds (user + system) of each timed command, in order
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _timed(argv: list[str], env: dict[str, str]) -> float:
+    cpu = _children_cpu()
     start = time.perf_counter()
     done = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    CPU.append(_children_cpu() - cpu)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} failed:\n{done.stdout[-3000:]}\n"
                            f"{done.stderr[-3000:]}")
     return wall
+
+
+def _best(walls: list[float], cpus: list[float]) -> str:
+    """The best wall time, every run's wall time, and the command's own CPU time (load-proof)."""
+    return (f"{min(walls):.2f} s (runs {', '.join(f'{t:.2f}' for t in walls)}; CPU of the "
+            f"command {min(cpus):.2f} s")
 
 
 def main() -> None:
@@ -107,6 +125,8 @@ def main() -> None:
     env = {**os.environ, **_offline_env(), "PREFECT_HOME": str(home),
            "GESTUREBOT_DATA": str(work / "data"), "PREFECT_LOGGING_LEVEL": "WARNING"}
     env.pop("PREFECT_API_URL", None)
+    # As a user's Python does: the first build leaves .pyc files, the rebuilds load them.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     build = [str(BIN / "gesturebot"), "build", str(manifest)]
     server, api = _start_server(home, env)
     try:
@@ -114,16 +134,18 @@ def main() -> None:
         first = _timed(build, with_server)
         print(f"first build (2 rendered episodes, every stage): {first:.1f} s", flush=True)
         served = [_timed(build, with_server) for _ in range(args.repeat)]
+        served_cpu = CPU[-args.repeat:]
     finally:
         server.terminate()
         server.wait(30)
     ephemeral = [_timed(build, env) for _ in range(args.repeat)]
+    ephemeral_cpu = CPU[-args.repeat:]
     startup = min(_timed([str(BIN / "gesturebot"), "--help"], env) for _ in range(3))
-    print(f"RESULT cached_rebuild_server_s={min(served):.2f} s "
-          f"(runs {', '.join(f'{t:.2f}' for t in served)}; target <= 10)")
-    print(f"RESULT cached_rebuild_ephemeral_s={min(ephemeral):.2f} s "
-          f"(runs {', '.join(f'{t:.2f}' for t in ephemeral)})")
+    print(f"RESULT cached_rebuild_server_s={_best(served, served_cpu)}; target <= 10)")
+    print(f"RESULT cached_rebuild_ephemeral_s={_best(ephemeral, ephemeral_cpu)})")
     print(f"RESULT cli_startup_s={startup:.2f} s")
+    # The box's load: on a shared machine the wall times stretch with it, the CPU times do not.
+    print("load average (1, 5, 15 min): " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     if args.keep is None:
         shutil.rmtree(work, ignore_errors=True)
 
