@@ -22,10 +22,11 @@ Conditions (the truth is exact: every turn's samples are placed by this script):
   first 30 s (the Synth Show's procedural sounds, tasks/sources/synth_show/sounds.py).
 
 Scored per dialogue: frame label accuracy over single-speaker speech (two guests: the better of
-the two namings of the guests), boundary F1 at +-0.5 s, the share of overlapped speech (two
-voices at once) inside kept clips and of single-voice speech dropped as overlap, the share of
-the broadcast sounds' time inside kept clips and of the main voices' speech not kept,
-collapsed (the output gives >= 97% of the speech to one role while the truth has two voices
+the two namings of the guests), boundary F1 at +-0.5 s (with broadcast sounds also
+`boundary_f1_in_pause`: a cut anywhere in the pause around a change, +-0.5 s, is right), the
+share of overlapped speech (two voices at once) inside kept clips and of single-voice speech
+dropped as overlap, the share of the broadcast sounds' time inside kept clips and of the main
+voices' speech not kept, collapsed (the output gives >= 97% of the speech to one role while the truth has two voices
 with >= 15% each), the third voice's time
 labelled `other` and the host/guest time labelled `other`, F1 of guest-to-guest changes, the
 video verdict, the calibration of the per-clip confidence (clip accuracy per confidence bin,
@@ -433,8 +434,24 @@ def _changes(items) -> list[tuple[float, str, str]]:
 
 
 def _f1(predicted: list[float], expected: list[float]) -> float:
-    pairs = sorted((abs(p - e), i, j) for i, p in enumerate(predicted)
-                   for j, e in enumerate(expected) if abs(p - e) <= TOLERANCE_S)
+    return _f1_spans(predicted, [(e, e) for e in expected])
+
+
+def _gaps(items) -> list[tuple[float, float]]:
+    """The pause (lo, hi) at each change of speaker of `_changes(items)`: from the end of one
+    turn to the start of the next (hi < lo where the next starts early)."""
+    return [(min(prev[1], nxt[0]), max(prev[1], nxt[0]))
+            for prev, nxt in zip(items[:-1], items[1:], strict=True) if prev[2] != nxt[2]]
+
+
+def _f1_spans(predicted: list[float], expected: list[tuple[float, float]]) -> float:
+    """F1 of predicted change instants against expected changes, each a span (lo, hi): a
+    prediction within TOLERANCE_S of the span matches (a point span: +-TOLERANCE_S)."""
+    def distance(p: float, span: tuple[float, float]) -> float:
+        return max(span[0] - p, 0.0, p - span[1])
+
+    pairs = sorted((distance(p, e), i, j) for i, p in enumerate(predicted)
+                   for j, e in enumerate(expected) if distance(p, e) <= TOLERANCE_S)
     used_p, used_e = set(), set()
     for _, i, j in pairs:
         if i not in used_p and j not in used_e:
@@ -477,6 +494,11 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
                   if getattr(t, "reason", None) != "non-speech"]
     out["boundary_f1"] = _f1([c[0] for c in _changes(pred_items)],
                              [c[0] for c in _changes(truth_items)])
+    if dialogue.events:
+        # A change across a sound (laughter between two turns): any cut in the pause around
+        # it is right; the point F1 above asks for the pause's middle.
+        out["boundary_f1_in_pause"] = _f1_spans([c[0] for c in _changes(pred_items)],
+                                                _gaps(truth_items))
     main = single & np.isin(ref, list(dialogue.main_roles))
     roles_pred = guess[main]
     share = max((np.mean(roles_pred == r) for r in set(roles_pred)), default=1.0)
