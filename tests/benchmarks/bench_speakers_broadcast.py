@@ -26,14 +26,13 @@ the two namings of the guests), boundary F1 at +-0.5 s (with broadcast sounds al
 `boundary_f1_in_pause`: a cut anywhere in the pause around a change, +-0.5 s, is right), the
 share of overlapped speech (two voices at once) inside kept clips and of single-voice speech
 dropped as overlap, the share of the broadcast sounds' time inside kept clips and of the main
-voices' speech not kept, collapsed (the output gives >= 97% of the speech to one role while the truth has two voices
-with >= 15% each), the third voice's time
-labelled `other` and the host/guest time labelled `other`, F1 of guest-to-guest changes, the
-video verdict, the calibration of the per-clip confidence (clip accuracy per confidence bin,
-expected calibration error over clips, the accuracy of the least confident fifth of clips
-against the rest; per condition and pooled over all), accuracy of same-sex and mixed-sex
-pairs apart, and CPU time as real-time factor per core (torch on one thread, so process time
-is one core's time).
+voices' speech not kept, collapsed (the output gives >= 97% of the speech to one role while the
+truth has two voices with >= 15% each), the third voice's time labelled `other` and the
+host/guest time labelled `other`, F1 of guest-to-guest changes, the video verdict, the
+calibration of the per-clip confidence (clip accuracy per confidence bin, expected calibration
+error over clips, the accuracy of the least confident fifth of clips against the rest; per
+condition and pooled over all), accuracy of same-sex and mixed-sex pairs apart, and CPU time as
+real-time factor per core (torch on one thread, so process time is one core's time).
 
 The simple baseline: resemblyzer embeddings of 1.6 s windows (hop 0.4 s) inside the same VAD's
 speech, agglomerative clustering (cosine, average linkage) into two, the cluster nearer the
