@@ -10,7 +10,11 @@ clip (3D keypoints in metres, the paper's frame) a frame is implausible when
 * an elbow is folded shut (the angle between upper arm and forearm below `min_elbow_angle_deg`:
   the wrist lies back on the upper arm);
 * an elbow or wrist lies more than `max_step_m` from the running median of its neighbours
-  (a jump or a brief swap: talk-show gestures move a wrist < 0.1 m per 25 fps frame).
+  (a jump or a brief swap: talk-show gestures move a wrist < 0.1 m per 25 fps frame);
+* in 2D (given the 2D keypoints), an elbow or wrist lies more than `max_step_2d` shoulder widths
+  (the person's median in the clip) from the running median of its neighbours: most of the
+  estimator's large 2D misplacements are flickers of 1-3 frames, which the 3D check, in metres
+  of a depth the estimator is unsure of, misses.
 
 Flagged frames stay in `poses` with `implausible=True` (so the evidence is kept); the
 normalisation stage turns the flag into its own `Flag.IMPLAUSIBLE` bit, so they are never valid
@@ -44,6 +48,10 @@ class PlausibilityConfig:
     min_elbow_angle_deg: float = 25.0
     max_step_m: float = 0.25
     jump_window: int = 7  # frames of the running median a jump is measured against
+    # The 2D jump, in shoulder widths (Synth Show two-shot, 1024 frame-persons scored against
+    # the truth: 0.3 flags 34% of those with an elbow or wrist > 0.3 shoulder widths off and
+    # 1.6% of the others; 0.25: 40% / 1.8%)
+    max_step_2d: float = 0.3
 
     def __post_init__(self) -> None:
         if not 0 < self.max_bone_deviation < 10:
@@ -54,6 +62,8 @@ class PlausibilityConfig:
                               f"{self.min_elbow_angle_deg}")
         if self.max_step_m <= 0:
             raise ConfigError(f"max_step_m must be > 0, got {self.max_step_m}")
+        if self.max_step_2d <= 0:
+            raise ConfigError(f"max_step_2d must be > 0, got {self.max_step_2d}")
         if self.jump_window < 3 or self.jump_window % 2 == 0:
             raise ConfigError(f"jump_window must be odd and >= 3, got {self.jump_window}")
 
@@ -77,11 +87,14 @@ def elbow_angles_deg(keypoints: np.ndarray) -> np.ndarray:
 
 
 def implausible_frames(keypoints: np.ndarray, frames: np.ndarray,
-                       config: PlausibilityConfig = PlausibilityConfig()) -> np.ndarray:
+                       config: PlausibilityConfig = PlausibilityConfig(),
+                       keypoints_2d: np.ndarray | None = None, aspect: float = 9 / 16
+                       ) -> np.ndarray:
     """(F,) bool for one person's frames of one clip.
 
     keypoints: (F, 12, 3) metres (any fixed frame: only lengths, angles and steps are used);
-    frames: (F,) increasing 25 fps indices of those frames.
+    frames: (F,) increasing 25 fps indices of those frames; keypoints_2d: (F, 12, 2) the same
+    frames in normalised image coordinates (None: no 2D check); aspect: frame height / width.
     """
     n = len(keypoints)
     flagged = np.zeros(n, dtype=bool)
@@ -101,4 +114,22 @@ def implausible_frames(keypoints: np.ndarray, frames: np.ndarray,
         # frames ignores a glitch of up to half the window
         smooth = median_filter(joints, size=(min(config.jump_window, n), 1, 1), mode="nearest")
         flagged |= (np.linalg.norm(joints - smooth, axis=-1) > config.max_step_m).any(axis=1)
+        if keypoints_2d is not None:
+            flagged |= jumps_2d(keypoints_2d, aspect, config)
     return flagged
+
+
+def jumps_2d(keypoints_2d: np.ndarray, aspect: float, config: PlausibilityConfig) -> np.ndarray:
+    """(F,) bool: an elbow or wrist more than `max_step_2d` shoulder widths from the running
+    median of its `jump_window` neighbouring frames; keypoints_2d (F, 12, 2) normalised."""
+    from scipy.ndimage import median_filter
+
+    points = keypoints_2d * np.array([1.0, aspect])  # one unit (frame widths) on both axes
+    width = float(np.median(np.linalg.norm(points[:, _I("left_shoulder")]
+                                           - points[:, _I("right_shoulder")], axis=-1)))
+    if width <= 1e-6:
+        return np.zeros(len(points), dtype=bool)
+    joints = points[:, _ARM_JOINTS]
+    smooth = median_filter(joints, size=(min(config.jump_window, len(points)), 1, 1),
+                           mode="nearest")
+    return (np.linalg.norm(joints - smooth, axis=-1) / width > config.max_step_2d).any(axis=1)

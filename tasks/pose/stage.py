@@ -210,10 +210,12 @@ def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detections],
               roles: RoleTracks, shot: np.ndarray | None = None,
-              plausibility: PlausibilityConfig | None = None) -> pa.Table:
+              plausibility: PlausibilityConfig | None = None, aspect: float = 9 / 16
+              ) -> pa.Table:
     """The `poses` rows of one clip: host block then guest block, frames increasing.
 
     shot: (T,) the camera shot of each frame within the clip (tasks.pose.shots); None = one.
+    aspect: the frame's height / width (the plausibility check's 2D distances).
     """
     which = roles.both
     frame_idx = frames[which].astype(np.int32)
@@ -229,7 +231,8 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
         implausible = np.zeros(n, dtype=bool)
         for a, b in shot_runs(shots[which]):  # per shot: one camera's view of the person
             implausible[a:b] = implausible_frames(kp_3d[a:b], frame_idx[a:b],
-                                                  plausibility or PlausibilityConfig())
+                                                  plausibility or PlausibilityConfig(),
+                                                  kp_2d[a:b], aspect)
         blocks.append(pa.table({
             "clip_id": pa.array([clip["clip_id"]] * n, pa.string()),
             "frame": pa.array(frame_idx, pa.int32()),
@@ -380,7 +383,7 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
         verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[usable_frames]
                              if len(thumbnails) == len(frames) else thumbnails, frame_size,
                              config.filters, third)
-    rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility) \
+    rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility, aspect) \
         if verdict.kept else None
     return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0, rows,
                      n_shots=len(used), short_shot_frames=short_frames, layout=layout,

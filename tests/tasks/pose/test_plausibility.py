@@ -56,3 +56,28 @@ def test_disabled_and_config_errors() -> None:
 
 def test_degenerate_zero_length_bones_are_left_to_normalisation() -> None:
     assert not implausible_frames(np.zeros((20, 12, 3)), np.arange(20)).any()
+
+
+def screen(k: np.ndarray) -> np.ndarray:
+    """(F, 12, 2) a paper-frame body seen from the front: x right, z up -> image x, y down,
+    about a quarter of a 16:9 frame wide."""
+    return np.stack([0.5 + 0.5 * k[..., 0], 0.5 - 0.5 * k[..., 2] * 16 / 9], axis=-1)
+
+
+def test_a_2d_flicker_of_a_wrist_is_flagged_a_gesture_is_not() -> None:
+    k = arms()
+    image = screen(k)
+    # the 3D body is plausible in every frame; the 2D wrist sits 0.5 shoulder widths off in
+    # frames 20-21 (a flicker of the estimator) and the elbow 0.2 off in frame 40 (jitter)
+    width = 0.5 * 0.4  # shoulder width in frame widths
+    image[20:22, IX("right_wrist"), 0] += 0.5 * width
+    image[40, IX("left_elbow"), 0] += 0.2 * width
+    assert np.flatnonzero(implausible_frames(k, np.arange(60), keypoints_2d=image,
+                                             aspect=9 / 16)).tolist() == [20, 21]
+    assert not implausible_frames(k, np.arange(60)).any()  # no 2D given: no 2D check
+    # a wave of the hand over many frames is no flicker
+    waved = screen(k)
+    waved[:, IX("left_wrist"), 0] += 0.6 * width * np.sin(np.arange(60) / 60 * np.pi)
+    assert not implausible_frames(k, np.arange(60), keypoints_2d=waved, aspect=9 / 16).any()
+    with pytest.raises(ConfigError, match="max_step_2d"):
+        PlausibilityConfig(max_step_2d=0)
