@@ -148,6 +148,7 @@ class _Window:
     mode: str
     first_step: int
     words: list[str] = field(default_factory=list)
+    continues_at: int = 0  # speaking: the step whose word joins this window (one per word)
 
 
 class Session:
@@ -171,6 +172,7 @@ class Session:
         self._last_keypoint_t = -math.inf
         self._neutral = self._neutral_features()
         self._window: _Window | None = None
+        self._blend_next = False  # steps were skipped: the next one blends from the last pose
         self._last_vectors: np.ndarray | None = None  # (12, 3) last frame produced
         self._pose = dict(NEUTRAL_POSE)
         self._last_key_t = 0.0
@@ -319,14 +321,27 @@ class Session:
         return plans
 
     def _skip_late(self, now_s: float) -> None:
+        """Skip the steps whose playback is over, keeping the windows they belong to: a
+        skipped step's robot word stays in its speaking window (the next step's model sees the
+        whole turn so far, as if no step had been skipped), and a skipped step without a word
+        does not end the robot's turn (its word may only arrive late). The next step made
+        blends from the last pose played."""
         playing = int(now_s // STEP_S)  # the step being played now
         if self.next_step >= playing:
             return
         self.skipped += playing - self.next_step
+        for index in range(self.next_step, playing):
+            word = self._robot_word_for(index)
+            window = self._window
+            if word is not None:
+                self.robot_words.popleft()
+                self._speaking_window(index, word)
+            elif window is not None and window.mode == SPEAKING:
+                window.continues_at = index + 1
+            else:
+                self._listening_window(index)
         self.next_step = playing
-        while self.robot_words and self.robot_words[0].start_s < playing * STEP_S:
-            self.robot_words.popleft()
-        self._window = None  # the model restarts: the next step blends from the last pose
+        self._blend_next = True
 
     def _robot_word_for(self, step: int) -> Word | None:
         """The next robot word, if it is said by the end of `step`."""
@@ -371,23 +386,38 @@ class Session:
                     key_times, key_angles, plan.words, compute_ms, compute_ms)
 
     def _speaking_step(self, index: int, word: Word) -> StepPlan:
+        window, restart = self._speaking_window(index, word)
+        words = tuple(window.words)
+        return StepPlan(index, SPEAKING, words, StepRequest(words, len(words)),
+                        restart or self._take_blend())
+
+    def _speaking_window(self, index: int, word: Word) -> tuple[_Window, bool]:
+        """The speaking window that takes `word` at step `index` (a new one after listening,
+        after a full window or after a gap in the turn) and whether the model restarts."""
         window = self._window
         restart = window is None or window.mode != SPEAKING or len(window.words) >= MAX_STEPS \
-            or index != window.first_step + len(window.words)
-        if restart:
+            or index != window.continues_at
+        if restart or window is None:
             window = self._window = _Window(SPEAKING, index)
-        assert window is not None
         window.words.append(word.text)
-        words = tuple(window.words)
-        return StepPlan(index, SPEAKING, words, StepRequest(words, len(words)), restart)
+        window.continues_at = index + 1
+        return window, restart
 
-    def _listening_step(self, index: int) -> StepPlan:
+    def _listening_window(self, index: int) -> tuple[_Window, bool]:
+        """The listening window that holds step `index` and whether the model restarts."""
         window = self._window
         restart = window is None or window.mode != LISTENING or \
             index >= window.first_step + MAX_STEPS
-        if restart:
+        if restart or window is None:
             window = self._window = _Window(LISTENING, index)
-        assert window is not None
+        return window, restart
+
+    def _take_blend(self) -> bool:
+        blend, self._blend_next = self._blend_next, False
+        return blend
+
+    def _listening_step(self, index: int) -> StepPlan:
+        window, restart = self._listening_window(index)
         first = window.first_step
         n_steps = index - first + 1
         frames = self._speaker_frames(first * FRAMES_PER_STEP, n_steps * FRAMES_PER_STEP)
@@ -398,7 +428,7 @@ class Session:
         words = tuple(human[i].text for i in chosen)
         self.human_words = [w for w in self.human_words if w.end_s >= first * STEP_S - 1.0]
         return StepPlan(index, LISTENING, words, StepRequest(words, n_steps, steps, step_mask),
-                        restart)
+                        restart or self._take_blend())
 
     def _speaker_frames(self, first_frame: int, n_frames: int) -> np.ndarray:
         """(n, 36) the human's features; frames not received hold the previous one."""

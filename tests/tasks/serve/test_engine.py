@@ -10,7 +10,7 @@ import pytest
 from tasks.gesture.packing import pack_steps
 from tasks.learning.served_model import StepRequest, keypoints_to_features
 from tasks.serve.engine import StepEngine
-from tasks.serve.session import SPEAKING, Session
+from tasks.serve.session import LISTENING, SPEAKING, Session
 from tests.models.factories import VOCAB
 from tests.tasks.learning.test_served_model import _generator, _person
 from tests.tasks.serve.test_session import session, word
@@ -118,6 +118,36 @@ def test_a_session_that_fell_behind_skips_the_steps_whose_playback_is_over():
     assert plans[0].mode != SPEAKING and plans[0].restart  # the model restarts there
     assert plans[1].mode == SPEAKING and plans[1].words == ("you",)  # "hello" was skipped
     assert session().plan(3.0) and session().plan(3.0)[0].index == 0  # default: every step
+
+
+def test_a_skipped_step_keeps_its_robot_word_in_the_turn():
+    """Falling behind skips motion, not words: the step after a skipped one still sees the
+    whole turn so far, and blends from the last pose played."""
+    s = session()
+    for text, start in (("so", 0.5), ("big", 0.9), ("show", 1.3)):  # steps 1, 2, 3
+        s.accept(word("robot", text, start), 0.0)
+    assert [(p.index, p.words) for p in s.plan(0.0, skip_late=True)] == [(0, ()), (1, ("so",))]
+    later = s.plan(1.25, skip_late=True)  # step 2 ("big") played at 0.8-1.2 s: skipped
+    assert s.skipped == 1
+    assert [(p.index, p.mode, p.words) for p in later] == [
+        (3, SPEAKING, ("so", "big", "show")), (4, LISTENING, ())]
+    assert later[0].restart and later[0].request.n_steps == 3  # blended; step 3 of the window
+
+
+def test_a_skipped_step_without_a_word_does_not_end_the_turn():
+    s = session()
+    s.accept(word("robot", "so", 0.5), 0.0)  # step 1
+    s.accept(word("robot", "big", 1.25), 0.0)  # step 3: step 2 has no word of the robot
+    assert s.plan(0.0, skip_late=True)[-1].words == ("so",)
+    plans = s.plan(1.25, skip_late=True)  # step 2 skipped
+    assert [(p.index, p.words) for p in plans][0] == (3, ("so", "big"))  # not ("big",)
+    assert plans[0].request.n_steps == 2 and plans[0].restart  # blended after the gap
+    s = session()  # a step that was made without a word does end the turn
+    s.accept(word("robot", "so", 0.5), 0.0)
+    s.plan(0.0, skip_late=True)
+    s.plan(0.45, skip_late=True)  # step 2: listening
+    s.accept(word("robot", "big", 1.25), 0.5)
+    assert s.plan(0.85, skip_late=True)[0].words == ("big",)
 
 
 def test_a_robot_turn_that_starts_is_made_at_once_without_the_others_batch():
