@@ -140,6 +140,40 @@ class _MaskedEncoder(nn.Module):
         return inputs, (torch.stack(hs), torch.stack(cs))  # (B, T, H), (N, B, H) each
 
 
+    def states(self, x: Tensor, mask: Tensor, state: State | None = None) -> State:
+        """The state after every element, optionally continuing from `state`.
+
+        x (B, T, D), mask (B, T) bool with valid elements first, state (h, c) each (N, B, H)
+        (default zeros) -> (h, c) each (T, N, B, H): element t's entry is the state once the
+        sequence's valid elements up to t are read (it stops advancing after the last one).
+        Encoding a sequence in two parts, the second from the first's final state, gives the
+        same state as encoding it whole: a live caller encodes only the elements it has not
+        seen yet (a window's new word or keypoint step, paper V).
+        """
+        inputs = x
+        hs, cs = [], []  # per layer: (T, B, H)
+        for layer, cell in enumerate(self.layers):
+            projected = F.linear(inputs, cell.weight_ih, cell.bias_ih)  # (B, T, 4H)
+            if state is None:
+                h = x.new_zeros(x.shape[0], cell.hidden_size)
+                c = torch.zeros_like(h)
+            else:
+                h, c = state[0][layer], state[1][layer]  # (B, H)
+            h_t, c_t = [], []
+            for t in range(x.shape[1]):
+                gates = projected[:, t] + F.linear(h, cell.weight_hh, cell.bias_hh)
+                h_next, c_next = _lstm_update(gates, c)
+                valid = mask[:, t].unsqueeze(1)
+                h = torch.where(valid, h_next, h)
+                c = torch.where(valid, c_next, c)
+                h_t.append(h)
+                c_t.append(c)
+            inputs = torch.stack(h_t, dim=1)  # (B, T, H)
+            hs.append(torch.stack(h_t))
+            cs.append(torch.stack(c_t))
+        return torch.stack(hs, dim=1), torch.stack(cs, dim=1)  # (T, N, B, H) each
+
+
 class TextEncoder(_MaskedEncoder):
     """LSTM over a sentence's word vectors (paper V, green in the architecture figure)."""
 

@@ -243,15 +243,62 @@ class GeneratedMotion:
         return vectors_to_coordinates(self.vectors)
 
 
+class EncoderCache:
+    """The encoder states of one live window, so that its next step encodes only what is new.
+
+    Step k of a window needs the encoders' state after its first k words (and k speaker
+    steps, paper V); step k + 1 shares that prefix. A cache keeps, per encoder, the inputs it
+    has read and the state after each of them; a request continues from the longest cached
+    prefix that equals its own inputs (compared element by element, so an element that
+    changed, such as a speaker step whose frames have arrived since, is read again).
+    Exact by construction: the masked encoders' state after a prefix depends on the prefix
+    only. One cache per window and model; not shared between sessions.
+    """
+
+    def __init__(self) -> None:
+        self._owner: int | None = None  # id of the network whose states these are
+        self._inputs: dict[str, np.ndarray] = {}  # encoder -> (k, D) inputs read
+        self._states: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}  # (k, N, H) h, c
+
+    def prefix(self, owner: int, encoder: str, inputs: np.ndarray) -> int:
+        """How many leading elements of `inputs` (n, D) have a cached state."""
+        if owner != self._owner:
+            self._owner, self._inputs, self._states = owner, {}, {}
+            return 0
+        cached = self._inputs.get(encoder)
+        if cached is None:
+            return 0
+        n = min(len(cached), len(inputs))
+        same = (cached[:n] == inputs[:n]).all(axis=1)
+        return n if same.all() else int(np.argmin(same))
+
+    def state(self, encoder: str, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The (h, c) each (N, H) after the first k >= 1 cached elements."""
+        h, c = self._states[encoder]
+        return h[k - 1], c[k - 1]
+
+    def store(self, encoder: str, inputs: np.ndarray, kept: int, h: torch.Tensor,
+              c: torch.Tensor) -> None:
+        """`inputs` (n, D) read: the first `kept` states were cached, `h`/`c` (n - kept, N, H)
+        are the states after each later element."""
+        if kept:
+            old_h, old_c = self._states[encoder]
+            h, c = torch.cat([old_h[:kept], h]), torch.cat([old_c[:kept], c])
+        self._inputs[encoder] = np.array(inputs, copy=True)
+        self._states[encoder] = (h, c)
+
+
 @dataclass(frozen=True, eq=False)
 class StepRequest:
     """One live step to compute: step `n_steps` of the window over `words` (<= 7) and, for
-    the listening model, the speaker's (7, 360) steps and (7,) step mask (paper V)."""
+    the listening model, the speaker's (7, 360) steps and (7,) step mask (paper V).
+    `cache`: the window's encoder states (the same object for every step of one window)."""
 
     words: tuple[str, ...]
     n_steps: int
     speaker_steps: np.ndarray | None = None
     step_mask: np.ndarray | None = None
+    cache: EncoderCache | None = None
 
 
 class MotionGenerator:
@@ -327,8 +374,10 @@ class MotionGenerator:
         mostly the fixed overhead of each LSTM-cell call, not its arithmetic, so the requests
         run as one batch: the masked encoders take each row's own number of words (and
         speaker steps), the decoder runs the longest request's steps and each row's step is
-        read where it ends. Row i equals ``first_steps(*requests[i])[-1]`` (up to float
-        rounding). Other networks and attention variants run one request at a time.
+        read where it ends. A request with a `cache` (EncoderCache) encodes only the words and
+        speaker steps its window's earlier steps have not: one word per speaking step instead
+        of up to 7. Row i equals ``first_steps(*requests[i])[-1]`` (up to float rounding).
+        Other networks and attention variants run one request at a time.
         """
         if not requests:
             return np.empty((0, STEP_DIM), dtype=np.float32)
@@ -342,34 +391,22 @@ class MotionGenerator:
             return np.stack([self.first_steps(r.words, r.n_steps, r.speaker_steps,
                                               r.step_mask)[-1] for r in requests])
         b = len(requests)
-        vectors = np.zeros((b, MAX_STEPS, WORD_DIM), dtype=np.float32)
-        mask = np.zeros((b, MAX_STEPS), dtype=bool)
-        for i, r in enumerate(requests):
-            vectors[i], mask[i] = self.vocabulary.window(r.words)
-        config = network.config
+        caches = [r.cache for r in requests]
         with torch.inference_mode():
-            n_words = int(mask.sum(axis=1).max())
-            if n_words:
-                h, c = network.text_encoder(torch.from_numpy(vectors[:, :n_words]),
-                                            torch.from_numpy(mask[:, :n_words]))
-            else:
-                h = torch.zeros(config.num_layers, b, config.hidden_size)
-                c = torch.zeros_like(h)
+            words = [self.vocabulary.window(r.words)[0][:len(r.words)] for r in requests]
+            h, c = self._encode(network.text_encoder, "text", words, caches)
             if self.kind == LISTENING:
-                steps = np.zeros((b, MAX_STEPS, STEP_DIM), dtype=np.float32)
-                step_mask = np.zeros((b, MAX_STEPS), dtype=bool)
-                for i, r in enumerate(requests):
+                steps = []
+                for r in requests:
                     if r.speaker_steps is None or r.step_mask is None:
                         raise InputError("the listening model needs the speaker's steps and "
                                          "mask")
-                    steps[i] = np.asarray(r.speaker_steps, np.float32).reshape(MAX_STEPS,
-                                                                               STEP_DIM)
-                    step_mask[i] = np.asarray(r.step_mask, bool)
-                n_in = int(step_mask.sum(axis=1).max())
-                if n_in:
-                    h_k, c_k = network.keypoint_encoder(torch.from_numpy(steps[:, :n_in]),
-                                                        torch.from_numpy(step_mask[:, :n_in]))
-                    h, c = h + h_k, c + c_k  # paper V: element-wise addition
+                    valid = np.asarray(r.step_mask, bool)
+                    all_steps = np.asarray(r.speaker_steps, np.float32).reshape(MAX_STEPS,
+                                                                                STEP_DIM)
+                    steps.append(all_steps[:int(valid.sum())])
+                h_k, c_k = self._encode(network.keypoint_encoder, "keypoints", steps, caches)
+                h, c = h + h_k, c + c_k  # paper V: element-wise addition
             # the decoder, longest request first: the rows still running are a prefix
             wanted = np.array([r.n_steps for r in requests])
             order = np.argsort(-wanted, kind="stable")
@@ -388,6 +425,35 @@ class MotionGenerator:
                 done = np.flatnonzero(ends[:running] == t + 1)
                 out[order[done]] = previous[done].numpy()
             return out
+
+    def _encode(self, encoder: nn.Module, name: str, inputs: Sequence[np.ndarray],
+                caches: Sequence[EncoderCache | None]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows of inputs (n_i, D), valid elements only -> the encoder's final (h, c), each
+        (N, B, H), in one batched call over what each row's cache does not hold yet."""
+        config = self.network.config
+        b = len(inputs)
+        owner = id(self.network)
+        kept = [cache.prefix(owner, name, x) if cache is not None else 0
+                for x, cache in zip(inputs, caches, strict=True)]
+        h0 = torch.zeros(config.num_layers, b, config.hidden_size)
+        c0 = torch.zeros_like(h0)
+        for i, (k, cache) in enumerate(zip(kept, caches, strict=True)):
+            if k:
+                assert cache is not None
+                h0[:, i], c0[:, i] = cache.state(name, k)
+        new = [len(x) - k for x, k in zip(inputs, kept, strict=True)]
+        width = max(new)
+        if width == 0:
+            return h0, c0
+        x = np.zeros((b, width, encoder.layers[0].input_size), np.float32)
+        mask = np.zeros((b, width), dtype=bool)
+        for i, (row, k, n) in enumerate(zip(inputs, kept, new, strict=True)):
+            x[i, :n], mask[i, :n] = row[k:], True
+        h_all, c_all = encoder.states(torch.from_numpy(x), torch.from_numpy(mask), (h0, c0))
+        for i, (row, k, n, cache) in enumerate(zip(inputs, kept, new, caches, strict=True)):
+            if cache is not None and n:
+                cache.store(name, row, k, h_all[:n, :, i].clone(), c_all[:n, :, i].clone())
+        return h_all[-1], c_all[-1]
 
     def generate(self, word_vectors: np.ndarray, word_mask: np.ndarray,
                  speaker_steps: np.ndarray | None = None,

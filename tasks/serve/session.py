@@ -44,6 +44,7 @@ from tasks.gesture.normalize import vectors_to_coordinates
 from tasks.gesture.packing import pack_steps
 from tasks.learning.samples import words_in_window
 from tasks.learning.served_model import (
+    EncoderCache,
     MotionGenerator,
     StepRequest,
     keypoints_to_features,
@@ -149,6 +150,7 @@ class _Window:
     first_step: int
     words: list[str] = field(default_factory=list)
     continues_at: int = 0  # speaking: the step whose word joins this window (one per word)
+    cache: EncoderCache = field(default_factory=EncoderCache)  # its encoder states so far
 
 
 class Session:
@@ -388,7 +390,8 @@ class Session:
     def _speaking_step(self, index: int, word: Word) -> StepPlan:
         window, restart = self._speaking_window(index, word)
         words = tuple(window.words)
-        return StepPlan(index, SPEAKING, words, StepRequest(words, len(words)),
+        return StepPlan(index, SPEAKING, words,
+                        StepRequest(words, len(words), cache=window.cache),
                         restart or self._take_blend())
 
     def _speaking_window(self, index: int, word: Word) -> tuple[_Window, bool]:
@@ -427,7 +430,8 @@ class Session:
                                  n_steps)[:MAX_STEPS]
         words = tuple(human[i].text for i in chosen)
         self.human_words = [w for w in self.human_words if w.end_s >= first * STEP_S - 1.0]
-        return StepPlan(index, LISTENING, words, StepRequest(words, n_steps, steps, step_mask),
+        return StepPlan(index, LISTENING, words,
+                        StepRequest(words, n_steps, steps, step_mask, window.cache),
                         restart or self._take_blend())
 
     def _speaker_frames(self, first_frame: int, n_frames: int) -> np.ndarray:

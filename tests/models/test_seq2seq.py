@@ -60,6 +60,24 @@ def test_encoder_ignores_padding_and_matches_a_plain_lstm_on_the_valid_prefix():
     torch.testing.assert_close(c[:, :1], c_ref, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("layers", [1, 2])
+def test_an_encoder_continued_from_a_prefix_state_equals_the_whole_sequence(layers):
+    torch.manual_seed(0)
+    encoder = TextEncoder(paper_sized(hidden_size=16, num_layers=layers)).eval()
+    words, _ = _inputs()
+    mask = _mask([7, 5, 2])
+    with torch.no_grad():
+        h, c = encoder(words, mask)
+        h_all, c_all = encoder.states(words, mask)
+        assert h_all.shape == (7, layers, 3, 16)
+        torch.testing.assert_close((h_all[-1], c_all[-1]), (h, c))
+        # the first 3 elements, then the rest from their state (rows 2: all valid in the prefix)
+        prefix = (h_all[2], c_all[2])
+        rest = encoder.states(words[:, 3:], mask[:, 3:], prefix)
+        torch.testing.assert_close((rest[0][-1], rest[1][-1]), (h, c))
+        assert not torch.allclose(h_all[2], h)  # the rest changed the state
+
+
 def test_a_window_without_words_gives_the_zero_text_state():
     torch.manual_seed(0)
     h, c = TextEncoder(SMALL)(torch.randn(2, 7, 360), _mask([0, 2]))

@@ -253,3 +253,47 @@ def test_importing_the_pyfunc_model_warns_nothing_in_a_fresh_process():
                            "import tasks.learning.served_model"],
                           capture_output=True, text=True, timeout=300, check=True)
     assert "type hints" not in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize("kind", ["speaking", "listening"])
+def test_a_windows_encoder_cache_gives_the_steps_computed_without_it(kind):
+    """Steps 1..7 of a live window with one EncoderCache (each step encodes only what is new)
+    equal the uncached steps, also where an earlier speaker step changed in between (its
+    frames arrived) or the window's words changed (a cache hit only on an equal prefix)."""
+    from tasks.gesture.packing import pack_steps
+
+    generator = _generator(kind, seed=5)
+    words = ["hello", "you", "big", "zebra", "show", "you", "hello"]
+    body = M.keypoints_to_features(_person(70, seed=2), "vector")
+    cache = M.EncoderCache()
+
+    def request(n: int, held: bool, cached: bool, text: list[str] = words) -> M.StepRequest:
+        if kind == "speaking":
+            return M.StepRequest(tuple(text[:n]), n, cache=cache if cached else None)
+        frames = body[: n * 10].copy()
+        if held:  # the last step's frames not received yet: the previous frame held
+            frames[(n - 1) * 10:] = frames[(n - 1) * 10 - 1] if n > 1 else frames[0]
+        steps, mask = pack_steps(frames)
+        return M.StepRequest(tuple(text[: n // 2]), n, steps, mask,
+                             cache if cached else None)
+
+    owner = id(generator.network)
+    for n in range(1, 8):
+        r = request(n, True, True)
+        if kind == "speaking" and n > 1:  # only the new word is encoded
+            assert cache.prefix(owner, "text", generator.vocabulary.embed(r.words)[0]) == n - 1
+        if kind == "listening" and n > 2:  # the step whose frames arrived is read again
+            valid = r.speaker_steps[r.step_mask]
+            assert cache.prefix(owner, "keypoints", valid) == n - 2
+        got = generator.last_steps([r])
+        want = generator.last_steps([request(n, True, False)])
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # a batch mixing cached rows (some hits) and a row whose words differ from the cache's
+    other = ["zebra"] * 7
+    batch = [request(7, False, True), request(4, False, False), request(5, False, True, other)]
+    alone = [generator.last_steps([request(7, False, False)]),
+             generator.last_steps([request(4, False, False)]),
+             generator.last_steps([request(5, False, False, other)])]
+    np.testing.assert_allclose(generator.last_steps(batch), np.concatenate(alone),
+                               rtol=1e-5, atol=1e-6)
+    assert cache.prefix(id(generator.network), "text", np.zeros((1, WORD_DIM), np.float32)) == 0
