@@ -18,7 +18,6 @@ from tasks.pepper.urdf import (
     ELBOW_YAW_PITCH_OFFSET,
     JOINT_NAMES,
     LEFT_UPPER_ARM_LINK,
-    MIRROR_Y,
     NEUTRAL_POSE,
     PAPER_TO_PEPPER,
     PEPPER_LIMITS,
@@ -96,26 +95,55 @@ class RetargetResult:
 
 
 # ---------------------------------------------------------------------------------------------
-# Inverse kinematics, one frame at a time (a held angle feeds the next frame). Scalar math:
-# a frame is a handful of 3x3 products, and numpy's per-call overhead dominates at that size.
+# Inverse kinematics, one frame at a time (a held angle feeds the next frame). Scalar math on
+# plain floats: a frame is a handful of 3x3 products, and numpy's per-call overhead (an array
+# per rotation, a call per product) costs more than the arithmetic at that size. A vector is a
+# tuple (x, y, z), a rotation a row-major tuple of 9.
+
+Vec = tuple[float, float, float]
+Mat = tuple[float, float, float, float, float, float, float, float, float]
 
 
-def _rx(a: float) -> np.ndarray:
+def _rx(a: float) -> Mat:
     c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 
 
-def _ry(a: float) -> np.ndarray:
+def _ry(a: float) -> Mat:
     c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return (c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 
 
-def _rz(a: float) -> np.ndarray:
+def _rz(a: float) -> Mat:
     c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 
 
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
+def _mv(m: Mat, v: Sequence[float]) -> Vec:
+    """m @ v."""
+    x, y, z = v
+    return (m[0] * x + m[1] * y + m[2] * z, m[3] * x + m[4] * y + m[5] * z,
+            m[6] * x + m[7] * y + m[8] * z)
+
+
+def _mtv(m: Mat, v: Sequence[float]) -> Vec:
+    """m.T @ v."""
+    x, y, z = v
+    return (m[0] * x + m[3] * y + m[6] * z, m[1] * x + m[4] * y + m[7] * z,
+            m[2] * x + m[5] * y + m[8] * z)
+
+
+def _mm(a: Mat, b: Mat) -> Mat:
+    """a @ b."""
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+def _angle(a: Sequence[float], b: Sequence[float]) -> float:
     """Angle (rad) between two unit vectors."""
     cx = a[1] * b[2] - a[2] * b[1]
     cy = a[2] * b[0] - a[0] * b[2]
@@ -124,9 +152,12 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
                       a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
 
 
+_LIMITS = {name: (limit.lower, limit.upper) for name, limit in PEPPER_LIMITS.items()}
+
+
 def _clamp(name: str, value: float) -> tuple[float, bool]:
-    limit = PEPPER_LIMITS[name]
-    clamped = limit.clamp(value)
+    lower, upper = _LIMITS[name]
+    clamped = lower if value < lower else upper if value > upper else value
     return clamped, clamped != value
 
 
@@ -134,8 +165,10 @@ def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-_UPPER_DIR = LEFT_UPPER_ARM_LINK / np.linalg.norm(LEFT_UPPER_ARM_LINK)
+_UPPER_DIR: Vec = tuple(float(x) for x in  # type: ignore[assignment]
+                        LEFT_UPPER_ARM_LINK / np.linalg.norm(LEFT_UPPER_ARM_LINK))
 _ELBOW_OFFSET = _ry(ELBOW_YAW_PITCH_OFFSET)
+_UP: Vec = (0.0, 0.0, 1.0)
 
 
 @dataclass
@@ -151,7 +184,7 @@ class _ArmSolution:
         return sum(abs(a - p) for a, p in zip(self.angles, previous, strict=True))
 
 
-def _best_pitch(u: np.ndarray, roll: float) -> float:
+def _best_pitch(u: Vec, roll: float) -> float:
     """Shoulder pitch maximising u . Ry(p) Rz(roll) d (exact when reachable)."""
     d = _UPPER_DIR
     a = d[0] * math.cos(roll) - d[1] * math.sin(roll)
@@ -159,14 +192,14 @@ def _best_pitch(u: np.ndarray, roll: float) -> float:
     return math.atan2(c * u[0] - a * u[2], a * u[0] + c * u[2])
 
 
-def _best_roll(u: np.ndarray, pitch: float) -> float:
+def _best_roll(u: Vec, pitch: float) -> float:
     """Shoulder roll maximising u . Ry(pitch) Rz(r) d."""
     d = _UPPER_DIR
-    w = _ry(-pitch) @ u
+    w = _mv(_ry(-pitch), u)
     return math.atan2(w[1] * d[0] - w[0] * d[1], w[0] * d[0] + w[1] * d[1])
 
 
-def _shoulder(u: np.ndarray, roll: float, pitch: float | None,
+def _shoulder(u: Vec, roll: float, pitch: float | None,
               iterations: int) -> tuple[float, float, bool, bool]:
     """Clamped (pitch, roll) near a start roll; pitch=None solves it, a float holds it.
 
@@ -186,7 +219,7 @@ def _shoulder(u: np.ndarray, roll: float, pitch: float | None,
     return pitch_value, roll, pitch_clamped, roll_clamped
 
 
-def _elbow(g: np.ndarray, yaw: float | None, iterations: int) -> tuple[float, float, bool, bool]:
+def _elbow(g: Vec, yaw: float | None, iterations: int) -> tuple[float, float, bool, bool]:
     """Clamped left elbow (yaw, roll) for the forearm g in the elbow-yaw frame.
 
     g = Rx(yaw) Rz(roll) x = (cos r, sin r cos y, sin r sin y). yaw=None solves it: the left
@@ -211,7 +244,7 @@ def _elbow(g: np.ndarray, yaw: float | None, iterations: int) -> tuple[float, fl
     return yaw_value, roll, yaw_clamped, roll_clamped
 
 
-def _solve_left_arm(upper: np.ndarray, fore: np.ndarray, prev: Sequence[float],
+def _solve_left_arm(upper: Vec, fore: Vec, prev: Sequence[float],
                     config: RetargetConfig) -> _ArmSolution:
     """Left-arm angles for torso-frame unit directions (see RetargetConfig for the choice).
 
@@ -232,15 +265,15 @@ def _solve_left_arm(upper: np.ndarray, fore: np.ndarray, prev: Sequence[float],
     ]
     candidates = []
     for pitch, roll, pitch_clamped, roll_clamped, pitch_held in shoulders:
-        shoulder = _ry(pitch) @ _rz(roll)
-        got_upper = shoulder @ d
+        shoulder = _mm(_ry(pitch), _rz(roll))
+        got_upper = _mv(shoulder, d)
         upper_error = _angle(got_upper, upper)
-        g = (shoulder @ _ELBOW_OFFSET).T @ fore
+        g = _mtv(_mm(shoulder, _ELBOW_OFFSET), fore)
         for yaw_hold in (None, prev_yaw):
             yaw, elbow, yaw_clamped, elbow_clamped = _elbow(g, yaw_hold,
                                                             config.refine_iterations)
-            local = np.array([math.cos(elbow), math.sin(elbow) * math.cos(yaw),
-                              math.sin(elbow) * math.sin(yaw)])
+            local = (math.cos(elbow), math.sin(elbow) * math.cos(yaw),
+                     math.sin(elbow) * math.sin(yaw))
             candidates.append(_ArmSolution(
                 angles=(pitch, roll, yaw, elbow),
                 error=upper_error + _angle(local, g),
@@ -277,6 +310,11 @@ def _check_vectors(vectors: np.ndarray) -> np.ndarray:
     return v
 
 
+def _undefined(direction: Sequence[float]) -> bool:
+    """No direction was requested (NaN: a degenerate vector)."""
+    return any(math.isnan(x) for x in direction)
+
+
 def _pick(exact: float, previous: float, costs: tuple[float, float],
           tolerance: float) -> tuple[float, bool]:
     """The exact angle, or the previous one when holding it costs at most `tolerance`."""
@@ -303,34 +341,36 @@ def retarget(vectors: np.ndarray, config: RetargetConfig | None = None,
     held = np.zeros_like(angles, dtype=bool)
     prev = dict(NEUTRAL_POSE if previous is None else previous)
     tolerance = math.radians(config.hold_tolerance_deg)
-    up = np.array([0.0, 0.0, 1.0])
+    up = _UP
+    rows = requested.tolist()  # plain floats for the scalar math
     for t in range(n_frames):
         pose = dict(prev)  # fixed joints and undefined angles keep their previous value
         flags_c: dict[str, bool] = {}
         flags_h: dict[str, bool] = {}
-        want = dict(zip(CHAINS, requested[t], strict=True))
+        want = dict(zip(CHAINS, rows[t], strict=True))
 
         trunk = want["torso"]
-        if np.isnan(trunk).any():
+        if _undefined(trunk):
             flags_h.update(HipRoll=True, HipPitch=True)
         else:
             # torso up = Ry(-pitch) Rx(-roll) z = (-cos r sin p, sin r, cos r cos p)
             pose["HipRoll"], flags_c["HipRoll"] = _clamp(
                 "HipRoll", math.asin(max(-1.0, min(1.0, trunk[1]))))
             exact, flags_c["HipPitch"] = _clamp("HipPitch", math.atan2(-trunk[0], trunk[2]))
-            costs = tuple(_angle(_ry(-p) @ _rx(-pose["HipRoll"]) @ up, trunk)
+            costs = tuple(_angle(_mv(_mm(_ry(-p), _rx(-pose["HipRoll"])), up), trunk)
                           for p in (exact, prev["HipPitch"]))
             pose["HipPitch"], flags_h["HipPitch"] = _pick(exact, prev["HipPitch"], costs,
                                                           tolerance)
-        torso = _ry(-pose["KneePitch"]) @ _ry(-pose["HipPitch"]) @ _rx(-pose["HipRoll"])
+        torso = _mm(_mm(_ry(-pose["KneePitch"]), _ry(-pose["HipPitch"])),
+                    _rx(-pose["HipRoll"]))
 
         head = want["head"]
-        if np.isnan(head).any():
+        if _undefined(head):
             flags_h["HeadPitch"] = True
         else:
-            local = _rz(-pose["HeadYaw"]) @ torso.T @ head
+            local = _mv(_rz(-pose["HeadYaw"]), _mtv(torso, head))
             exact, flags_c["HeadPitch"] = _clamp("HeadPitch", math.atan2(local[0], local[2]))
-            costs = tuple(_angle(_ry(p) @ up, local) for p in (exact, prev["HeadPitch"]))
+            costs = tuple(_angle(_mv(_ry(p), up), local) for p in (exact, prev["HeadPitch"]))
             pose["HeadPitch"], flags_h["HeadPitch"] = _pick(exact, prev["HeadPitch"], costs,
                                                             tolerance)
 
@@ -338,15 +378,15 @@ def retarget(vectors: np.ndarray, config: RetargetConfig | None = None,
             names = [f"{side}ShoulderPitch", f"{side}ShoulderRoll", f"{side}ElbowYaw",
                      f"{side}ElbowRoll"]
             upper, fore = want[f"{chain}_upper_arm"], want[f"{chain}_forearm"]
-            if np.isnan(upper).any() or np.isnan(fore).any():
+            if _undefined(upper) or _undefined(fore):
                 flags_h.update(dict.fromkeys(names, True))
                 continue
-            upper, fore = torso.T @ upper, torso.T @ fore
+            upper, fore = _mtv(torso, upper), _mtv(torso, fore)
             # The right arm is solved as a mirrored left arm: mirror the targets and the
             # previous angles (pitch unchanged, roll/yaw negated), then mirror back.
             sign = (1.0, -1.0, -1.0, -1.0) if side == "R" else (1.0, 1.0, 1.0, 1.0)
-            if side == "R":
-                upper, fore = MIRROR_Y @ upper, MIRROR_Y @ fore
+            if side == "R":  # mirrored in the xz plane (urdf.MIRROR_Y): y negated
+                upper, fore = (upper[0], -upper[1], upper[2]), (fore[0], -fore[1], fore[2])
             sol = _solve_left_arm(upper, fore,
                                   [pose[n] * s for n, s in zip(names, sign, strict=True)],
                                   config)

@@ -12,7 +12,8 @@ import pytest
 from storage_schemas.core.errors import ConfigError, InputError, InvariantError
 from storage_schemas.core.skeleton import SKELETON
 from tasks import pepper as P
-from tasks.pepper.retarget import _ry, _rz
+from tasks.pepper.retarget import _ry as _ry_tuple
+from tasks.pepper.retarget import _rz as _rz_tuple
 
 LOWER = np.array([P.PEPPER_LIMITS[n].lower for n in P.JOINT_NAMES])
 UPPER = np.array([P.PEPPER_LIMITS[n].upper for n in P.JOINT_NAMES])
@@ -120,6 +121,14 @@ def test_clamped_pose_is_the_closest_reachable_one():
     want = result.requested[0, P.CHAINS.index("left_upper_arm")]
     got = P.forward_kinematics(poses)[:, P.CHAINS.index("left_upper_arm")]
     assert best <= P.angle_between_deg(got, want).min() + 1e-6
+
+
+def _ry(a: float) -> np.ndarray:
+    return np.array(_ry_tuple(float(a))).reshape(3, 3)  # retarget's rotations are tuples
+
+
+def _rz(a: float) -> np.ndarray:
+    return np.array(_rz_tuple(float(a))).reshape(3, 3)
 
 
 def test_undefined_elbow_yaw_holds_its_previous_value():
