@@ -19,7 +19,8 @@ Prints `RESULT` lines (a session the service closes early is counted, never rais
   `sessions_completed` / `sessions_closed_early` (with each close reason printed above);
   `load_average_1min` of the machine when the run ended.
 
-The machine may be shared: say so when you quote the numbers. Usage:
+The clients encode and decode with orjson, so that on a shared box they take little of the CPU
+the service is measured on. The machine may be shared: say so when you quote the numbers. Usage:
 
     .venv/bin/python tests/benchmarks/bench_serve.py [--sessions 50] [--seconds 20]
 """
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import os
 import socket
 import subprocess
@@ -38,6 +38,7 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 ROOT = Path(__file__).resolve().parents[2]
 DIALOGUE = ("so tell me about the big show you did last week",
@@ -132,14 +133,14 @@ async def _conversation(url: str, seconds: float, keypoint_fps: float, seed: int
     from tasks.learning.served_model import text_words
 
     async with websockets.connect(url, max_size=2 ** 22, open_timeout=60) as ws:
-        ready = json.loads(await ws.recv())
+        ready = orjson.loads(await ws.recv())
         opened = time.monotonic()
         assert ready["type"] == "ready"
         waiting: dict[str, float] = {}  # robot turn's first word -> when it was sent
 
         async def reader() -> None:
             async for raw in ws:
-                message = json.loads(raw)
+                message = orjson.loads(raw)
                 now = time.monotonic() - opened
                 if message["type"] != "motion":
                     stats["errors"].append(message.get("message", ""))
@@ -149,7 +150,9 @@ async def _conversation(url: str, seconds: float, keypoint_fps: float, seed: int
                 stats["batch_steps"].append(message["batch_steps"])
                 stats["late"].append(float(now > message["t0_s"] + 0.4))
                 counts["dropped"], counts["skipped"] = message["dropped"], message["skipped"]
-                if message["mode"] == "speaking" and len(message["words"]) == 1:
+                if message["mode"] == "speaking" and message["words"]:
+                    # the turn's first step (or the first made, its words from the turn's
+                    # first: a skipped step's words stay in the window)
                     sent = waiting.pop(message["words"][0], None)
                     if sent is not None:
                         stats["first_motion_ms"].append((time.monotonic() - sent) * 1e3)
@@ -167,20 +170,22 @@ async def _conversation(url: str, seconds: float, keypoint_fps: float, seed: int
                 while time.monotonic() - opened < start:
                     if who == "human" and keypoint_fps > 0:
                         now = time.monotonic() - opened
-                        await ws.send(json.dumps({"type": "keypoints", "t_s": round(now, 4),
-                                                  "keypoints": body[frame].tolist()}))
+                        await ws.send(orjson.dumps({"type": "keypoints",
+                                                    "t_s": round(now, 4),
+                                                    "keypoints": body[frame].tolist()}).decode())
                         frame += 1
                         await asyncio.sleep(1 / keypoint_fps)
                     else:
                         await asyncio.sleep(max(0.0, start - (time.monotonic() - opened)))
                 if who == "robot" and i == 0:
                     waiting[word] = time.monotonic()
-                await ws.send(json.dumps({"type": "word", "who": who, "word": word,
-                                          "start_s": round(time.monotonic() - opened, 4)}))
+                await ws.send(orjson.dumps({"type": "word", "who": who, "word": word,
+                                            "start_s": round(time.monotonic() - opened, 4)}
+                                           ).decode())
             t += 0.4 * 6 + 0.8
             turn += 1
             line += 1
-        await ws.send(json.dumps({"type": "end"}))
+        await ws.send(orjson.dumps({"type": "end"}).decode())
         await asyncio.wait_for(read, timeout=30)
         stats["sessions"].append(1.0)
         if ws.close_code != 1000:

@@ -197,7 +197,8 @@ class _SlowSocket:
     async def accept(self) -> None:
         return None
 
-    async def send_json(self, message: dict) -> None:
+    async def send_text(self, text: str) -> None:
+        message = json.loads(text)
         if message["type"] == "ready":
             self.sent.append(message)
             return
