@@ -165,18 +165,24 @@ class StepEngine:
 
     def _plan(self, urgent_only: bool = False) -> Work:
         """Each session's due steps, at most `max_batch_steps` in all: sessions left out
-        (taken in turn, so none waits twice) are planned at once in the next tick."""
+        (taken in turn, so none waits twice) are planned at once in the next tick. Sessions
+        whose robot turn starts come first."""
         work: Work = []
         entries = list(self._entries.items())
+        urgent = [(k, e) for k, e in entries if e.session.urgent]
         if urgent_only:
-            entries = [(k, e) for k, e in entries if e.session.urgent]
+            entries = urgent
         if not entries:
             return work
         first = self._turn % len(entries)
+        # a robot turn that starts goes first: its first motion never waits for a later batch
+        ordered = urgent + [(k, e) for k, e in entries[first:] + entries[:first]
+                            if not e.session.urgent]
         n = 0
-        for i, (key, entry) in enumerate(entries[first:] + entries[:first]):
-            if n >= self.max_batch_steps:
-                self._turn = first + i
+        for i, (key, entry) in enumerate(ordered):
+            if n >= self.max_batch_steps:  # the rest next, from the first left out
+                if i >= len(urgent) and not urgent_only:
+                    self._turn = [k for k, _ in entries].index(key)
                 self.wake()
                 break
             try:

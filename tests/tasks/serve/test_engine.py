@@ -178,3 +178,35 @@ def test_a_robot_turn_that_starts_is_made_at_once_without_the_others_batch():
     assert [(s.index, s.mode, s.words) for s in urgent_a] == [(3, SPEAKING, ("hello",))]
     assert urgent_b == []  # the other session waited for the full tick
     assert [s.index for s in got_b] == [0, 1, 2, 3, 4]
+
+
+def test_a_robot_turn_that_starts_goes_first_when_a_batch_is_full():
+    """At the batch cap, the session whose turn starts is in the first batch, whatever its
+    place in the rotation; the others follow in the next ticks, none lost."""
+    async def run() -> list[tuple[str, int, int]]:
+        engine = StepEngine(tick_s=30.0, max_batch_steps=2)  # one session per batch
+        order: list[tuple[str, int, int]] = []
+        batches = iter(range(100))
+        sessions = {name: session() for name in "abc"}
+        sessions["c"].accept(word("robot", "hello", 0.1), 0.0)
+        assert sessions["c"].urgent
+
+        def emit(name: str):
+            def take(steps: list) -> None:
+                batch = next(batches)
+                order.extend((name, batch, s.index) for s in steps)
+            return take
+
+        for name, s in sessions.items():
+            engine.add(s, lambda: 0.0, emit(name), lambda exc: pytest.fail(str(exc)))
+        for _ in range(3):
+            await engine.settle()
+        engine.close()
+        return order
+
+    order = asyncio.run(run())
+    assert order[0][0] == "c" and order[0][2] == 0  # the robot turn first
+    assert sorted({name for name, _, _ in order}) == ["a", "b", "c"]
+    for name in "abc":  # steps 0-2 (one of lead, planned a step ahead), one batch each
+        assert [i for n, _, i in order if n == name] == [0, 1, 2]
+        assert len({b for n, b, _ in order if n == name}) == 1
