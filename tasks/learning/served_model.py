@@ -46,6 +46,7 @@ import pandas as pd
 import polars as pl
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from models.seq2seq import ListeningModel, Seq2SeqConfig, SpeakingModel, build_model
 from storage_schemas import io, layout
@@ -412,6 +413,8 @@ class MotionGenerator:
             order = np.argsort(-wanted, kind="stable")
             ends = wanted[order]
             index = torch.from_numpy(order)
+            if network.config.num_layers == 1:
+                return self._decode_fused(h[0, index], c[0, index], ends, order)
             state = (h[:, index], c[:, index])
             previous = h.new_zeros(b, STEP_DIM)  # the "go" input
             out = np.empty((b, STEP_DIM), dtype=np.float32)
@@ -425,6 +428,47 @@ class MotionGenerator:
                 done = np.flatnonzero(ends[:running] == t + 1)
                 out[order[done]] = previous[done].numpy()
             return out
+
+    def _decode_fused(self, h: torch.Tensor, c: torch.Tensor, ends: np.ndarray,
+                      order: np.ndarray) -> np.ndarray:
+        """The one-layer decoder's steps, each row's output read at step ends[i].
+
+        The decoder's next input is its own projected output (paper V), so its input term
+        is linear in the previous hidden state: W_ih (W_p h + b_p) + W_hh h + b =
+        (W_ih W_p + W_hh) h + (W_ih b_p + b). One (4H, H) product per step instead of the
+        cell's two and the projection, which only the steps read out still need.
+        h, c (B, H), rows sorted by `ends` (descending) -> (B, 360) in the requests' order.
+        """
+        w_first, b_first, w_next, b_next = self._fused_decoder()
+        project = self.network.decoder.project
+        out = np.empty((h.shape[0], STEP_DIM), dtype=np.float32)
+        for t in range(int(ends[0])):
+            running = int((ends > t).sum())
+            h, c = h[:running], c[:running]
+            gates = F.linear(h, w_first, b_first) if t == 0 else F.linear(h, w_next, b_next)
+            i, f, g, o = gates.chunk(4, dim=1)
+            c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+            h = torch.sigmoid(o) * torch.tanh(c)
+            done = np.flatnonzero(ends[:running] == t + 1)
+            if done.size:
+                out[order[done]] = project(h[torch.from_numpy(done)]).numpy()
+        return out
+
+    def _fused_decoder(self) -> tuple[torch.Tensor, ...]:
+        """(W_hh, b) for the first step (its input is the zero "go" step) and the fused
+        (W_ih W_p + W_hh, W_ih b_p + b) for the others; made once (a served network is
+        read-only)."""
+        fused = getattr(self, "_fused", None)
+        if fused is None:
+            cell = self.network.decoder.lstm.cells[0]
+            project = self.network.decoder.project
+            with torch.inference_mode():
+                bias = cell.bias_ih + cell.bias_hh
+                fused = (cell.weight_hh.detach().clone(), bias.clone(),
+                         cell.weight_ih @ project.weight + cell.weight_hh,
+                         cell.weight_ih @ project.bias + bias)
+            self._fused = fused
+        return fused
 
     def _encode(self, encoder: nn.Module, name: str, inputs: Sequence[np.ndarray],
                 caches: Sequence[EncoderCache | None]) -> tuple[torch.Tensor, torch.Tensor]:
