@@ -16,51 +16,15 @@ Pure torch: no file I/O, no MLflow, no Prefect (docs/architecture.md, rule 8).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from models.config import Seq2SeqConfig
+
 State = tuple[Tensor, Tensor]  # (h, c), each (N, B, H)
-
-
-@dataclass(frozen=True)
-class Seq2SeqConfig:
-    """Sizes of the listening/speaking models.
-
-    The data sizes have no defaults: the caller takes them from the data it trains on (the
-    paper's are 360 / 360 / 7, declared with the skeleton in `storage_schemas.core.skeleton`).
-    """
-
-    # Word vector size (360-D Word2Vec in the paper, equal to the step size by design, V).
-    word_dim: int
-    # One step = 10 frames x 36 coordinates (paper V): 360.
-    step_dim: int
-    # LSTM units in encoder and decoder: 7 words / 70 frames (paper VI-A).
-    max_steps: int
-    # The paper does not state the LSTM width; 360 matches its 360-D features (its decoder fed
-    # each output straight back as the next input). A linear output layer maps H -> S, so any
-    # width works; the benchmark's "paper size" is this default.
-    hidden_size: int = 360
-    # The paper uses one LSTM layer per encoder/decoder.
-    num_layers: int = 1
-    # Beyond the paper (off = the paper's model). Attention over the words: each decoder step
-    # also reads a softmax-weighted sum of the text encoder's per-word outputs (dot-product
-    # attention, as in the speaking model of Yoon et al. 2019), so a gesture can follow the
-    # word that triggers it instead of one sentence summary.
-    attention: bool = False
-    # Dropout on the decoder's inputs and outputs in training (0: none, the paper).
-    dropout: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"Seq2SeqConfig.{name} must be a positive integer, got {value!r}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"Seq2SeqConfig.dropout must be in [0, 1), got {self.dropout!r}")
 
 
 class _CellStack(nn.Module):
@@ -138,6 +102,40 @@ class _MaskedEncoder(nn.Module):
             hs.append(h)
             cs.append(c)
         return inputs, (torch.stack(hs), torch.stack(cs))  # (B, T, H), (N, B, H) each
+
+
+    def states(self, x: Tensor, mask: Tensor, state: State | None = None) -> State:
+        """The state after every element, optionally continuing from `state`.
+
+        x (B, T, D), mask (B, T) bool with valid elements first, state (h, c) each (N, B, H)
+        (default zeros) -> (h, c) each (T, N, B, H): element t's entry is the state once the
+        sequence's valid elements up to t are read (it stops advancing after the last one).
+        Encoding a sequence in two parts, the second from the first's final state, gives the
+        same state as encoding it whole: a live caller encodes only the elements it has not
+        seen yet (a window's new word or keypoint step, paper V).
+        """
+        inputs = x
+        hs, cs = [], []  # per layer: (T, B, H)
+        for layer, cell in enumerate(self.layers):
+            projected = F.linear(inputs, cell.weight_ih, cell.bias_ih)  # (B, T, 4H)
+            if state is None:
+                h = x.new_zeros(x.shape[0], cell.hidden_size)
+                c = torch.zeros_like(h)
+            else:
+                h, c = state[0][layer], state[1][layer]  # (B, H)
+            h_t, c_t = [], []
+            for t in range(x.shape[1]):
+                gates = projected[:, t] + F.linear(h, cell.weight_hh, cell.bias_hh)
+                h_next, c_next = _lstm_update(gates, c)
+                valid = mask[:, t].unsqueeze(1)
+                h = torch.where(valid, h_next, h)
+                c = torch.where(valid, c_next, c)
+                h_t.append(h)
+                c_t.append(c)
+            inputs = torch.stack(h_t, dim=1)  # (B, T, H)
+            hs.append(torch.stack(h_t))
+            cs.append(torch.stack(c_t))
+        return torch.stack(hs, dim=1), torch.stack(cs, dim=1)  # (T, N, B, H) each
 
 
 class TextEncoder(_MaskedEncoder):
