@@ -48,10 +48,11 @@ class PlausibilityConfig:
     min_elbow_angle_deg: float = 25.0
     max_step_m: float = 0.25
     jump_window: int = 7  # frames of the running median a jump is measured against
-    # The 2D jump, in shoulder widths (Synth Show two-shot, 1024 frame-persons scored against
-    # the truth: 0.3 flags 34% of those with an elbow or wrist > 0.3 shoulder widths off and
-    # 1.6% of the others; 0.25: 40% / 1.8%)
-    max_step_2d: float = 0.3
+    # The 2D jump, in shoulder widths. Synth Show two-shot / split screen, 1024 frame-persons
+    # each scored against the truth: 0.25 flags 40% / 34% of those with an elbow or wrist > 0.3
+    # shoulder widths off and 1.8% / 1.2% of the others (0.3: 34% / 23%, 1.6% / 0.8%; 0.2:
+    # 46% / 38%, 2.4% / 2.0%: over the 2% budget)
+    max_step_2d: float = 0.25
 
     def __post_init__(self) -> None:
         if not 0 < self.max_bone_deviation < 10:
