@@ -6,9 +6,12 @@ import asyncio
 
 import numpy as np
 import pytest
+import torch
 
+from models.seq2seq import build_model
 from tasks.gesture.packing import pack_steps
-from tasks.learning.served_model import StepRequest, keypoints_to_features
+from tasks.learning.served_model import MotionGenerator, StepRequest, keypoints_to_features
+from tasks.learning.train import model_config
 from tasks.serve.engine import StepEngine
 from tasks.serve.session import LISTENING, SPEAKING, Session
 from tests.models.factories import VOCAB
@@ -16,9 +19,14 @@ from tests.tasks.learning.test_served_model import _generator, _person
 from tests.tasks.serve.test_session import session, word
 
 
+@pytest.mark.parametrize("layers", [1, 2])  # 1: the folded decoder; 2: cell by cell
 @pytest.mark.parametrize("kind", ["speaking", "listening"])
-def test_a_batch_of_step_requests_equals_each_request_alone(kind):
+def test_a_batch_of_step_requests_equals_each_request_alone(kind, layers):
     generator = _generator(kind, seed=3)
+    if layers > 1:
+        torch.manual_seed(3)
+        generator = MotionGenerator(build_model(kind, model_config(16, num_layers=layers)),
+                                    generator.vocabulary, generator.card)
     rng = np.random.default_rng(0)
     words = list(VOCAB)
     requests = []
