@@ -144,9 +144,16 @@ class StepEngine:
             except TimeoutError:
                 timed_out = True
             self._wake.clear()
-            urgent_only = self._urgent_wake and not self._full_wake and not timed_out
-            self._urgent_wake = self._full_wake = False
-            waiters, self._waiters = self._waiters, []
+            urgent_only = self._urgent_wake
+            waiters: list[asyncio.Future[None]] = []
+            if urgent_only and (self._full_wake or timed_out):
+                # a robot turn starts while a full tick is due: its first motion goes alone
+                # first (a small batch), everyone's tick (and any `settle`) right after
+                self._wake.set()
+                self._full_wake, self._urgent_wake = True, False
+            else:
+                self._urgent_wake = self._full_wake = False
+                waiters, self._waiters = self._waiters, []
             try:
                 work = self._plan(urgent_only)
                 if work:

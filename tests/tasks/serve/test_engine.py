@@ -218,3 +218,32 @@ def test_a_robot_turn_that_starts_goes_first_when_a_batch_is_full():
     for name in "abc":  # steps 0-2 (one of lead, planned a step ahead), one batch each
         assert [i for n, _, i in order if n == name] == [0, 1, 2]
         assert len({b for n, b, _ in order if n == name}) == 1
+
+
+def test_a_robot_turn_that_starts_while_a_full_tick_is_due_goes_alone_first():
+    async def run() -> dict[str, list]:
+        engine = StepEngine(tick_s=30.0)  # no timer tick during the test
+        clock = {"now": 0.0}
+        got: dict[str, list] = {name: [] for name in "abc"}
+        sessions = {name: session() for name in "abc"}
+        for name, s in sessions.items():
+            engine.add(s, lambda: clock["now"], got[name].extend,
+                       lambda exc: pytest.fail(str(exc)))
+        await engine.settle()  # steps 0-2 of everyone
+        for steps in got.values():
+            steps.clear()
+        sessions["c"].accept(word("robot", "hello", 1.3), 0.0)  # step 3: a turn starts
+        assert sessions["c"].urgent
+        clock["now"] = 1.0  # everyone's steps 3 and 4 are due as well
+        engine.wake()
+        engine.wake(urgent=True)
+        await engine.settle()
+        engine.close()
+        return got
+
+    got = asyncio.run(run())
+    first = got["c"][0]
+    assert (first.index, first.mode, first.words) == (3, SPEAKING, ("hello",))
+    assert [s.index for s in got["c"]] == [3, 4]  # its due steps, in one batch of its own
+    assert {s.batch_steps for s in got["c"]} == {2}  # without the others' steps
+    assert [s.index for s in got["a"]] == [3, 4] and got["a"][0].batch_steps == 4  # a and b
