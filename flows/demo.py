@@ -44,7 +44,13 @@ from storage_schemas.core.errors import ConfigError  # noqa: E402
 from storage_schemas.core.settings import Settings  # noqa: E402
 from storage_schemas.layout import synth_dir  # noqa: E402
 from tasks.core import mlflow_store  # noqa: E402
-from tasks.learning.evaluate import MEAN_POSE, MIMICRY, NEAREST_NEIGHBOUR, PREDICTOR_LABELS  # noqa: E402
+from tasks.learning.evaluate import (  # noqa: E402
+    MEAN_POSE,
+    MIMICRY,
+    NEAREST_NEIGHBOUR,
+    PREDICTOR_LABELS,
+    TRUTH,
+)
 from tasks.learning.registry import PromotionResult  # noqa: E402
 from tasks.motion.synthesize import SynthesisResult  # noqa: E402
 from tasks.report.dataset import ReportResult, dataset_report  # noqa: E402
@@ -201,6 +207,30 @@ def print_distribution(name: str, metrics: dict[str, float]) -> None:
             console.say(f"RESULT {kind}_{key}={metrics[key]:.4f}")
 
 
+def print_events(name: str, metrics: dict[str, float]) -> None:
+    """Gesture-event recall / precision / timing of the model beside the baselines and the
+    truth (the detector's ceiling), and RESULT lines (tasks/learning/gesture_events.py)."""
+    if "test_event_recall" not in metrics:
+        return
+
+    def cell(suffix: str) -> str:
+        recall = metrics.get(f"test_event_recall{suffix}", float("nan"))
+        precision = metrics.get(f"test_event_precision{suffix}", float("nan"))
+        timing = metrics.get(f"test_event_timing_s{suffix}", float("nan"))
+        return f"{recall:.3f} / {precision:.3f} / {timing:.3f} s"
+
+    others = "; ".join(f"{label} {cell('_' + key)}" for key, label in
+                       {**DISTRIBUTION_BASELINES, TRUTH: PREDICTOR_LABELS[TRUTH]}.items()
+                       if f"test_event_recall_{key}" in metrics)
+    console.say(f"  gesture events (recall / precision / timing, within 0.4 s): "
+                f"{cell('')} ({others})")
+    kind = name.removeprefix("gesturebot-")
+    for key in ("test_event_recall", "test_event_precision", "test_event_timing_s",
+                *(f"test_event_recall_{k}" for k in (*DISTRIBUTION_BASELINES, TRUTH))):
+        if key in metrics:
+            console.say(f"RESULT {kind}_{key}={metrics[key]:.4f}")
+
+
 def print_summary(settings: Settings, result: DemoResult, seconds: float) -> None:
     rows = console.table(f"tables under {settings.data_root}",
                          [("table", {}), ("rows", {"justify": "right"})])
@@ -219,6 +249,7 @@ def print_summary(settings: Settings, result: DemoResult, seconds: float) -> Non
                     f"{promotion.candidate_L:.4f} (baselines: {baselines}); {verdict} "
                     f"({promotion.reason})")
         print_distribution(promotion.name, metrics)
+        print_events(promotion.name, metrics)
     console.say(f"rendered episodes:   {synth_dir(settings, SHOW)}")
     console.say(f"synthesized avatar:  {result.synthesis.video}")
     console.say(f"Pepper timeline:     {result.synthesis.timeline}")

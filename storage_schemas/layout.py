@@ -29,6 +29,8 @@ from storage_schemas.core.settings import Settings
 TABLES_DIR = "tables"
 MEDIA_DIR = "media"
 SYNTH_DIR = "synth"
+# an episode's ground truth in SYNTH_DIR/<show>/<video_id>/: turns, words, gesture events
+SYNTH_TRUTH_FILE = "truth.json"
 MODELS_DIR = "models"
 CHECKPOINTS_DIR = "checkpoints"
 PREFECT_RESULTS_DIR = "prefect-results"

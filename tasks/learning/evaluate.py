@@ -23,6 +23,7 @@ as Markdown + CSV and, in the task, as a Prefect table artifact.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 from collections.abc import Iterator, Mapping, Sequence
@@ -54,9 +55,10 @@ from storage_schemas.core.vocab import (
 from tasks.core import mlflow_store
 from tasks.core.caching import stage_cache
 from tasks.core.retries import transient_only
-from tasks.learning import lineage, registry, served_model
+from tasks.learning import gesture_events, lineage, registry, served_model
 from tasks.learning.determinism import deterministic
 from tasks.learning.fgd import FgdAutoencoder, FgdConfig, load_or_fit_autoencoder
+from tasks.learning.gesture_events import EventConfig, EventScores
 from tasks.learning.sample_sets import SampleSet, load_samples, mirror_steps, predict_all
 from tasks.learning.train import TrainResult
 
@@ -87,6 +89,8 @@ class EvalConfig:
     batch_size: int = 1024
     neighbour_chunk: int = 512  # test rows per distance matrix (bounds memory)
     fgd: FgdConfig = field(default_factory=FgdConfig)  # the FGD autoencoder (tasks/learning/fgd.py)
+    # the gesture-event detector (tasks/learning/gesture_events.py; shows with recorded events)
+    events: EventConfig = field(default_factory=EventConfig)
 
     def __post_init__(self) -> None:
         if self.examples < 0 or self.batch_size < 1 or self.neighbour_chunk < 1:
@@ -111,6 +115,10 @@ class EvaluationResult:
     # predictor -> FGD, diversity, motion statistics; TRUTH holds the test truth's own values
     distribution: dict[str, DistributionScores] = field(default_factory=dict)
     fgd_key: str = ""  # which FGD autoencoder measured `distribution`
+    # predictor -> gesture-event recall / precision / timing (TRUTH: the detector's ceiling);
+    # empty when the show records no gesture events (tasks/learning/gesture_events.py)
+    events: dict[str, EventScores] = field(default_factory=dict)
+    event_detector: dict[str, str] = field(default_factory=dict)  # its rules and threshold
 
     @property
     def beats_mean_pose(self) -> bool:
@@ -280,8 +288,20 @@ def evaluate(settings: Settings, trained: TrainResult,
             distribution=score_distributions(predictions, test_set, autoencoder),
             fgd_key=autoencoder.key,
         )
+    found = gesture_events.evaluate_events(
+        settings, trained.show, trained.kind, trained.method,
+        trained.lineage.samples_version, splits, {**predictions, TRUTH: test_set.target_steps},
+        config.events)
+    if found is not None:
+        result = dataclasses.replace(result, events=found.scores,
+                                     event_detector=found.params())
     with mlflow_store.start_run(settings, trained.show, run_id=trained.run_id):
         mlflow.log_metrics(test_metrics(result))
+        if result.events:
+            mlflow.log_params(result.event_detector)
+            mlflow_store.log_table(event_rows(result), "gesture_events",
+                                   "Gesture events: per rule, true / detected / paired events, "
+                                   "recall, precision, timing error (s)")
         mlflow.log_param("test_fingerprint", result.test_fingerprint)
         mlflow.log_params({"fgd_autoencoder_key": autoencoder.key,
                            "fgd_autoencoder_path": autoencoder.path})
@@ -311,17 +331,26 @@ def score_distributions(predictions: Mapping[str, Tensor], test_set: SampleSet,
             for name, p in scored.items()}
 
 
+def event_rows(result: EvaluationResult) -> list[dict[str, Any]]:
+    """The gesture-event table of one evaluation: per predictor and rule (empty without)."""
+    return gesture_events.event_rows(result.events, PREDICTOR_LABELS)
+
+
 def test_metrics(result: EvaluationResult) -> dict[str, float]:
     """The MLflow metrics of an evaluation: test_<metric> for the model, test_<metric>_<predictor>
-    for each baseline and the truth (test_L, test_S_c, test_fgd, test_diversity, ...)."""
+    for each baseline and the truth (test_L, test_S_c, test_fgd, test_diversity,
+    test_event_recall, ...)."""
     metrics = {}
-    for name in dict.fromkeys([*result.scores, *result.distribution]):
+    for name in dict.fromkeys([*result.scores, *result.distribution, *result.events]):
         suffix = "" if name == MODEL else f"_{name}"
         if name in result.scores:
             metrics[f"test_L{suffix}"] = result.scores[name].L
             metrics[f"test_S_c{suffix}"] = result.scores[name].S_c
         if name in result.distribution:
             for metric, value in result.distribution[name].as_dict().items():
+                metrics[f"test_{metric}{suffix}"] = value
+        if name in result.events:
+            for metric, value in result.events[name].as_dict().items():
                 metrics[f"test_{metric}{suffix}"] = value
     return {k: v for k, v in metrics.items() if v == v}  # NaN (undefined) is not logged
 
@@ -485,6 +514,11 @@ def evaluate_model(settings: Settings, trained: TrainResult,
                           description=f"{trained.model_uri}: test L and S_c beside baselines")
     create_table_artifact(key=f"{key}-table-iv", table=_prefect_rows(keypoint_rows(result)),
                           description=f"{trained.model_uri}: Table IV per keypoint vector")
+    if result.events:
+        rows = [{k: (None if isinstance(v, float) and v != v else v) for k, v in row.items()}
+                for row in event_rows(result)]  # NaN (no event, no detection) is not JSON
+        create_table_artifact(key=f"{key}-gesture-events", table=_prefect_rows(rows),
+                              description=f"{trained.model_uri}: gesture events per rule")
     model, mean = result.scores[MODEL], result.scores[MEAN_POSE]
     get_run_logger().info("%s: test L %.4f (mean pose %.4f), S_c %.4f (mean pose %.4f)",
                           trained.model_uri, model.L, mean.L, model.S_c, mean.S_c)

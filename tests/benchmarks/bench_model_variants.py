@@ -3,7 +3,9 @@
 Each variant is a `TrainConfig` of `tasks.learning.train.train`; every run is tracked in MLflow
 like any other training, evaluated by `tasks.learning.evaluate.evaluate` (L, S_c, FGD,
 diversity, speed) beside the baselines on the same test set, and printed as one Markdown table
-plus `RESULT <kind>_<variant>_<metric>=...` lines. The paper's model is the `paper` row.
+plus `RESULT <kind>_<variant>_<metric>=...` lines. The paper's model is the `paper` row. On
+a show that records its gestures (the Synth Show) each row also has the gesture-event recall /
+precision / timing error (tasks/learning/gesture_events.py), the truth's row the detector's own.
 
 Needs a data root whose samples are built (e.g. the one `make demo` wrote):
 
@@ -62,30 +64,50 @@ def main() -> None:
         rows.append({"variant": name, "L": model.L, "S_c": model.S_c, "FGD": dist[MODEL].fgd,
                      "diversity": dist[MODEL].diversity,
                      "speed": dist[MODEL].motion.speed_mean,
+                     "events": _events(result, MODEL),
+                     "recall": _recall(result, MODEL),
                      "epochs": int(trained.metrics["epochs"]),
                      "minutes": (time.monotonic() - started) / 60})
-        for key in ("L", "FGD", "diversity"):
+        for key in ("L", "FGD", "diversity", "recall"):
             print(f"RESULT {args.kind}_{name}_{key}={rows[-1][key]:.4f}", flush=True)
     mean, nearest = result.scores[MEAN_POSE].L, result.scores[NEAREST_NEIGHBOUR].L
     print(f"RESULT {args.kind}_mean_pose_L={mean:.4f}")
     print(f"RESULT {args.kind}_nearest_neighbour_L={nearest:.4f}")
     print(f"RESULT {args.kind}_mean_pose_FGD={dist[MEAN_POSE].fgd:.4f}")
     print(f"RESULT {args.kind}_nearest_neighbour_FGD={dist[NEAREST_NEIGHBOUR].fgd:.4f}")
+    for name in (MEAN_POSE, NEAREST_NEIGHBOUR, TRUTH):
+        print(f"RESULT {args.kind}_{name}_event_recall={_recall(result, name):.4f}")
     best_baseline = min(mean, nearest)
     print(f"\n{args.show} {args.kind} ({args.method}, target {args.target}, "
           f"{result.test_samples} test windows); truth diversity {dist[TRUTH].diversity:.3f}, "
           f"speed {dist[TRUTH].motion.speed_mean:.3f}\n")
-    print("| variant | test L | vs best baseline | S_c | FGD | diversity | speed | epochs | min |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| variant | test L | vs best baseline | S_c | FGD | diversity | speed | "
+          "events R / P / timing | epochs | min |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for row in rows:
         print(f"| {row['variant']} | {row['L']:.4f} | {100 * (row['L'] / best_baseline - 1):+.1f}% "
               f"| {row['S_c']:.4f} | {row['FGD']:.3f} | {row['diversity']:.3f} | "
-              f"{row['speed']:.3f} | {row['epochs']} | {row['minutes']:.1f} |")
+              f"{row['speed']:.3f} | {row['events']} | {row['epochs']} | {row['minutes']:.1f} |")
     print(f"| mean pose | {mean:.4f} | | | {dist[MEAN_POSE].fgd:.3f} | "
-          f"{dist[MEAN_POSE].diversity:.3f} | 0 | | |")
+          f"{dist[MEAN_POSE].diversity:.3f} | 0 | {_events(result, MEAN_POSE)} | | |")
     print(f"| nearest neighbour | {nearest:.4f} | | | {dist[NEAREST_NEIGHBOUR].fgd:.3f} | "
           f"{dist[NEAREST_NEIGHBOUR].diversity:.3f} | "
-          f"{dist[NEAREST_NEIGHBOUR].motion.speed_mean:.3f} | | |")
+          f"{dist[NEAREST_NEIGHBOUR].motion.speed_mean:.3f} | "
+          f"{_events(result, NEAREST_NEIGHBOUR)} | | |")
+    print(f"| ground truth (detector ceiling) | 0 | | 1 | 0 | {dist[TRUTH].diversity:.3f} | "
+          f"{dist[TRUTH].motion.speed_mean:.3f} | {_events(result, TRUTH)} | | |")
+
+
+def _recall(result, name: str) -> float:
+    """Gesture-event recall within 0.4 s (NaN on a show without recorded events)."""
+    return result.events[name].overall.recall if name in result.events else float("nan")
+
+
+def _events(result, name: str) -> str:
+    if name not in result.events:
+        return "n/a"
+    o = result.events[name].overall
+    return f"{o.recall:.3f} / {o.precision:.3f} / {o.timing_s:.3f} s"
 
 
 if __name__ == "__main__":

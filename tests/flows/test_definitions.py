@@ -100,6 +100,32 @@ def test_demo_prints_fgd_beside_the_baselines_and_result_lines(
     assert quiet.export_text() == ""
 
 
+def test_demo_prints_gesture_event_recall_beside_the_baselines_and_the_truth(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from rich.console import Console
+
+    from flows import console as cli_console
+    from flows.demo import print_events
+
+    recorded = Console(record=True, width=250)
+    monkeypatch.setattr(cli_console, "out", recorded)
+    metrics = {"test_event_recall": 0.5, "test_event_precision": 0.75, "test_event_timing_s": 0.1,
+               "test_event_recall_mean_pose": 0.0, "test_event_recall_ground_truth": 0.9,
+               "test_event_precision_ground_truth": 0.95, "test_event_timing_s_ground_truth": 0.02}
+    print_events("gesturebot-speaking", metrics)
+    text = recorded.export_text()
+    assert "gesture events (recall / precision / timing, within 0.4 s): 0.500 / 0.750 / 0.100 s" \
+        in text
+    assert "mean pose 0.000 / nan / nan s" in text
+    assert "ground truth 0.900 / 0.950 / 0.020 s" in text
+    assert "RESULT speaking_test_event_recall=0.5000" in text
+    assert "RESULT speaking_test_event_recall_ground_truth=0.9000" in text
+    quiet = Console(record=True)
+    monkeypatch.setattr(cli_console, "out", quiet)
+    print_events("gesturebot-speaking", {"test_L": 1.5})  # a show without recorded events
+    assert quiet.export_text() == ""
+
+
 def test_train_evaluate_and_retrain_deployments_train_with_their_manifests_settings() -> None:
     from tasks.sources.build_config import RECOMMENDED_TRAIN
     from tasks.sources.plan import training_settings

@@ -38,6 +38,7 @@ import numpy as np
 
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.vocab import GUEST, HOST, ROLES
+from storage_schemas.layout import SYNTH_TRUTH_FILE
 from tasks.audio.speech import (
     Utterance,
     fresh_process_context,
@@ -400,7 +401,7 @@ def generate_truths(config: SynthShowConfig, indices: Iterable[int] | None = Non
 
 # --- files --------------------------------------------------------------------------------
 
-TRUTH_JSON = "truth.json"
+TRUTH_JSON = SYNTH_TRUTH_FILE
 TRUTH_ARRAYS = "truth_arrays.npz"
 _ARRAYS = ("channels", "landmarks_world", "landmarks_image", "keypoints_3d", "keypoints_2d",
            "visibility", "view", "third_present")
@@ -429,10 +430,8 @@ def truth_document(truth: EpisodeTruth) -> dict[str, object]:
 
 def write_truth(truth: EpisodeTruth, folder: Path) -> tuple[Path, Path]:
     """Write truth.json and truth_arrays.npz, byte-identical for identical truth."""
-    folder.mkdir(parents=True, exist_ok=True)
-    doc_path, arrays_path = folder / TRUTH_JSON, folder / TRUTH_ARRAYS
-    text = json.dumps(truth_document(truth), sort_keys=True, indent=1, default=float)
-    _atomic_write(doc_path, text.encode())
+    doc_path, arrays_path = write_truth_document(truth_document(truth), folder), \
+        folder / TRUTH_ARRAYS
     buffer = io.BytesIO()
     # np.savez stamps the current time into the zip; fixed timestamps make the file a pure
     # function of the arrays (the same seed gives the same bytes).
@@ -446,6 +445,18 @@ def write_truth(truth: EpisodeTruth, folder: Path) -> tuple[Path, Path]:
             archive.writestr(info, payload.getvalue())
     _atomic_write(arrays_path, buffer.getvalue())
     return doc_path, arrays_path
+
+
+def write_truth_document(document: dict[str, object], folder: Path) -> Path:
+    """Write truth.json alone (byte-identical for identical truth; unchanged bytes are not
+    rewritten). The fast mode writes it for episodes it never renders, so that every episode's
+    gesture events are on disk for evaluation (tasks/learning/gesture_events.py)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / TRUTH_JSON
+    payload = json.dumps(document, sort_keys=True, indent=1, default=float).encode()
+    if not path.exists() or path.read_bytes() != payload:
+        _atomic_write(path, payload)
+    return path
 
 
 def _atomic_write(path: Path, payload: bytes) -> None:

@@ -30,6 +30,7 @@ from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.io import WriteResult
+from storage_schemas.layout import synth_dir
 from tasks.audio.speakers import write_clips
 from tasks.audio.transcripts import write_words
 from tasks.pose.decode import FrameRange
@@ -44,6 +45,7 @@ from tasks.sources.synth_show.ground_truth import (
     generate_truths,
     read_truth,
     truth_document,
+    write_truth_document,
 )
 
 SOURCE = "ground_truth"
@@ -191,7 +193,10 @@ def write_ground_truth_tables(
     """Write clips, words, poses and clip_poses of each episode (one partition per table).
 
     `show` names the `show` partition (default: the show the episodes were generated for).
-    Rewriting an episode replaces its partitions (the writer is atomic per partition).
+    Rewriting an episode replaces its partitions (the writer is atomic per partition). An
+    episode generated in memory (never rendered) also gets its `truth.json` in
+    `<data root>/synth/<show>/<video_id>/`, where a rendered episode keeps its own: the
+    gesture events that evaluation scores against (tasks/learning/gesture_events.py).
     """
     written: dict[str, list[WriteResult]] = {"clips": [], "words": [], "poses": [],
                                              "clip_poses": []}
@@ -199,6 +204,8 @@ def write_ground_truth_tables(
         truth = as_loaded(episode)
         name = show or truth.show
         video = truth.video_id
+        if isinstance(episode, EpisodeTruth):
+            write_truth_document(truth.document, Path(synth_dir(settings, name)) / video)
         written["clips"].append(write_clips(name, video, clip_rows(truth, name), settings))
         written["words"].append(write_words(name, video, word_rows(truth, name), settings))
         poses, verdicts, _ = write_pose_outputs(name, video, pose_table(truth, name),

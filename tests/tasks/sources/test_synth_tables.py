@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -12,6 +14,7 @@ import pytest
 from storage_schemas import io, views
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.core.vocab import ROLES
+from storage_schemas.layout import SYNTH_TRUTH_FILE, synth_dir
 from tasks.pose.decode import FrameRange
 from tasks.sources.synth_show import (
     generate_truth,
@@ -93,3 +96,8 @@ def test_fast_mode_writes_a_whole_show_quickly(short_config, settings) -> None:
     again = generate_truth(config, 1)
     words = io.read("words", settings, show="fast-show", video_id=config.video_id(1))
     assert words.sort("start_s")["word"].to_list() == [w.text for w in again.words]
+    # never rendered, yet its gesture events are on disk where evaluation reads them
+    document = Path(synth_dir(settings, "fast-show")) / config.video_id(1) / SYNTH_TRUTH_FILE
+    recorded = json.loads(document.read_text())["events"]
+    assert [(e["role"], e["rule"], e["start_s"]) for e in recorded] == \
+        [(e.role, e.rule, e.start_s) for e in again.events]
