@@ -37,6 +37,7 @@ PREFECT_RESULTS_DIR = "prefect-results"
 WORD_VECTORS_DIR = "word2vec"  # under MODELS_DIR, and the MLflow artifact folder of a word model
 SYNTHESIS_DIR = "synthesis"  # `gesturebot synthesize` outputs, one folder per name
 FGD_DIR = "fgd"  # under MODELS_DIR: the FGD feature encoders, one folder per training split key
+EVENTS_DIR = "events"  # under MODELS_DIR: the gesture-event detectors, one per training split key
 REPORTS_DIR = "reports"  # the dataset report, one folder per show
 LOCKS_DIR = "locks"  # one build per show: the build-slot lock files
 TEMP_PREFIX = ".tmp-"

@@ -17,14 +17,20 @@ which rule fired, for whom, from when to when), each window's events are known:
   error (mean |time difference|) of detections paired with true events within
   `tolerance_s` (0.4 s, one step of the models).
 
+The fitted detector is cached in ``<data root>/models/events/<key>/`` (the key hashes the
+training and validation truth, the config and this code), so every variant trained on one
+split is judged by the same detector.
+
 A show without such truth (a real talk show) gets no gesture-event scores.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +57,7 @@ from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS
 from storage_schemas.core.vocab import SPLITS
+from tasks.core.caching import canonical, code_version
 from tasks.learning.determinism import deterministic, seeded_global_rng
 from tasks.learning.sample_sets import SampleSet
 
@@ -60,6 +67,8 @@ TRUTH_FILE = layout.SYNTH_TRUTH_FILE  # the Synth Show's episode truth (tasks/so
 # Postures held for a turn or a question, not moments: no time to be right about.
 POSTURE_RULES = frozenset({"lean_in", "attend_lean"})
 ALL_RULES = "all"  # the row of every rule together
+DETECTOR_WEIGHTS = "detector.pt"
+DETECTOR_RECORD = "detector.json"
 
 WindowEvents = list[tuple[str, int]]  # (rule, frame in the window)
 
@@ -218,6 +227,52 @@ def fit_detector(train: SampleSet, train_events: Sequence[WindowEvents], val: Sa
                           best[0], tuple(history))
 
 
+def detector_key(train: SampleSet, train_events: Sequence[WindowEvents], val: SampleSet,
+                 val_events: Sequence[WindowEvents], config: EventConfig) -> str:
+    """Content hash of the true motion and events it is fitted and tuned on, the config and
+    this code (its import closure: models.events)."""
+    digest = hashlib.sha256()
+    for samples, events in ((train, train_events), (val, val_events)):
+        digest.update(samples.target_steps.contiguous().numpy().tobytes())
+        digest.update(samples.step_mask.contiguous().numpy().tobytes())
+        digest.update(json.dumps(list(events)).encode())
+    digest.update(json.dumps(canonical(config), sort_keys=True).encode())
+    digest.update(code_version(__name__).encode())
+    return digest.hexdigest()[:16]
+
+
+def load_or_fit_detector(settings: Settings, train: SampleSet,
+                         train_events: Sequence[WindowEvents], val: SampleSet,
+                         val_events: Sequence[WindowEvents],
+                         config: EventConfig = EventConfig()) -> FittedDetector:
+    """The cached detector of this training split (`<data root>/models/events/<key>/`), or a
+    fresh fit, cached: every variant trained on one split is judged by the same detector."""
+    key = detector_key(train, train_events, val, val_events, config)
+    folder = Path(layout.models_dir(settings, layout.EVENTS_DIR, key))
+    weights, record_path = folder / DETECTOR_WEIGHTS, folder / DETECTOR_RECORD
+    if weights.exists() and record_path.exists():
+        record = json.loads(record_path.read_text())
+        model = EventDetector(DetectorConfig(FRAME_DIM, len(record["rules"]), config.channels))
+        model.load_state_dict(torch.load(weights, weights_only=True))
+        return FittedDetector(model.eval(), tuple(record["rules"]), record["threshold"],
+                              record["train_events"], record["val_f1"],
+                              tuple(record["history"]))
+    detector = fit_detector(train, train_events, val, val_events, config)
+    folder.mkdir(parents=True, exist_ok=True)
+    temp = folder / f"{layout.TEMP_PREFIX}{DETECTOR_WEIGHTS}"
+    torch.save(detector.model.state_dict(), temp)
+    os.replace(temp, weights)
+    record = {"rules": list(detector.rules), "threshold": detector.threshold,
+              "train_events": detector.train_events, "val_f1": detector.val_f1,
+              "history": list(detector.history), "config": canonical(config)}
+    temp = folder / f"{layout.TEMP_PREFIX}{DETECTOR_RECORD}"
+    temp.write_text(json.dumps(record, indent=1))
+    os.replace(temp, record_path)
+    log.info("event detector %s: rules %s, threshold %.2f, validation F1 %.3f", key,
+             ",".join(detector.rules), detector.threshold, detector.val_f1)
+    return detector
+
+
 # --------------------------------------------------------------------------------------------
 # Scores
 
@@ -322,8 +377,8 @@ def evaluate_events(settings: Settings, show: str, kind: str, method: str,
             log.info("%s/%s: no gesture-event truth for the %s split: no event scores",
                      show, kind, split)
             return None
-    detector = fit_detector(splits["train"], events["train"], splits["val"], events["val"],
-                            config)
+    detector = load_or_fit_detector(settings, splits["train"], events["train"], splits["val"],
+                                    events["val"], config)
     scores = score_all(detector, predictions, splits["test"], events["test"], config)
     return EventEvaluation(scores, detector.rules, detector.threshold, detector.val_f1,
                            detector.train_events)

@@ -121,5 +121,22 @@ def test_event_scores_are_logged_beside_the_other_test_metrics(evaluated_with_ev
         "event_detector_threshold"]
     tables = {a.path for a in client.list_artifacts(trained.run_id, "tables")}
     assert {"tables/gesture_events.md", "tables/gesture_events.csv"} <= tables
-    again = evaluate(settings, trained)  # seeded: the same detector, the same scores
+    again = evaluate(settings, trained)  # the cached detector: the same scores
     assert again.events[MODEL] == result.events[MODEL]
+    cached = list(Path(layout.models_dir(settings, layout.EVENTS_DIR)).iterdir())
+    assert len(cached) == 1 and (cached[0] / gesture_events.DETECTOR_WEIGHTS).is_file()
+
+
+def test_a_fresh_fit_of_the_detector_is_the_cached_one_to_the_bit(evaluated_with_events):
+    settings, _, _ = evaluated_with_events
+    splits = load_samples(settings, SHOW, "speaking", "vector", "both")
+    events = {split: gesture_events.window_events(settings, SHOW, "speaking", "vector", None,
+                                                  splits[split]) for split in splits}
+    fresh = gesture_events.fit_detector(splits["train"], events["train"], splits["val"],
+                                        events["val"])
+    cached = gesture_events.load_or_fit_detector(settings, splits["train"], events["train"],
+                                                 splits["val"], events["val"])
+    assert (fresh.rules, fresh.threshold, fresh.history) == \
+        (cached.rules, cached.threshold, cached.history)
+    for name, value in fresh.model.state_dict().items():
+        assert torch.equal(value, cached.model.state_dict()[name]), name
