@@ -41,6 +41,11 @@ VARIANTS = {
     "small_attention_ss": dataclasses.replace(BASE, model=model_config(hidden_size=128,
                                                                        attention=True),
                                               teacher_forcing=1.0, teacher_forcing_epochs=30),
+    # lr 0.001 was still improving validation L at the demo's 150th epoch; 0.01 stalled
+    "lr_0.003": dataclasses.replace(BASE, learning_rate=0.003),
+    "attention_ss_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                                 model=model_config(attention=True),
+                                                 teacher_forcing=1.0, teacher_forcing_epochs=30),
 }
 
 
