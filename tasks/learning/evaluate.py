@@ -443,8 +443,20 @@ def table_distribution(results: Sequence[EvaluationResult]) -> list[dict[str, An
             for run in _preferred_runs(results) for row in summary_rows(run)]
 
 
+def table_gesture_events(results: Sequence[EvaluationResult]) -> list[dict[str, Any]]:
+    """Beyond the paper: gesture-event recall, precision and timing per rule of every predictor
+    and the truth, per show and model (the paper's setting preferred; runs with events only)."""
+    return [{"dataset": run.show, "model": run.kind, "method": run.method, **row}
+            for run in _preferred_runs(results) for row in event_rows(run)]
+
+
 def build_tables(results: Sequence[EvaluationResult]) -> dict[str, tuple[str, list[dict]]]:
-    """The paper's four tables and the distribution table: name -> (title, rows)."""
+    """The paper's four tables, the distribution table and, where the shows record their
+    gestures, the gesture-event table: name -> (title, rows)."""
+    events = table_gesture_events(results)
+    extra = {"table_vi_gesture_events": (
+        "Table VI (beyond the paper): gesture events per rule, recall / precision / timing "
+        "error within the tolerance", events)} if events else {}
     return {
         "table_i_L_by_method": ("Table I: normalisation methods by L (lower is better)",
                                 table_methods(results, "L")),
@@ -456,7 +468,7 @@ def build_tables(results: Sequence[EvaluationResult]) -> dict[str, tuple[str, li
                                          table_keypoint_vectors(results)),
         "table_v_distribution": ("Table V (beyond the paper): FGD, diversity and motion "
                                  "statistics beside L and S_c", table_distribution(results)),
-    }
+    } | extra
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@ finds them in the truth and not in a motionless baseline, and evaluation logs it
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -15,7 +16,14 @@ from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FPS, FRAMES_PER_STEP, MAX_STEPS, N_KEYPOINTS, SKELETON
 from tasks.core import mlflow_store
 from tasks.learning import gesture_events
-from tasks.learning.evaluate import MEAN_POSE, MODEL, NEAREST_NEIGHBOUR, TRUTH, evaluate
+from tasks.learning.evaluate import (
+    MEAN_POSE,
+    MODEL,
+    NEAREST_NEIGHBOUR,
+    TRUTH,
+    build_tables,
+    evaluate,
+)
 from tasks.learning.sample_sets import load_samples
 from tasks.learning.train import TrainConfig, model_config, train
 from tests.models.factories import SPLIT_OF_VIDEO, make_rows, write_word_model
@@ -140,3 +148,13 @@ def test_a_fresh_fit_of_the_detector_is_the_cached_one_to_the_bit(evaluated_with
         (cached.rules, cached.threshold, cached.history)
     for name, value in fresh.model.state_dict().items():
         assert torch.equal(value, cached.model.state_dict()[name]), name
+
+
+def test_the_report_has_a_gesture_event_table_only_for_shows_that_record_events(
+        evaluated_with_events):
+    _, _, result = evaluated_with_events
+    rows = build_tables([result])["table_vi_gesture_events"][1]
+    truth = next(r for r in rows if r["predictor"] == "ground truth" and r["rule"] == "all")
+    assert truth["recall"] == result.events[TRUTH].overall.recall and truth["true"] == 16
+    without = dataclasses.replace(result, events={})
+    assert "table_vi_gesture_events" not in build_tables([without])
