@@ -29,12 +29,15 @@ from storage_schemas.core.settings import Settings
 TABLES_DIR = "tables"
 MEDIA_DIR = "media"
 SYNTH_DIR = "synth"
+# an episode's ground truth in SYNTH_DIR/<show>/<video_id>/: turns, words, gesture events
+SYNTH_TRUTH_FILE = "truth.json"
 MODELS_DIR = "models"
 CHECKPOINTS_DIR = "checkpoints"
 PREFECT_RESULTS_DIR = "prefect-results"
 WORD_VECTORS_DIR = "word2vec"  # under MODELS_DIR, and the MLflow artifact folder of a word model
 SYNTHESIS_DIR = "synthesis"  # `gesturebot synthesize` outputs, one folder per name
 FGD_DIR = "fgd"  # under MODELS_DIR: the FGD feature encoders, one folder per training split key
+EVENTS_DIR = "events"  # under MODELS_DIR: the gesture-event detectors, one per training split key
 REPORTS_DIR = "reports"  # the dataset report, one folder per show
 LOCKS_DIR = "locks"  # one build per show: the build-slot lock files
 TEMP_PREFIX = ".tmp-"
