@@ -107,13 +107,22 @@ def default_task_runner() -> TaskRunner:
 def resolve_settings(data_root: str | None = None) -> Settings:
     """Settings from the environment, with the data root overridden when a flow is given one."""
     apply_offline_env()
-    return Settings.from_env(data_root=data_root)
+    settings = Settings.from_env(data_root=data_root)
+    if settings.s3_endpoint_url and not settings.is_local:
+        # Prefect's result storage on the object store (s3fs) reads the endpoint from the AWS
+        # tools' variable: the same endpoint for this process's results and tables.
+        os.environ.setdefault("AWS_ENDPOINT_URL", settings.s3_endpoint_url)
+    return settings
 
 
 def prefect_result_settings(settings: Settings) -> dict[Any, Any]:
-    """Prefect settings that put persisted task results (and cache records) under the data root."""
+    """Prefect settings that put persisted task results (and cache records) under the data root.
+
+    An object-store root has none: `results_under_data_root` points the flow run there."""
     from prefect.settings import PREFECT_RESULTS_LOCAL_STORAGE_PATH
 
+    if not settings.is_local:
+        return {}
     return {PREFECT_RESULTS_LOCAL_STORAGE_PATH: layout.prefect_results_dir(settings)}
 
 
@@ -126,7 +135,8 @@ def worker_env(settings: Settings, environ: Mapping[str, str] | None = None) -> 
     # MLFLOW_TRACKING_URI is left to the user: by default each flow run derives it from its
     # data root (sqlite:///<data root>/mlflow.db), also when a run is given another data_root.
     env["GESTUREBOT_DATA"] = settings.data_root
-    env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] = layout.prefect_results_dir(settings)
+    if settings.is_local:
+        env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] = layout.prefect_results_dir(settings)
     return env
 
 
@@ -168,7 +178,7 @@ def results_under_data_root(settings: Settings) -> Iterator[None]:
     describe, whichever worker runs it.
     """
     from prefect.context import FlowRunContext
-    from prefect.filesystems import LocalFileSystem
+    from prefect.filesystems import LocalFileSystem, RemoteFileSystem
 
     context = FlowRunContext.get()
     target = layout.prefect_results_dir(settings)
@@ -177,7 +187,11 @@ def results_under_data_root(settings: Settings) -> Iterator[None]:
     if context is None or store is None or current == target:
         yield
         return
-    moved = store.model_copy(update={"result_storage": LocalFileSystem(basepath=target),
-                                     "metadata_storage": None})
+    # An object-store root: fsspec's filesystem for it (s3fs), the endpoint read where the
+    # results are read or written (AWS_ENDPOINT_URL of that process: resolve_settings sets it
+    # here, a worker's environment names its own), so every worker finds every record.
+    storage = (LocalFileSystem(basepath=target) if settings.is_local
+               else RemoteFileSystem(basepath=target))
+    moved = store.model_copy(update={"result_storage": storage, "metadata_storage": None})
     with context.model_copy(update={"result_store": moved}):
         yield

@@ -22,6 +22,7 @@ from __future__ import annotations
 import re
 from pathlib import Path, PurePosixPath
 
+from storage_schemas import files
 from storage_schemas.core import vocab
 from storage_schemas.core.errors import InvalidIdError
 from storage_schemas.core.settings import Settings
@@ -111,6 +112,9 @@ def checkpoints_dir(settings: Settings, run: str) -> str:
 
 
 def prefect_results_dir(settings: Settings) -> str:
+    """Persisted task results: a folder, or a URI on an object-store root (shared by workers)."""
+    if settings.local_root is None:
+        return f"{settings.data_root.rstrip('/')}/{PREFECT_RESULTS_DIR}"
     return str(settings.local_path(PREFECT_RESULTS_DIR))
 
 
@@ -122,8 +126,9 @@ def relative_to_root(settings: Settings, path: str | Path | None) -> str | None:
     """`path` as stored in a table: relative to the data root when it lies inside it."""
     if path is None:
         return None
-    if settings.local_root is None:
-        return str(path)
+    if settings.local_root is None:  # an object-store root: relative to its local copy
+        inside = files.relative(settings, path)
+        return str(path) if inside is None else inside
     resolved = Path(path).expanduser()
     resolved = resolved if resolved.is_absolute() else resolved.resolve()
     try:
@@ -133,8 +138,13 @@ def relative_to_root(settings: Settings, path: str | Path | None) -> str | None:
 
 
 def resolve_stored(settings: Settings, stored: str | None) -> str | None:
-    """A path read from a table as a local path (relative ones are under the data root)."""
+    """A path read from a table as a local path (relative ones are under the data root).
+
+    With an object-store root the file is fetched into this process's copy when it has none
+    (storage_schemas.files), so what another machine wrote can be read here."""
     if stored is None:
         return None
     path = Path(stored)
-    return str(path if path.is_absolute() or "://" in stored else settings.local_path(stored))
+    if path.is_absolute() or "://" in stored:
+        return str(files.local(settings, path))
+    return str(files.local(settings, settings.local_path(stored)))

@@ -8,6 +8,7 @@ is how any module reads one. `Settings.from_env()` maps them to concrete locatio
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -100,6 +101,14 @@ class Settings:
             root = self.data_root if _is_uri(self.data_root) else Path(self.data_root).as_uri()
             object.__setattr__(self, "mlflow_artifact_root", f"{root}/mlruns")
 
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        # Sent to another process (a Dask worker, a flow-run process on another machine): the
+        # endpoints are resolved where the settings arrive, so a worker whose environment
+        # names its own S3 endpoint or tracking server (a container reaching MinIO by service
+        # name) uses it instead of the sender's 127.0.0.1.
+        return (_arrived, (self.data_root, self.mlflow_tracking_uri, self.mlflow_artifact_root,
+                           self.s3_endpoint_url, dict(self.storage_options)))
+
     @property
     def is_local(self) -> bool:
         return not _is_uri(self.data_root) or self.data_root.startswith("file://")
@@ -114,9 +123,19 @@ class Settings:
         return None
 
     def local_path(self, *parts: str) -> Path:
-        """A local working path under the data root (media, caches); remote roots use ./data."""
-        base = Path(self.local_root) if self.local_root else Path("data").resolve()
-        return base.joinpath(*parts)
+        """A local path under the data root (media, models, checkpoints, reports).
+
+        An object-store root's files live on the store; this process works on its own copy,
+        `./data/<mirror_name>` (storage_schemas.files publishes and fetches them)."""
+        if self.local_root:
+            return Path(self.local_root).joinpath(*parts)
+        return Path("data").resolve().joinpath(self.mirror_name, *parts)
+
+    @property
+    def mirror_name(self) -> str:
+        """The folder of an object-store root's local copy: the same on every machine."""
+        digest = hashlib.sha256(self.data_root.rstrip("/").encode()).hexdigest()[:12]
+        return f"mirror-{digest}"
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None,
@@ -133,3 +152,16 @@ class Settings:
             s3_endpoint_url=endpoint,
             storage_options=options,
         )
+
+
+def _arrived(data_root: str, mlflow_tracking_uri: str | None, mlflow_artifact_root: str | None,
+             s3_endpoint_url: str | None, storage_options: dict[str, str]) -> Settings:
+    """`Settings` unpickled in this process: this environment's endpoints win (see __reduce__)."""
+    endpoint = env("GESTUREBOT_S3_ENDPOINT_URL") or env("AWS_ENDPOINT_URL") or s3_endpoint_url
+    options = dict(storage_options)
+    if endpoint:
+        options["endpoint_url"] = endpoint
+    return Settings(data_root=data_root,
+                    mlflow_tracking_uri=env("MLFLOW_TRACKING_URI") or mlflow_tracking_uri,
+                    mlflow_artifact_root=env("GESTUREBOT_MLFLOW_ARTIFACTS") or mlflow_artifact_root,
+                    s3_endpoint_url=endpoint, storage_options=options)

@@ -47,6 +47,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import sys
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -59,7 +60,7 @@ from typing import Any
 from prefect.cache_policies import CachePolicy
 from prefect.context import TaskRunContext
 
-from storage_schemas import io, layout
+from storage_schemas import files, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings, env
 from tasks.core.naming import stage_run_name
@@ -132,8 +133,10 @@ class FileOutput:
 
     @classmethod
     def of(cls, settings: Settings, path: str | os.PathLike[str]) -> FileOutput:
+        """The record of a file the stage just wrote (published to an object-store root)."""
         stored = layout.relative_to_root(settings, str(path))
         assert stored is not None
+        files.publish(settings, path)
         return cls(stored, file_sha256(path))
 
     def local(self, settings: Settings) -> str:
@@ -193,11 +196,12 @@ def canonical(value: Any) -> Any:
     )
 
 
-def _relative(obj: Any, roots: Sequence[str]) -> Any:
+def _relative(obj: Any, roots: Sequence[str | re.Pattern[str]]) -> Any:
     """`obj` with every occurrence of a data root in a string replaced by a placeholder."""
     if isinstance(obj, str):
         for root in roots:
-            obj = obj.replace(root, "<data root>")
+            obj = (root.sub("<data root>", obj) if isinstance(root, re.Pattern)
+                   else obj.replace(root, "<data root>"))
         return obj
     if isinstance(obj, dict):
         return {k: _relative(v, roots) for k, v in obj.items()}
@@ -206,14 +210,19 @@ def _relative(obj: Any, roots: Sequence[str]) -> Any:
     return obj
 
 
-def _root_spellings(settings: Settings | None) -> list[str]:
+def _root_spellings(settings: Settings | None) -> list[str | re.Pattern[str]]:
     if settings is None:
         return []
     spellings = {settings.data_root}
     if settings.local_root:
         spellings |= {settings.local_root, str(Path(settings.local_root).resolve()),
                       Path(settings.local_root).resolve().as_uri()}
-    return sorted(spellings, key=len, reverse=True)
+    ordered: list[str | re.Pattern[str]] = sorted(spellings, key=len, reverse=True)
+    if settings.local_root is None:
+        # An object-store root: any machine's local copy of it (storage_schemas.files) is the
+        # root too, wherever that machine keeps it.
+        ordered.insert(0, re.compile(r"[^\s\"']*/" + re.escape(settings.mirror_name)))
+    return ordered
 
 
 def _digest(obj: Any) -> str:
@@ -486,9 +495,15 @@ class StageCache(CachePolicy):
             return None
         if isinstance(value, FileOutput):
             return value.sha256
+        settings = inputs.get(self.settings_param)
+
+        def local(path: str | os.PathLike[str]) -> str | os.PathLike[str]:
+            # A file another machine wrote under an object-store root: this machine's copy.
+            return files.local(settings, path) if isinstance(settings, Settings) else path
+
         if isinstance(value, str | os.PathLike):
-            return file_sha256(value)
-        return [file_sha256(v) for v in value]
+            return file_sha256(local(value))
+        return [file_sha256(local(v)) for v in value]
 
     @staticmethod
     def _equals(inputs: Mapping[str, Any], table: str, by: Sequence[str]) -> dict[str, str]:

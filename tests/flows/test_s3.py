@@ -61,3 +61,97 @@ def test_mlflow_artifacts_go_to_s3(moto_s3: S3Server, tmp_path: Path,
     keys = [item["Key"] for item in listed.get("Contents", [])]
     assert any(k.endswith(f"{run.info.run_id}/artifacts/notes/hello.txt") for k in keys), keys
     assert mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/notes/hello.txt") == "hello"
+
+
+# ----------------------------------------------------------------- files and results on the store
+
+
+def test_a_file_written_on_one_machine_is_read_on_another(
+        s3_settings: Settings, moto_s3: S3Server, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each machine works on its own copy (its working folder); the store holds the file."""
+    import boto3
+
+    from storage_schemas import files, layout
+    from tasks.core.caching import FileOutput
+
+    monkeypatch.chdir((tmp_path / "machine-a").mkdir() or tmp_path / "machine-a")
+    written = s3_settings.local_path("media", "tiny", "v1", "audio.npy")
+    written.parent.mkdir(parents=True)
+    written.write_bytes(b"samples")
+    record = FileOutput.of(s3_settings, written)  # a stage's output record publishes it
+    stored = layout.relative_to_root(s3_settings, written)
+    assert stored == record.path == "media/tiny/v1/audio.npy"
+    prefix = s3_settings.data_root.removeprefix(f"s3://{moto_s3.bucket}/")
+    listed = boto3.client("s3", endpoint_url=moto_s3.endpoint_url).list_objects_v2(
+        Bucket=moto_s3.bucket, Prefix=f"{prefix}/media/")
+    assert [o["Key"] for o in listed["Contents"]] == [f"{prefix}/media/tiny/v1/audio.npy"]
+
+    monkeypatch.chdir((tmp_path / "machine-b").mkdir() or tmp_path / "machine-b")
+    assert not s3_settings.local_path(stored).exists()
+    here = Path(layout.resolve_stored(s3_settings, stored))  # from a table: fetched
+    assert here.is_relative_to(tmp_path / "machine-b") and here.read_bytes() == b"samples"
+    here.unlink()
+    # a path handed over by a task on machine A names A's copy: re-rooted here, fetched
+    assert files.local(s3_settings, written) == here and here.read_bytes() == b"samples"
+    assert record.stale_reason(s3_settings) is None
+    files.publish(s3_settings, here)  # an unchanged file is not uploaded again
+    boto3.client("s3", endpoint_url=moto_s3.endpoint_url).delete_object(
+        Bucket=moto_s3.bucket, Key=f"{prefix}/media/tiny/v1/audio.npy")
+    here.unlink()
+    assert record.stale_reason(s3_settings) == "output file media/tiny/v1/audio.npy is missing"
+
+
+def test_settings_take_the_endpoints_of_the_process_they_arrive_in(
+        s3_settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
+    import pickle
+
+    for name in ("GESTUREBOT_S3_ENDPOINT_URL", "AWS_ENDPOINT_URL", "MLFLOW_TRACKING_URI",
+                 "GESTUREBOT_MLFLOW_ARTIFACTS"):
+        monkeypatch.delenv(name, raising=False)
+    assert pickle.loads(pickle.dumps(s3_settings)) == s3_settings
+    monkeypatch.setenv("GESTUREBOT_S3_ENDPOINT_URL", "http://minio:9000")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://mlflow:5000")
+    arrived = pickle.loads(pickle.dumps(s3_settings))  # as a Dask worker unpickles it
+    assert (arrived.data_root, arrived.s3_endpoint_url, arrived.mlflow_tracking_uri) == (
+        s3_settings.data_root, "http://minio:9000", "http://mlflow:5000")
+    assert io.storage_options(arrived)["aws_endpoint_url"] == "http://minio:9000"
+
+
+def _toy_partition(settings: Settings) -> io.WriteResult:
+    CALLS.append(Path.cwd().name)
+    return io.write_partition("words", valid_rows("words", 2), settings,
+                              **partition_of(TABLES["words"]))
+
+
+CALLS: list[str] = []
+
+
+def test_cache_records_live_on_the_store_and_hit_from_another_machine(
+        prefect_harness, s3_settings: Settings, moto_s3: S3Server, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import boto3
+    from prefect import flow, task
+
+    from flows.runtime import flow_environment, results_under_data_root
+    from tasks.core.caching import stage_cache
+
+    monkeypatch.setenv("AWS_ENDPOINT_URL", moto_s3.endpoint_url)
+    stage = task(name="toy_words", **stage_cache())(_toy_partition)
+
+    @flow
+    def toy(settings: Settings) -> str:
+        with results_under_data_root(settings):
+            return stage(settings, return_state=True).name
+
+    names = []
+    for machine in ("machine-a", "machine-b"):
+        monkeypatch.chdir((tmp_path / machine).mkdir() or tmp_path / machine)
+        with flow_environment(s3_settings):
+            names.append(toy(s3_settings))
+    assert names == ["Completed", "Cached"] and CALLS == ["machine-a"]
+    prefix = s3_settings.data_root.removeprefix(f"s3://{moto_s3.bucket}/")
+    listed = boto3.client("s3", endpoint_url=moto_s3.endpoint_url).list_objects_v2(
+        Bucket=moto_s3.bucket, Prefix=f"{prefix}/prefect-results/")
+    assert listed.get("KeyCount", 0) >= 1
+    assert not any((tmp_path / m / "data").exists() for m in ("machine-a", "machine-b"))

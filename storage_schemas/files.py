@@ -1,0 +1,127 @@
+"""The data root's files (media, episodes, models, checkpoints, reports) on any storage.
+
+A local data root is the files themselves: every function here is then a no-op. An
+object-store data root (`s3://bucket/prefix`) holds each file at `<data root>/<path>`, `<path>`
+being what the tables store (`layout.relative_to_root`). A process works on a local copy
+under its own working folder (`Settings.local_path`: `./data/mirror-<digest of the root>`,
+one per machine and per worker): a stage `publish`es what it wrote, and a stage that reads a
+file another task wrote `local`izes it first (fetching it when this machine has no copy), so
+no task depends on another task's local disk.
+
+A path handed from one task to another (a video's media file, an episode folder) names the
+sender's copy; `local` re-roots it under this process's copy by the mirror folder's name
+(`mirror-<digest>`, the same on every machine for one data root).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from storage_schemas.core.errors import StorageError
+from storage_schemas.core.settings import Settings
+
+log = logging.getLogger(__name__)
+
+_FILESYSTEMS: dict[tuple[str, str | None], Any] = {}
+_LOCK = threading.Lock()
+
+
+def _filesystem(settings: Settings) -> Any:
+    """The fsspec filesystem of the data root (s3fs for s3://), endpoint from the settings."""
+    protocol = settings.data_root.partition("://")[0]
+    key = (protocol, settings.s3_endpoint_url)
+    with _LOCK:
+        if key not in _FILESYSTEMS:
+            import fsspec
+
+            options: dict[str, Any] = {}
+            if protocol in ("s3", "s3a") and settings.s3_endpoint_url:
+                options["client_kwargs"] = {"endpoint_url": settings.s3_endpoint_url}
+            # skip_instance_cache: our own cache is keyed on the endpoint; fsspec's would also
+            # hand one event loop's client to a forked pose worker.
+            _FILESYSTEMS[key] = fsspec.filesystem(protocol, skip_instance_cache=True,
+                                                  **options)
+        return _FILESYSTEMS[key]
+
+
+def relative(settings: Settings, path: str | Path) -> str | None:
+    """`path` relative to the data root's local copy (any machine's), or None if outside it."""
+    parts = PurePosixPath(Path(path).as_posix()).parts
+    name = settings.mirror_name
+    if name in parts:
+        rest = parts[parts.index(name) + 1:]
+        return PurePosixPath(*rest).as_posix() if rest else ""
+    return None
+
+
+def remote(settings: Settings, path: str | Path) -> str:
+    """The object-store URI of a file under the data root's local copy."""
+    inside = relative(settings, path)
+    if inside is None:
+        raise StorageError(f"{path} is not under the local copy of {settings.data_root} "
+                           f"({settings.local_path()}): write data-root files through "
+                           "storage_schemas.layout")
+    return f"{settings.data_root.rstrip('/')}/{inside}" if inside else settings.data_root
+
+
+def local(settings: Settings, path: str | Path) -> Path:
+    """`path` as a file or folder of this process's copy, fetched when this copy lacks it.
+
+    A local data root, or a path outside the data root: `path` itself."""
+    if settings.is_local:
+        return Path(path)
+    inside = relative(settings, path)
+    if inside is None:
+        return Path(path)
+    here = settings.local_path(inside) if inside else settings.local_path()
+    if not here.exists():
+        fetch(settings, here)
+    return here
+
+
+def fetch(settings: Settings, path: Path) -> None:
+    """Download the object (or every object under the folder) at `path` into the local copy."""
+    fs = _filesystem(settings)
+    source = remote(settings, path)
+    found = fs.find(source.rstrip("/"), withdirs=False, detail=False)
+    prefix = source.partition("://")[2].rstrip("/")
+    if not found:
+        return  # absent on the store too: the caller sees a missing file and says so
+    for key in found:
+        tail = key[len(prefix):].lstrip("/")
+        target = path / tail if tail else path
+        target.parent.mkdir(parents=True, exist_ok=True)
+        temp = target.with_name(f".tmp-{target.name}")
+        fs.get_file(key, str(temp))
+        temp.replace(target)  # atomic: a reader never sees half a file
+
+
+def publish(settings: Settings, *paths: str | Path) -> None:
+    """Upload files or folders of the local copy to the object store (skips equal sizes).
+
+    A local data root: nothing to do. Folders are uploaded file by file; a file whose object
+    already has the same size is left alone (files under the data root are written once under
+    their name, or replaced atomically with other content)."""
+    if settings.is_local:
+        return
+    fs = _filesystem(settings)
+    for path in map(Path, paths):
+        files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+        for file in files:
+            target = remote(settings, file)
+            try:
+                if fs.size(target) == file.stat().st_size:
+                    continue
+            except FileNotFoundError:
+                pass
+            fs.put_file(str(file), target)
+
+
+def exists(settings: Settings, path: str | Path) -> bool:
+    """Whether the data root holds `path` (the object store for a remote root)."""
+    if settings.is_local:
+        return Path(path).exists()
+    return bool(_filesystem(settings).exists(remote(settings, path)))
