@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from prefect import get_run_logger, task
 
-from storage_schemas import layout
+from storage_schemas import files, layout
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from tasks.core.caching import FileOutput, stage_cache
@@ -122,7 +122,8 @@ class DecodedAudio:
 def decode_to_file(show: str, video_id: str, media_path: str, settings: Settings) -> DecodedAudio:
     """Decode a video's audio into the media folder as .npy; a bad input is returned, not raised."""
     try:
-        audio = decode_audio_file(media_path)
+        # files.local: another machine's copy of the video under an object-store root
+        audio = decode_audio_file(str(files.local(settings, media_path)))
     except InputError as exc:
         return DecodedAudio(show, video_id, media_path, None, None, str(exc))
     folder = Path(layout.media_dir(settings, show, video_id))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from prefect import get_run_logger, task
 
-from storage_schemas import get_table, io
+from storage_schemas import files, get_table, io
 from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from tasks.audio.asr import AsrBackend, AsrConfig
@@ -132,7 +132,10 @@ def transcribe(show: str, video_id: str, clips: io.WriteResult, captions_path: s
     from tasks.audio.asr import load_backend
 
     backend = load_backend(asr) if asr is not None and captions_path is None else None
-    audio = Audio(np.load(audio_path, mmap_mode="r")) if backend and audio_path else None
+    # files.local: the copies on this machine of what other tasks wrote (object-store roots)
+    captions_path = str(files.local(settings, captions_path)) if captions_path else None
+    audio = (Audio(np.load(files.local(settings, audio_path), mmap_mode="r"))
+             if backend and audio_path else None)
     result = transcribe_video(show, video_id, settings, captions_path, captions_format,
                               backend, audio)
     get_run_logger().info("%s/%s: %d words from %s in %d of %d clips", show, video_id,

@@ -45,7 +45,7 @@ import numpy as np
 import polars as pl
 from prefect import get_run_logger, task
 
-from storage_schemas import io, layout
+from storage_schemas import files, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import WORD_DIM
@@ -137,7 +137,8 @@ class WordModel:
 
     def stale_reason(self, settings: Settings) -> str | None:
         """Why this model is no longer under the data root (the cache record's output)."""
-        folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, self.model_id))
+        folder = files.local(settings, layout.models_dir(settings, layout.WORD_VECTORS_DIR,
+                                                      self.model_id))
         if not (folder / META_FILE).is_file() or not (folder / VECTORS_FILE).is_file():
             return f"word model {self.model_id} is missing from {layout.WORD_VECTORS_DIR}/"
         return None
@@ -336,7 +337,8 @@ def train_word_vectors(
     pretrained_sha = file_sha256(config.pretrained_path) if config.pretrained_path and \
         Path(config.pretrained_path).is_file() else None
     model_id = model_id_for(corpus, config, pretrained_sha)
-    folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, model_id))
+    # files.local / publish: an object-store root keeps the model on the store for every worker
+    folder = files.local(settings, layout.models_dir(settings, layout.WORD_VECTORS_DIR, model_id))
     if (folder / META_FILE).is_file():
         log.info("word model %s already saved at %s: reusing it", model_id, folder)
         return read_word_model(folder)
@@ -352,6 +354,7 @@ def train_word_vectors(
         "created_at": dt.datetime.now(dt.UTC).isoformat(),
     }
     save_word_model(folder, model, lookup, meta)
+    files.publish(settings, folder)
     log.info("trained word model %s on %d sentences (%d words) from %d training videos",
              model_id, len(sentences), len(model.wv), len(train_videos))
     return read_word_model(folder)
@@ -360,7 +363,8 @@ def train_word_vectors(
 def located(word_model: WordModel, settings: Settings) -> WordModel:
     """The same model as saved under `settings`' data root (a cached WordModel may name the
     folder of a data root that was copied or moved here since)."""
-    folder = Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, word_model.model_id))
+    folder = files.local(settings, layout.models_dir(settings, layout.WORD_VECTORS_DIR,
+                                                     word_model.model_id))
     return read_word_model(folder) if (folder / META_FILE).is_file() else word_model
 
 

@@ -34,7 +34,7 @@ import numpy as np
 import polars as pl
 from prefect import task
 
-from storage_schemas import io, layout, views
+from storage_schemas import files, io, layout, views
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS, SKELETON
 from storage_schemas.core.vocab import GUEST, HOST, OTHER
@@ -72,7 +72,7 @@ class ReportResult:
     def stale_reason(self, settings: Settings) -> str | None:
         """The cache contract (tasks/core/caching.py): a deleted report is written again."""
         index = report_dir(settings, self.show) / "index.html"
-        return None if index.is_file() else f"dataset report {index} is missing"
+        return None if files.exists(settings, index) else f"dataset report {index} is missing"
 
 
 def report_dir(settings: Settings, show: str) -> Path:
@@ -331,6 +331,7 @@ def write_dataset_report(show: str, settings: Settings,
     temp.replace(index)
     if avatar is None:
         (out / "avatar.webm").unlink(missing_ok=True)
+    files.publish(settings, out)  # an object-store root: the report lives on the store
     log.info("dataset report for %s: %s (%d videos, %d images)", show, index, videos.height,
              images)
     return ReportResult(show, str(index), videos.height, images, avatar is not None)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from storage_schemas import layout
+from storage_schemas import files, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from tasks.core.caching import file_sha256
@@ -367,12 +367,15 @@ def download_video(show: str, source: Source, settings: Settings, config: Downlo
     if source.video_id is None:
         raise DownloadError(f"{source.location}: a {source.kind} expands to videos first "
                             "(tasks.sources.listing.expand_source)")
-    out_dir = Path(layout.media_dir(settings, show, source.video_id))
+    # An object-store root: this machine's copy of the folder (fetched when another machine
+    # downloaded it), and what is downloaded here goes to the store (storage_schemas.files).
+    out_dir = files.local(settings, layout.media_dir(settings, show, source.video_id))
     record = existing_download(out_dir, config)
     if record is None:
         _remove_stale(out_dir)
         log.info("downloading %s -> %s", source.location, out_dir)
         record = fetch(source.location, out_dir, config, label=source.video_id)
+        files.publish(settings, out_dir)
     else:
         log.info("already downloaded: %s", source.video_id)
     try:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from prefect import get_run_logger, task
 
-from storage_schemas import get_table, io
+from storage_schemas import files, get_table, io
 from storage_schemas.core import ids
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import GUEST, HOST, HOST_NOT_FOUND, OTHER, ROLES, SPEAKERS
@@ -138,9 +138,10 @@ def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path:
 
     Returns what was written to `clips`; a video-level verdict is logged as a warning.
     """
-    samples = np.load(audio_path, mmap_mode="r")
-    video = segment_video(show, video_id, samples,
-                          load_enrollment(enrollment_path, enrollment_span), shared_models(),
+    # files.local: the copies on this machine of what other tasks wrote (object-store roots)
+    samples = np.load(files.local(settings, audio_path), mmap_mode="r")
+    enrollment = load_enrollment(str(files.local(settings, enrollment_path)), enrollment_span)
+    video = segment_video(show, video_id, samples, enrollment, shared_models(),
                           config)
     result = write_clips(show, video_id, video.clips, settings)
     write_segmentation(show, video_id, video.segmentation, settings)

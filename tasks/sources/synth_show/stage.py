@@ -14,6 +14,7 @@ from pathlib import Path
 from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
+from storage_schemas import files
 from storage_schemas.core.settings import Settings
 from storage_schemas.layout import synth_dir
 from tasks.core.caching import stage_cache
@@ -33,8 +34,13 @@ def show_folder(config: SynthShowConfig, settings: Settings) -> Path:
       retries=1, retry_delay_seconds=[5], cache_policy=NO_CACHE, task_run_name=stage_run_name)
 def generate_synth_show(config: SynthShowConfig, settings: Settings, workers: int = 2
                         ) -> list[EpisodeFiles]:
-    """Render (or find cached) every episode of the show under <data root>/synth/<show>/."""
-    episodes = generate_show(config, show_folder(config, settings), workers=workers)
+    """Render (or find cached) every episode of the show under <data root>/synth/<show>/.
+
+    An object-store root: the episodes on the store are fetched first (so they stay cached
+    whichever machine runs this), and what was rendered is published."""
+    folder = files.local(settings, show_folder(config, settings))
+    episodes = generate_show(config, folder, workers=workers)
+    files.publish(settings, folder)
     get_run_logger().info("synth show %s: %d episodes in %s", config.show, len(episodes),
                           show_folder(config, settings))
     return episodes
