@@ -180,3 +180,46 @@ max_clip_s = 20.0
 synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }}
 """)
     return path
+
+
+def start_dask_nodes(work: Path, nodes: int, env: dict[str, str],
+                     startup_s: float = 180.0) -> tuple[str, list[subprocess.Popen]]:
+    """A Dask scheduler and `nodes` single-threaded `dask worker` processes on 127.0.0.1, each
+    with its own working directory and HOME under `work` (as separate machines would be).
+
+    Returns the scheduler address and the processes (stop them with `stop`)."""
+    import json
+
+    scheduler_file = work / "scheduler.json"
+    env = {**env, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}  # stages run process pools
+    processes = [subprocess.Popen(
+        [str(Path(sys.executable).parent / "dask"), "scheduler", "--host", "127.0.0.1",
+         "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+        cwd=work, env=env, stdout=(work / "scheduler.log").open("wb"),
+        stderr=subprocess.STDOUT, start_new_session=True)]
+    try:
+        for i in range(nodes):
+            node = work / f"node-{i}"
+            (node / "home").mkdir(parents=True)
+            processes.append(subprocess.Popen(
+                [str(Path(sys.executable).parent / "dask"), "worker", "--scheduler-file",
+                 str(scheduler_file), "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                 "--host", "127.0.0.1", "--local-directory", str(node / "dask")],
+                cwd=node, env={**env, "HOME": str(node / "home")},
+                stdout=(work / f"node-{i}.log").open("wb"), stderr=subprocess.STDOUT,
+                start_new_session=True))
+        from distributed import Client
+
+        deadline = time.monotonic() + startup_s
+        while not scheduler_file.exists():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"dask scheduler did not start: {work / 'scheduler.log'}")
+            time.sleep(0.5)
+        address = json.loads(scheduler_file.read_text())["address"]
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(nodes, timeout=startup_s)
+    except BaseException:
+        for process in processes:
+            stop(process)
+        raise
+    return address, processes
