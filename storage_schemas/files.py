@@ -16,6 +16,7 @@ sender's copy; `local` re-roots it under this process's copy by the mirror folde
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -96,27 +97,43 @@ def fetch(settings: Settings, path: Path) -> None:
         target.parent.mkdir(parents=True, exist_ok=True)
         temp = target.with_name(f".tmp-{target.name}")
         fs.get_file(key, str(temp))
+        # The copy carries the object's time: `publish` then knows it is not newer.
+        stamp = _modified(fs.info(key))
+        if stamp is not None:
+            os.utime(temp, (stamp, stamp))
         temp.replace(target)  # atomic: a reader never sees half a file
 
 
-def publish(settings: Settings, *paths: str | Path) -> None:
-    """Upload files or folders of the local copy to the object store (skips equal sizes).
+def _modified(info: dict[str, Any]) -> float | None:
+    stamp = info.get("LastModified") or info.get("mtime")
+    return stamp.timestamp() if hasattr(stamp, "timestamp") else None
 
-    A local data root: nothing to do. Folders are uploaded file by file; a file whose object
-    already has the same size is left alone (files under the data root are written once under
-    their name, or replaced atomically with other content)."""
+
+def publish(settings: Settings, *paths: str | Path) -> None:
+    """Upload files or folders of the local copy to the object store.
+
+    A local data root: nothing to do. Folders are uploaded file by file. As `aws s3 sync`
+    does, a file is left alone when its object has the same size and is not older than the
+    file (a fetched copy carries its object's time), so publishing a folder again uploads only
+    what was written since."""
     if settings.is_local:
         return
     fs = _filesystem(settings)
     for path in map(Path, paths):
         files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
         for file in files:
+            if file.name.startswith(".tmp-"):
+                continue  # another writer's file in progress
             target = remote(settings, file)
+            stat = file.stat()
             try:
-                if fs.size(target) == file.stat().st_size:
-                    continue
+                info = fs.info(target)
             except FileNotFoundError:
-                pass
+                info = None
+            if info is not None and info.get("size") == stat.st_size:
+                stamp = _modified(info)
+                if stamp is not None and stat.st_mtime <= stamp + 1.0:
+                    continue
             fs.put_file(str(file), target)
 
 

@@ -21,13 +21,12 @@ import json
 import logging
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import mlflow
 import torch
 
 from models.fgd import AutoencoderConfig, MotionAutoencoder, reconstruction_loss, windows_as_frames
-from storage_schemas import layout
+from storage_schemas import files, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import FRAME_DIM, FRAMES_PER_STEP, MAX_STEPS
@@ -124,7 +123,7 @@ def fit_autoencoder(train_set: SampleSet, val_set: SampleSet | None,
 
 def load_autoencoder(settings: Settings, key: str) -> MotionAutoencoder:
     """The cached autoencoder with this key (as recorded on registered model versions)."""
-    folder = Path(layout.models_dir(settings, layout.FGD_DIR, key))
+    folder = files.local(settings, layout.models_dir(settings, layout.FGD_DIR, key))
     record_path = folder / RECORD_FILE
     if not record_path.exists():
         raise InputError(f"FGD autoencoder {key} is not in {folder}: evaluate the model again "
@@ -140,7 +139,7 @@ def load_or_fit_autoencoder(settings: Settings, show: str, train_set: SampleSet,
                             config: FgdConfig = FgdConfig()) -> FgdAutoencoder:
     """The cached autoencoder of this training split, or a fresh fit (cached and logged)."""
     key = autoencoder_key(train_set, config)
-    folder = Path(layout.models_dir(settings, layout.FGD_DIR, key))
+    folder = files.local(settings, layout.models_dir(settings, layout.FGD_DIR, key))
     weights, record_path = folder / WEIGHTS_FILE, folder / RECORD_FILE
     model = MotionAutoencoder(config.autoencoder())
     if weights.exists() and record_path.exists():
@@ -169,6 +168,7 @@ def load_or_fit_autoencoder(settings: Settings, show: str, train_set: SampleSet,
     temp = folder / f"{layout.TEMP_PREFIX}{RECORD_FILE}"
     temp.write_text(json.dumps(record, indent=1))
     os.replace(temp, record_path)
+    files.publish(settings, folder)  # an object-store root: the encoder is on the store
     log.info("FGD autoencoder %s: train MSE %.5f, val MSE %.5f (run %s)", key,
              last["train_loss"], val_loss, run.info.run_id)
     return FgdAutoencoder(model, key, str(weights), last["train_loss"], val_loss,

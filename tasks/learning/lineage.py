@@ -22,7 +22,7 @@ from pathlib import Path
 
 import polars as pl
 
-from storage_schemas import io, layout
+from storage_schemas import files, io, layout
 from storage_schemas.core.errors import InputError, StorageError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.vocab import GLOBAL
@@ -82,7 +82,9 @@ def capture(settings: Settings, show: str, kind: str, method: str,
 
 
 def word_model_folder(settings: Settings, word_model_id: str) -> Path:
-    return Path(layout.models_dir(settings, layout.WORD_VECTORS_DIR, word_model_id))
+    # fetched from an object-store root when this machine has no copy (storage_schemas.files)
+    return files.local(settings, layout.models_dir(settings, layout.WORD_VECTORS_DIR,
+                                                   word_model_id))
 
 
 def require_available(settings: Settings, lineage: Lineage, where: str,

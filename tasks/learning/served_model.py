@@ -48,7 +48,7 @@ import torch
 from torch import nn
 
 from models.seq2seq import ListeningModel, Seq2SeqConfig, SpeakingModel, build_model
-from storage_schemas import io, layout
+from storage_schemas import files, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import (
@@ -516,7 +516,9 @@ def generator_for(settings: Settings, network: nn.Module, show: str, kind: str, 
                   dataset_fingerprint: str = "") -> MotionGenerator:
     """A trained network with the vocabulary and statistics of the data it was trained on."""
     word_model_id = word_model_of(settings, show, kind, method)
-    folder = layout.models_dir(settings, layout.WORD_VECTORS_DIR, word_model_id)
+    # files.local: fetched from an object-store root when this machine has no copy
+    folder = files.local(settings, layout.models_dir(settings, layout.WORD_VECTORS_DIR,
+                                                     word_model_id))
     vocabulary = Vocabulary.from_lookup(load_word_lookup(read_word_model(folder)))
     stats = global_stats(settings, show) if method == GLOBAL else None
     card = ModelCard(kind=kind, method=method, show=show, network=network.config, stats=stats,

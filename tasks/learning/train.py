@@ -46,7 +46,7 @@ from torch import Tensor, nn
 from models.losses import seq2seq_loss
 from models.metrics import score
 from models.seq2seq import build_model
-from storage_schemas import io, layout
+from storage_schemas import files, io, layout
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from tasks.core import mlflow_store
@@ -295,8 +295,10 @@ def train(
     fingerprint = io.fingerprint("samples", settings, version=samples_version, method=method,
                                  kind=kind, show=show)
     key = run_key(show, kind, method, learning_target, config, fingerprint)
-    folder = Path(layout.checkpoints_dir(settings, f"{show}-{kind}-{method}-{learning_target}"
-                                                   f"-{key}"))
+    # files.local / publish: on an object-store root the checkpoint lives on the store, so a
+    # retry on another worker resumes it
+    folder = files.local(settings, layout.checkpoints_dir(
+        settings, f"{show}-{kind}-{method}-{learning_target}-{key}"))
     checkpoint = folder / CHECKPOINT_FILE
     # A checkpoint with this run key is resumed (a crash, a retry, or a cache miss after the
     # registered version went away: a finished run then only logs and registers again).
@@ -336,6 +338,7 @@ def train(
             mlflow.log_param("train_samples_fitted", len(train_set))
         fitted = fit(model, train_set, splits["val"], config, checkpoint,
                      on_epoch=log_epoch, meta=meta)
+        files.publish(settings, folder)
         model.load_state_dict(fitted.best_state)
         best = fitted.history[fitted.best_epoch - 1]
         metrics = {"best_epoch": float(fitted.best_epoch), "epochs": float(len(fitted.history)),
