@@ -35,6 +35,8 @@ x-gesturebot-env: &gesturebot-env
   PREFECT_API_URL: http://prefect-server:4200/api
   GESTUREBOT_DATA: s3://gesturebot/data
   GESTUREBOT_S3_ENDPOINT_URL: http://minio:9000
+  # the same endpoint under the AWS tools' name: Prefect's result storage (s3fs) reads it
+  AWS_ENDPOINT_URL: http://minio:9000
   MLFLOW_TRACKING_URI: http://mlflow:5000
   MLFLOW_S3_ENDPOINT_URL: http://minio:9000
   GESTUREBOT_DASK_ADDRESS: tcp://dask-scheduler:8786
@@ -47,10 +49,8 @@ x-gesturebot: &gesturebot
     context: ..
     dockerfile: Dockerfile
   environment: *gesturebot-env
-  # Media, rendered episodes, models and checkpoints still use a local folder beside the S3
-  # tables (Settings.local_path): one volume shared by every container on this host.
-  volumes:
-    - work:/opt/gesturebot/data
+  # No shared volume: every file of the data root lives on MinIO; each container works on
+  # its own copy (storage_schemas/files.py), as containers on separate machines would.
   restart: unless-stopped
 
 # A health check that GETs a URL with the image's Python (no curl in slim images).
@@ -167,4 +167,3 @@ services:
 volumes:
   postgres:
   minio:
-  work:

@@ -47,11 +47,14 @@ def test_the_worker_runs_deployments_on_the_cluster_with_service_endpoints() -> 
     assert "worker start" in _command(worker) and "--pool gesturebot" in _command(worker)
     env = worker["environment"]
     assert env["GESTUREBOT_TASK_RUNNER"] == "dask"
-    for key in ("PREFECT_API_URL", "GESTUREBOT_S3_ENDPOINT_URL", "MLFLOW_TRACKING_URI",
-                "GESTUREBOT_DASK_ADDRESS"):
+    for key in ("PREFECT_API_URL", "GESTUREBOT_S3_ENDPOINT_URL", "AWS_ENDPOINT_URL",
+                "MLFLOW_TRACKING_URI", "GESTUREBOT_DASK_ADDRESS"):
         assert "127.0.0.1" not in env[key] and "localhost" not in env[key], key
     assert env["GESTUREBOT_DATA"].startswith("s3://")
     assert SERVICES["dask-worker"]["environment"]["DASK_DISTRIBUTED__WORKER__DAEMON"] == "False"
+    # no local path shared between the gesturebot containers: the data root is on MinIO
+    for name in ("prefect-worker", "dask-worker"):
+        assert not SERVICES[name].get("volumes"), name
     for service in SERVICES.values():  # published ports on loopback only
         for port in service.get("ports", []):
             assert port.startswith("127.0.0.1:"), port
