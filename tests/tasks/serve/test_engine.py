@@ -10,7 +10,7 @@ import pytest
 from tasks.gesture.packing import pack_steps
 from tasks.learning.served_model import StepRequest, keypoints_to_features
 from tasks.serve.engine import StepEngine
-from tasks.serve.session import SPEAKING, Session
+from tasks.serve.session import LISTENING, SPEAKING, Session
 from tests.models.factories import VOCAB
 from tests.tasks.learning.test_served_model import _generator, _person
 from tests.tasks.serve.test_session import session, word
@@ -120,6 +120,36 @@ def test_a_session_that_fell_behind_skips_the_steps_whose_playback_is_over():
     assert session().plan(3.0) and session().plan(3.0)[0].index == 0  # default: every step
 
 
+def test_a_skipped_step_keeps_its_robot_word_in_the_turn():
+    """Falling behind skips motion, not words: the step after a skipped one still sees the
+    whole turn so far, and blends from the last pose played."""
+    s = session()
+    for text, start in (("so", 0.5), ("big", 0.9), ("show", 1.3)):  # steps 1, 2, 3
+        s.accept(word("robot", text, start), 0.0)
+    assert [(p.index, p.words) for p in s.plan(0.0, skip_late=True)] == [(0, ()), (1, ("so",))]
+    later = s.plan(1.25, skip_late=True)  # step 2 ("big") played at 0.8-1.2 s: skipped
+    assert s.skipped == 1
+    assert [(p.index, p.mode, p.words) for p in later] == [
+        (3, SPEAKING, ("so", "big", "show")), (4, LISTENING, ())]
+    assert later[0].restart and later[0].request.n_steps == 3  # blended; step 3 of the window
+
+
+def test_a_skipped_step_without_a_word_does_not_end_the_turn():
+    s = session()
+    s.accept(word("robot", "so", 0.5), 0.0)  # step 1
+    s.accept(word("robot", "big", 1.25), 0.0)  # step 3: step 2 has no word of the robot
+    assert s.plan(0.0, skip_late=True)[-1].words == ("so",)
+    plans = s.plan(1.25, skip_late=True)  # step 2 skipped
+    assert [(p.index, p.words) for p in plans][0] == (3, ("so", "big"))  # not ("big",)
+    assert plans[0].request.n_steps == 2 and plans[0].restart  # blended after the gap
+    s = session()  # a step that was made without a word does end the turn
+    s.accept(word("robot", "so", 0.5), 0.0)
+    s.plan(0.0, skip_late=True)
+    s.plan(0.45, skip_late=True)  # step 2: listening
+    s.accept(word("robot", "big", 1.25), 0.5)
+    assert s.plan(0.85, skip_late=True)[0].words == ("big",)
+
+
 def test_a_robot_turn_that_starts_is_made_at_once_without_the_others_batch():
     async def run() -> tuple[list, list, list, list]:
         engine = StepEngine(tick_s=30.0)  # no timer tick during the test
@@ -148,3 +178,35 @@ def test_a_robot_turn_that_starts_is_made_at_once_without_the_others_batch():
     assert [(s.index, s.mode, s.words) for s in urgent_a] == [(3, SPEAKING, ("hello",))]
     assert urgent_b == []  # the other session waited for the full tick
     assert [s.index for s in got_b] == [0, 1, 2, 3, 4]
+
+
+def test_a_robot_turn_that_starts_goes_first_when_a_batch_is_full():
+    """At the batch cap, the session whose turn starts is in the first batch, whatever its
+    place in the rotation; the others follow in the next ticks, none lost."""
+    async def run() -> list[tuple[str, int, int]]:
+        engine = StepEngine(tick_s=30.0, max_batch_steps=2)  # one session per batch
+        order: list[tuple[str, int, int]] = []
+        batches = iter(range(100))
+        sessions = {name: session() for name in "abc"}
+        sessions["c"].accept(word("robot", "hello", 0.1), 0.0)
+        assert sessions["c"].urgent
+
+        def emit(name: str):
+            def take(steps: list) -> None:
+                batch = next(batches)
+                order.extend((name, batch, s.index) for s in steps)
+            return take
+
+        for name, s in sessions.items():
+            engine.add(s, lambda: 0.0, emit(name), lambda exc: pytest.fail(str(exc)))
+        for _ in range(3):
+            await engine.settle()
+        engine.close()
+        return order
+
+    order = asyncio.run(run())
+    assert order[0][0] == "c" and order[0][2] == 0  # the robot turn first
+    assert sorted({name for name, _, _ in order}) == ["a", "b", "c"]
+    for name in "abc":  # steps 0-2 (one of lead, planned a step ahead), one batch each
+        assert [i for n, _, i in order if n == name] == [0, 1, 2]
+        assert len({b for n, b, _ in order if n == name}) == 1
