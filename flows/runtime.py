@@ -190,8 +190,10 @@ def results_under_data_root(settings: Settings) -> Iterator[None]:
     # An object-store root: fsspec's filesystem for it (s3fs), the endpoint read where the
     # results are read or written (AWS_ENDPOINT_URL of that process: resolve_settings sets it
     # here, a worker's environment names its own), so every worker finds every record.
+    # skip_instance_cache: fsspec would otherwise hand back an s3fs made earlier in this
+    # process, with the endpoint of that moment.
     storage = (LocalFileSystem(basepath=target) if settings.is_local
-               else RemoteFileSystem(basepath=target))
+               else RemoteFileSystem(basepath=target, settings={"skip_instance_cache": True}))
     moved = store.model_copy(update={"result_storage": storage, "metadata_storage": None})
     with context.model_copy(update={"result_store": moved}):
         yield
