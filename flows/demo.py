@@ -20,6 +20,7 @@ GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import sys
 import time
@@ -213,11 +214,15 @@ def print_events(name: str, metrics: dict[str, float]) -> None:
     if "test_event_recall" not in metrics:
         return
 
+    def number(key: str, unit: str = "") -> str:
+        # undefined (NaN or not logged): no detections give no precision, no matches no timing
+        value = metrics.get(key, float("nan"))
+        return "-" if math.isnan(value) else f"{value:.3f}{unit}"
+
     def cell(suffix: str) -> str:
-        recall = metrics.get(f"test_event_recall{suffix}", float("nan"))
-        precision = metrics.get(f"test_event_precision{suffix}", float("nan"))
-        timing = metrics.get(f"test_event_timing_s{suffix}", float("nan"))
-        return f"{recall:.3f} / {precision:.3f} / {timing:.3f} s"
+        return (f"{number(f'test_event_recall{suffix}')} / "
+                f"{number(f'test_event_precision{suffix}')} / "
+                f"{number(f'test_event_timing_s{suffix}', ' s')}")
 
     others = "; ".join(f"{label} {cell('_' + key)}" for key, label in
                        {**DISTRIBUTION_BASELINES, TRUTH: PREDICTOR_LABELS[TRUTH]}.items()

@@ -116,7 +116,7 @@ def test_demo_prints_gesture_event_recall_beside_the_baselines_and_the_truth(
     text = recorded.export_text()
     assert "gesture events (recall / precision / timing, within 0.4 s): 0.500 / 0.750 / 0.100 s" \
         in text
-    assert "mean pose 0.000 / nan / nan s" in text
+    assert "mean pose 0.000 / - / -;" in text  # no detections: no precision, no timing
     assert "ground truth 0.900 / 0.950 / 0.020 s" in text
     assert "RESULT speaking_test_event_recall=0.5000" in text
     assert "RESULT speaking_test_event_recall_ground_truth=0.9000" in text
