@@ -110,8 +110,9 @@ def resolve_settings(data_root: str | None = None) -> Settings:
     settings = Settings.from_env(data_root=data_root)
     if settings.s3_endpoint_url and not settings.is_local:
         # Prefect's result storage on the object store (s3fs) reads the endpoint from the AWS
-        # tools' variable: the same endpoint for this process's results and tables.
-        os.environ.setdefault("AWS_ENDPOINT_URL", settings.s3_endpoint_url)
+        # tools' variable: the same endpoint for this process's results and tables (the
+        # settings' endpoint, GESTUREBOT_S3_ENDPOINT_URL winning over AWS_ENDPOINT_URL).
+        os.environ["AWS_ENDPOINT_URL"] = settings.s3_endpoint_url
     return settings
 
 
