@@ -278,10 +278,12 @@ def interruptible() -> Iterator[None]:
             terminal = os.dup(2)
             with open(os.devnull, "w") as devnull:
                 os.dup2(devnull.fileno(), 2)
-            finish()
-            os.write(terminal, b"error: interrupted: stopped without waiting for running tasks;"
-                     b" completed work is cached, rerun the command to go on\n")
-            os._exit(INTERRUPTED_EXIT)
+            try:
+                finish()
+            finally:  # whatever stopping met, the process ends now, with its one line
+                os.write(terminal, b"error: interrupted: stopped without waiting for running"
+                         b" tasks; completed work is cached, rerun the command to go on\n")
+                os._exit(INTERRUPTED_EXIT)
 
         def on_signal(signum: int, frame: object) -> None:
             if state["signal"] is None:
