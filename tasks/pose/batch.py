@@ -32,6 +32,7 @@ from tasks.pose.estimator import (
     EstimatorConfig,
     MediaPipePoseEstimator,
     PoseEstimator,
+    add_missing,
 )
 from tasks.pose.layout import (
     FULL,
@@ -63,6 +64,8 @@ class RangeJob:
     shots: ShotConfig = ShotConfig()
     layout: LayoutConfig = LayoutConfig()
     crowd: CrowdConfig = CrowdConfig()
+    # also estimate every frame flipped left-right (the plausibility check's second opinion)
+    mirror: bool = False
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,13 @@ class RangeResult:
     # The people counted in the range's counted frames (tasks/pose/crowd.py): (frame, (P,)
     # torso sizes in frame widths), whatever the layout
     crowd: tuple[tuple[int, np.ndarray], ...] = ()
+    # With RangeJob.mirror: per frame, the people found in the frame flipped left-right, mapped
+    # back to the frame (Detections.mirrored), from the full frame whatever the layout
+    mirrored: list[Detections] = field(default_factory=list)
+    # EstimatorConfig.redetect: frames re-detected, and of those, frames where someone lost
+    # by the tracking landmarker was added
+    redetect_tried: int = 0
+    redetected: int = 0
 
     @classmethod
     def unreadable(cls, job: RangeJob, error: VideoDecodeError) -> RangeResult:
@@ -287,20 +297,26 @@ def estimate_range(job: RangeJob) -> RangeResult:
     lead_in = 1 if detect_cuts and job.frames.first > 0 else 0
     cuts = CutDetector(job.shots) if detect_cuts else None
     counted: list[tuple[int, np.ndarray]] = []
+    mirrored: list[Detections] = []
     decoded = sample_frames(job.media_path, FrameRange(job.frames.first - lead_in,
                                                        job.frames.stop),
                             max_width=job.estimator.inference_width)
     # MediaPipe/LiteRT write ~45 informational lines per landmarker to fd 2 (native_log.py).
     with filtered_native_stderr(), \
             MediaPipePoseEstimator(job.estimator, job.model_path) as estimator, \
-            _counter(job) as counter:
+            _counter(job) as counter, _mirror(job) as mirror, \
+            _redetector(job) as redetector:
+        redetect = Redetection(redetector, job.estimator)
         for frame, rgb in prefetch(decoded):
             if cuts is not None:
                 cuts.add(frame, colour_thumbnail(rgb))
             if frame < job.frames.first:
                 continue
             indices.append(frame)
-            detections.append(estimator.estimate(rgb, timestamp_ms(frame)))
+            detections.append(redetect(frame, rgb, estimator.estimate(rgb, timestamp_ms(frame))))
+            if mirror is not None:
+                mirrored.append(mirror.estimate(np.ascontiguousarray(rgb[:, ::-1]),
+                                                timestamp_ms(frame)).mirrored())
             thumbnails.append(thumbnail(rgb))
             if counter is not None and job.crowd.counted(frame):
                 counted.append((frame, _torso_sizes(counter.estimate(rgb, timestamp_ms(frame)),
@@ -333,7 +349,46 @@ def estimate_range(job: RangeJob) -> RangeResult:
                         detections[position[frame]] = people
     return RangeResult(job, frames, detections, stacked, time.process_time() - cpu_start,
                        os.getpid(), cuts=found, split=tuple(split), insets=tuple(insets),
-                       crowd=tuple(counted))
+                       crowd=tuple(counted), mirrored=mirrored,
+                       redetect_tried=redetect.tried, redetected=redetect.redetected)
+
+
+class Redetection:
+    """Adds the people a tracking landmarker lost, found again by an IMAGE-mode landmarker
+    (EstimatorConfig.redetect); `redetected` counts the frames where it added someone."""
+
+    def __init__(self, landmarker: PoseEstimator | None, config: EstimatorConfig) -> None:
+        self.landmarker, self.config = landmarker, config
+        self.paused_until = -1
+        self.tried = self.redetected = 0
+
+    def __call__(self, frame: int, rgb: np.ndarray, tracked: Detections) -> Detections:
+        if self.landmarker is None or tracked.count >= self.config.num_poses \
+                or frame < self.paused_until:
+            return tracked
+        self.tried += 1
+        found = add_missing(tracked, self.landmarker.estimate(rgb, timestamp_ms(frame)),
+                            rgb.shape[0] / rgb.shape[1], self.config.duplicate_distance,
+                            self.config.num_poses)
+        if found.count > tracked.count:
+            self.redetected += 1
+        else:
+            self.paused_until = frame + 1 + self.config.redetect_pause
+        return found
+
+
+def _redetector(job: RangeJob) -> contextlib.AbstractContextManager[PoseEstimator | None]:
+    """The IMAGE-mode landmarker that finds lost people again, or nothing."""
+    if not job.estimator.redetect:
+        return contextlib.nullcontext()
+    return MediaPipePoseEstimator(job.estimator, job.model_path, video=False)
+
+
+def _mirror(job: RangeJob) -> contextlib.AbstractContextManager[PoseEstimator | None]:
+    """The landmarker of the mirrored frames (VIDEO mode, tracking of its own), or nothing."""
+    if not job.mirror:
+        return contextlib.nullcontext()
+    return MediaPipePoseEstimator(job.estimator, job.model_path)
 
 
 def _counter(job: RangeJob) -> contextlib.AbstractContextManager[PoseEstimator | None]:

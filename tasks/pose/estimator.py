@@ -15,7 +15,7 @@ from typing import Protocol, Self
 import numpy as np
 
 from storage_schemas.core.errors import ConfigError, GesturebotError, InputError
-from tasks.gesture.keypoints import N_LANDMARKS, landmark_index
+from tasks.gesture.keypoints import MEDIAPIPE_LANDMARKS, N_LANDMARKS, landmark_index
 
 # Landmarks that locate a person's body for de-duplication (head and torso, never the hands:
 # two real people can hold their hands close, one person found twice has the same torso).
@@ -25,6 +25,18 @@ _BODY_LANDMARKS = tuple(
 )
 _SHOULDERS = (landmark_index("left_shoulder"), landmark_index("right_shoulder"))
 _HIPS = (landmark_index("left_hip"), landmark_index("right_hip"))
+
+
+def _mirror_name(name: str) -> str:
+    for a, b in (("left", "right"), ("right", "left")):
+        if a in name:
+            return name.replace(a, b)
+    return name
+
+
+# Landmark i of a person in a left-right mirrored picture is landmark MIRROR[i] of the real
+# person (a mirrored left wrist is the right wrist).
+MIRROR = tuple(landmark_index(_mirror_name(n)) for n in MEDIAPIPE_LANDMARKS)
 
 
 @dataclass(frozen=True)
@@ -47,8 +59,20 @@ class EstimatorConfig:
     # so 640 px keeps talk-show people sharp and halves the decode and copy cost of 720p).
     # None infers at the source resolution. Outputs are normalised, so this changes no units.
     inference_width: int | None = 640
+    # Re-detect a lost person: where the tracking landmarker (VIDEO mode) returns fewer than
+    # num_poses people, the frame also goes through a landmarker in IMAGE mode (the person
+    # detector on every frame) and the people it finds besides the tracked ones are added.
+    # VIDEO mode runs its detector again only once it has lost everyone: on a Synth Show
+    # episode it tracked both people in 0-25% of two clips' frames, IMAGE mode found both in
+    # 92-95% (docs/design.md).
+    redetect: bool = True
+    # After a re-detection that finds no one more, this many frames are not re-detected (a
+    # one-person shot pays for a re-detection in 1 of every pause + 1 frames).
+    redetect_pause: int = 5
 
     def __post_init__(self) -> None:
+        if self.redetect_pause < 0:
+            raise ConfigError(f"redetect_pause must be >= 0, got {self.redetect_pause}")
         if self.num_poses < 1:
             raise ConfigError(f"num_poses must be >= 1, got {self.num_poses}")
         for name in ("min_detection_confidence", "min_presence_confidence",
@@ -109,6 +133,16 @@ class Detections:
         return Detections(landmarks, self.world, self.visibility,
                           np.full(self.count, code, np.int8))
 
+    def mirrored(self) -> Detections:
+        """The people found in a left-right mirrored frame, as people of the frame itself: x to
+        1 - x (2D) and to -x (world, whose x points to the image's right), left and right
+        landmarks swapped. Its own inverse."""
+        landmarks = self.landmarks[:, MIRROR].copy()
+        landmarks[..., 0] = 1.0 - landmarks[..., 0]
+        world = self.world[:, MIRROR].copy()
+        world[..., 0] = -world[..., 0]
+        return Detections(landmarks, world, self.visibility[:, MIRROR].copy(), self.panel)
+
     @classmethod
     def joined(cls, parts: list[Detections]) -> Detections:
         """The people of several panels of one frame, as one frame's detections."""
@@ -160,6 +194,28 @@ def remove_duplicates(found: Detections, aspect: float, max_distance: float) -> 
         if not duplicate:
             kept.append(int(i))
     return found.take(sorted(kept))
+
+
+def add_missing(tracked: Detections, found: Detections, aspect: float, max_distance: float,
+                limit: int) -> Detections:
+    """`tracked` plus the people of `found` that are none of them (the same test as
+    remove_duplicates), up to `limit` people: a re-detection adds the lost, it never replaces
+    a tracked person (whose landmarks the tracker smooths over time)."""
+    if found.count == 0 or tracked.count >= limit:
+        return tracked
+    both = Detections.joined([tracked, found])
+    scale = np.array([1.0, aspect], np.float32)
+    body = both.landmarks[:, _BODY_LANDMARKS] * scale
+    torso = np.linalg.norm(both.landmarks[:, _SHOULDERS].mean(axis=1) * scale
+                           - both.landmarks[:, _HIPS].mean(axis=1) * scale, axis=-1)
+    kept = list(range(tracked.count))
+    for i in range(tracked.count, both.count):
+        if len(kept) >= limit:
+            break
+        if not any(np.linalg.norm(body[i] - body[j], axis=-1).mean()
+                   < max_distance * max(torso[i], torso[j], 1e-6) for j in kept):
+            kept.append(i)
+    return tracked if len(kept) == tracked.count else both.take(kept)
 
 
 def _resize_for_inference(rgb: np.ndarray, width: int | None) -> np.ndarray:

@@ -14,7 +14,13 @@ clip (3D keypoints in metres, the paper's frame) a frame is implausible when
 * in 2D (given the 2D keypoints), an elbow or wrist lies more than `max_step_2d` shoulder widths
   (the person's median in the clip) from the running median of its neighbours: most of the
   estimator's large 2D misplacements are flickers of 1-3 frames, which the 3D check, in metres
-  of a depth the estimator is unsure of, misses.
+  of a depth the estimator is unsure of, misses;
+* with the mirrored second opinion on (`mirror_check`: the stage also estimates every frame
+  flipped left-right and maps the people back), an elbow or wrist lies more than
+  `max_mirror_disagreement` shoulder widths from where the mirrored frame puts it. MediaPipe's
+  detector and landmark model are not left-right symmetric, so a confident misplacement in the
+  frame is rarely repeated in its mirror image; a steady one (held for many frames) is no
+  flicker, but the mirror still disagrees.
 
 Flagged frames stay in `poses` with `implausible=True` (so the evidence is kept); the
 normalisation stage turns the flag into its own `Flag.IMPLAUSIBLE` bit, so they are never valid
@@ -53,6 +59,13 @@ class PlausibilityConfig:
     # shoulder widths off and 1.8% / 1.2% of the others (0.3: 34% / 23%, 1.6% / 0.8%; 0.2:
     # 46% / 38%, 2.4% / 2.0%: over the 2% budget)
     max_step_2d: float = 0.25
+    # The mirrored second opinion: a second landmarker on every frame flipped left-right
+    # (about 45 ms more CPU per 640x360 frame, ~80% more than the stage without it), so off by
+    # default. Synth Show plain / bench / split-screen episodes: recall 0.40 / 0.05 / 0.38 ->
+    # 0.54 / 0.05 / 0.51 of the frame-persons > 0.3 shoulder widths off, false flags 1.8% / 0.7%
+    # / 0.7% -> 2.0% / 0.7% / 0.7% at 0.5 (docs/design.md)
+    mirror_check: bool = False
+    max_mirror_disagreement: float = 0.5  # shoulder widths
 
     def __post_init__(self) -> None:
         if not 0 < self.max_bone_deviation < 10:
@@ -65,6 +78,9 @@ class PlausibilityConfig:
             raise ConfigError(f"max_step_m must be > 0, got {self.max_step_m}")
         if self.max_step_2d <= 0:
             raise ConfigError(f"max_step_2d must be > 0, got {self.max_step_2d}")
+        if self.max_mirror_disagreement <= 0:
+            raise ConfigError(f"max_mirror_disagreement must be > 0, got "
+                              f"{self.max_mirror_disagreement}")
         if self.jump_window < 3 or self.jump_window % 2 == 0:
             raise ConfigError(f"jump_window must be odd and >= 3, got {self.jump_window}")
 
@@ -89,13 +105,15 @@ def elbow_angles_deg(keypoints: np.ndarray) -> np.ndarray:
 
 def implausible_frames(keypoints: np.ndarray, frames: np.ndarray,
                        config: PlausibilityConfig = PlausibilityConfig(),
-                       keypoints_2d: np.ndarray | None = None, aspect: float = 9 / 16
-                       ) -> np.ndarray:
+                       keypoints_2d: np.ndarray | None = None, aspect: float = 9 / 16,
+                       mirrored_2d: np.ndarray | None = None) -> np.ndarray:
     """(F,) bool for one person's frames of one clip.
 
     keypoints: (F, 12, 3) metres (any fixed frame: only lengths, angles and steps are used);
     frames: (F,) increasing 25 fps indices of those frames; keypoints_2d: (F, 12, 2) the same
-    frames in normalised image coordinates (None: no 2D check); aspect: frame height / width.
+    frames in normalised image coordinates (None: no 2D check); aspect: frame height / width;
+    mirrored_2d: (F, 12, 2) the same person as the mirrored pass saw them, mapped back (NaN
+    where it did not find them; None: no mirror check).
     """
     n = len(keypoints)
     flagged = np.zeros(n, dtype=bool)
@@ -117,7 +135,28 @@ def implausible_frames(keypoints: np.ndarray, frames: np.ndarray,
         flagged |= (np.linalg.norm(joints - smooth, axis=-1) > config.max_step_m).any(axis=1)
         if keypoints_2d is not None:
             flagged |= jumps_2d(keypoints_2d, aspect, config)
+    if keypoints_2d is not None and mirrored_2d is not None and config.mirror_check:
+        flagged |= mirror_disagreements(keypoints_2d, mirrored_2d, aspect) \
+            > config.max_mirror_disagreement
     return flagged
+
+
+def _shoulder_width(points: np.ndarray) -> float:
+    return float(np.median(np.linalg.norm(points[:, _I("left_shoulder")]
+                                          - points[:, _I("right_shoulder")], axis=-1)))
+
+
+def mirror_disagreements(keypoints_2d: np.ndarray, mirrored_2d: np.ndarray, aspect: float
+                         ) -> np.ndarray:
+    """(F,) the largest distance of an elbow or wrist from the mirrored pass's, in shoulder
+    widths (the person's median); 0 where the mirrored pass did not see the person (NaN)."""
+    scale = np.array([1.0, aspect])
+    points, mirrored = keypoints_2d * scale, mirrored_2d * scale
+    width = _shoulder_width(points)
+    if width <= 1e-6:
+        return np.zeros(len(points))
+    distance = np.linalg.norm(points[:, _ARM_JOINTS] - mirrored[:, _ARM_JOINTS], axis=-1)
+    return np.nan_to_num(distance / width, nan=0.0).max(axis=1)
 
 
 def jumps_2d(keypoints_2d: np.ndarray, aspect: float, config: PlausibilityConfig) -> np.ndarray:
@@ -126,8 +165,7 @@ def jumps_2d(keypoints_2d: np.ndarray, aspect: float, config: PlausibilityConfig
     from scipy.ndimage import median_filter
 
     points = keypoints_2d * np.array([1.0, aspect])  # one unit (frame widths) on both axes
-    width = float(np.median(np.linalg.norm(points[:, _I("left_shoulder")]
-                                           - points[:, _I("right_shoulder")], axis=-1)))
+    width = _shoulder_width(points)
     if width <= 1e-6:
         return np.zeros(len(points), dtype=bool)
     joints = points[:, _ARM_JOINTS]

@@ -75,6 +75,7 @@ from tasks.pose.person_tracks import (
     RoleTracks,
     TrackingConfig,
     assign_roles_by_shot,
+    torso_centres,
     torso_sizes,
 )
 from tasks.pose.plausibility import PlausibilityConfig, implausible_frames
@@ -135,6 +136,10 @@ class PoseStageResult:
     swaps_repaired: int
     seconds: float  # wall clock of the whole stage for this video
     cpu_s: float  # CPU time: this process plus the workers' jobs (load-independent cost)
+    # frames where the tracking landmarker had lost someone and a re-detection found them
+    # (EstimatorConfig.redetect), and frames re-detected in all
+    frames_redetected: int = 0
+    frames_redetect_tried: int = 0
 
 
 @dataclass(frozen=True)
@@ -203,6 +208,26 @@ def _person(detections: list[Detections], chosen: np.ndarray, which: np.ndarray
             np.stack([d.visibility[i] for d, i in picks]))
 
 
+def mirrored_keypoints(person: Detections, mirrored: list[Detections], aspect: float
+                       ) -> np.ndarray:
+    """(F, 12, 2) one person's 2D keypoints as the mirrored pass saw them: in each frame the
+    mirrored detection whose torso centre is nearest the person's, within half their shoulder
+    width (NaN where none is). person: their own detections in the F frames, stacked (one per
+    frame); mirrored: the mirrored pass's people in those frames."""
+    out = np.full((person.count, N_KEYPOINTS, 2), np.nan, np.float32)
+    centres = torso_centres(person, aspect)
+    widths = shoulder_widths(person, aspect)
+    for t, found in enumerate(mirrored):
+        if found.count == 0:
+            continue
+        distance = np.linalg.norm(torso_centres(found, aspect) - centres[t], axis=-1)
+        nearest = int(np.argmin(distance))
+        if distance[nearest] <= 0.5 * widths[t]:
+            out[t] = landmarks_to_keypoints(found.landmarks[nearest:nearest + 1],
+                                            found.visibility[nearest:nearest + 1])[0][0]
+    return out
+
+
 def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
     flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).reshape(-1))
     return pa.FixedSizeListArray.from_arrays(flat, width)
@@ -210,12 +235,13 @@ def _fixed_lists(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detections],
               roles: RoleTracks, shot: np.ndarray | None = None,
-              plausibility: PlausibilityConfig | None = None, aspect: float = 9 / 16
-              ) -> pa.Table:
+              plausibility: PlausibilityConfig | None = None, aspect: float = 9 / 16,
+              mirrored: list[Detections] | None = None) -> pa.Table:
     """The `poses` rows of one clip: host block then guest block, frames increasing.
 
     shot: (T,) the camera shot of each frame within the clip (tasks.pose.shots); None = one.
     aspect: the frame's height / width (the plausibility check's 2D distances).
+    mirrored: (T,) per frame the people of the mirrored pass (RangeResult.mirrored), or None.
     """
     which = roles.both
     frame_idx = frames[which].astype(np.int32)
@@ -228,11 +254,14 @@ def pose_rows(clip: dict[str, Any], frames: np.ndarray, detections: list[Detecti
         kp_world, _ = landmarks_to_keypoints(world, visibility)  # (F, 12, 3)
         kp_3d = mediapipe_world_to_paper(kp_world)
         n = len(frame_idx)
+        mirror_2d = None if mirrored is None else mirrored_keypoints(
+            Detections(landmarks, world, visibility),
+            [mirrored[t] for t in np.flatnonzero(which)], aspect)
         implausible = np.zeros(n, dtype=bool)
         for a, b in shot_runs(shots[which]):  # per shot: one camera's view of the person
-            implausible[a:b] = implausible_frames(kp_3d[a:b], frame_idx[a:b],
-                                                  plausibility or PlausibilityConfig(),
-                                                  kp_2d[a:b], aspect)
+            implausible[a:b] = implausible_frames(
+                kp_3d[a:b], frame_idx[a:b], plausibility or PlausibilityConfig(), kp_2d[a:b],
+                aspect, None if mirror_2d is None else mirror_2d[a:b])
         blocks.append(pa.table({
             "clip_id": pa.array([clip["clip_id"]] * n, pa.string()),
             "frame": pa.array(frame_idx, pa.int32()),
@@ -383,7 +412,9 @@ def judge_and_rows(clip: dict[str, Any], results: list[RangeResult],
         verdict = judge_clip(expected, pair_landmarks, pair_visibility, thumbnails[usable_frames]
                              if len(thumbnails) == len(frames) else thumbnails, frame_size,
                              config.filters, third)
-    rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility, aspect) \
+    mirrored = [d for r in results for d in r.mirrored]
+    rows = pose_rows(clip, frames, detections, roles, shot, config.plausibility, aspect,
+                     mirrored if mirrored and len(mirrored) == len(frames) else None) \
         if verdict.kept else None
     return ClipPoses(clip["clip_id"], verdict, int(both.sum()) if verdict.kept else 0, rows,
                      n_shots=len(used), short_shot_frames=short_frames, layout=layout,
@@ -439,7 +470,9 @@ def estimate_video_poses(
         for position, clip in enumerate(candidates):
             for piece in FrameRange.of_span(clip["start_s"], clip["end_s"]).split(chunk):
                 jobs.append(RangeJob(media_path, piece, config.estimator, model_path,
-                                     config.shots, config.layout, config.crowd))
+                                     config.shots, config.layout, config.crowd,
+                                     mirror=config.plausibility.enabled
+                                     and config.plausibility.mirror_check))
                 owner.append(position)
         results = _run_with_progress(jobs, config.workers, estimate, progress,
                                      f"poses {video_id}")
@@ -475,6 +508,8 @@ def estimate_video_poses(
         seconds=time.perf_counter() - started,
         cpu_s=time.process_time() - cpu_started
         + sum(r.cpu_s for r in results if r.pid != os.getpid()),
+        frames_redetected=sum(r.redetected for r in results),
+        frames_redetect_tried=sum(r.redetect_tried for r in results),
     )
 
 

@@ -131,12 +131,12 @@ def main() -> None:
     print(f"RESULT fps_640x360={results['640x360']:.1f} fps")
 
 
-def flag_scores(poses, truth) -> tuple[float, float, int, int]:
+def flag_scores(poses, truth, bad_at: float = 0.3) -> tuple[float, float, int, int]:
     """(recall on bad frames, false-flag rate on good frames, n bad, n good) of `implausible`.
 
-    A frame-person is bad when its 2D elbow or wrist lies more than 0.3 shoulder widths from
-    the truth (after removing each joint's constant offset: MediaPipe marks joints a few pixels
-    above the centres the truth uses).
+    A frame-person is bad when its 2D elbow or wrist lies more than `bad_at` (0.3) shoulder
+    widths from the truth (after removing each joint's constant offset: MediaPipe marks joints
+    a few pixels above the centres the truth uses).
     """
     import numpy as np
     import polars as pl
@@ -156,7 +156,7 @@ def flag_scores(poses, truth) -> tuple[float, float, int, int]:
         diff = ours[:, joints] - gt[:, joints]
         diff = diff - np.median(diff, axis=0)  # the constant marking offset
         error = np.linalg.norm(diff, axis=-1) / np.maximum(width, 1e-6)
-        bad_all.append((error > 0.3).any(axis=1))
+        bad_all.append((error > bad_at).any(axis=1))
         flag_all.append(rows["implausible"].to_numpy().astype(bool))
     bad, flag = np.concatenate(bad_all), np.concatenate(flag_all)
     recall = float(flag[bad].mean()) if bad.any() else float("nan")

@@ -21,10 +21,17 @@ cache, never committed), their speaker turns as clips, through `estimate_video_p
   wrist is > 0.3 shoulder widths from the truth, `implausible_false_rate` on the others: the
   same scoring as bench_pose.py --before-after), and the share of the clips' frames with both
   people written at num_poses 2 and 4 (`plain_both_fraction_num_poses{2,4}`: whether up to 4
-  people can be the default) with the stage's wall time.
+  people can be the default) with the stage's wall time; also the recall on gross errors only
+  (`implausible_recall_over_0.5`: frame-persons > 0.5 shoulder widths off).
+
+`--mirror` turns on the plausibility check's mirrored second opinion
+(`PlausibilityConfig.mirror_check`); `--no-redetect` turns off the re-detection of people the
+tracking landmarker lost (`EstimatorConfig.redetect`, the baseline). Each stage run prints its
+CPU per frame and the frames where a re-detection added someone.
 
     .venv/bin/python tests/benchmarks/bench_pose_conditions.py [--seconds 30] [--episodes 1]
-        [--kinds split,cuts,third,plain] [--third-num-poses 2] [--no-crowd]
+        [--kinds split,cuts,third,plain] [--third-num-poses 2] [--no-crowd] [--mirror]
+        [--no-redetect]
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ from tasks.pose.bundle import cache_dir, ensure_pose_bundle  # noqa: E402
 from tasks.pose.crowd import CrowdConfig  # noqa: E402
 from tasks.pose.estimator import EstimatorConfig  # noqa: E402
 from tasks.pose.layout import LayoutConfig  # noqa: E402
+from tasks.pose.plausibility import PlausibilityConfig  # noqa: E402
 from tasks.pose.stage import PoseStageConfig, estimate_video_poses  # noqa: E402
 from tests.benchmarks.bench_pose import flag_scores  # noqa: E402
 from tests.tasks.pose.media import register_video  # noqa: E402
@@ -94,6 +102,7 @@ def run_stage(files, truth, config: PoseStageConfig, no_third: bool = True
     print(f"# {files.video_id}: {result.frames_decoded} frames, {seconds:.1f} s, "
           f"{1000 * result.cpu_s / max(result.frames_decoded, 1):.1f} ms CPU/frame, "
           f"{result.clips_kept}/{result.clips_judged} kept, dropped {result.drop_reasons}, "
+          f"re-detected {result.frames_redetected}/{result.frames_redetect_tried} frames, "
           f"load {os.getloadavg()[0]:.1f}", flush=True)
     return poses, verdicts, seconds
 
@@ -202,7 +211,8 @@ def score_cuts(files_list, base: PoseStageConfig) -> None:
 def score_third(files_list, base: PoseStageConfig, num_poses: int) -> None:
     from tasks.sources.synth_show import read_truth
 
-    config = dataclasses.replace(base, estimator=EstimatorConfig(num_poses=num_poses))
+    config = dataclasses.replace(base, estimator=dataclasses.replace(base.estimator,
+                                                                     num_poses=num_poses))
     with_third = dropped_third = without = wrongly = kept_without = 0
     for files in files_list:
         truth = read_truth(files.folder)
@@ -231,14 +241,15 @@ def score_third(files_list, base: PoseStageConfig, num_poses: int) -> None:
 def score_plain(files_list, base: PoseStageConfig) -> None:
     from tasks.sources.synth_show import read_truth
 
-    bad = good = 0
-    recall_sum = false_sum = 0.0
+    bad = good = gross = 0
+    recall_sum = false_sum = gross_sum = 0.0
     both = {2: [0, 0, 0.0], 4: [0, 0, 0.0]}  # frames written, clip frames, seconds
     for files in files_list:
         truth = read_truth(files.folder)
         n_clip = sum(len(f) for f in clip_frames(truth).values())
         for num_poses in (2, 4):
-            config = dataclasses.replace(base, estimator=EstimatorConfig(num_poses=num_poses))
+            config = dataclasses.replace(base, estimator=dataclasses.replace(
+                base.estimator, num_poses=num_poses))
             poses, _, seconds = run_stage(files, truth, config)
             both[num_poses][0] += poses.filter(pl.col("role") == "host").height
             both[num_poses][1] += n_clip
@@ -250,9 +261,14 @@ def score_plain(files_list, base: PoseStageConfig) -> None:
                 recall_sum += recall * n_bad
             false_sum += false_rate * n_good
             bad, good = bad + n_bad, good + n_good
-    print(f"# implausible flag: {bad} bad frame-persons, {good} good")
+            gross_recall, _, n_gross, _ = flag_scores(poses, truth, bad_at=0.5)
+            if n_gross:
+                gross_sum += gross_recall * n_gross
+            gross += n_gross
+    print(f"# implausible flag: {bad} bad frame-persons, {good} good, {gross} > 0.5 off")
     print(f"RESULT implausible_recall={recall_sum / max(bad, 1):.3f}")
     print(f"RESULT implausible_false_rate={false_sum / max(good, 1):.4f}")
+    print(f"RESULT implausible_recall_over_0.5={gross_sum / max(gross, 1):.3f}")
     for num_poses, (written, total, seconds) in both.items():
         print(f"RESULT plain_both_fraction_num_poses{num_poses}={written / max(total, 1):.3f}")
         print(f"RESULT plain_seconds_num_poses{num_poses}={seconds:.1f} s")
@@ -267,10 +283,16 @@ def main() -> None:
                         default=EstimatorConfig().num_poses)
     parser.add_argument("--no-crowd", action="store_true",
                         help="without the people-counting pass (the baseline)")
+    parser.add_argument("--mirror", action="store_true",
+                        help="with the plausibility check's mirrored second opinion")
+    parser.add_argument("--no-redetect", action="store_true",
+                        help="without re-detecting people the tracker lost (the baseline)")
     parser.add_argument("--workers", type=int, default=PoseStageConfig().workers)
     args = parser.parse_args()
     ensure_pose_bundle()
-    base = PoseStageConfig(workers=args.workers)
+    base = PoseStageConfig(workers=args.workers,
+                           estimator=EstimatorConfig(redetect=not args.no_redetect),
+                           plausibility=PlausibilityConfig(mirror_check=args.mirror))
     if args.no_crowd:
         base = dataclasses.replace(base, crowd=CrowdConfig(enabled=False))
     print(f"# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")

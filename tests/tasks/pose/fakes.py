@@ -171,3 +171,27 @@ def fake_estimate_counted_background(job: RangeJob) -> RangeResult:
 def fake_estimate_counted_late(job: RangeJob) -> RangeResult:
     """fake_estimate_counted with the third walking on at frame 60 (inside the second clip)."""
     return fake_estimate_counted(job, third_from=60)
+
+
+MIRROR_OFF = range(10, 13)  # frames where fake_estimate_mirrored's mirror disagrees
+
+
+def fake_estimate_mirrored(job: RangeJob) -> RangeResult:
+    """fake_estimate with a mirrored pass (RangeJob.mirror) that sees the same people, except
+    the host's right wrist 0.08 (0.8 shoulder widths) further right in frames MIRROR_OFF."""
+    from dataclasses import replace
+
+    from tasks.gesture.keypoints import landmark_index
+
+    result = fake_estimate(job)
+    if not job.mirror:
+        return result
+    wrist = landmark_index("right_wrist")
+    mirrored = []
+    for k, found in zip(result.frames.tolist(), result.detections, strict=True):
+        landmarks = found.landmarks.copy()
+        if k in MIRROR_OFF:
+            host = int(np.argmin(landmarks[:, LS, 0]))
+            landmarks[host, wrist, 0] += 0.08
+        mirrored.append(Detections(landmarks, found.world, found.visibility))
+    return replace(result, mirrored=mirrored)

@@ -49,3 +49,31 @@ def test_prefetch_passes_items_and_errors_through() -> None:
     early = prefetch(iter(range(1000)), depth=2)
     assert next(early) == 0
     early.close()  # the producer thread stops instead of blocking on a full queue
+
+
+def test_a_redetection_that_finds_no_one_pauses() -> None:
+    """A one-person shot: after a re-detection that adds no one, the next `redetect_pause`
+    frames are not re-detected; while it finds the lost person, every frame is."""
+    import numpy as np
+
+    from tasks.pose.batch import Redetection
+    from tasks.pose.estimator import Detections, EstimatorConfig
+    from tests.tasks.pose.fakes import frame, person
+
+    class Image:
+        calls: list[int] = []
+
+        def estimate(self, rgb: np.ndarray, timestamp_ms: int) -> Detections:
+            k = round(timestamp_ms * 25 / 1000)
+            self.calls.append(k)
+            return frame(person(0.3), person(0.7)) if k < 10 else frame(person(0.3))
+
+    image = Image()
+    redetect = Redetection(image, EstimatorConfig(redetect_pause=5))  # type: ignore[arg-type]
+    rgb = np.zeros((36, 64, 3), np.uint8)
+    counts = [redetect(k, rgb, frame(person(0.3))).count for k in range(25)]
+    assert counts == [2] * 10 + [1] * 15
+    assert image.calls == [*range(11), 16, 22]
+    assert redetect.redetected == 10 and redetect.tried == 13
+    # off: nothing re-detected
+    assert Redetection(None, EstimatorConfig())(0, rgb, frame(person(0.3))).count == 1

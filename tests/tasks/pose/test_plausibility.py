@@ -81,3 +81,27 @@ def test_a_2d_flicker_of_a_wrist_is_flagged_a_gesture_is_not() -> None:
     assert not implausible_frames(k, np.arange(60), keypoints_2d=waved, aspect=9 / 16).any()
     with pytest.raises(ConfigError, match="max_step_2d"):
         PlausibilityConfig(max_step_2d=0)
+
+
+def test_a_mirror_that_disagrees_flags_the_frame_when_the_check_is_on() -> None:
+    from tasks.pose.plausibility import mirror_disagreements
+
+    k = arms()
+    image = screen(k)
+    mirrored = image.copy()
+    width = 0.5 * 0.4  # shoulder width in frame widths
+    # a steady misplacement: the elbow 0.7 shoulder widths off in frames 10-39, which the
+    # mirrored pass does not repeat; 0.3 off (within the limit) in frame 50; unseen in 55
+    image[10:40, IX("left_elbow"), 1] -= 0.7 * width * 16 / 9
+    mirrored[50, IX("right_wrist"), 0] += 0.3 * width
+    mirrored[55] = np.nan
+    assert np.allclose(mirror_disagreements(image, mirrored, 9 / 16)[10:40], 0.7)
+    assert mirror_disagreements(image, mirrored, 9 / 16)[55] == 0
+    on = PlausibilityConfig(mirror_check=True)
+    flagged = implausible_frames(k, np.arange(60), on, image, 9 / 16, mirrored)
+    assert np.flatnonzero(flagged).tolist() == list(range(10, 40))
+    # steady for 30 frames, it is no flicker: without the mirror nothing is flagged
+    assert not implausible_frames(k, np.arange(60), PlausibilityConfig(), image, 9 / 16,
+                                  mirrored).any()
+    with pytest.raises(ConfigError, match="max_mirror_disagreement"):
+        PlausibilityConfig(max_mirror_disagreement=0)

@@ -240,3 +240,21 @@ def test_the_counting_pass_drops_clips_with_a_third_person(settings: Settings,
     estimate_video_poses("show", "vid", settings, off, "left", estimate=fake_estimate_counted)
     assert io.read("clip_poses", settings, show="show", video_id="vid").sort(
         "clip_id")["drop_reason"].to_list() == [None, None, "not two people"]
+
+
+def test_the_mirrored_second_opinion_flags_where_it_disagrees(settings: Settings,
+                                                              video: str) -> None:
+    from tasks.pose.plausibility import PlausibilityConfig
+    from tests.tasks.pose.fakes import MIRROR_OFF, fake_estimate_mirrored
+
+    def implausible(config: PoseStageConfig) -> dict[str, list[int]]:
+        estimate_video_poses("show", "vid", settings, config, "left",
+                             estimate=fake_estimate_mirrored)
+        poses = io.read("poses", settings, show="show", video_id="vid")
+        return {role: sorted(poses.filter((pl.col("role") == role) & pl.col("implausible"))
+                             ["frame"].to_list()) for role in ("host", "guest")}
+
+    on = replace(CONFIG, plausibility=PlausibilityConfig(mirror_check=True))
+    assert implausible(on) == {"host": list(MIRROR_OFF), "guest": []}
+    # off by default: the stage runs no mirrored pass and flags nothing here
+    assert implausible(CONFIG) == {"host": [], "guest": []}
