@@ -31,10 +31,11 @@ from storage_schemas.core.errors import InputError
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
 from storage_schemas.io import WriteResult
-from storage_schemas.layout import synth_dir
+from storage_schemas.layout import SYNTH_TRUTH_FILE, synth_dir
 from tasks.audio.speakers import write_clips
 from tasks.audio.speakers.stage import DROP_LATER_GUEST
 from tasks.audio.transcripts import write_words
+from tasks.core.caching import FileOutput
 from tasks.pose.decode import FrameRange
 from tasks.pose.stage import write_pose_outputs
 from tasks.sources.synth_show.config import SynthShowConfig
@@ -226,10 +227,13 @@ def write_ground_truth_tables(
 
 @dataclass(frozen=True)
 class GroundTruthWritten:
-    """What the fast mode wrote: the episodes' ids and every partition it replaced."""
+    """What the fast mode wrote: the episodes' ids, every partition it replaced and each
+    episode's truth.json (the gesture events evaluation scores against): a cached result whose
+    partitions or truth files are gone or changed is rebuilt (tasks/core/caching.py)."""
 
     video_ids: tuple[str, ...]
     written: tuple[WriteResult, ...]
+    truth_files: tuple[FileOutput, ...] = ()
 
 
 def write_show_ground_truth(config: SynthShowConfig, settings: Settings, workers: int = 2
@@ -240,9 +244,12 @@ def write_show_ground_truth(config: SynthShowConfig, settings: Settings, workers
     """
     ids: list[str] = []
     written: list[WriteResult] = []
+    truth_files: list[FileOutput] = []
     for truth in tqdm(generate_truths(config, workers=workers), total=config.n_episodes,
                       desc=f"ground truth {config.show}", unit="episode", disable=None):
         for results in write_ground_truth_tables([truth], settings, config.show).values():
             written.extend(results)
         ids.append(truth.video_id)
-    return GroundTruthWritten(tuple(ids), tuple(written))
+        document = Path(synth_dir(settings, config.show)) / truth.video_id / SYNTH_TRUTH_FILE
+        truth_files.append(FileOutput.of(settings, document))
+    return GroundTruthWritten(tuple(ids), tuple(written), tuple(truth_files))

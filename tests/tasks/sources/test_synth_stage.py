@@ -36,6 +36,27 @@ def test_ground_truth_task_writes_tables_and_hits_its_cache(prefect_harness, sho
     assert tuple(sorted(set(clips["video_id"]))) == first.result().video_ids
 
 
+def test_a_deleted_truth_file_reruns_the_fast_mode(prefect_harness, short_config,
+                                                   settings) -> None:
+    """truth.json holds the gesture events evaluation scores against: a cache hit without it
+    would quietly leave that episode with no events."""
+    config = dataclasses.replace(short_config, show="truth-show", n_episodes=1)
+    truth = show_folder(config, settings) / config.video_id(0) / "truth.json"
+
+    @flow
+    def build():
+        return write_synth_ground_truth(config, settings, workers=1, return_state=True)
+
+    first = build()
+    assert first.name != "Cached" and truth.is_file()
+    written = truth.read_bytes()
+    truth.unlink()
+    again = build()
+    assert again.name != "Cached"
+    assert truth.read_bytes() == written
+    assert build().name == "Cached"
+
+
 def test_show_task_renders_into_the_data_root(prefect_harness, short_config, settings) -> None:
     config = dataclasses.replace(short_config, show="stage-render", min_duration_s=8.0,
                                  max_duration_s=8.0, turn_max_s=4.0, width=320, height=180,
