@@ -56,6 +56,7 @@ from tasks.learning.registry import PromotionResult  # noqa: E402
 from tasks.motion.synthesize import SynthesisResult  # noqa: E402
 from tasks.report.dataset import ReportResult, dataset_report  # noqa: E402
 from tasks.sources.build_config import RECOMMENDED_LEARNING_RATE  # noqa: E402
+from tasks.sources.manifest import synth_manifest_text  # noqa: E402
 from tasks.sources.synth_show import SynthShowConfig  # noqa: E402
 from tasks.sources.synth_show.stage import write_synth_ground_truth  # noqa: E402
 
@@ -129,29 +130,15 @@ class DemoConfig:
 
     def manifest_text(self) -> str:
         low, high = self.durations
-        return f"""# Written by `make demo` (flows/demo.py); the full show: infra/shows/synth.toml
-[show]
-name = "{SHOW}"
-title = "The Synth Show (demo)"
-host = "Synth Host"
-host_side = "left"
-
-[host_enrollment]
-generated = true
-
-[segmentation]
-min_clip_s = 1.0
-max_clip_s = 20.0
-
-[train]
+        return synth_manifest_text(
+            SHOW, "The Synth Show (demo)", episodes=self.rendered_episodes, seed=self.seed,
+            min_duration_s=low, max_duration_s=high,
+            header=("# Written by `make demo` (flows/demo.py); "
+                    "the full show: infra/shows/synth.toml"),
+            sections=f"""[train]
 learning_rate = {DEMO_LEARNING_RATE}
 max_epochs = {self.max_epochs}
-progress = false
-
-[[sources]]
-synth = {{ episodes = {self.rendered_episodes}, seed = {self.seed}, min_duration_s = {low}, \
-max_duration_s = {high} }}
-"""
+progress = false""")
 
 
 @dataclass(frozen=True)

@@ -559,3 +559,32 @@ def enrollment_input(manifest: ShowManifest, rows: Sequence[Mapping[str, object]
         raise ConfigError(f"{manifest.path} [host_enrollment] generated: the Synth Show "
                           "generator must run first and hand over its enrollment wav")
     return generated, None
+
+
+def synth_manifest_text(name: str, title: str, *, episodes: int, seed: int,
+                        min_duration_s: float, max_duration_s: float,
+                        sections: str = "", header: str = "") -> str:
+    """The manifest of a small generated Synth Show (the demo, benchmarks and tests use it):
+    a generated host enrollment, clips of 1-20 s, `episodes` episodes of the given lengths.
+
+    `sections` is more TOML put before `[[sources]]` (e.g. a `[train]` table); `header` a
+    comment put first."""
+    low, high = float(min_duration_s), float(max_duration_s)
+    lead = f"{header.rstrip()}\n" if header else ""
+    extra = f"{sections.strip()}\n\n" if sections.strip() else ""
+    return f"""{lead}[show]
+name = "{name}"
+title = "{title}"
+host = "Synth Host"
+host_side = "left"
+
+[host_enrollment]
+generated = true
+
+[segmentation]
+min_clip_s = 1.0
+max_clip_s = 20.0
+
+{extra}[[sources]]
+synth = {{ episodes = {episodes}, seed = {seed}, min_duration_s = {low}, max_duration_s = {high} }}
+"""

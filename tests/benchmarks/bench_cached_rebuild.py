@@ -32,23 +32,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
-MANIFEST = """
-[show]
-name = "bench"
-title = "The Benchmark Synth Show"
-host = "Synth Host"
-host_side = "left"
-
-[host_enrollment]
-generated = true
-
-[segmentation]
-min_clip_s = 1.0
-max_clip_s = 20.0
-
-[[sources]]
-synth = { episodes = 2, seed = 11, min_duration_s = 10.0, max_duration_s = 10.0 }
-"""
 
 
 def _offline_env() -> dict[str, str]:
@@ -119,7 +102,11 @@ def main() -> None:
     work = args.keep or Path(tempfile.mkdtemp(prefix="bench-rebuild-"))
     work.mkdir(parents=True, exist_ok=True)
     manifest = work / "bench.toml"
-    manifest.write_text(MANIFEST)
+    sys.path.insert(0, str(REPO))
+    from tasks.sources.manifest import synth_manifest_text
+
+    manifest.write_text(synth_manifest_text("bench", "The Benchmark Synth Show", episodes=2,
+                                            seed=11, min_duration_s=10.0, max_duration_s=10.0))
     home = work / "prefect-home"
     home.mkdir(exist_ok=True)
     env = {**os.environ, **_offline_env(), "PREFECT_HOME": str(home),

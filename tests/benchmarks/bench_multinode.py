@@ -30,23 +30,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-MANIFEST = """
-[show]
-name = "scale"
-title = "The Scaling Synth Show"
-host = "Synth Host"
-host_side = "left"
-
-[host_enrollment]
-generated = true
-
-[segmentation]
-min_clip_s = 1.0
-max_clip_s = 20.0
-
-[[sources]]
-synth = {{ episodes = {episodes}, seed = 5, min_duration_s = {low}, max_duration_s = {high} }}
-"""
 
 
 def _free_port() -> int:
@@ -69,6 +52,7 @@ def main() -> None:
     from flows.build_dataset import build_dataset
     from flows.runtime import RunnerConfig, run_flow
     from storage_schemas.core.settings import Settings, apply_offline_env
+    from tasks.sources.manifest import synth_manifest_text
     from tests.flows.conftest import start_dask_nodes, stop
 
     apply_offline_env()
@@ -83,8 +67,10 @@ def main() -> None:
     boto3.client("s3").create_bucket(Bucket="bench")
     work = Path(tempfile.mkdtemp(prefix="bench-multinode-"))
     manifest = work / "scale.toml"
-    manifest.write_text(MANIFEST.format(episodes=args.episodes, low=args.seconds,
-                                        high=args.seconds))
+    manifest.write_text(synth_manifest_text("scale", "The Scaling Synth Show",
+                                            episodes=args.episodes, seed=5,
+                                            min_duration_s=args.seconds,
+                                            max_duration_s=args.seconds))
     os.chdir(work)
     walls: dict[int, float] = {}
     try:

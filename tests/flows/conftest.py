@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from storage_schemas.core.settings import OFFLINE_ENV
+from tasks.sources.manifest import synth_manifest_text
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -162,23 +163,8 @@ def monkeypatch_module() -> Iterator[pytest.MonkeyPatch]:
 
 def tiny_manifest(path: Path, episodes: int) -> Path:
     """A Synth Show of `episodes` 10-second episodes."""
-    path.write_text(f"""
-[show]
-name = "tiny"
-title = "The Tiny Synth Show"
-host = "Synth Host"
-host_side = "left"
-
-[host_enrollment]
-generated = true
-
-[segmentation]
-min_clip_s = 1.0
-max_clip_s = 20.0
-
-[[sources]]
-synth = {{ episodes = {episodes}, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }}
-""")
+    path.write_text(synth_manifest_text("tiny", "The Tiny Synth Show", episodes=episodes, seed=7,
+                                        min_duration_s=10.0, max_duration_s=10.0))
     return path
 
 

@@ -8,7 +8,13 @@ from pathlib import Path
 import pytest
 
 from storage_schemas.core.errors import ConfigError
-from tasks.sources.manifest import ShowManifest, sidecar_captions, url_video_id, video_id_of
+from tasks.sources.manifest import (
+    ShowManifest,
+    sidecar_captions,
+    synth_manifest_text,
+    url_video_id,
+    video_id_of,
+)
 from tests.helpers import REPO_ROOT
 
 SHOWS = REPO_ROOT / "infra" / "shows"
@@ -48,6 +54,22 @@ def test_synth_manifest() -> None:
     manifest = ShowManifest.load(SHOWS / "synth.toml")
     assert manifest.enrollment.generated
     assert manifest.sources[0].kind == "synth" and manifest.sources[0].options["n_episodes"] >= 1
+
+
+def test_a_generated_synth_manifest_loads_with_its_extra_sections(tmp_path: Path) -> None:
+    text = synth_manifest_text("small", "A Small Show", episodes=3, seed=4, min_duration_s=10,
+                               max_duration_s=12.5, header="# made here",
+                               sections="[train]\nmax_epochs = 7")
+    assert text.startswith("# made here\n[show]")
+    path = tmp_path / "small.toml"
+    path.write_text(text)
+    manifest = ShowManifest.load(path)
+    assert (manifest.name, manifest.title, manifest.enrollment.generated) == (
+        "small", "A Small Show", True)
+    (source,) = manifest.sources
+    assert (source.options["episodes"], source.options["seed"]) == (3, 4)
+    assert (source.options["min_duration_s"], source.options["max_duration_s"]) == (10.0, 12.5)
+    assert manifest.config.train.max_epochs == 7
 
 
 def test_all_source_kinds_and_settings(tmp_path: Path) -> None:
