@@ -305,8 +305,7 @@ def estimate_range(job: RangeJob) -> RangeResult:
     with filtered_native_stderr(), \
             MediaPipePoseEstimator(job.estimator, job.model_path) as estimator, \
             _counter(job) as counter, _mirror(job) as mirror, \
-            _redetector(job) as redetector:
-        redetect = Redetection(redetector, job.estimator)
+            Redetection(_redetector(job), job.estimator) as redetect:
         for frame, rgb in prefetch(decoded):
             if cuts is not None:
                 cuts.add(frame, colour_thumbnail(rgb))
@@ -355,17 +354,23 @@ def estimate_range(job: RangeJob) -> RangeResult:
 
 class Redetection:
     """Adds the people a tracking landmarker lost, found again by an IMAGE-mode landmarker
-    (EstimatorConfig.redetect); `redetected` counts the frames where it added someone."""
+    (EstimatorConfig.redetect), opened on first need (a two-shot never opens it); `tried`
+    counts the frames re-detected, `redetected` those where it added someone. A context
+    manager: it closes its landmarker."""
 
-    def __init__(self, landmarker: PoseEstimator | None, config: EstimatorConfig) -> None:
-        self.landmarker, self.config = landmarker, config
+    def __init__(self, open_landmarker: Callable[[], PoseEstimator] | None,
+                 config: EstimatorConfig) -> None:
+        self._open, self.config = open_landmarker, config
+        self.landmarker: PoseEstimator | None = None
         self.paused_until = -1
         self.tried = self.redetected = 0
 
     def __call__(self, frame: int, rgb: np.ndarray, tracked: Detections) -> Detections:
-        if self.landmarker is None or tracked.count >= self.config.num_poses \
+        if self._open is None or tracked.count >= self.config.num_poses \
                 or frame < self.paused_until:
             return tracked
+        if self.landmarker is None:
+            self.landmarker = self._open()
         self.tried += 1
         found = add_missing(tracked, self.landmarker.estimate(rgb, timestamp_ms(frame)),
                             rgb.shape[0] / rgb.shape[1], self.config.duplicate_distance,
@@ -376,12 +381,19 @@ class Redetection:
             self.paused_until = frame + 1 + self.config.redetect_pause
         return found
 
+    def __enter__(self) -> Redetection:
+        return self
 
-def _redetector(job: RangeJob) -> contextlib.AbstractContextManager[PoseEstimator | None]:
-    """The IMAGE-mode landmarker that finds lost people again, or nothing."""
+    def __exit__(self, *exc: object) -> None:
+        if self.landmarker is not None:
+            self.landmarker.close()
+
+
+def _redetector(job: RangeJob) -> Callable[[], PoseEstimator] | None:
+    """What opens the IMAGE-mode landmarker that finds lost people again, or None (off)."""
     if not job.estimator.redetect:
-        return contextlib.nullcontext()
-    return MediaPipePoseEstimator(job.estimator, job.model_path, video=False)
+        return None
+    return lambda: MediaPipePoseEstimator(job.estimator, job.model_path, video=False)
 
 
 def _mirror(job: RangeJob) -> contextlib.AbstractContextManager[PoseEstimator | None]:

@@ -31,7 +31,7 @@ CPU per frame and the frames where a re-detection added someone.
 
     .venv/bin/python tests/benchmarks/bench_pose_conditions.py [--seconds 30] [--episodes 1]
         [--kinds split,cuts,third,plain] [--third-num-poses 2] [--no-crowd] [--mirror]
-        [--no-redetect]
+        [--no-redetect] [--crowd-every 5]
 """
 
 from __future__ import annotations
@@ -283,6 +283,8 @@ def main() -> None:
                         default=EstimatorConfig().num_poses)
     parser.add_argument("--no-crowd", action="store_true",
                         help="without the people-counting pass (the baseline)")
+    parser.add_argument("--crowd-every", type=int, default=CrowdConfig().every_frames,
+                        help="count the people in every n-th frame (CrowdConfig.every_frames)")
     parser.add_argument("--mirror", action="store_true",
                         help="with the plausibility check's mirrored second opinion")
     parser.add_argument("--no-redetect", action="store_true",
@@ -292,6 +294,7 @@ def main() -> None:
     ensure_pose_bundle()
     base = PoseStageConfig(workers=args.workers,
                            estimator=EstimatorConfig(redetect=not args.no_redetect),
+                           crowd=CrowdConfig(every_frames=args.crowd_every),
                            plausibility=PlausibilityConfig(mirror_check=args.mirror))
     if args.no_crowd:
         base = dataclasses.replace(base, crowd=CrowdConfig(enabled=False))

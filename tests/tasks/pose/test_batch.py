@@ -68,12 +68,19 @@ def test_a_redetection_that_finds_no_one_pauses() -> None:
             self.calls.append(k)
             return frame(person(0.3), person(0.7)) if k < 10 else frame(person(0.3))
 
+        def close(self) -> None:
+            self.closed = True
+
     image = Image()
-    redetect = Redetection(image, EstimatorConfig(redetect_pause=5))  # type: ignore[arg-type]
+    opened = []
     rgb = np.zeros((36, 64, 3), np.uint8)
-    counts = [redetect(k, rgb, frame(person(0.3))).count for k in range(25)]
+    with Redetection(lambda: opened.append(1) or image,  # type: ignore[arg-type, return-value]
+                     EstimatorConfig(redetect_pause=5)) as redetect:
+        assert redetect(0, rgb, frame(person(0.3), person(0.7))).count == 2
+        assert not opened  # both tracked: the landmarker is not even opened
+        counts = [redetect(k, rgb, frame(person(0.3))).count for k in range(25)]
     assert counts == [2] * 10 + [1] * 15
-    assert image.calls == [*range(11), 16, 22]
+    assert image.calls == [*range(11), 16, 22] and opened == [1] and image.closed
     assert redetect.redetected == 10 and redetect.tried == 13
     # off: nothing re-detected
     assert Redetection(None, EstimatorConfig())(0, rgb, frame(person(0.3))).count == 1

@@ -162,8 +162,8 @@ def test_a_redetection_finds_both_people_the_tracker_lost(basketball2: np.ndarra
         both = estimator.estimate(basketball2, 0)
     assert both.count == 2
     lost = both.take([0])
-    with MediaPipePoseEstimator(config, ensure_pose_bundle(), video=False) as image:
-        redetect = Redetection(image, config)
+    with Redetection(lambda: MediaPipePoseEstimator(config, ensure_pose_bundle(), video=False),
+                     config) as redetect:
         found = redetect(0, basketball2, lost)
         assert found.count == 2 and redetect.redetected == 1
         assert np.array_equal(found.landmarks[0], lost.landmarks[0])
