@@ -47,7 +47,7 @@ from tasks.sources.plan import (
     plan_videos,
     synth_configs,
 )
-from tasks.sources.synth_show.stage import generate_synth_show
+from tasks.sources.synth_show.stage import render_synth_episode
 from tasks.sources.withdraw import withdraw_videos
 
 
@@ -122,8 +122,10 @@ def build_show(show: ShowManifest, settings: Settings, configs: BuildConfig) -> 
     singles, listing_failures = list_sources(show, configs.download)
     if not listing_failures:  # a channel's videos are known now: the enrollment must be one
         check_enrollment(show, singles)
-    episodes = [e for config in synth_configs(show)
-                for e in generate_synth_show(config, settings)]
+    # One task per rendered episode: a Dask cluster renders them on all its workers.
+    episodes = [e.result() for config in synth_configs(show)
+                for e in render_synth_episode.map(unmapped(config), range(config.n_episodes),
+                                                  unmapped(settings))]
     sources = merge_sources(singles, episodes)
 
     # Per video: download -> audio -> clips -> words -> poses, each video its own branch.

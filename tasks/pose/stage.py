@@ -40,6 +40,7 @@ from storage_schemas.video_poses import JUDGED, NO_CANDIDATE, NO_SPEECH
 from storage_schemas.video_poses import TOO_SHORT as VIDEO_TOO_SHORT
 from storage_schemas.video_poses import UNREADABLE as VIDEO_UNREADABLE
 from tasks.core.caching import stage_cache
+from tasks.core.pool_size import AUTOMATIC, pool_size
 from tasks.core.progress import Progress
 from tasks.gesture.keypoints import (
     N_LANDMARKS,
@@ -88,11 +89,6 @@ _LEFT_SHOULDER = landmark_index("left_shoulder")
 _RIGHT_SHOULDER = landmark_index("right_shoulder")
 
 
-def _default_workers() -> int:
-    # one landmarker per core; past 8 the per-worker memory (~0.5 GB) buys little on one video
-    return max(1, min(8, os.cpu_count() or 1))
-
-
 @dataclass(frozen=True)
 class PoseStageConfig:
     """Everything the pose stage's output depends on, plus how many processes to use."""
@@ -104,14 +100,16 @@ class PoseStageConfig:
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     crowd: CrowdConfig = field(default_factory=CrowdConfig)
-    # One landmarker per worker process (the landmarker keeps about one core busy).
-    workers: int = field(default_factory=_default_workers)
+    # One landmarker per worker process (the landmarker keeps about one core busy); 0: this
+    # host's cores (at most 8) shared by the Dask workers on it (tasks/core/pool_size.py).
+    workers: int = AUTOMATIC
     # Clips longer than this are cut into pieces for the workers (a fresh landmarker each).
     chunk_s: float = 20.0
 
     def __post_init__(self) -> None:
-        if self.workers < 1:
-            raise ConfigError(f"workers must be >= 1, got {self.workers}")
+        if self.workers < 0:
+            raise ConfigError(f"workers must be >= 1, or 0 for this host's share of its cores, "
+                              f"got {self.workers}")
         if self.chunk_s < 1.0:
             raise ConfigError(f"chunk_s must be >= 1 s, got {self.chunk_s}")
 
@@ -441,7 +439,7 @@ def estimate_video_poses(
                 jobs.append(RangeJob(media_path, piece, config.estimator, model_path,
                                      config.shots, config.layout, config.crowd))
                 owner.append(position)
-        results = _run_with_progress(jobs, config.workers, estimate, progress,
+        results = _run_with_progress(jobs, pool_size(config.workers), estimate, progress,
                                      f"poses {video_id}")
         errors = [r.error for r in results if r.error is not None]
         if errors and raise_unreadable:

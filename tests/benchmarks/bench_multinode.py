@@ -9,10 +9,12 @@ as tests/flows/test_multinode.py), and prints
     RESULT multinode_build_2_workers_s=...
     RESULT multinode_scaling_efficiency=...   (t1 / (2 x t2); 1.0 = perfect, 0.5 = no gain)
 
-Each pose task's own process pool is sized by `--pose-workers` (default: the CPU cores divided
-by the Dask workers, at least 1), so that more Dask workers do not oversubscribe the cores.
-On one machine the 2 workers share its cores: the efficiency measures the overheads of
-spreading a build (the object store, scheduling), not a second machine's gain.
+Each episode renders as its own task, and each pose and render task sizes its process pool
+automatically from its host's cores divided by the Dask task slots on that host
+(tasks/core/pool_size.py), so that more Dask workers do not oversubscribe the cores;
+`--pose-workers N` sets the pose pool instead. On one machine the 2 workers share its cores:
+the efficiency measures the overheads of spreading a build (the object store, scheduling),
+not a second machine's gain; >= 0.5 means 2 workers were not slower than 1.
 
     .venv/bin/python tests/benchmarks/bench_multinode.py [--episodes 2] [--seconds 10]
 """
@@ -61,6 +63,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--pose-workers", type=int, default=None)
     args = parser.parse_args()
+    print("load average at start (1, 5, 15 min): "
+          + ", ".join(f"{x:.2f}" for x in os.getloadavg()), flush=True)
 
     import boto3
     from moto.server import ThreadedMotoServer
@@ -90,7 +94,6 @@ def main() -> None:
     try:
         with prefect_test_harness(server_startup_timeout=300):
             for nodes in (1, 2):
-                pose_workers = args.pose_workers or max(1, (os.cpu_count() or 1) // nodes)
                 cluster = work / f"cluster-{nodes}"
                 cluster.mkdir()
                 address, processes = start_dask_nodes(cluster, nodes, dict(os.environ))
@@ -101,12 +104,13 @@ def main() -> None:
                     state = run_flow(build_dataset, settings,
                                      RunnerConfig(kind="dask", address=address),
                                      manifest=str(manifest),
-                                     overrides=[f"pose.workers={pose_workers}"])
+                                     overrides=[f"pose.workers={args.pose_workers}"]
+                                     if args.pose_workers else [])
                     walls[nodes] = time.perf_counter() - start
                     if not state.is_completed():
                         raise SystemExit(f"build on {nodes} worker(s) failed: {state.message}")
-                    print(f"{nodes} worker(s), pose.workers={pose_workers}: "
-                          f"{walls[nodes]:.1f} s", flush=True)
+                    print(f"{nodes} worker(s), pose.workers={args.pose_workers or 'automatic'}"
+                          f": {walls[nodes]:.1f} s", flush=True)
                 finally:
                     for process in processes:
                         stop(process)

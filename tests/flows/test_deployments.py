@@ -136,7 +136,7 @@ def test_deployment_run_builds_the_tables_and_a_rerun_is_all_cache_hits(
     state, second = run_deployment(prefect_server, env, manifest, tmp_path / "worker2.log")
     assert state == "Completed", state
     states = task_run_states(second, env)
-    # Stages with a cache policy; download/list_sources/write_videos/generate_synth_show check
+    # Stages with a cache policy; download/list_sources/write_videos/render_synth_episode check
     # their files themselves on every run (by design: a deleted file must be fetched again).
     stage_runs = [(name, s) for name, s in states if name.startswith(CACHED_STAGES)]
     assert {name.split("[")[0] for name, _ in stage_runs} == set(CACHED_STAGES)

@@ -12,15 +12,20 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import polars as pl
 import pytest
+from prefect import flow, unmapped
 
 from flows.build_dataset import BuildSummary, build_dataset
-from flows.runtime import RunnerConfig, run_flow
+from flows.runtime import RunnerConfig, make_task_runner, run_flow
 from storage_schemas import TABLES, io
 from storage_schemas.core.settings import Settings
+from tasks.sources.synth_show import SynthShowConfig
+from tasks.sources.synth_show.stage import render_synth_episode
 from tests.flows.conftest import S3Server, start_dask_nodes, stop, tiny_manifest
 
 pytestmark = pytest.mark.slow
@@ -29,14 +34,21 @@ pytestmark = pytest.mark.slow
 WALL_CLOCK = {"ingested_at", "created_at", "computed_at"}
 
 
+@dataclass(frozen=True)
+class Cluster:
+    address: str
+    folder: Path  # node-<i>/ under it: each worker's working directory (its "machine")
+
+
 @pytest.fixture(scope="module")
-def cluster(moto_s3: S3Server, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def cluster(moto_s3: S3Server, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     """A Dask scheduler and 2 worker processes, each in its own folders and HOME."""
     env = {**os.environ, "AWS_ENDPOINT_URL": moto_s3.endpoint_url,
            "GESTUREBOT_S3_ENDPOINT_URL": moto_s3.endpoint_url}
-    address, processes = start_dask_nodes(tmp_path_factory.mktemp("cluster"), 2, env)
+    folder = tmp_path_factory.mktemp("cluster")
+    address, processes = start_dask_nodes(folder, 2, env)
     try:
-        yield address
+        yield Cluster(address, folder)
     finally:
         for process in processes:
             stop(process)
@@ -45,6 +57,8 @@ def cluster(moto_s3: S3Server, tmp_path_factory: pytest.TempPathFactory) -> Iter
 def _build(settings: Settings, manifest: Path, runner: RunnerConfig) -> BuildSummary:
     state = run_flow(build_dataset, settings, runner, manifest=str(manifest))
     assert state.is_completed(), state.message
+    # The Synth Show's episodes are rendered one task each (so Dask can spread them).
+    assert "render_synth_episode[tiny/tiny-7-e000]" in _task_run_names(state)
     return state.result()
 
 
@@ -54,8 +68,18 @@ def _frame(name: str, settings: Settings) -> pl.DataFrame:
     return frame.select(keep).sort(TABLES[name].primary_key)
 
 
+def _task_run_names(state: Any) -> set[str]:
+    from prefect import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
+
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(
+            id=FlowRunFilterId(any_=[state.state_details.flow_run_id])))
+    return {run.name for run in runs}
+
+
 def test_a_build_on_two_nodes_equals_the_local_build(
-        prefect_harness, moto_s3: S3Server, cluster: str, tmp_path: Path,
+        prefect_harness, moto_s3: S3Server, cluster: Cluster, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("AWS_ENDPOINT_URL", moto_s3.endpoint_url)
     manifest = tiny_manifest(tmp_path / "tiny.toml", episodes=1)
@@ -63,7 +87,7 @@ def test_a_build_on_two_nodes_equals_the_local_build(
     monkeypatch.chdir(tmp_path / "flow")
     remote = Settings(data_root=f"s3://{moto_s3.bucket}/multinode",
                       s3_endpoint_url=moto_s3.endpoint_url)
-    on_cluster = _build(remote, manifest, RunnerConfig(kind="dask", address=cluster))
+    on_cluster = _build(remote, manifest, RunnerConfig(kind="dask", address=cluster.address))
     assert on_cluster.failed == []
     local = Settings(data_root=str(tmp_path / "local"))
     here = _build(local, manifest, RunnerConfig())
@@ -71,7 +95,7 @@ def test_a_build_on_two_nodes_equals_the_local_build(
     for name in TABLES:
         assert _frame(name, remote).equals(_frame(name, local)), name
 
-    again = _build(remote, manifest, RunnerConfig(kind="dask", address=cluster))
+    again = _build(remote, manifest, RunnerConfig(kind="dask", address=cluster.address))
     stages = {(o.stage, o.item): o.state for o in again.outcomes}
     assert stages[("estimate_poses", "tiny-7-e000")] == "Cached", stages
     assert stages[("build_samples", "tiny")] == "Cached", stages
@@ -82,3 +106,34 @@ def test_a_build_on_two_nodes_equals_the_local_build(
         "list_objects_v2").paginate(Bucket=moto_s3.bucket, Prefix="multinode/")
     folders = {o["Key"].split("/")[1] for page in listed for o in page.get("Contents", [])}
     assert {"tables", "synth", "media", "models", "reports", "prefect-results"} <= folders
+
+
+def test_the_episodes_of_a_show_render_on_both_nodes(
+        prefect_harness, moto_s3: S3Server, cluster: Cluster, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two episodes, two idle workers: each worker renders one, with one renderer process
+    (its host's 2 cores shared by 2 task slots: tasks/core/pool_size.py)."""
+    monkeypatch.setenv("AWS_ENDPOINT_URL", moto_s3.endpoint_url)
+    monkeypatch.chdir(tmp_path)
+    config = SynthShowConfig(show="spread", n_episodes=2, seed=11, min_duration_s=8.0,
+                             max_duration_s=8.0, turn_max_s=4.0, width=320, height=180,
+                             focal_px=300.0)
+    settings = Settings(data_root=f"s3://{moto_s3.bucket}/spread",
+                        s3_endpoint_url=moto_s3.endpoint_url)
+
+    @flow(task_runner=make_task_runner(RunnerConfig(kind="dask", address=cluster.address)))
+    def render_show():
+        return [e.result() for e in render_synth_episode.map(
+            unmapped(config), range(config.n_episodes), unmapped(settings))]
+
+    episodes = render_show()
+    assert [e.video_id for e in episodes] == [config.video_id(0), config.video_id(1)]
+    # Each episode's folder is the copy of the worker that rendered it: one on each node.
+    nodes = {next(p for p in e.folder.parts if p.startswith("node-")) for e in episodes}
+    assert nodes == {"node-0", "node-1"}, [e.folder for e in episodes]
+    import boto3
+
+    keys = {o["Key"] for o in boto3.client("s3", endpoint_url=moto_s3.endpoint_url)
+            .list_objects_v2(Bucket=moto_s3.bucket, Prefix="spread/synth/")["Contents"]}
+    for episode in episodes:
+        assert f"spread/synth/spread/{episode.video_id}/{episode.video_id}.mp4" in keys
