@@ -142,3 +142,97 @@ def exists(settings: Settings, path: str | Path) -> bool:
     if settings.is_local:
         return Path(path).exists()
     return bool(_filesystem(settings).exists(remote(settings, path)))
+
+
+def refresh(settings: Settings, path: str | Path) -> Path:
+    """`path` of this process's copy, replaced by the store's object when that one differs
+    (another size, or newer): a file that another machine rewrote since this one last saw it
+    (a training checkpoint after a worker died mid-run) is read fresh. A local data root, or
+    nothing on the store: `path` as it is."""
+    path = Path(path)
+    if settings.is_local or relative(settings, path) is None:
+        return path
+    try:
+        info = _filesystem(settings).info(remote(settings, path))
+    except FileNotFoundError:
+        return path
+    if path.is_file():
+        stat = path.stat()
+        stamp = _modified(info)
+        if info.get("size") == stat.st_size and (stamp is None or stamp <= stat.st_mtime + 1.0):
+            return path
+    fetch(settings, path)
+    return path
+
+
+class BackgroundPublisher:
+    """Uploads files that are rewritten again and again (a checkpoint after every epoch) in a
+    background thread, so the writer never waits for the store.
+
+    `offer(path)` after each rewrite returns at once; a file rewritten while its upload runs
+    is uploaded again when that upload ends (only the newest version: the ones in between are
+    skipped). `close()` waits and uploads what is left; an upload error of the background
+    thread is logged and the file stays due, so `close()` raises it if it persists. A local
+    data root: nothing to do.
+    """
+
+    def __init__(self, settings: Settings) -> None:
+        self._settings = settings
+        self._due: set[Path] = set()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def offer(self, path: str | Path) -> None:
+        if self._settings.is_local:
+            return
+        with self._lock:
+            self._due.add(Path(path))
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="publish", daemon=True)
+                self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            with self._lock:
+                if not self._due:
+                    self._thread = None
+                    return
+                batch, self._due = self._due, set()
+            for path in sorted(batch):
+                try:
+                    _put(self._settings, path)
+                except Exception as exc:  # noqa: BLE001 - kept due; close() raises it
+                    log.warning("upload of %s failed (%s); retried at the end", path, exc)
+                    with self._lock:
+                        self._due.add(path)
+                    return self._stop()
+
+    def _stop(self) -> None:
+        with self._lock:
+            self._thread = None
+
+    def close(self) -> None:
+        """Wait for the upload in flight, then upload whatever is still due (errors raise)."""
+        with self._lock:
+            thread = self._thread
+        if thread is not None:
+            thread.join()
+        with self._lock:
+            batch, self._due = self._due, set()
+        for path in sorted(batch):
+            _put(self._settings, path)
+
+    def __enter__(self) -> BackgroundPublisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _put(settings: Settings, path: Path) -> None:
+    """Upload one file of the local copy as it is now (a rewrite may follow: read a copy that
+    the writer's atomic replace cannot change under us)."""
+    if not path.is_file():
+        return
+    with path.open("rb") as handle:  # this inode: an os.replace by the writer leaves it whole
+        _filesystem(settings).pipe_file(remote(settings, path), handle.read())

@@ -152,12 +152,14 @@ def fit(
     *,
     on_epoch: Callable[[EpochRecord], None] | None = None,
     meta: dict[str, Any] | None = None,
+    on_checkpoint: Callable[[Path], None] | None = None,
 ) -> FitResult:
     """Train `model` in place with Adam and early stopping; checkpoint after every epoch.
 
     A checkpoint at `checkpoint_path` whose `meta` equals `meta` is resumed. `on_epoch` runs
     after each epoch, before that epoch's checkpoint is written (an exception there leaves
-    the previous epoch's checkpoint as the resume point).
+    the previous epoch's checkpoint as the resume point); `on_checkpoint(path)` after it is
+    written (train() hands it to the object store from there).
     """
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     generator = torch.Generator().manual_seed(config.seed)
@@ -237,6 +239,8 @@ def fit(
                     "best_epoch": best_epoch, "bad_epochs": bad_epochs,
                     "best_state": best_state,
                 })
+                if on_checkpoint is not None:
+                    on_checkpoint(checkpoint_path)
             if progress is not None:
                 progress.advance(1, f"epoch {epoch}: train_loss {train_loss:.4f}, val_L "
                                     f"{val_L:.4f}, best {best_value:.4f} at epoch {best_epoch}"
@@ -295,11 +299,13 @@ def train(
     fingerprint = io.fingerprint("samples", settings, version=samples_version, method=method,
                                  kind=kind, show=show)
     key = run_key(show, kind, method, learning_target, config, fingerprint)
-    # files.local / publish: on an object-store root the checkpoint lives on the store, so a
-    # retry on another worker resumes it
-    folder = files.local(settings, layout.checkpoints_dir(
+    # On an object-store root the checkpoint lives on the store: it is uploaded after every
+    # epoch (in the background) and read from there when a training starts, so a retry on
+    # another worker, after this one was killed mid-run, resumes it. The store's copy wins
+    # over one this machine kept from an earlier attempt (another node may have gone further).
+    folder = Path(layout.checkpoints_dir(
         settings, f"{show}-{kind}-{method}-{learning_target}-{key}"))
-    checkpoint = folder / CHECKPOINT_FILE
+    checkpoint = files.refresh(settings, folder / CHECKPOINT_FILE)
     # A checkpoint with this run key is resumed (a crash, a retry, or a cache miss after the
     # registered version went away: a finished run then only logs and registers again).
     saved = load_checkpoint(checkpoint) if config.resume else None
@@ -336,8 +342,9 @@ def train(
             train_set = concatenated(train_set, mirrored(train_set, method))
         if saved is None:
             mlflow.log_param("train_samples_fitted", len(train_set))
-        fitted = fit(model, train_set, splits["val"], config, checkpoint,
-                     on_epoch=log_epoch, meta=meta)
+        with files.BackgroundPublisher(settings) as uploads:
+            fitted = fit(model, train_set, splits["val"], config, checkpoint,
+                         on_epoch=log_epoch, meta=meta, on_checkpoint=uploads.offer)
         files.publish(settings, folder)
         model.load_state_dict(fitted.best_state)
         best = fitted.history[fitted.best_epoch - 1]

@@ -155,3 +155,101 @@ def test_cache_records_live_on_the_store_and_hit_from_another_machine(
         Bucket=moto_s3.bucket, Prefix=f"{prefix}/prefect-results/")
     assert listed.get("KeyCount", 0) >= 1
     assert not any((tmp_path / m / "data").exists() for m in ("machine-a", "machine-b"))
+
+
+# ------------------------------------------------------- a training killed on one machine resumes
+
+_SLOW_TRAIN = """
+import sys, time
+import torch
+torch.set_num_threads(1)
+from storage_schemas.core.settings import Settings
+from tasks.learning import train as stage
+from tests.flows.test_s3 import RESUME_CONFIG
+saved = stage.save_checkpoint
+def slowly(path, state):  # slow epochs, so the test can kill the run in the middle
+    saved(path, state)
+    time.sleep(0.3)
+stage.save_checkpoint = slowly
+root, endpoint, tracking, artifacts = sys.argv[1:]
+stage.train(Settings(data_root=root, s3_endpoint_url=endpoint, mlflow_tracking_uri=tracking,
+                     mlflow_artifact_root=artifacts), "tiny", "speaking", "vector", "both",
+            RESUME_CONFIG)
+"""
+
+
+def _resume_config():
+    from tasks.learning.train import TrainConfig, model_config
+
+    return TrainConfig(model=model_config(hidden_size=16), max_epochs=40, patience=500,
+                       batch_size=16, progress=False)
+
+
+RESUME_CONFIG = _resume_config()
+
+
+def test_a_training_killed_on_one_machine_resumes_from_the_store_on_another(
+        moto_s3: S3Server, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Machine A is killed (SIGKILL) mid-training; machine B has no local copy of anything and
+    continues the same MLflow run from the checkpoint A uploaded after its last epoch."""
+    import io as bytes_io
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import boto3
+    import torch
+
+    from storage_schemas import files, layout
+    from tasks.core import mlflow_store
+    from tasks.learning.train import CHECKPOINT_FILE, train
+    from tests.helpers import REPO_ROOT
+    from tests.models.factories import write_samples
+
+    settings = Settings(data_root=f"s3://{moto_s3.bucket}/resume",
+                        s3_endpoint_url=moto_s3.endpoint_url,
+                        # a tracking store both machines reach (a server in production)
+                        mlflow_tracking_uri=f"sqlite:///{tmp_path}/mlflow.db",
+                        mlflow_artifact_root=str(tmp_path / "mlruns"))
+    for machine in ("machine-a", "machine-b"):
+        (tmp_path / machine).mkdir()
+    monkeypatch.chdir(tmp_path / "machine-a")
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    files.publish(settings, layout.models_dir(settings))  # the word model the samples name
+
+    store = boto3.client("s3", endpoint_url=moto_s3.endpoint_url)
+    process = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_TRAIN, settings.data_root, moto_s3.endpoint_url,
+         settings.mlflow_tracking_uri, settings.mlflow_artifact_root],
+        cwd=tmp_path / "machine-a", env={**os.environ, "PYTHONPATH": str(REPO_ROOT)})
+    uploaded = None
+    deadline = time.monotonic() + 180
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            listed = store.list_objects_v2(Bucket=moto_s3.bucket, Prefix="resume/checkpoints/")
+            keys = [o["Key"] for o in listed.get("Contents", [])
+                    if o["Key"].endswith(f"/{CHECKPOINT_FILE}")]
+            if keys:
+                body = store.get_object(Bucket=moto_s3.bucket, Key=keys[0])["Body"].read()
+                uploaded = torch.load(bytes_io.BytesIO(body), weights_only=True)
+                if len(uploaded["history"]) >= 2:  # uploaded during the run, not at its end
+                    process.send_signal(signal.SIGKILL)
+                    break
+            time.sleep(0.1)
+    finally:
+        process.kill()
+        process.wait()
+    assert uploaded is not None and process.returncode == -signal.SIGKILL, "not killed mid-run"
+    assert len(uploaded["history"]) < RESUME_CONFIG.max_epochs
+
+    monkeypatch.chdir(tmp_path / "machine-b")  # another node: no local copy of anything
+    assert not (tmp_path / "machine-b" / "data").exists()
+    result = train(settings, "tiny", "speaking", "vector", "both", RESUME_CONFIG)
+    assert result.run_id == uploaded["meta"]["run_id"]  # the same MLflow run continues
+    assert result.metrics["epochs"] == RESUME_CONFIG.max_epochs
+    assert Path(result.checkpoint_dir).is_relative_to(tmp_path / "machine-b")
+    history = mlflow_store.client(settings).get_metric_history(result.run_id, "train_loss")
+    assert {m.step for m in history} == set(range(1, RESUME_CONFIG.max_epochs + 1))
+    assert [m.step for m in history].count(1) == 1  # resumed, not trained again from epoch 1
