@@ -18,12 +18,13 @@ from typing import Any
 
 import polars as pl
 import pytest
-from prefect import flow, unmapped
+from prefect import flow, task, unmapped
 
 from flows.build_dataset import BuildSummary, build_dataset
 from flows.runtime import RunnerConfig, make_task_runner, run_flow
 from storage_schemas import TABLES, io
 from storage_schemas.core.settings import Settings
+from tasks.core.pool_size import host_cores, pool_size, share_of_cores
 from tasks.sources.synth_show import SynthShowConfig
 from tasks.sources.synth_show.stage import render_synth_episode
 from tests.flows.conftest import S3Server, start_dask_nodes, stop, tiny_manifest
@@ -121,12 +122,16 @@ def test_the_episodes_of_a_show_render_on_both_nodes(
     settings = Settings(data_root=f"s3://{moto_s3.bucket}/spread",
                         s3_endpoint_url=moto_s3.endpoint_url)
 
+    share = task(name="pool_size")(pool_size)  # what a stage's pool gets on a node
+
     @flow(task_runner=make_task_runner(RunnerConfig(kind="dask", address=cluster.address)))
     def render_show():
-        return [e.result() for e in render_synth_episode.map(
-            unmapped(config), range(config.n_episodes), unmapped(settings))]
+        return ([e.result() for e in render_synth_episode.map(
+            unmapped(config), range(config.n_episodes), unmapped(settings))],
+            share.submit().result())
 
-    episodes = render_show()
+    episodes, processes = render_show()
+    assert processes == share_of_cores(host_cores(), 2)  # 2 workers of 1 thread on this host
     assert [e.video_id for e in episodes] == [config.video_id(0), config.video_id(1)]
     # Each episode's folder is the copy of the worker that rendered it: one on each node.
     nodes = {next(p for p in e.folder.parts if p.startswith("node-")) for e in episodes}
