@@ -30,7 +30,10 @@ def train_models(settings: Settings, show: str, kinds: tuple[str, ...], methods:
                  ) -> tuple[list[TrainResult | None], list[Outcome]]:
     """Map `train_model` over kinds x methods; failed branches give None."""
     combos = list(product(kinds, methods))
-    futures = [train_model.submit(settings, show, kind, method, learning_target, config)
+    # Each kind gets its own settings ([train.speaking] / [train.listening]): a change to one
+    # kind's settings re-keys that kind's training only.
+    futures = [train_model.submit(settings, show, kind, method, learning_target,
+                                  config.for_kind(kind))
                for kind, method in combos]
     records = outcomes("train_model", [f"{k}/{m}/{learning_target}" for k, m in combos], futures)
     results = [f.result() if r.ok else None for f, r in zip(futures, records, strict=True)]

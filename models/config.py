@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# Roles a role-input model tells apart (gesturebot: host, guest; `role_input`).
+ROLE_COUNT = 2
+
 
 @dataclass(frozen=True)
 class Seq2SeqConfig:
@@ -36,6 +39,19 @@ class Seq2SeqConfig:
     attention: bool = False
     # Dropout on the decoder's inputs and outputs in training (0: none, the paper).
     dropout: float = 0.0
+    # Beyond the paper (off = the paper's model). Word timing: decoder step t also reads the
+    # vectors of the words spoken in step t and in step t + 1 (the mean where several fall in
+    # one step, zero where none), so a gesture can come at its word. The paper's model only
+    # sees the words' order; on the Synth Show half of the words are 1-3 steps away from the
+    # step their position in the window would say. A word's step is the one its midpoint
+    # falls in.
+    word_timing: bool = False
+    # Beyond the paper (off = the paper's model). Role input: every decoder step also reads
+    # whose motion it makes, one-hot over ROLE_COUNT roles (gesturebot's samples: 0 host,
+    # 1 guest). People gesture differently (the Synth Show's host is right-handed, the guest
+    # left-handed, and each points to the other's side); a model fitted to both without it
+    # averages their gestures. Generation without a role makes role 0's.
+    role_input: bool = False
 
     def __post_init__(self) -> None:
         for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers"):

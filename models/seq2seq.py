@@ -11,6 +11,11 @@ S step dimension (360 = 10 frames x 36), H hidden size, N LSTM layers.
   The same autoregressive path is used in training and generation (no teacher forcing, as in
   the paper), so what is trained is exactly what runs on the robot.
 
+Variants beyond the paper (`Seq2SeqConfig`; all off = the paper's model): attention over the
+words, dropout, word timing (each decoder step also reads the words spoken in its own and
+the next step, from `word_steps`: the step each word's midpoint falls in) and role input
+(each decoder step also reads whose motion it makes, `role`).
+
 Pure torch: no file I/O, no MLflow, no Prefect (docs/architecture.md, rule 8).
 """
 
@@ -22,7 +27,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from models.config import Seq2SeqConfig
+from models.config import ROLE_COUNT, Seq2SeqConfig
 
 State = tuple[Tensor, Tensor]  # (h, c), each (N, B, H)
 
@@ -60,6 +65,26 @@ def _lstm_update(gates: Tensor, c: Tensor) -> State:
     i, f, g, o = gates.chunk(4, dim=1)  # (B, H) each
     c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
     return torch.sigmoid(o) * torch.tanh(c), c
+
+
+def words_per_step(word_vectors: Tensor, word_mask: Tensor, word_steps: Tensor | None,
+                   max_steps: int) -> Tensor:
+    """The words spoken in each step: (B, T_w, W) vectors, (B, T_w) mask and (B, T_w) step
+    indices (long; the step each word's midpoint falls in) -> (B, max_steps + 1, W), row t
+    the mean vector of step t's words (zero without one; the last row is always zero, the
+    "next step" of the last step). `word_steps` None: word i is spoken in step i, the
+    served models' one 0.4 s step per word (paper V).
+    """
+    if word_steps is None:
+        word_steps = torch.arange(word_mask.shape[1], device=word_mask.device).expand_as(
+            word_mask)
+    valid = word_mask & (word_steps >= 0) & (word_steps < max_steps)  # (B, T_w)
+    slots = torch.where(valid, word_steps, max_steps).long()  # invalid -> the spare slot
+    assign = F.one_hot(slots, max_steps + 1).to(word_vectors.dtype)  # (B, T_w, T + 1)
+    assign = assign * valid.unsqueeze(2).to(word_vectors.dtype)
+    sums = torch.einsum("bwt,bwd->btd", assign, word_vectors)  # (B, T + 1, W)
+    counts = assign.sum(dim=1).clamp(min=1.0).unsqueeze(2)  # (B, T + 1, 1)
+    return sums / counts
 
 
 class _MaskedEncoder(nn.Module):
@@ -159,6 +184,10 @@ class KeypointDecoder(nn.Module):
         super().__init__()
         self.config = config
         extra = config.hidden_size if config.attention else 0  # the attention context
+        if getattr(config, "word_timing", False):
+            extra += 2 * config.word_dim  # the words of this step and of the next
+        if getattr(config, "role_input", False):
+            extra += ROLE_COUNT  # whose motion: one-hot role
         self.lstm = _CellStack(config.step_dim + extra, config)
         self.project = nn.Linear(config.hidden_size, config.step_dim)
 
@@ -176,17 +205,26 @@ class KeypointDecoder(nn.Module):
 
     def forward(self, state: State, memory: Tensor | None = None,
                 memory_mask: Tensor | None = None, targets: Tensor | None = None,
-                teacher: Tensor | None = None) -> Tensor:
+                teacher: Tensor | None = None, timed_words: Tensor | None = None,
+                role: Tensor | None = None) -> Tensor:
         """(h, c) each (N, B, H) -> predicted steps (B, T, S).
 
         Step 1 starts from `state` with an all-zero "go" input; step t > 1 takes the
         prediction of step t - 1 as its input. With attention, `memory` (B, T_w, H) and
         `memory_mask` (B, T_w) are the text encoder's per-word outputs. Scheduled sampling
         (Bengio et al. 2015; training only): where `teacher` (B, T) is True, step t takes the
-        true step t - 1 from `targets` (B, T, S) instead of its own prediction.
+        true step t - 1 from `targets` (B, T, S) instead of its own prediction. With word
+        timing, `timed_words` (B, T + 1, W) are the words of each step (`words_per_step`);
+        step t reads rows t and t + 1. With role input, `role` (B,) long is whose motion each
+        row makes (None: role 0).
         """
         h = state[0]
         previous = h.new_zeros(h.shape[1], self.config.step_dim)  # (B, S) go input
+        one_hot = None
+        if getattr(self.config, "role_input", False):
+            if role is None:
+                role = torch.zeros(h.shape[1], dtype=torch.long, device=h.device)
+            one_hot = F.one_hot(role.long(), ROLE_COUNT).to(h.dtype)  # (B, ROLE_COUNT)
         outputs = []
         for t in range(self.config.max_steps):
             if teacher is not None and targets is not None and t > 0:
@@ -195,6 +233,13 @@ class KeypointDecoder(nn.Module):
             if self.config.attention:
                 context = self._context(state[0][-1], memory, memory_mask)  # (B, H)
                 step_input = torch.cat([step_input, context], dim=1)  # (B, S + H)
+            if timed_words is not None or getattr(self.config, "word_timing", False):
+                if timed_words is None:
+                    raise ValueError("a word-timing decoder needs timed_words")
+                step_input = torch.cat([step_input, timed_words[:, t],
+                                        timed_words[:, t + 1]], dim=1)  # (B, ... + 2W)
+            if one_hot is not None:
+                step_input = torch.cat([step_input, one_hot], dim=1)  # (B, ... + ROLE_COUNT)
             out, state = self.lstm(step_input, state)  # (B, H)
             previous = self.project(self._drop(out))  # (B, S)
             outputs.append(previous)
@@ -213,17 +258,22 @@ class SpeakingModel(nn.Module):
         self.decoder = KeypointDecoder(config)
 
     def forward(self, word_vectors: Tensor, word_mask: Tensor, targets: Tensor | None = None,
-                teacher: Tensor | None = None) -> Tensor:
+                teacher: Tensor | None = None, word_steps: Tensor | None = None,
+                role: Tensor | None = None) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T) bool -> steps (B, T, S); `targets` and
-        `teacher` (B, T) only for scheduled sampling in training (KeypointDecoder)."""
+        `teacher` (B, T) only for scheduled sampling in training (KeypointDecoder);
+        `word_steps` (B, T) long, each word's step, for word timing (None: word i in step i);
+        `role` (B,) long, whose motion, for role input (None: role 0)."""
         memory, state = self.text_encoder.encode(word_vectors, word_mask)  # (B, T, H), (N, B, H)
-        return self.decoder(state, memory, word_mask, targets, teacher)
+        timed = _timed(self.config, word_vectors, word_mask, word_steps)
+        return self.decoder(state, memory, word_mask, targets, teacher, timed, role)
 
     @torch.inference_mode()
-    def generate(self, word_vectors: Tensor, word_mask: Tensor) -> Tensor:
+    def generate(self, word_vectors: Tensor, word_mask: Tensor,
+                 word_steps: Tensor | None = None, role: Tensor | None = None) -> Tensor:
         """Inference: like forward, in eval mode without autograd; (B, T, S)."""
         self.eval()
-        return self(word_vectors, word_mask)
+        return self(word_vectors, word_mask, word_steps=word_steps, role=role)
 
 
 class ListeningModel(nn.Module):
@@ -241,22 +291,35 @@ class ListeningModel(nn.Module):
     def forward(
         self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
         targets: Tensor | None = None, teacher: Tensor | None = None,
+        word_steps: Tensor | None = None, role: Tensor | None = None,
     ) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T), input_steps (B, T, S), step_mask (B, T)
-        -> listener's steps (B, T, S); `targets`/`teacher` as in SpeakingModel."""
+        -> listener's steps (B, T, S); `targets`/`teacher`/`word_steps`/`role` as in
+        SpeakingModel (`role`: the listener's)."""
         memory, (h_text, c_text) = self.text_encoder.encode(word_vectors, word_mask)
         h_keys, c_keys = self.keypoint_encoder(input_steps, step_mask)  # (N, B, H) each
+        timed = _timed(self.config, word_vectors, word_mask, word_steps)
         # Paper V: "they are fused by element-wise addition and passed into the decoder".
         return self.decoder((h_text + h_keys, c_text + c_keys), memory, word_mask, targets,
-                            teacher)
+                            teacher, timed, role)
 
     @torch.inference_mode()
     def generate(
-        self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor
+        self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
+        word_steps: Tensor | None = None, role: Tensor | None = None,
     ) -> Tensor:
         """Inference: like forward, in eval mode without autograd; (B, T, S)."""
         self.eval()
-        return self(word_vectors, word_mask, input_steps, step_mask)
+        return self(word_vectors, word_mask, input_steps, step_mask, word_steps=word_steps,
+                    role=role)
+
+
+def _timed(config: Seq2SeqConfig, word_vectors: Tensor, word_mask: Tensor,
+           word_steps: Tensor | None) -> Tensor | None:
+    # getattr: a network pickled before word timing existed has no such config field
+    if not getattr(config, "word_timing", False):
+        return None
+    return words_per_step(word_vectors, word_mask, word_steps, config.max_steps)
 
 
 MODEL_CLASSES: dict[str, type[SpeakingModel] | type[ListeningModel]] = {

@@ -9,7 +9,9 @@ the field in every error, with what to write instead:
   floats must be finite (`inf`, `nan` are refused); an int field takes only whole numbers;
 - booleans are `true` / `false`, strings are strings, `Literal[...]` fields one of their values;
 - tuples are TOML arrays of the element type (`windows_s = [1.0, 1.6]`);
-- a nested dataclass is a sub-table (`[pose.filters]`), read the same way;
+- a nested dataclass is a sub-table (`[pose.filters]`), read the same way; a sub-table of the
+  enclosing config's own type (`[train.speaking]` in `[train]`) starts from the enclosing
+  table's values and changes only what it names;
 - unknown keys are an error listing the known ones.
 """
 
@@ -204,20 +206,45 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str,
     defaults = {f.name: getattr(base, f.name) if base is not None else _default(f)
                 for f in dataclasses.fields(cls) if f.init}
     values: dict[str, Any] = {}
+    own_kind: dict[str, Mapping[str, Any]] = {}
     for name, value in table.items():
         kind = known[name]
         inner, _ = _optional(kind)
+        if inner is cls and isinstance(value, Mapping):
+            own_kind[name] = value  # read once the enclosing table's own values are known
+            continue
         if dataclasses.is_dataclass(inner) and isinstance(value, Mapping):
             values[name] = from_table(inner, value, sub_table(where, name),
                                       base=getattr(base, name) if base is not None else None)
             continue
         values[name] = value_of(kind, value, f"{where} {name}", defaults.get(name))
     try:
-        if base is not None:
-            return dataclasses.replace(base, **values)  # type: ignore[type-var]
-        return cls(**values)
+        config = (dataclasses.replace(base, **values) if base is not None  # type: ignore
+                  else cls(**values))
     except (ConfigError, ValueError, TypeError) as exc:
         raise ConfigError(f"{where}: {exc}{_default_hint(str(exc), table, defaults)}") from None
+    if not own_kind:
+        return config
+    own = _own_kind_tables(cls, config, own_kind, where)  # errors name their own sub-table
+    try:
+        return dataclasses.replace(config, **own)  # type: ignore[type-var]
+    except (ConfigError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _own_kind_tables(cls: type, config: Any, tables: Mapping[str, Mapping[str, Any]],
+                     where: str) -> dict[str, Any]:
+    """Sub-tables of a config's own type (`[train.speaking]` in `[train]`): each starts from
+    its own earlier value, or else from the enclosing table (without such sub-tables), and
+    changes only what it names."""
+    own_fields = [f.name for f in dataclasses.fields(cls)
+                  if f.init and _optional(settable_fields(cls)[f.name])[0] is cls]
+    parent = dataclasses.replace(config, **dict.fromkeys(own_fields))
+    out = {}
+    for name, sub in tables.items():
+        start = getattr(config, name) or parent
+        out[name] = from_table(cls, sub, sub_table(where, name), base=start)
+    return out
 
 
 def _default_hint(message: str, table: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:

@@ -314,9 +314,14 @@ def evaluate(settings: Settings, trained: TrainResult,
             _log_figure(_plot_examples(predictions[MODEL], test_set, result, config.examples),
                         "plots/predicted_vs_true.png")
     model_fgd, mean_fgd = result.distribution[MODEL].fgd, result.distribution[MEAN_POSE].fgd
+    events = result.events.get(MODEL)
     registry.record_test_scores(settings, trained.model_name, trained.model_version,
                                 result.test_fingerprint, result.scores[MODEL].L,
-                                result.scores[MEAN_POSE].L, model_fgd, mean_fgd, result.fgd_key)
+                                result.scores[MEAN_POSE].L, model_fgd, mean_fgd, result.fgd_key,
+                                test_event_recall=None if events is None
+                                else events.overall.recall,
+                                event_detector_key=result.event_detector.get(
+                                    "event_detector_key"))
     return result
 
 

@@ -26,6 +26,7 @@ A show without such truth (a real talk show) gets no gesture-event scores.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -160,6 +161,7 @@ class FittedDetector:
     train_events: int
     val_f1: float
     history: tuple[float, ...]  # per-epoch training loss
+    key: str = ""  # detector_key: which training split and config fitted it
 
 
 def _indexed(events: Sequence[WindowEvents], rules: Sequence[str]) -> list[list[tuple[int, int]]]:
@@ -256,8 +258,9 @@ def load_or_fit_detector(settings: Settings, train: SampleSet,
         model.load_state_dict(torch.load(weights, weights_only=True))
         return FittedDetector(model.eval(), tuple(record["rules"]), record["threshold"],
                               record["train_events"], record["val_f1"],
-                              tuple(record["history"]))
-    detector = fit_detector(train, train_events, val, val_events, config)
+                              tuple(record["history"]), key)
+    detector = dataclasses.replace(fit_detector(train, train_events, val, val_events, config),
+                                   key=key)
     folder.mkdir(parents=True, exist_ok=True)
     temp = folder / f"{layout.TEMP_PREFIX}{DETECTOR_WEIGHTS}"
     torch.save(detector.model.state_dict(), temp)
@@ -355,13 +358,15 @@ class EventEvaluation:
     threshold: float
     val_f1: float
     train_events: int
+    key: str = ""  # the detector's cache key (a champion gate compares recalls of one key)
 
     def params(self) -> dict[str, str]:
         """What to log with the scores (MLflow params)."""
         return {"event_detector_rules": ",".join(self.rules),
                 "event_detector_threshold": f"{self.threshold:.2f}",
                 "event_detector_val_f1": f"{self.val_f1:.4f}",
-                "event_detector_train_events": str(self.train_events)}
+                "event_detector_train_events": str(self.train_events),
+                "event_detector_key": self.key}
 
 
 def evaluate_events(settings: Settings, show: str, kind: str, method: str,
@@ -381,4 +386,4 @@ def evaluate_events(settings: Settings, show: str, kind: str, method: str,
                                     events["val"], config)
     scores = score_all(detector, predictions, splits["test"], events["test"], config)
     return EventEvaluation(scores, detector.rules, detector.threshold, detector.val_f1,
-                           detector.train_events)
+                           detector.train_events, detector.key)

@@ -19,7 +19,9 @@ guards that must hold as well: the candidate beats the mean-pose baseline on its
 in L (and, when asked, in FGD: a model no better than standing still must not drive a robot),
 and the metric that is not
 primary may be at most `max_secondary_ratio` times the champion's on the same test set (a
-lower L bought with a collapsed, motionless output is refused).
+lower L bought with a collapsed, motionless output is refused); on a show that records its
+gesture events, the candidate's event recall may be at most `max_event_recall_drop` below the
+champion's (same test set, same detector).
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ TEST_FINGERPRINT = "gesturebot.test_fingerprint"
 TEST_FGD = "gesturebot.test_fgd"
 TEST_FGD_MEAN_POSE = "gesturebot.test_fgd_mean_pose"
 FGD_KEY = "gesturebot.fgd_key"  # the autoencoder that measured TEST_FGD
+TEST_EVENT_RECALL = "gesturebot.test_event_recall"  # gesture-event recall (shows with events)
+EVENT_DETECTOR_KEY = "gesturebot.event_detector_key"  # the detector that measured it
 PRIMARY_TAGS = {"L": TEST_L, "fgd": TEST_FGD}
 MEAN_POSE_TAGS = {TEST_L: TEST_L_MEAN_POSE, TEST_FGD: TEST_FGD_MEAN_POSE}
 
@@ -69,6 +73,11 @@ class ChampionGate:
     max_fgd_vs_mean_pose: float | None = None
     # The metric that is not primary, against the champion on the same test set (None: off).
     max_secondary_ratio: float | None = 1.1
+    # Gesture events (a show that records them, tasks/learning/gesture_events.py): the
+    # candidate's event recall may be at most this much below the champion's, measured on the
+    # same test set by the same detector (None: off). A lower L that loses the gestures (a
+    # smoother, calmer output) is refused.
+    max_event_recall_drop: float | None = 0.05
 
     def __post_init__(self) -> None:
         if self.primary not in PRIMARY_TAGS:
@@ -78,6 +87,10 @@ class ChampionGate:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ConfigError(f"ChampionGate.{name} must be > 0 or None, got {value}")
+        drop = self.max_event_recall_drop
+        if drop is not None and not 0 <= drop < 1:
+            raise ConfigError(f"ChampionGate.max_event_recall_drop must be in [0, 1) or None, "
+                              f"got {drop}")
 
     @property
     def secondary(self) -> str:
@@ -118,9 +131,11 @@ def register_model(settings: Settings, model_uri: str, kind: str,
 
 def record_test_scores(settings: Settings, name: str, version: str, test_fingerprint: str,
                        test_L: float, test_L_mean_pose: float, test_fgd: float | None = None,
-                       test_fgd_mean_pose: float | None = None, fgd_key: str | None = None
-                       ) -> None:
-    """Tag a version with its test L (and FGD) and which test set it was measured on."""
+                       test_fgd_mean_pose: float | None = None, fgd_key: str | None = None,
+                       test_event_recall: float | None = None,
+                       event_detector_key: str | None = None) -> None:
+    """Tag a version with its test L (and FGD, event recall) and which test set it was
+    measured on."""
     client = mlflow_store.client(settings)
     values = {TEST_FINGERPRINT: test_fingerprint, TEST_L: repr(test_L),
               TEST_L_MEAN_POSE: repr(test_L_mean_pose)}
@@ -128,6 +143,9 @@ def record_test_scores(settings: Settings, name: str, version: str, test_fingerp
         values |= {TEST_FGD: repr(test_fgd), TEST_FGD_MEAN_POSE: repr(test_fgd_mean_pose)}
     if fgd_key:
         values[FGD_KEY] = fgd_key
+    if test_event_recall is not None and event_detector_key:
+        values |= {TEST_EVENT_RECALL: repr(test_event_recall),
+                   EVENT_DETECTOR_KEY: event_detector_key}
     for key, value in values.items():
         client.set_model_version_tag(name, version, key, value)
 
@@ -199,6 +217,25 @@ def _baseline_guards(candidate: ModelVersion, gate: ChampionGate) -> list[str]:
     return failed
 
 
+def _event_guard(candidate: ModelVersion, champion: ModelVersion,
+                 gate: ChampionGate) -> tuple[list[str], str]:
+    """(failed guard, note for the reason): the candidate's gesture-event recall against the
+    champion's, when both were measured on the same test set by the same detector."""
+    if gate.max_event_recall_drop is None:
+        return [], ""
+    ours, theirs = (_recorded(v, TEST_EVENT_RECALL) for v in (candidate, champion))
+    if ours is None or theirs is None:
+        return [], ""  # a show without recorded gesture events, or versions from before
+    same = (candidate.tags.get(TEST_FINGERPRINT) == champion.tags.get(TEST_FINGERPRINT)
+            and candidate.tags.get(EVENT_DETECTOR_KEY) == champion.tags.get(EVENT_DETECTOR_KEY))
+    if not same:
+        return [], "; event-recall guard not applied (measured on another test set or detector)"
+    if ours < theirs - gate.max_event_recall_drop:
+        return [f"event recall {ours:.3f} more than {gate.max_event_recall_drop:g} below the "
+                f"champion's {theirs:.3f}"], ""
+    return [], ""
+
+
 def promote(settings: Settings, name: str, version: str, *, force: bool = False,
             gate: ChampionGate | None = None) -> PromotionResult:
     """Move `champion` to `version` if it passes the gate against the current champion."""
@@ -244,6 +281,9 @@ def promote(settings: Settings, name: str, version: str, *, force: bool = False,
                 and not ours <= gate.max_secondary_ratio * other:
             failed.append(f"{gate.secondary} {ours:.4f} above {gate.max_secondary_ratio:g} x "
                           f"the champion's {other:.4f}")
+        event_guard, note = _event_guard(candidate, champion, gate)
+        failed += event_guard
+        reason += note
     promoted = (wins and not failed) or (force and reason != "already the champion")
     if failed:
         reason += "; guard failed: " + "; ".join(failed)

@@ -18,8 +18,24 @@ from models.metrics import keypoint_view
 from storage_schemas import io
 from storage_schemas.core.errors import ConfigError, InputError
 from storage_schemas.core.settings import Settings
-from storage_schemas.core.skeleton import MAX_STEPS, N_KEYPOINTS, SKELETON, STEP_DIM, WORD_DIM
-from storage_schemas.core.vocab import KINDS, LEARNING_TARGETS, LISTENING, METHODS, SPLITS, VECTOR
+from storage_schemas.core.skeleton import (
+    FPS,
+    FRAMES_PER_STEP,
+    MAX_STEPS,
+    N_KEYPOINTS,
+    SKELETON,
+    STEP_DIM,
+    WORD_DIM,
+)
+from storage_schemas.core.vocab import (
+    KINDS,
+    LEARNING_TARGETS,
+    LISTENING,
+    METHODS,
+    ROLES,
+    SPLITS,
+    VECTOR,
+)
 from tasks.core.splits import SplitConfig, videos_needed
 from tasks.learning.samples import select_learning_target
 
@@ -37,6 +53,13 @@ class SampleSet:
     input_steps: Tensor | None  # (N, T, S) float32, the speaker's steps (listening only)
     step_mask: Tensor  # (N, T) bool
     target_steps: Tensor  # (N, T, S) float32
+    # (N, T) int64: the step each kept word's midpoint falls in (-1 for padding), from the
+    # `words` table; None where the show's words are not at hand (a model with word timing,
+    # `Seq2SeqConfig.word_timing`, refuses such samples).
+    word_steps: Tensor | None = None
+    # (N,) int64: whose motion the target is, the index of `target_role` in vocab.ROLES
+    # (0 host, 1 guest; a role-input model reads it, `Seq2SeqConfig.role_input`)
+    roles: Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.sample_ids)
@@ -46,7 +69,9 @@ class SampleSet:
         ids = tuple(self.sample_ids[i] for i in index.tolist())
         return SampleSet(ids, self.word_vectors[index], self.word_mask[index],
                          None if self.input_steps is None else self.input_steps[index],
-                         self.step_mask[index], self.target_steps[index])
+                         self.step_mask[index], self.target_steps[index],
+                         None if self.word_steps is None else self.word_steps[index],
+                         None if self.roles is None else self.roles[index])
 
     def batches(self, size: int) -> Iterator[SampleSet]:
         for start in range(0, len(self), size):
@@ -89,7 +114,8 @@ def _mask(frame: pl.DataFrame, column: str) -> Tensor:
     return mask
 
 
-def to_sample_set(frame: pl.DataFrame, kind: str) -> SampleSet:
+def to_sample_set(frame: pl.DataFrame, kind: str,
+                  word_steps: Tensor | None = None) -> SampleSet:
     """`samples` rows (one kind) as tensors, in the frame's row order."""
     return SampleSet(
         sample_ids=tuple(frame.get_column("sample_id").to_list()),
@@ -98,7 +124,42 @@ def to_sample_set(frame: pl.DataFrame, kind: str) -> SampleSet:
         input_steps=_steps(frame, "input_steps", STEP_DIM) if kind == LISTENING else None,
         step_mask=_mask(frame, "step_mask"),
         target_steps=_steps(frame, "target_steps", STEP_DIM),
+        word_steps=word_steps,
+        roles=torch.tensor([ROLES.index(r) for r in frame.get_column("target_role").to_list()],
+                           dtype=torch.int64),
     )
+
+
+def window_word_steps(frame: pl.DataFrame, words: pl.DataFrame) -> Tensor | None:
+    """(N, 7) int64: the step of each sample's kept words (-1 for padding), or None.
+
+    A sample's words are its clip speaker's words whose midpoint lies in the window, the
+    first 7 in time (`samples.window_words`); the step of a word is the 10-frame step its
+    midpoint falls in. `words`: the `words` rows of the samples' clips. None when any
+    sample's words are not found there as the sample lists them (words rebuilt since).
+    """
+    if not len(frame):
+        return torch.zeros(0, MAX_STEPS, dtype=torch.int64)
+    words = words.with_columns(((pl.col("start_s") + pl.col("end_s")) / 2).alias("_mid"))
+    by_clip = {key[0]: group.sort("start_s", "word_index")
+               for key, group in words.group_by("clip_id")}
+    steps = np.full((len(frame), MAX_STEPS), -1, dtype=np.int64)
+    columns = ("clip_id", "start_s", "end_s", "speaker_role", "words")
+    for row, (clip_id, start_s, end_s, speaker, kept) in enumerate(frame.select(columns)
+                                                                    .iter_rows()):
+        if not kept:
+            continue
+        clip = by_clip.get(clip_id)
+        if clip is None:
+            return None
+        clip = clip.filter(pl.col("speaker").is_null() | (pl.col("speaker") == speaker))
+        mid = clip.get_column("_mid").to_numpy()
+        inside = np.flatnonzero((mid >= start_s) & (mid < end_s))[:MAX_STEPS]
+        if clip.get_column("word").gather(inside).to_list() != list(kept):
+            return None
+        steps[row, :len(inside)] = np.floor((mid[inside] - start_s) * FPS
+                                            / FRAMES_PER_STEP + 1e-9).astype(np.int64)
+    return torch.from_numpy(np.clip(steps, -1, MAX_STEPS - 1))
 
 
 def load_samples(
@@ -114,8 +175,12 @@ def load_samples(
         (pl.col("show") == show) & (pl.col("kind") == kind) & (pl.col("method") == method)
     )
     rows = select_learning_target(frame, learning_target).sort("sample_id").collect()
-    splits = {split: to_sample_set(rows.filter(pl.col("split") == split), kind)
-              for split in SPLITS}
+    words = _clip_words(settings, show, rows)
+    splits = {}
+    for split in SPLITS:
+        part = rows.filter(pl.col("split") == split)
+        steps = None if words is None else window_word_steps(part, words)
+        splits[split] = to_sample_set(part, kind, steps)
     if not len(splits["train"]):
         raise InputError(
             f"samples: no training samples for show={show!r}, kind={kind!r}, method={method!r}, "
@@ -136,6 +201,20 @@ def load_samples(
             f"needs about {videos_needed(SPLIT)} usable videos for validation and test to both "
             "get one (90% chance); add videos to the manifest or change the SplitConfig")
     return splits
+
+
+def _clip_words(settings: Settings, show: str, rows: pl.DataFrame) -> pl.DataFrame | None:
+    """The `words` rows of the samples' clips (for their timing), or None without a table."""
+    try:
+        scan = io.scan("words", settings)
+    except (InputError, FileNotFoundError, OSError):
+        return None
+    clips = rows.get_column("clip_id").unique().to_list()
+    try:
+        return scan.filter((pl.col("show") == show) & pl.col("clip_id").is_in(clips)).select(
+            "clip_id", "word_index", "word", "start_s", "end_s", "speaker").collect()
+    except (pl.exceptions.PolarsError, OSError):
+        return None
 
 
 def mirror_steps(steps: Tensor, method: str) -> Tensor:
@@ -162,7 +241,8 @@ def mirrored(samples: SampleSet, method: str) -> SampleSet:
         tuple(f"{i}~mirror" for i in samples.sample_ids), samples.word_vectors,
         samples.word_mask,
         None if samples.input_steps is None else mirror_steps(samples.input_steps, method),
-        samples.step_mask, mirror_steps(samples.target_steps, method))
+        samples.step_mask, mirror_steps(samples.target_steps, method), samples.word_steps,
+        samples.roles)
 
 
 def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
@@ -175,7 +255,9 @@ def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
                      cat(first.word_mask, second.word_mask),
                      cat(first.input_steps, second.input_steps),
                      cat(first.step_mask, second.step_mask),
-                     cat(first.target_steps, second.target_steps))
+                     cat(first.target_steps, second.target_steps),
+                     cat(first.word_steps, second.word_steps),
+                     cat(first.roles, second.roles))
 
 
 def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -> Tensor:
@@ -183,7 +265,18 @@ def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -
 
     `teacher` (B, T) bool: scheduled sampling in training (models.seq2seq.KeypointDecoder).
     """
-    extra = {} if teacher is None else {"targets": batch.target_steps, "teacher": teacher}
+    extra: dict[str, Tensor] = ({} if teacher is None
+                                else {"targets": batch.target_steps, "teacher": teacher})
+    if getattr(model.config, "word_timing", False):
+        if batch.word_steps is None:
+            raise InputError("a model with word timing needs each word's time: the samples' "
+                             "words were not found in the `words` table as the samples list "
+                             "them; rebuild the samples (build_samples) of this show")
+        extra["word_steps"] = batch.word_steps
+    if getattr(model.config, "role_input", False):
+        if batch.roles is None:
+            raise InputError("a model with role input needs each sample's target_role")
+        extra["role"] = batch.roles
     if model.KIND == LISTENING:
         if batch.input_steps is None:
             raise InputError("a listening model needs the speaker's input_steps")

@@ -302,6 +302,14 @@ class StepRequest:
     cache: EncoderCache | None = None
 
 
+def _reads_whole_window(network: nn.Module) -> bool:
+    """Variants whose decoder reads more than the encoders' final state: attention over every
+    word, word timing (each step's words); the live fast paths do not cover them."""
+    config = network.config
+    return any(getattr(config, name, False) for name in ("attention", "word_timing",
+                                                         "role_input"))
+
+
 class MotionGenerator:
     """A listening or speaking network with its vocabulary and card: words -> motion."""
 
@@ -332,12 +340,13 @@ class MotionGenerator:
         encoding the valid prefix alone gives the same state, and the decoder's first n steps
         do not depend on its later ones: the result equals ``window(...)[:n_steps]``. Networks
         other than the paper's two classes, and variants that attend over every word of the
-        window (`Seq2SeqConfig.attention`), run the full window.
+        window (`Seq2SeqConfig.attention`) or read the words of each step
+        (`Seq2SeqConfig.word_timing`: word i in step i, one 0.4 s step per word), run the
+        full window.
         """
         vectors, mask = self.vocabulary.window(words)
         network = self.network
-        if type(network) not in (SpeakingModel, ListeningModel) or getattr(
-                network.config, "attention", False):
+        if type(network) not in (SpeakingModel, ListeningModel) or _reads_whole_window(network):
             return self.generate(vectors, mask, speaker_steps, step_mask)[:n_steps]
         n_words = int(mask.sum())
         with torch.inference_mode():
@@ -387,8 +396,7 @@ class MotionGenerator:
                 raise InputError(f"a step request asks for step {r.n_steps} of a window of "
                                  f"{MAX_STEPS}")
         network = self.network
-        if type(network) not in (SpeakingModel, ListeningModel) or getattr(
-                network.config, "attention", False):
+        if type(network) not in (SpeakingModel, ListeningModel) or _reads_whole_window(network):
             return np.stack([self.first_steps(r.words, r.n_steps, r.speaker_steps,
                                               r.step_mask)[-1] for r in requests])
         b = len(requests)

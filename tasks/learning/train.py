@@ -49,6 +49,7 @@ from models.seq2seq import build_model
 from storage_schemas import files, io, layout
 from storage_schemas.core.settings import Settings
 from storage_schemas.core.skeleton import N_KEYPOINTS
+from storage_schemas.core.vocab import KINDS
 from tasks.core import mlflow_store
 from tasks.core.caching import code_version, stage_cache
 from tasks.core.progress import Progress
@@ -287,8 +288,12 @@ def train(
     learning_target: str,
     config: TrainConfig = TrainConfig(),
 ) -> TrainResult:
-    """Train, track and register one model; resumes a crashed run with the same inputs."""
+    """Train, track and register one model; resumes a crashed run with the same inputs.
+
+    `config` may hold per-kind settings (`TrainConfig.speaking`): `kind` trains with its own.
+    """
     check_choices(kind, method, learning_target)
+    config = config.for_kind(kind)
     # One snapshot of the samples for the whole run: its version is the model's lineage.
     samples_version = io.table_version("samples", settings)
     splits = load_samples(settings, show, kind, method, learning_target, version=samples_version)
@@ -314,7 +319,9 @@ def train(
         if saved is None:
             mlflow_store.log_sample_splits(splits, show, kind, method, fingerprint,
                                            settings)
-            mlflow.log_params(mlflow_store.flatten_params(config))
+            # the kind's own resolved settings: no per-kind sub-configs are left to log
+            mlflow.log_params({k: v for k, v in mlflow_store.flatten_params(config).items()
+                               if k not in KINDS})
             mlflow.log_params({"show": show, "kind": kind, "method": method,
                                "learning_target": learning_target,
                                "dataset_fingerprint": fingerprint,

@@ -7,21 +7,24 @@ itself is `tasks.learning.train`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 from models.config import Seq2SeqConfig
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.skeleton import MAX_STEPS, STEP_DIM, WORD_DIM
+from storage_schemas.core.vocab import KINDS
 from tasks.core.caching import canonical
 
 
 def model_config(hidden_size: int = 360, num_layers: int = 1, attention: bool = False,
-                 dropout: float = 0.0) -> Seq2SeqConfig:
+                 dropout: float = 0.0, word_timing: bool = False,
+                 role_input: bool = False) -> Seq2SeqConfig:
     """The seq2seq sizes for gesturebot's samples (paper V: 360-D words and steps, 7 steps)."""
     return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=STEP_DIM, max_steps=MAX_STEPS,
                          hidden_size=hidden_size, num_layers=num_layers, attention=attention,
-                         dropout=dropout)
+                         dropout=dropout, word_timing=word_timing, role_input=role_input)
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,10 @@ class TrainConfig:
     eval_batch_size: int = 1024
     progress: bool = True  # epochs in the run log + a Prefect progress artifact
     resume: bool = True  # continue from a checkpoint with the same run key
+    # Per kind: `[train.listening]` / `[train.speaking]` (with their own `.model`) change only
+    # what they name; everything else is [train]'s. Unset: the kind trains with [train].
+    listening: TrainConfig | None = None
+    speaking: TrainConfig | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -72,8 +79,31 @@ class TrainConfig:
             problems.append(f"min_delta must be >= 0, got {self.min_delta}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             problems.append(f"grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
+        for kind in KINDS:
+            own = getattr(self, kind)
+            if own is not None and not isinstance(own, TrainConfig):
+                problems.append(f"{kind} must be a TrainConfig or None, got {own!r}")
+            elif own is not None and any(getattr(own, k) is not None for k in KINDS):
+                problems.append(f"{kind} must not hold per-kind settings of its own "
+                                f"([train.{kind}] takes the fields of [train] only)")
         if problems:
             raise ConfigError("TrainConfig: " + "; ".join(problems))
+
+    def for_kind(self, kind: str) -> TrainConfig:
+        """The settings `kind` ('listening' | 'speaking') trains with: its own per-kind
+        config where one is set, else this one (either way without per-kind configs)."""
+        if kind not in KINDS:
+            raise ConfigError(f"kind {kind!r} is unknown: use one of {list(KINDS)}")
+        own = getattr(self, kind)
+        if own is not None:
+            return own
+        return dataclasses.replace(self, **dict.fromkeys(KINDS))
+
+    def with_kind(self, kind: str, **changes: Any) -> TrainConfig:
+        """This config with `kind`'s own settings: [train] (or its current `kind` config)
+        with `changes` (fields of TrainConfig; `model=` a Seq2SeqConfig)."""
+        start = self.for_kind(kind)
+        return dataclasses.replace(self, **{kind: dataclasses.replace(start, **changes)})
 
     def teacher_probability(self, epoch: int) -> float:
         """Scheduled sampling's probability of feeding the true previous step in `epoch`."""
@@ -84,4 +114,7 @@ class TrainConfig:
         fields = canonical(self)
         fields.pop("progress")
         fields.pop("resume")
+        for kind in KINDS:  # a resolved config (`for_kind`) has none; unset keeps the keys
+            if fields.get(kind) is None:
+                fields.pop(kind)
         return fields

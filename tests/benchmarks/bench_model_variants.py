@@ -41,6 +41,27 @@ VARIANTS = {
     "small_attention_ss": dataclasses.replace(BASE, model=model_config(hidden_size=128,
                                                                        attention=True),
                                               teacher_forcing=1.0, teacher_forcing_epochs=30),
+    # word timing: each decoder step reads the words of its own and the next step
+    "timing": dataclasses.replace(BASE, model=model_config(word_timing=True)),
+    "timing_ss": dataclasses.replace(BASE, model=model_config(word_timing=True),
+                                     teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "attention_timing_ss": dataclasses.replace(
+        BASE, model=model_config(attention=True, word_timing=True), teacher_forcing=1.0,
+        teacher_forcing_epochs=30),
+    "timing_dropout": dataclasses.replace(BASE, model=model_config(word_timing=True,
+                                                                   dropout=0.2)),
+    "timing_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                           model=model_config(word_timing=True)),
+    # role input: the decoder knows whose motion it makes (host | guest)
+    "role": dataclasses.replace(BASE, model=model_config(role_input=True)),
+    "role_timing": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                word_timing=True)),
+    "role_timing_ss": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                   word_timing=True),
+                                          teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "attention_role_timing_ss": dataclasses.replace(
+        BASE, model=model_config(attention=True, role_input=True, word_timing=True),
+        teacher_forcing=1.0, teacher_forcing_epochs=30),
     # lr 0.001 was still improving validation L at the demo's 150th epoch; 0.01 stalled
     "lr_0.003": dataclasses.replace(BASE, learning_rate=0.003),
     "attention_ss_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,

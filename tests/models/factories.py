@@ -137,3 +137,26 @@ def write_samples(settings: Settings, *, show: str = "tiny", kinds=("speaking", 
             rows = make_rows(kind, method, show, video, per_video, seed + 100 * v)
             io.write_partition("samples", rows, settings, method=method, kind=kind, show=show,
                                video_id=video)
+
+
+def write_words(settings: Settings, *, show: str = "tiny", kind: str = "speaking",
+                method: str = "vector", per_video: int = 16, seed: int = 0,
+                late: int = 0) -> None:
+    """The `words` rows of `write_samples`' windows (same arguments): word j of a window is
+    spoken in step j, or `late` steps later where that stays inside the window (the window
+    keeps the same words either way)."""
+    for v, video in enumerate(SPLIT_OF_VIDEO):
+        rows, index = [], {}
+        for sample in make_rows(kind, method, show, video, per_video, seed + 100 * v):
+            n = sample["n_words"]
+            for j, word in enumerate(sample["words"]):
+                step = min(j + late, n - 1) if late else j
+                mid = sample["start_s"] + (step + 0.5) * FRAMES_PER_STEP / FPS
+                clip = sample["clip_id"]
+                index[clip] = index.get(clip, -1) + 1
+                rows.append({"show": show, "video_id": video, "clip_id": clip,
+                             "word_index": index[clip], "word": word, "raw": word,
+                             "start_s": mid - 0.1, "end_s": mid + 0.1,
+                             "speaker": sample["speaker_role"], "source": "synth",
+                             "approximate": False})
+        io.write_partition("words", rows, settings, show=show, video_id=video)

@@ -219,3 +219,59 @@ def test_dropout_acts_in_training_only_and_the_paper_config_is_unchanged():
     with_attention = sum(p.numel() for p in SpeakingModel(
         Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, attention=True)).parameters())
     assert with_attention - paper == 4 * 360 * 360  # only the decoder's wider input
+
+
+TIMED = Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, hidden_size=16,
+                      word_timing=True)
+
+
+def test_word_timing_gives_each_step_the_words_spoken_in_it_and_the_next():
+    from models.seq2seq import words_per_step
+
+    words, _ = _inputs(2)
+    mask = _mask([3, 2])
+    steps = torch.tensor([[0, 0, 4, -1, -1, -1, -1], [6, 6, -1, -1, -1, -1, -1]])
+    timed = words_per_step(words, mask, steps, 7)  # (B, 8, W)
+    torch.testing.assert_close(timed[0, 0], (words[0, 0] + words[0, 1]) / 2)  # two in step 0
+    torch.testing.assert_close(timed[0, 4], words[0, 2])
+    assert torch.count_nonzero(timed[0, [1, 2, 3, 5, 6, 7]]) == 0
+    torch.testing.assert_close(timed[1, 6], (words[1, 0] + words[1, 1]) / 2)
+    assert torch.count_nonzero(timed[:, 7]) == 0  # the spare "next step" of the last step
+    default = words_per_step(words, mask, None, 7)  # word i in step i (served models)
+    torch.testing.assert_close(default[0, :3], words[0, :3])
+
+    torch.manual_seed(0)
+    model = SpeakingModel(TIMED)
+    early, late = steps.clone(), steps.clone()
+    late[0, 2] = 5  # the third word comes one step later
+    a, b = model(words, mask, word_steps=early), model(words, mask, word_steps=late)
+    torch.testing.assert_close(a[0, :3], b[0, :3])  # steps before 3 read steps <= 3 only
+    assert not torch.allclose(a[0, 3:], b[0, 3:])
+    torch.testing.assert_close(a[1], b[1])
+    padded = words.clone()
+    padded[0, 3:] = 9.0  # padding enters neither the encoder nor the step words
+    torch.testing.assert_close(model(padded, mask, word_steps=early), a)
+    torch.testing.assert_close(model.generate(words, mask, torch.arange(7).expand(2, 7)),
+                               model.generate(words, mask))  # default: word i in step i
+    paper = sum(p.numel() for p in SpeakingModel(SMALL).parameters())
+    assert sum(p.numel() for p in model.parameters()) - paper == 4 * 16 * 2 * 360
+    listening = ListeningModel(TIMED)
+    assert listening(words, mask, torch.rand(2, 7, 360), mask,
+                     word_steps=early).shape == (2, 7, 360)
+
+
+def test_role_input_makes_each_roles_own_motion_and_defaults_to_role_0():
+    config = Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, hidden_size=16,
+                           role_input=True)
+    torch.manual_seed(0)
+    model = SpeakingModel(config)
+    words, _ = _inputs(2)
+    mask = _mask([4, 4])
+    host, guest = torch.tensor([0, 0]), torch.tensor([1, 1])
+    out = model(words, mask, role=host)
+    assert not torch.allclose(out, model(words, mask, role=guest))
+    torch.testing.assert_close(model.generate(words, mask), model.generate(words, mask, role=host))
+    paper = sum(p.numel() for p in SpeakingModel(SMALL).parameters())
+    assert sum(p.numel() for p in model.parameters()) - paper == 4 * 16 * 2
+    listening = ListeningModel(config)
+    assert listening(words, mask, torch.rand(2, 7, 360), mask, role=guest).shape == (2, 7, 360)

@@ -144,6 +144,35 @@ def test_the_secondary_metric_guards_a_win_in_the_primary(settings, evaluated):
         ChampionGate(primary="S_c")
 
 
+def test_the_event_recall_guards_a_win_that_loses_the_gestures(settings, evaluated):
+    trained, result = evaluated
+    fingerprint = result.test_fingerprint
+    record_test_scores(settings, NAME, trained.model_version, fingerprint, 1.0, 9.0,
+                       test_event_recall=0.6, event_detector_key="d1")
+    assert promote(settings, NAME, trained.model_version).promoted
+    calmer = _new_version(settings)  # lower L, but it makes far fewer of the gestures
+    record_test_scores(settings, NAME, calmer, fingerprint, 0.9, 9.0,
+                       test_event_recall=0.4, event_detector_key="d1")
+    outcome = promote(settings, NAME, calmer)
+    assert not outcome.promoted
+    assert "guard failed: event recall 0.400 more than 0.05 below the champion's 0.600" \
+        in outcome.reason and outcome.failed_guards
+    assert promote(settings, NAME, calmer,
+                   gate=ChampionGate(max_event_recall_drop=None)).promoted  # guard off
+    # measured by another detector: not comparable, so not applied (and said so)
+    other = _new_version(settings, seed=4)
+    record_test_scores(settings, NAME, other, fingerprint, 0.8, 9.0,
+                       test_event_recall=0.1, event_detector_key="d2")
+    moved = promote(settings, NAME, other)
+    assert moved.promoted and "event-recall guard not applied" in moved.reason
+    close = _new_version(settings, seed=5)  # within the allowed drop
+    record_test_scores(settings, NAME, close, fingerprint, 0.7, 9.0,
+                       test_event_recall=0.08, event_detector_key="d2")
+    assert promote(settings, NAME, close).promoted
+    with pytest.raises(ConfigError, match="max_event_recall_drop"):
+        ChampionGate(max_event_recall_drop=1.5)
+
+
 def test_an_unevaluated_version_cannot_be_promoted(settings):
     write_samples(settings, kinds=("speaking",), per_video=2)
     version = _new_version(settings)

@@ -32,7 +32,7 @@ from tasks.learning.train import (
     train,
 )
 from tests.helpers import REPO_ROOT
-from tests.models.factories import make_rows, write_samples
+from tests.models.factories import make_rows, write_samples, write_words
 
 SMALL = TrainConfig(model=model_config(hidden_size=16), max_epochs=4, patience=50,
                     batch_size=16, progress=False)
@@ -120,6 +120,56 @@ def test_mirror_augmentation_doubles_the_training_samples(settings):
     assert mirrored_set.sample_ids[0].endswith("~mirror")
     torch.testing.assert_close(mirrored(mirrored_set, "vector").target_steps,
                                data["train"].target_steps)
+
+
+def test_a_word_timing_model_reads_each_words_step_from_the_words_table(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    timed = dataclasses.replace(SMALL, model=model_config(hidden_size=16, word_timing=True),
+                                max_epochs=2)
+    # without the words' times a word-timing model is refused, a plain one is not
+    assert load_samples(settings, "tiny", "speaking", "vector", "both")["train"].word_steps \
+        is None
+    with pytest.raises(InputError, match="word timing needs each word's time"):
+        train(settings, "tiny", "speaking", "vector", "both", timed)
+    write_words(settings, per_video=4, late=1)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")
+    steps, mask = data["train"].word_steps, data["train"].word_mask
+    n = mask.sum(dim=1)
+    for row in range(len(steps)):  # word j in step j + 1, the last word in the last step
+        k = int(n[row])
+        want = [min(j + 1, k - 1) if k > 1 else 0 for j in range(k)] + [-1] * (7 - k)
+        assert steps[row].tolist() == want
+    result = train(settings, "tiny", "speaking", "vector", "both", timed)
+    assert load_network(result.model_uri).config.word_timing
+    params = mlflow_store.client(settings).get_run(result.run_id).data.params
+    assert params["model.word_timing"] == "True"
+
+
+def test_a_role_input_model_reads_whose_motion_each_sample_is(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")["train"]
+    assert set(data.roles.tolist()) == {0, 1}  # host 0, guest 1 (vocab.ROLES)
+    hosts = load_samples(settings, "tiny", "speaking", "vector", "host")["train"]
+    assert set(hosts.roles.tolist()) == {0}
+    config = dataclasses.replace(SMALL, model=model_config(hidden_size=16, role_input=True),
+                                 max_epochs=2)
+    result = train(settings, "tiny", "speaking", "vector", "both", config)
+    network = load_network(result.model_uri)
+    batch = data.take(torch.arange(4))
+    as_guest = dataclasses.replace(batch, roles=torch.ones(4, dtype=torch.int64))
+    assert not torch.allclose(predict_all(network, batch), predict_all(network, as_guest))
+
+
+def test_each_kind_trains_with_its_own_settings(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    config = SMALL.with_kind("speaking", max_epochs=1, model=model_config(hidden_size=8))
+    assert config.for_kind("listening") == SMALL  # listening keeps [train]
+    result = train(settings, "tiny", "speaking", "vector", "both", config)
+    params = mlflow_store.client(settings).get_run(result.run_id).data.params
+    assert params["max_epochs"] == "1" and params["model.hidden_size"] == "8"
+    assert "speaking" not in params and "listening" not in params
+    with pytest.raises(ConfigError, match="kind 'talking' is unknown"):
+        config.for_kind("talking")
 
 
 def test_fit_resumes_after_a_crash_bit_identical_to_an_uninterrupted_run(settings, tmp_path):

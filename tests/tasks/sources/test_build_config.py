@@ -140,6 +140,38 @@ def test_overrides_apply_over_the_manifest(tmp_path: Path) -> None:
         "pose": {"estimator": {"num_poses": 2}}}
 
 
+def test_each_kind_may_train_with_its_own_settings(tmp_path: Path) -> None:
+    text = HEAD + """
+[train]
+learning_rate = 0.002
+[train.speaking]
+teacher_forcing = 1.0
+[train.speaking.model]
+word_timing = true
+"""
+    train = load(tmp_path, text).config.train
+    speaking, listening = train.for_kind("speaking"), train.for_kind("listening")
+    assert speaking.learning_rate == listening.learning_rate == 0.002  # from [train]
+    assert speaking.teacher_forcing == 1.0 and speaking.model.word_timing
+    assert listening.teacher_forcing == 0.0 and not listening.model.word_timing
+    assert listening.speaking is None and speaking.speaking is None
+    # --set on [train] reaches every kind; on [train.speaking] only that kind
+    train = load(tmp_path, text, ("train.max_epochs=5", "train.speaking.patience=3",
+                                  "train.model.hidden_size=64")).config.train
+    assert train.for_kind("speaking").max_epochs == train.for_kind("listening").max_epochs == 5
+    assert train.for_kind("speaking").patience == 3 and train.for_kind("listening").patience == 20
+    assert train.for_kind("speaking").model.hidden_size == 64
+    assert train.for_kind("speaking").model.word_timing  # the manifest's value stays
+    again = load(tmp_path, HEAD + load(tmp_path, text).config.to_toml()).config
+    assert again == load(tmp_path, text).config  # printed, it reads back the same
+    for bad, message in [("[train.speaking.speaking]\nseed = 1", "per-kind settings of its own"),
+                         ("[train.listening]\nlearning_rate = 'x'",
+                          r"\[train.listening\] learning_rate='x': must be a number"),
+                         ("[train.speaking]\nepochs = 3", r"unknown settings \['epochs'\]")]:
+        with pytest.raises(ConfigError, match=message):
+            load(tmp_path, HEAD + bad)
+
+
 def test_printed_config_is_a_manifest_that_gives_the_same_config(tmp_path: Path) -> None:
     config = load(tmp_path, HEAD + EVERY_SECTION).config
     printed = config.to_toml()
