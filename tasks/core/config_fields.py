@@ -22,7 +22,7 @@ import math
 import re
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
@@ -205,14 +205,13 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str,
         raise ConfigError(f"{where}: unknown settings {unknown}; known: {sorted(known)}")
     defaults = {f.name: getattr(base, f.name) if base is not None else _default(f)
                 for f in dataclasses.fields(cls) if f.init}
+    own_fields = [name for name, kind in known.items() if _optional(kind)[0] is cls]
     values: dict[str, Any] = {}
-    own_kind: dict[str, Mapping[str, Any]] = {}
     for name, value in table.items():
         kind = known[name]
         inner, _ = _optional(kind)
-        if inner is cls and isinstance(value, Mapping):
-            own_kind[name] = value  # read once the enclosing table's own values are known
-            continue
+        if name in own_fields and isinstance(value, Mapping):
+            continue  # read once the enclosing table's own values are known (below)
         if dataclasses.is_dataclass(inner) and isinstance(value, Mapping):
             values[name] = from_table(inner, value, sub_table(where, name),
                                       base=getattr(base, name) if base is not None else None)
@@ -223,27 +222,35 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str,
                   else cls(**values))
     except (ConfigError, ValueError, TypeError) as exc:
         raise ConfigError(f"{where}: {exc}{_default_hint(str(exc), table, defaults)}") from None
-    if not own_kind:
+    own = _own_kind_tables(cls, config, table, own_fields, where)
+    if not own:
         return config
-    own = _own_kind_tables(cls, config, own_kind, where)  # errors name their own sub-table
     try:
         return dataclasses.replace(config, **own)  # type: ignore[type-var]
     except (ConfigError, ValueError, TypeError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
 
-def _own_kind_tables(cls: type, config: Any, tables: Mapping[str, Mapping[str, Any]],
-                     where: str) -> dict[str, Any]:
-    """Sub-tables of a config's own type (`[train.speaking]` in `[train]`): each starts from
-    its own earlier value, or else from the enclosing table (without such sub-tables), and
-    changes only what it names."""
-    own_fields = [f.name for f in dataclasses.fields(cls)
-                  if f.init and _optional(settable_fields(cls)[f.name])[0] is cls]
+def _own_kind_tables(cls: type, config: Any, table: Mapping[str, Any],
+                     own_fields: Sequence[str], where: str) -> dict[str, Any]:
+    """Sub-configs of a config's own type (`[train.speaking]` in `[train]`), re-read.
+
+    Such a sub-table starts from the enclosing table (without sub-tables of its kind) and
+    changes only what it names. What the enclosing table sets applies to every one of them,
+    also to one set earlier (a base config, a manifest under `--set` overrides), unless its
+    own sub-table sets it too.
+    """
+    shared = {k: v for k, v in table.items() if k not in own_fields}
     parent = dataclasses.replace(config, **dict.fromkeys(own_fields))
     out = {}
-    for name, sub in tables.items():
-        start = getattr(config, name) or parent
-        out[name] = from_table(cls, sub, sub_table(where, name), base=start)
+    for name in own_fields:
+        earlier, sub = getattr(config, name), table.get(name)
+        if earlier is None and not isinstance(sub, Mapping):
+            continue
+        start = parent if earlier is None else (
+            from_table(cls, shared, where, base=earlier) if shared else earlier)
+        out[name] = (from_table(cls, sub, sub_table(where, name), base=start)
+                     if isinstance(sub, Mapping) else start)
     return out
 
 

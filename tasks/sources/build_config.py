@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 from storage_schemas.core.errors import ConfigError
-from storage_schemas.core.vocab import KINDS
 from tasks.audio.asr import AsrConfig
 from tasks.audio.speakers import SegmentationConfig
 from tasks.core.config_fields import as_table, from_table, sub_table, toml_value
@@ -93,18 +92,10 @@ class BuildConfig:
         bare word is a string)."""
         if not assignments:
             return self
-        tables = parse_assignments(assignments)
-        train = tables.get("train")
-        if isinstance(train, dict):
-            # `--set train.max_epochs=50` is for every kind: a kind with its own settings
-            # ([train.speaking]) gets it too, unless the same run sets that kind's value.
-            shared = {k: v for k, v in train.items() if k not in KINDS}
-            for kind in KINDS:
-                if getattr(self.train, kind) is not None and shared:
-                    own = train.setdefault(kind, {})
-                    if isinstance(own, dict):
-                        _merge_missing(own, shared)
-        return BuildConfig.from_tables(tables, "--set", base=self)
+        # `--set train.max_epochs=50` is for every kind, also one with its own settings
+        # ([train.speaking]); `--set train.speaking.max_epochs=50` for that kind only
+        # (tasks/core/config_fields.py).
+        return BuildConfig.from_tables(parse_assignments(assignments), "--set", base=self)
 
     def to_toml(self) -> str:
         """Every setting as manifest sections (unset optional values as comments)."""
@@ -123,15 +114,6 @@ SECTIONS = tuple(f.name for f in dataclasses.fields(BuildConfig))
 # Fields of a section's config that the manifest sets in another table (never written in the
 # section itself): the number of guests is a fact of the show, `[show] guests`.
 SET_ELSEWHERE: dict[str, tuple[str, ...]] = {"segmentation": ("guests",)}
-
-
-def _merge_missing(target: dict[str, Any], source: Mapping[str, Any]) -> None:
-    """Copy into `target` what `source` sets and `target` does not (sub-tables key by key)."""
-    for key, value in source.items():
-        if isinstance(value, Mapping) and isinstance(target.get(key, {}), dict):
-            _merge_missing(target.setdefault(key, {}), value)
-        else:
-            target.setdefault(key, value)
 
 
 def parse_assignments(assignments: Sequence[str]) -> dict[str, Any]:

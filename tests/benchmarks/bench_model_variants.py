@@ -10,7 +10,7 @@ precision / timing error (tasks/learning/gesture_events.py), the truth's row the
 Needs a data root whose samples are built (e.g. the one `make demo` wrote):
 
     GESTUREBOT_DATA=data .venv/bin/python tests/benchmarks/bench_model_variants.py \
-        [--kind speaking] [--variants paper,attention,...] [--epochs 150]
+        [--kind speaking] [--variants paper,attention,...] [--epochs 150] [--seeds 0,1]
 """
 
 from __future__ import annotations
@@ -59,6 +59,13 @@ VARIANTS = {
     "role_timing_ss": dataclasses.replace(BASE, model=model_config(role_input=True,
                                                                    word_timing=True),
                                           teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "role_ss": dataclasses.replace(BASE, model=model_config(role_input=True),
+                                   teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "attention_role_ss": dataclasses.replace(BASE, model=model_config(attention=True,
+                                                                      role_input=True),
+                                             teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "role_dropout": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                 dropout=0.2)),
     "attention_role_timing_ss": dataclasses.replace(
         BASE, model=model_config(attention=True, role_input=True, word_timing=True),
         teacher_forcing=1.0, teacher_forcing_epochs=30),
@@ -78,11 +85,17 @@ def main() -> None:
     parser.add_argument("--target", default="both")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--epochs", type=int, default=150)
+    parser.add_argument("--seeds", default="0",
+                        help="comma-separated training seeds: each variant once per seed (the "
+                             "spread says how much of a difference is the seed's)")
     args = parser.parse_args()
     settings = Settings.from_env()
     rows = []
-    for name in args.variants.split(","):
-        config = dataclasses.replace(VARIANTS[name], max_epochs=args.epochs)
+    runs = [(name, int(seed)) for name in args.variants.split(",")
+            for seed in args.seeds.split(",")]
+    for variant, seed in runs:
+        name = variant if seed == 0 else f"{variant}_seed{seed}"
+        config = dataclasses.replace(VARIANTS[variant], max_epochs=args.epochs, seed=seed)
         started = time.monotonic()
         trained = train(settings, args.show, args.kind, args.method, args.target, config)
         result = evaluate(settings, trained)

@@ -162,6 +162,12 @@ word_timing = true
     assert train.for_kind("speaking").patience == 3 and train.for_kind("listening").patience == 20
     assert train.for_kind("speaking").model.hidden_size == 64
     assert train.for_kind("speaking").model.word_timing  # the manifest's value stays
+    # a default with its own speaking settings: a manifest's [train] still reaches speaking
+    base = BuildConfig(train=BuildConfig().train.with_kind("speaking", teacher_forcing=1.0))
+    read = BuildConfig.from_tables({"train": {"max_epochs": 7}}, "m.toml", base=base).train
+    assert read.for_kind("speaking").max_epochs == read.for_kind("listening").max_epochs == 7
+    assert read.for_kind("speaking").teacher_forcing == 1.0
+    assert read.for_kind("listening").teacher_forcing == 0.0
     again = load(tmp_path, HEAD + load(tmp_path, text).config.to_toml()).config
     assert again == load(tmp_path, text).config  # printed, it reads back the same
     for bad, message in [("[train.speaking.speaking]\nseed = 1", "per-kind settings of its own"),
