@@ -48,6 +48,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from models.config import ROLE_COUNT
 from models.seq2seq import ListeningModel, Seq2SeqConfig, SpeakingModel, build_model
 from storage_schemas import files, io, layout
 from storage_schemas.core.errors import ConfigError, InputError
@@ -304,10 +305,24 @@ class StepRequest:
 
 def _reads_whole_window(network: nn.Module) -> bool:
     """Variants whose decoder reads more than the encoders' final state: attention over every
-    word, word timing (each step's words); the live fast paths do not cover them."""
+    word, word timing (each step's words); the live fast paths do not cover them. (A
+    role-input decoder reads a constant role, which they do cover.)"""
     config = network.config
-    return any(getattr(config, name, False) for name in ("attention", "word_timing",
-                                                         "role_input"))
+    return any(getattr(config, name, False) for name in ("attention", "word_timing"))
+
+
+def _served_role(network: nn.Module, rows: int) -> torch.Tensor | None:
+    """(rows, ROLE_COUNT) the served role's one-hot input of a role-input decoder (role 0,
+    the host: a served model makes the host's motion), else None."""
+    if not getattr(network.config, "role_input", False):
+        return None
+    one_hot = torch.zeros(rows, ROLE_COUNT)
+    one_hot[:, 0] = 1.0
+    return one_hot
+
+
+def _with_role(previous: torch.Tensor, role: torch.Tensor | None) -> torch.Tensor:
+    return previous if role is None else torch.cat([previous, role[: previous.shape[0]]], 1)
 
 
 class MotionGenerator:
@@ -342,7 +357,7 @@ class MotionGenerator:
         other than the paper's two classes, and variants that attend over every word of the
         window (`Seq2SeqConfig.attention`) or read the words of each step
         (`Seq2SeqConfig.word_timing`: word i in step i, one 0.4 s step per word), run the
-        full window.
+        full window. A role-input decoder (`Seq2SeqConfig.role_input`) reads the host's role.
         """
         vectors, mask = self.vocabulary.window(words)
         network = self.network
@@ -369,9 +384,10 @@ class MotionGenerator:
                     h, c = h + h_k, c + c_k  # paper V: element-wise addition
             decoder = network.decoder
             previous = h.new_zeros(1, STEP_DIM)  # the "go" input
+            role = _served_role(network, 1)
             state, out = (h, c), []
             for _ in range(n_steps):
-                top, state = decoder.lstm(previous, state)
+                top, state = decoder.lstm(_with_role(previous, role), state)
                 previous = decoder.project(top)  # (1, 360)
                 out.append(previous)
             return torch.cat(out).numpy()  # (n_steps, 360)
@@ -425,13 +441,14 @@ class MotionGenerator:
                 return self._decode_fused(h[0, index], c[0, index], ends, order)
             state = (h[:, index], c[:, index])
             previous = h.new_zeros(b, STEP_DIM)  # the "go" input
+            role = _served_role(network, b)
             out = np.empty((b, STEP_DIM), dtype=np.float32)
             for t in range(int(ends[0])):
                 running = int((ends > t).sum())
                 if running < previous.shape[0]:
                     previous = previous[:running]
                     state = (state[0][:, :running], state[1][:, :running])
-                top, state = network.decoder.lstm(previous, state)
+                top, state = network.decoder.lstm(_with_role(previous, role), state)
                 previous = network.decoder.project(top)  # (running, 360)
                 done = np.flatnonzero(ends[:running] == t + 1)
                 out[order[done]] = previous[done].numpy()
@@ -472,9 +489,13 @@ class MotionGenerator:
             project = self.network.decoder.project
             with torch.inference_mode():
                 bias = cell.bias_ih + cell.bias_hh
+                w_step = cell.weight_ih[:, :STEP_DIM]  # (4H, S): the previous step's input
+                role = _served_role(self.network, 1)
+                if role is not None:  # a constant input: W_role r joins the bias
+                    bias = bias + cell.weight_ih[:, STEP_DIM:] @ role[0]
                 fused = (cell.weight_hh.detach().clone(), bias.clone(),
-                         cell.weight_ih @ project.weight + cell.weight_hh,
-                         cell.weight_ih @ project.bias + bias)
+                         w_step @ project.weight + cell.weight_hh,
+                         w_step @ project.bias + bias)
             self._fused = fused
         return fused
 

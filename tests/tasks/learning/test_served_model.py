@@ -19,11 +19,11 @@ HIDDEN = 16
 
 
 def _generator(kind: str, method: str = "vector", stats: GlobalStats | None = None,
-               seed: int = 0) -> M.MotionGenerator:
+               seed: int = 0, **variant: bool) -> M.MotionGenerator:
     import torch
 
     torch.manual_seed(seed)
-    network = build_model(kind, model_config(hidden_size=HIDDEN))
+    network = build_model(kind, model_config(hidden_size=HIDDEN, **variant))
     rng = np.random.default_rng(seed)
     vocabulary = M.Vocabulary(VOCAB, rng.normal(0, 0.5, (len(VOCAB), WORD_DIM)).astype(
         np.float32), np.full(WORD_DIM, 0.25, np.float32))
@@ -225,9 +225,13 @@ def test_mlflow_models_serve_answers_a_json_request_for_the_champion(settings, t
     assert len(timeline.time_lists[0]) == len(pepper.key_frame_indices(20, 5))
 
 
+VARIANTS = [{}, {"role_input": True}, {"word_timing": True}]
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=["paper", "role", "timing"])
 @pytest.mark.parametrize("kind", ["speaking", "listening"])
-def test_first_steps_equal_the_full_window_computed_only_that_far(kind):
-    generator = _generator(kind, seed=4)
+def test_first_steps_equal_the_full_window_computed_only_that_far(kind, variant):
+    generator = _generator(kind, seed=4, **variant)
     words = ["hello", "you", "big", "zebra"]
     speaker, mask = None, None
     if kind == "listening":
@@ -253,6 +257,36 @@ def test_importing_the_pyfunc_model_warns_nothing_in_a_fresh_process():
                            "import tasks.learning.served_model"],
                           capture_output=True, text=True, timeout=300, check=True)
     assert "type hints" not in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=["paper", "role", "timing"])
+@pytest.mark.parametrize("kind", ["speaking", "listening"])
+def test_batched_last_steps_equal_each_windows_first_steps(kind, variant):
+    """The live batch path (fused one-layer decoder) gives each request's step of its own
+    window, for the paper's model and the variants (a role-input model makes the host's)."""
+    from tasks.gesture.packing import pack_steps
+
+    generator = _generator(kind, seed=6, **variant)
+    words = ["hello", "you", "big", "zebra", "show", "you", "hello"]
+    steps, mask = pack_steps(M.keypoints_to_features(_person(70, seed=3), "vector"))
+    if kind == "speaking":
+        steps = mask = None
+    requests = [M.StepRequest(tuple(words[:n]), n, steps, mask) for n in (7, 2, 5)]
+    want = np.stack([generator.first_steps(r.words, r.n_steps, steps, mask)[-1]
+                     for r in requests])
+    np.testing.assert_allclose(generator.last_steps(requests), want, rtol=1e-4, atol=1e-5)
+    if variant:
+        import torch
+
+        network = generator.network
+        with torch.inference_mode():
+            w, m = generator.vocabulary.window(words)
+            host = network.generate(torch.from_numpy(w)[None], torch.from_numpy(m)[None],
+                                    *([] if kind == "speaking" else
+                                      [torch.from_numpy(steps)[None],
+                                       torch.from_numpy(mask)[None]]))
+        np.testing.assert_allclose(generator.window(words, steps, mask), host[0].numpy(),
+                                   rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("kind", ["speaking", "listening"])
