@@ -66,6 +66,11 @@ VARIANTS = {
                                              teacher_forcing=1.0, teacher_forcing_epochs=30),
     "role_dropout": dataclasses.replace(BASE, model=model_config(role_input=True,
                                                                  dropout=0.2)),
+    "role_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                         model=model_config(role_input=True)),
+    "role_timing_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                                model=model_config(role_input=True,
+                                                                   word_timing=True)),
     "attention_role_timing_ss": dataclasses.replace(
         BASE, model=model_config(attention=True, role_input=True, word_timing=True),
         teacher_forcing=1.0, teacher_forcing_epochs=30),
