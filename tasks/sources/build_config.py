@@ -23,13 +23,14 @@ from pathlib import Path
 from typing import Any
 
 from storage_schemas.core.errors import ConfigError
+from storage_schemas.core.vocab import SPEAKING
 from tasks.audio.asr import AsrConfig
 from tasks.audio.speakers import SegmentationConfig
 from tasks.core.config_fields import as_table, from_table, sub_table, toml_value
 from tasks.core.splits import SplitConfig
 from tasks.gesture.normalize import NormalizeConfig
 from tasks.learning.samples import SampleConfig
-from tasks.learning.train_config import TrainConfig
+from tasks.learning.train_config import TrainConfig, model_config
 from tasks.learning.word_vectors import WordVectorConfig
 from tasks.pose.stage import PoseStageConfig
 from tasks.sources.ytdlp import DownloadConfig
@@ -38,7 +39,13 @@ from tasks.sources.ytdlp import DownloadConfig
 # 0.001 beat the paper's 0.01 for both models, listening 0.559 vs 0.592 and speaking 1.845 vs
 # 2.143 test L). Every build and retrain uses them unless a manifest's [train] says otherwise.
 RECOMMENDED_LEARNING_RATE = 0.001
-RECOMMENDED_TRAIN = TrainConfig(learning_rate=RECOMMENDED_LEARNING_RATE)
+# The speaking model also reads whose motion it makes (`Seq2SeqConfig.role_input`): on the
+# demo's data its test L was 1.5436 against the paper model's 1.6744 (mean pose 1.8031; the
+# README's "Model variants" table, two seeds each). Listening keeps the paper's model; the
+# paper's speaking model is the benchmark's reproduction row (`[train.speaking.model]
+# role_input = false` in a manifest trains it).
+RECOMMENDED_TRAIN = TrainConfig(learning_rate=RECOMMENDED_LEARNING_RATE).with_kind(
+    SPEAKING, model=model_config(role_input=True))
 
 # Paths in these fields are relative to the manifest, like every path in a manifest.
 PATH_FIELDS = (("asr", "model_dir"), ("word_vectors", "pretrained_path"),
@@ -198,8 +205,9 @@ def _field_notes(cls: type) -> dict[str, str]:
     return notes
 
 
-def _reference_rows(section: str, cls: type, default: Any, lines: list[str]) -> None:
-    from tasks.core.config_fields import _type_name, settable_fields
+def _reference_rows(section: str, cls: type, default: Any, lines: list[str],
+                    inside: type | None = None) -> None:
+    from tasks.core.config_fields import _optional, _type_name, settable_fields
 
     notes = _field_notes(cls)
     nested = []
@@ -213,6 +221,8 @@ def _reference_rows(section: str, cls: type, default: Any, lines: list[str]) -> 
             continue
         if name in SET_ELSEWHERE.get(section, ()):
             continue
+        if inside is cls and _optional(kind)[0] is cls:
+            continue  # `[train.speaking]` holds no per-kind tables of its own
         value = getattr(default, name)
         if dataclasses.is_dataclass(value):
             nested.append((f"{section}.{name}", type(value), value))
@@ -223,7 +233,7 @@ def _reference_rows(section: str, cls: type, default: Any, lines: list[str]) -> 
         lines.append(f"| `{name}` | {_type_name(kind)} | {shown} | {meaning} |")
     lines.append("")
     for name, kind, value in nested:
-        _reference_rows(name, kind, value, lines)
+        _reference_rows(name, kind, value, lines, inside=cls)
 
 
 def reference_markdown() -> str:

@@ -228,6 +228,11 @@ def test_shipped_manifests_and_the_demo_train_with_the_recommended_rate(tmp_path
                                             Settings(data_root=str(tmp_path))))
     assert demo.config.train.learning_rate == RECOMMENDED_LEARNING_RATE
     assert demo.config.train.max_epochs == 9 and demo.config.train.progress is False
+    for config in (weekly.config.train, demo.config.train):  # the recommended speaking variant
+        speaking, listening = config.for_kind("speaking"), config.for_kind("listening")
+        assert speaking.model.role_input and not listening.model.role_input
+        assert speaking.learning_rate == listening.learning_rate == RECOMMENDED_LEARNING_RATE
+    assert demo.config.train.for_kind("speaking").max_epochs == 9  # the demo's [train] reaches it
 
 
 def _is_environ(node: ast.AST) -> bool:
