@@ -40,8 +40,8 @@ from tasks.sources.ytdlp import DownloadConfig
 # 2.143 test L). Every build and retrain uses them unless a manifest's [train] says otherwise.
 RECOMMENDED_LEARNING_RATE = 0.001
 # The speaking model also reads whose motion it makes (`Seq2SeqConfig.role_input`): on the
-# demo's data its test L was 1.5436 against the paper model's 1.6744 (mean pose 1.8031; the
-# README's "Model variants" table, two seeds each). Listening keeps the paper's model; the
+# demo's data its test L was 1.5436 / 1.5517 (two seeds) against the paper model's 1.6744 /
+# 1.6853 (mean pose 1.8031; the README's "Model variants" table). Listening keeps the paper's model; the
 # paper's speaking model is the benchmark's reproduction row (`[train.speaking.model]
 # role_input = false` in a manifest trains it).
 RECOMMENDED_TRAIN = TrainConfig(learning_rate=RECOMMENDED_LEARNING_RATE).with_kind(
