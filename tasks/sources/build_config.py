@@ -41,9 +41,9 @@ from tasks.sources.ytdlp import DownloadConfig
 RECOMMENDED_LEARNING_RATE = 0.001
 # The speaking model also reads whose motion it makes (`Seq2SeqConfig.role_input`): on the
 # demo's data its test L was 1.5436 / 1.5517 (two seeds) against the paper model's 1.6744 /
-# 1.6853 (mean pose 1.8031; the README's "Model variants" table). Listening keeps the paper's model; the
-# paper's speaking model is the benchmark's reproduction row (`[train.speaking.model]
-# role_input = false` in a manifest trains it).
+# 1.6853 (mean pose 1.8031; the README's "Model variants" table). Listening keeps the paper's
+# model; the paper's speaking model is the benchmark's reproduction row
+# (`[train.speaking.model] role_input = false` in a manifest trains it).
 RECOMMENDED_TRAIN = TrainConfig(learning_rate=RECOMMENDED_LEARNING_RATE).with_kind(
     SPEAKING, model=model_config(role_input=True))
 
