@@ -9,7 +9,9 @@ the field in every error, with what to write instead:
   floats must be finite (`inf`, `nan` are refused); an int field takes only whole numbers;
 - booleans are `true` / `false`, strings are strings, `Literal[...]` fields one of their values;
 - tuples are TOML arrays of the element type (`windows_s = [1.0, 1.6]`);
-- a nested dataclass is a sub-table (`[pose.filters]`), read the same way;
+- a nested dataclass is a sub-table (`[pose.filters]`), read the same way; a sub-table of the
+  enclosing config's own type (`[train.speaking]` in `[train]`) starts from the enclosing
+  table's values and changes only what it names;
 - unknown keys are an error listing the known ones.
 """
 
@@ -20,7 +22,7 @@ import math
 import re
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
@@ -203,21 +205,53 @@ def from_table(cls: type[T], table: Mapping[str, Any], where: str,
         raise ConfigError(f"{where}: unknown settings {unknown}; known: {sorted(known)}")
     defaults = {f.name: getattr(base, f.name) if base is not None else _default(f)
                 for f in dataclasses.fields(cls) if f.init}
+    own_fields = [name for name, kind in known.items() if _optional(kind)[0] is cls]
     values: dict[str, Any] = {}
     for name, value in table.items():
         kind = known[name]
         inner, _ = _optional(kind)
+        if name in own_fields and isinstance(value, Mapping):
+            continue  # read once the enclosing table's own values are known (below)
         if dataclasses.is_dataclass(inner) and isinstance(value, Mapping):
             values[name] = from_table(inner, value, sub_table(where, name),
                                       base=getattr(base, name) if base is not None else None)
             continue
         values[name] = value_of(kind, value, f"{where} {name}", defaults.get(name))
     try:
-        if base is not None:
-            return dataclasses.replace(base, **values)  # type: ignore[type-var]
-        return cls(**values)
+        config = (dataclasses.replace(base, **values) if base is not None  # type: ignore
+                  else cls(**values))
     except (ConfigError, ValueError, TypeError) as exc:
         raise ConfigError(f"{where}: {exc}{_default_hint(str(exc), table, defaults)}") from None
+    own = _own_kind_tables(cls, config, table, own_fields, where)
+    if not own:
+        return config
+    try:
+        return dataclasses.replace(config, **own)  # type: ignore[type-var]
+    except (ConfigError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _own_kind_tables(cls: type, config: Any, table: Mapping[str, Any],
+                     own_fields: Sequence[str], where: str) -> dict[str, Any]:
+    """Sub-configs of a config's own type (`[train.speaking]` in `[train]`), re-read.
+
+    Such a sub-table starts from the enclosing table (without sub-tables of its kind) and
+    changes only what it names. What the enclosing table sets applies to every one of them,
+    also to one set earlier (a base config, a manifest under `--set` overrides), unless its
+    own sub-table sets it too.
+    """
+    shared = {k: v for k, v in table.items() if k not in own_fields}
+    parent = dataclasses.replace(config, **dict.fromkeys(own_fields))
+    out = {}
+    for name in own_fields:
+        earlier, sub = getattr(config, name), table.get(name)
+        if earlier is None and not isinstance(sub, Mapping):
+            continue
+        start = parent if earlier is None else (
+            from_table(cls, shared, where, base=earlier) if shared else earlier)
+        out[name] = (from_table(cls, sub, sub_table(where, name), base=start)
+                     if isinstance(sub, Mapping) else start)
+    return out
 
 
 def _default_hint(message: str, table: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:

@@ -10,7 +10,7 @@ precision / timing error (tasks/learning/gesture_events.py), the truth's row the
 Needs a data root whose samples are built (e.g. the one `make demo` wrote):
 
     GESTUREBOT_DATA=data .venv/bin/python tests/benchmarks/bench_model_variants.py \
-        [--kind speaking] [--variants paper,attention,...] [--epochs 150]
+        [--kind speaking] [--variants paper,attention,...] [--epochs 150] [--seeds 0,1]
 """
 
 from __future__ import annotations
@@ -41,6 +41,39 @@ VARIANTS = {
     "small_attention_ss": dataclasses.replace(BASE, model=model_config(hidden_size=128,
                                                                        attention=True),
                                               teacher_forcing=1.0, teacher_forcing_epochs=30),
+    # word timing: each decoder step reads the words of its own and the next step
+    "timing": dataclasses.replace(BASE, model=model_config(word_timing=True)),
+    "timing_ss": dataclasses.replace(BASE, model=model_config(word_timing=True),
+                                     teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "attention_timing_ss": dataclasses.replace(
+        BASE, model=model_config(attention=True, word_timing=True), teacher_forcing=1.0,
+        teacher_forcing_epochs=30),
+    "timing_dropout": dataclasses.replace(BASE, model=model_config(word_timing=True,
+                                                                   dropout=0.2)),
+    "timing_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                           model=model_config(word_timing=True)),
+    # role input: the decoder knows whose motion it makes (host | guest)
+    "role": dataclasses.replace(BASE, model=model_config(role_input=True)),
+    "role_timing": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                word_timing=True)),
+    "role_timing_ss": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                   word_timing=True),
+                                          teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "role_ss": dataclasses.replace(BASE, model=model_config(role_input=True),
+                                   teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "attention_role_ss": dataclasses.replace(BASE, model=model_config(attention=True,
+                                                                      role_input=True),
+                                             teacher_forcing=1.0, teacher_forcing_epochs=30),
+    "role_dropout": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                 dropout=0.2)),
+    "role_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                         model=model_config(role_input=True)),
+    "role_timing_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
+                                                model=model_config(role_input=True,
+                                                                   word_timing=True)),
+    "attention_role_timing_ss": dataclasses.replace(
+        BASE, model=model_config(attention=True, role_input=True, word_timing=True),
+        teacher_forcing=1.0, teacher_forcing_epochs=30),
     # lr 0.001 was still improving validation L at the demo's 150th epoch; 0.01 stalled
     "lr_0.003": dataclasses.replace(BASE, learning_rate=0.003),
     "attention_ss_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
@@ -57,11 +90,17 @@ def main() -> None:
     parser.add_argument("--target", default="both")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--epochs", type=int, default=150)
+    parser.add_argument("--seeds", default="0",
+                        help="comma-separated training seeds: each variant once per seed (the "
+                             "spread says how much of a difference is the seed's)")
     args = parser.parse_args()
     settings = Settings.from_env()
     rows = []
-    for name in args.variants.split(","):
-        config = dataclasses.replace(VARIANTS[name], max_epochs=args.epochs)
+    runs = [(name, int(seed)) for name in args.variants.split(",")
+            for seed in args.seeds.split(",")]
+    for variant, seed in runs:
+        name = variant if seed == 0 else f"{variant}_seed{seed}"
+        config = dataclasses.replace(VARIANTS[variant], max_epochs=args.epochs, seed=seed)
         started = time.monotonic()
         trained = train(settings, args.show, args.kind, args.method, args.target, config)
         result = evaluate(settings, trained)
