@@ -595,6 +595,9 @@ def main() -> int:
     parser.add_argument("--no-baseline", action="store_true")
     parser.add_argument("--crowd", type=int, default=16, help="voices in the babble")
     parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--embedder", default="resemblyzer",
+                        help="the project's embedder (SegmentationConfig.embedder); the "
+                             "baseline always uses resemblyzer")
     args = parser.parse_args()
     CROWD[0] = args.crowd
     if not (FIXTURES / "librispeech" / "long").is_dir():
@@ -603,13 +606,16 @@ def main() -> int:
         return 1
     import torch
 
-    from tasks.audio.speakers import SegmentationConfig, SpeakerModels
+    from tasks.audio.speakers import EMBEDDERS, SegmentationConfig, SpeakerModels
 
     torch.set_num_threads(1)
-    config = SegmentationConfig()
-    models = SpeakerModels.load()
-    vad = CachedVAD(models.vad)
-    models = SpeakerModels(vad=vad, embedder=models.embedder)
+    config = SegmentationConfig(embedder=args.embedder)
+    loaded = SpeakerModels.load(args.embedder)
+    vad = CachedVAD(loaded.vad)
+    models = SpeakerModels(vad=vad, embedder=loaded.embedder)
+    baseline_models = (models if args.embedder == "resemblyzer" else
+                       SpeakerModels(vad=vad, embedder=EMBEDDERS["resemblyzer"]()))
+    print(f"# project embedder: {args.embedder}")
     voices = load_voices()
     pooled: list[tuple[float, float, float]] = []
     for condition in args.conditions.split(","):
@@ -642,7 +648,7 @@ def main() -> int:
                                                    d.guests)
                     verdicts[str(verdict)] = verdicts.get(str(verdict), 0) + 1
                 else:
-                    turns = baseline_turns(d.audio, d.enrollment, models, config)
+                    turns = baseline_turns(d.audio, d.enrollment, baseline_models, config)
                 cpu[system] += time.process_time() - started
                 s = score(turns, d)
                 rows[system].append(s)

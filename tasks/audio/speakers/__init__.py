@@ -38,6 +38,8 @@ from tasks.audio.speakers.clustering import (
 )
 from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
 from tasks.audio.speakers.embedders import (
+    EMBEDDERS,
+    CamPlusPlusEmbedder,
     ResemblyzerEmbedder,
     SileroVAD,
     SpeakerEmbedder,
@@ -76,7 +78,8 @@ from tasks.audio.speakers.turns import NON_SPEECH, OVERLAP, Turn, turns_from_fra
 __all__ = [
     "DROP_NON_SPEECH", "DROP_OTHER", "DROP_OVERLAP", "HOST_NOT_FOUND", "MORE_VOICES",
     "NON_SPEECH", "ONE_VOICE", "OVERLAP", "SAMPLE_RATE", "ReferenceTurn",
-    "ResemblyzerEmbedder", "SegmentationConfig", "Segmentation", "SegmentationScore", "SileroVAD",
+    "EMBEDDERS", "CamPlusPlusEmbedder", "ResemblyzerEmbedder", "SegmentationConfig",
+    "Segmentation", "SegmentationScore", "SileroVAD",
     "SpeakerEmbedder", "SpeakerModels", "Turn", "VoiceActivityDetector", "Voices", "clip_id",
     "clip_rows", "count_voices", "embed_enrollment", "find_voices", "guest_role",
     "load_enrollment", "loud_non_speech", "overlap_add", "pure_windows", "quietest_point",

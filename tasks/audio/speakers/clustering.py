@@ -188,7 +188,7 @@ def _name(centroids: np.ndarray, durations: list[float], enrollment: np.ndarray,
         # One voice: the only question left is whose. No second voice to compare with, so
         # here (and only here) the enrollment's similarity decides.
         verdicts.append(ONE_VOICE)
-        roles[0] = HOST if sims[0] >= config.host_match else GUEST
+        roles[0] = HOST if sims[0] >= config.one_voice_host_match else GUEST
         return Voices(centroids, tuple(roles), tuple(durations), tuple(map(float, sims)),
                       tuple(verdicts))
     order = np.argsort(-sims)

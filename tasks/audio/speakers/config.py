@@ -3,17 +3,29 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from storage_schemas.core.errors import ConfigError
 from storage_schemas.core.vocab import MAX_GUESTS
 
 SAMPLE_RATE = 16_000
+# Speaker embedders `SegmentationConfig.embedder` may name (tasks/audio/speakers/embedders.py).
+EmbedderName = Literal["resemblyzer", "campplus"]
+EMBEDDER_NAMES: tuple[str, ...] = ("resemblyzer", "campplus")
+# `host_match` per embedder, midway between the enrollment's similarity to the host's own voice
+# and to another's (embedded from other LibriSpeech utterances: resemblyzer own 0.85-0.97,
+# another's 0.53-0.75; CAM++ own 0.81-0.95, another's 0.47-0.65).
+HOST_MATCH = {"resemblyzer": 0.86, "campplus": 0.72}
 
 
 @dataclass(frozen=True)
 class SegmentationConfig:
     """How audio is cut into speaker turns (manifest `[segmentation]`)."""
 
+    # The speaker embedder: "resemblyzer" (GE2E, 256-D) or "campplus" (3D-Speaker's CAM++,
+    # 192-D, from the senko wheel): half resemblyzer's equal error rate on LibriSpeech windows
+    # at about a fifth of its speed (README "Speaker segmentation", embedders).
+    embedder: EmbedderName = "resemblyzer"
     # silero-vad speech probability threshold; 0.5 is silero's own default.
     vad_threshold: float = 0.5
     # Embedding window lengths, scored together: a 1.6 s window (resemblyzer's training length)
@@ -38,8 +50,9 @@ class SegmentationConfig:
     # channel move every voice's similarity together (tests/benchmarks/bench_speakers_broadcast.py).
     host_margin: float = 0.05
     # Only when the video has one voice: it is the host's when at least this similar to the
-    # enrollment (the host's own voice 0.91-0.97 on clean audio, another's 0.57-0.82).
-    host_match: float = 0.86
+    # enrollment (resemblyzer: the host's own voice 0.91-0.97 on clean audio, another's
+    # 0.57-0.82). Unset: the embedder's own (0.86 for resemblyzer, 0.72 for CAM++).
+    host_match: float | None = None
     # Voices looked for beyond the host and the manifest's guests (third voices, `other`).
     extra_voices: int = 2
     # A cluster with less speech than this is not a person (a laugh, a cough, a split-off
@@ -73,6 +86,9 @@ class SegmentationConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "windows_s", tuple(float(w) for w in self.windows_s))
+        if self.embedder not in EMBEDDER_NAMES:
+            raise ConfigError(f"segmentation config: embedder={self.embedder!r} must be one of "
+                              f"{list(EMBEDDER_NAMES)}")
         problems = []
         if not 0 < self.vad_threshold < 1:
             problems.append(f"vad_threshold={self.vad_threshold} must lie in (0, 1)")
@@ -87,7 +103,7 @@ class SegmentationConfig:
             problems.append(f"switch_penalty={self.switch_penalty} must be >= 0")
         if self.pause_search_s < 0:
             problems.append(f"pause_search_s={self.pause_search_s} must be >= 0")
-        if not -1 <= self.host_match <= 1:
+        if self.host_match is not None and not -1 <= self.host_match <= 1:
             problems.append(f"host_match={self.host_match} must lie in [-1, 1]")
         if not 1 <= self.guests <= MAX_GUESTS:
             problems.append(f"guests={self.guests} must lie in [1, {MAX_GUESTS}]")
@@ -115,6 +131,11 @@ class SegmentationConfig:
             problems.append(f"torch_threads={self.torch_threads} must be >= 1")
         if problems:
             raise ConfigError("segmentation config: " + "; ".join(problems))
+
+    @property
+    def one_voice_host_match(self) -> float:
+        """`host_match`, or the embedder's own when it is unset."""
+        return HOST_MATCH[self.embedder] if self.host_match is None else self.host_match
 
     @classmethod
     def from_mapping(cls, values: dict[str, object], where: str) -> SegmentationConfig:

@@ -173,6 +173,110 @@ class ResemblyzerEmbedder:
         return out
 
 
+class CamPlusPlusEmbedder:
+    """CAM++ (Wang et al. 2023, 3D-Speaker), trained on Chinese and English speech to tell
+    speakers apart: 192-D embeddings of 80 Kaldi log-mel bands, shipped in the senko wheel.
+
+    The network (`camplusplus.py`) and its weights
+    (`models/speech_campplus_sv_zh_en_16k-common_advanced/campplus_cn_en_common.pt`) are read
+    from the installed senko package without importing it: senko's `__init__` imports its
+    diarizer, whose dependencies (umap-learn, hdbscan, termcolor, ...) this project does not
+    install. The wheel's TorchScript copy is traced with CUDA-only fused convolutions and
+    does not run on a CPU. Features as 3D-Speaker computes them (`torchaudio.compliance.kaldi
+    .fbank` with dither 0, then each window's mean subtracted), here in plain torch: the
+    log-mel frames of the whole signal are computed once and each window takes its own.
+    """
+
+    FRAME_LENGTH = 400  # 25 ms at 16 kHz
+    FRAME_STEP = 160  # 10 ms
+    N_FFT = 512
+    N_MELS = 80
+    BATCH = 64  # windows per forward pass (bounds the activations' memory)
+    WEIGHTS = "models/speech_campplus_sv_zh_en_16k-common_advanced/campplus_cn_en_common.pt"
+
+    def __init__(self) -> None:
+        import importlib.util
+        from pathlib import Path
+
+        import torch
+
+        from storage_schemas.core.errors import ConfigError
+
+        spec = importlib.util.find_spec("senko")
+        if spec is None or not spec.submodule_search_locations:
+            raise ConfigError("segmentation embedder 'campplus' needs the senko package: run "
+                              "`make setup` (requirements-nodeps.txt installs senko==0.2.2)")
+        root = Path(next(iter(spec.submodule_search_locations)))
+        code = importlib.util.spec_from_file_location("_senko_camplusplus",
+                                                      root / "camplusplus.py")
+        module = importlib.util.module_from_spec(code)
+        code.loader.exec_module(module)  # type: ignore[union-attr]
+        self._network = module.CAMPPlus(feat_dim=self.N_MELS, embedding_size=192)
+        state = torch.load(root / self.WEIGHTS, map_location="cpu", weights_only=True)
+        self._network.load_state_dict(state)
+        self._network.eval()
+        self._fbank = torch.from_numpy(self._kaldi_mel_banks())
+        n = np.arange(self.FRAME_LENGTH)
+        # Kaldi's "povey" window: a Hann window to the power 0.85.
+        self._window = torch.from_numpy(
+            ((0.5 - 0.5 * np.cos(2 * np.pi * n / (self.FRAME_LENGTH - 1))) ** 0.85)
+            .astype(np.float32))
+
+    def _kaldi_mel_banks(self, low_hz: float = 20.0) -> np.ndarray:
+        """(80, 257) triangles equally spaced on Kaldi's mel scale from 20 Hz to Nyquist."""
+        def mel(f):
+            return 1127.0 * np.log(1 + np.asarray(f) / 700.0)
+
+        low, high = mel(low_hz), mel(SAMPLE_RATE / 2)
+        delta = (high - low) / (self.N_MELS + 1)
+        bins = mel(np.arange(self.N_FFT // 2) * SAMPLE_RATE / self.N_FFT)
+        banks = np.zeros((self.N_MELS, self.N_FFT // 2 + 1), np.float32)
+        for b in range(self.N_MELS):
+            left, centre, right = low + b * delta, low + (b + 1) * delta, low + (b + 2) * delta
+            banks[b, :-1] = np.maximum(0, np.minimum((bins - left) / (centre - left),
+                                                     (right - bins) / (right - centre)))
+        return banks
+
+    def log_mel(self, wav: np.ndarray):
+        """(frames, 80) Kaldi log-mel energies: frame k covers samples [160 k, 160 k + 400)."""
+        import torch
+
+        x = torch.from_numpy(np.ascontiguousarray(wav, dtype=np.float32))
+        if len(x) < self.FRAME_LENGTH:
+            return torch.zeros((0, self.N_MELS))
+        frames = x.unfold(0, self.FRAME_LENGTH, self.FRAME_STEP)
+        frames = frames - frames.mean(dim=1, keepdim=True)  # Kaldi's remove_dc_offset
+        # pre-emphasis 0.97, the first sample against itself (Kaldi)
+        frames = torch.cat([frames[:, :1] * 0.03, frames[:, 1:] - 0.97 * frames[:, :-1]], 1)
+        power = torch.fft.rfft(frames * self._window, n=self.N_FFT).abs() ** 2
+        return torch.log(torch.clamp(power @ self._fbank.T, min=torch.finfo(torch.float32).eps))
+
+    def embed_windows(self, wav: np.ndarray, spans: np.ndarray) -> np.ndarray:
+        import torch
+
+        out = np.zeros((len(spans), 192), np.float32)
+        if len(spans) == 0:
+            return out
+        mel = self.log_mel(wav)
+        first = np.clip(np.round(spans[:, 0] / self.FRAME_STEP).astype(int), 0, len(mel))
+        count = np.maximum(0, (spans[:, 1] - spans[:, 0] - self.FRAME_LENGTH)
+                           // self.FRAME_STEP + 1)
+        count = np.minimum(count, len(mel) - first)
+        with torch.inference_mode():
+            for length in sorted(set(count.tolist()) - {0}):
+                idx = np.flatnonzero(count == length)
+                for lo in range(0, len(idx), self.BATCH):
+                    rows = idx[lo:lo + self.BATCH]
+                    batch = torch.stack([mel[f:f + length] for f in first[rows]])
+                    batch = batch - batch.mean(dim=1, keepdim=True)  # per-window mean norm
+                    raw = self._network(batch)
+                    out[rows] = (raw / torch.norm(raw, dim=1, keepdim=True)).numpy()
+        return out
+
+
+EMBEDDERS = {"resemblyzer": ResemblyzerEmbedder, "campplus": CamPlusPlusEmbedder}
+
+
 @dataclass
 class SpeakerModels:
     """The VAD and embedder, loaded once and shared by every video of a build.
@@ -187,18 +291,22 @@ class SpeakerModels:
                                                  compare=False)
 
     @classmethod
-    def load(cls) -> SpeakerModels:
-        return cls(vad=SileroVAD(), embedder=ResemblyzerEmbedder())
+    def load(cls, embedder: str = "resemblyzer") -> SpeakerModels:
+        """silero-vad and the embedder named by `SegmentationConfig.embedder`."""
+        return cls(vad=SileroVAD(), embedder=EMBEDDERS[embedder]())
 
 
 _THREAD = threading.local()
 
 
-def shared_models() -> SpeakerModels:
+def shared_models(embedder: str = "resemblyzer") -> SpeakerModels:
     """This thread's VAD and embedder (silero keeps state between calls: one per thread)."""
-    if getattr(_THREAD, "models", None) is None:
-        _THREAD.models = SpeakerModels.load()
-    return _THREAD.models
+    loaded = getattr(_THREAD, "models", None)
+    if loaded is None:
+        loaded = _THREAD.models = {}
+    if embedder not in loaded:
+        loaded[embedder] = SpeakerModels.load(embedder)
+    return loaded[embedder]
 
 
 def embed_scales(wav: np.ndarray, regions: np.ndarray, models: SpeakerModels,

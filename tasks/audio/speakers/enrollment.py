@@ -44,7 +44,8 @@ def embed_enrollment(wav: np.ndarray, models: SpeakerModels,
     enrollment as a second of the video does (VAD and embeddings alike).
     """
     samples = np.ascontiguousarray(wav, dtype=np.float32)
-    key = (hashlib.sha256(samples.tobytes()).hexdigest(), len(samples), config.vad_threshold,
+    key = (hashlib.sha256(samples.tobytes()).hexdigest(), len(samples), config.embedder,
+           config.vad_threshold,
            config.windows_s, config.hop_s)
     cached = models.enrollments.get(key)
     if cached is None:

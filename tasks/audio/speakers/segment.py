@@ -93,7 +93,8 @@ def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerMode
         others[rows, path] = -np.inf
         lead = frame_scores[rows, path] - others.max(axis=1)
     else:  # one voice: how clearly it is (or is not) the host's
-        lead = np.full(len(path), abs(voices.enrollment_similarity[0] - config.host_match))
+        gate = config.one_voice_host_match
+        lead = np.full(len(path), abs(voices.enrollment_similarity[0] - gate))
     agreement = 0.5 + 0.5 * np.tanh(10.0 * lead)
     sounds = loud_non_speech(wav, prob, models.vad.frame_s, config.vad_threshold,
                              SAMPLE_RATE, config.min_sound_s) if config.min_sound_s > 0 else None

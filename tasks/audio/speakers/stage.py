@@ -141,7 +141,7 @@ def segment_speakers(show: str, video_id: str, audio_path: str, enrollment_path:
     # files.local: the copies on this machine of what other tasks wrote (object-store roots)
     samples = np.load(files.local(settings, audio_path), mmap_mode="r")
     enrollment = load_enrollment(str(files.local(settings, enrollment_path)), enrollment_span)
-    video = segment_video(show, video_id, samples, enrollment, shared_models(),
+    video = segment_video(show, video_id, samples, enrollment, shared_models(config.embedder),
                           config)
     result = write_clips(show, video_id, video.clips, settings)
     write_segmentation(show, video_id, video.segmentation, settings)

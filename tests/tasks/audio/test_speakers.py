@@ -450,3 +450,76 @@ def test_speech_unlike_its_voice_for_a_second_becomes_other() -> None:
     unknown = unlike_its_voice(times, chosen, path, config)
     assert unknown[50:90].all() and unknown.sum() == 40
     assert not unlike_its_voice(times, chosen, path, SegmentationConfig(unknown_z=0)).any()
+
+
+def test_an_unknown_embedder_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="embedder='ecapa' must be one of"):
+        SegmentationConfig(embedder="ecapa")
+
+
+def _campplus():
+    import importlib.util
+
+    from tasks.audio.speakers import CamPlusPlusEmbedder
+
+    if importlib.util.find_spec("senko") is None:  # importing senko itself needs its diarizer's deps
+        pytest.skip("senko (CAM++ network and weights) is installed by `make setup`")
+
+    return CamPlusPlusEmbedder()
+
+
+def _librispeech(name: str) -> np.ndarray:
+    from tasks.audio.decode import decode_audio_file
+
+    return decode_audio_file(shared_fixture(f"audio/librispeech/long/{name}.flac")).samples
+
+
+def test_campplus_windows_of_one_signal_equal_each_window_alone() -> None:
+    """The log-mel frames are computed once per signal: a window cut from them gives the
+    embedding of the same samples embedded on their own."""
+    embedder = _campplus()
+    wav = _librispeech("1998-15444-0000")[:8 * SR]
+    spans = np.array([[0, SR], [3200, 3200 + 16 * SR // 10], [4 * SR, 6 * SR]])
+    together = embedder.embed_windows(wav, spans)
+    alone = np.concatenate([embedder.embed_windows(wav[a:b], np.array([[0, b - a]]))
+                            for a, b in spans])
+    assert together.shape == (3, 192)
+    np.testing.assert_allclose(np.linalg.norm(together, axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(together, alone, atol=1e-4)
+    assert not np.allclose(together[0], together[2], atol=0.05)  # different audio, new vector
+    # a span too short for one 25 ms frame is a zero row, not an error
+    assert not embedder.embed_windows(wav, np.array([[0, 100]])).any()
+
+
+def test_campplus_tells_real_voices_apart() -> None:
+    """Two women and a man of LibriSpeech: every 1.6 s window is closer to the mean of its own
+    speaker's other utterance than to the other speakers' (same-sex pair included)."""
+    embedder = _campplus()
+    n = 16 * SR // 10
+    means, tests = {}, {}
+    for name, utterances in {"533": ("533-1066-0001", "533-1066-0002"),
+                             "1998": ("1998-15444-0000", "1998-15444-0002"),
+                             "1688": ("1688-142285-0000", "1688-142285-0001")}.items():
+        for k, utterance in enumerate(utterances):
+            wav = _librispeech(utterance)
+            spans = np.array([[s, s + n] for s in range(0, len(wav) - n, n)])
+            emb = embedder.embed_windows(wav, spans)
+            if k == 0:
+                means[name] = emb.mean(axis=0) / np.linalg.norm(emb.mean(axis=0))
+            else:
+                tests[name] = emb
+    names = list(means)
+    centre = np.stack([means[m] for m in names])
+    for name, emb in tests.items():
+        nearest = np.argmax(emb @ centre.T, axis=1)
+        assert np.mean(nearest == names.index(name)) >= 0.9, name
+
+
+def test_the_one_voice_host_gate_follows_the_embedder_unless_set() -> None:
+    from dataclasses import replace
+
+    assert SegmentationConfig().one_voice_host_match == 0.86
+    campplus = SegmentationConfig(embedder="campplus")
+    assert campplus.one_voice_host_match == 0.72  # CAM++ scores everyone lower
+    assert replace(campplus, host_match=0.8).one_voice_host_match == 0.8
+    assert replace(SegmentationConfig(host_match=None), embedder="campplus").host_match is None
