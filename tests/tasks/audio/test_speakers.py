@@ -462,7 +462,7 @@ def _campplus():
 
     from tasks.audio.speakers import CamPlusPlusEmbedder
 
-    if importlib.util.find_spec("senko") is None:  # importing senko itself needs its diarizer's deps
+    if importlib.util.find_spec("senko") is None:  # (importing senko needs its diarizer's deps)
         pytest.skip("senko (CAM++ network and weights) is installed by `make setup`")
 
     return CamPlusPlusEmbedder()
