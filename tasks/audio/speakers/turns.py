@@ -83,7 +83,7 @@ def turns_from_frames(times: np.ndarray, names: np.ndarray, agreement: np.ndarra
     overlapped = {round(cuts[k], 6) for k in range(1, len(runs)) if not paused[k]}
     turns = _guard_overlaps(turns, overlapped, config.overlap_guard_s)
     if sounds is not None and len(sounds):
-        turns = _carve_sounds(turns, sounds)
+        turns = _sound_onsets_to_sounds(_carve_sounds(turns, sounds), config.min_unknown_s)
     return _split_long(turns, prob, vad_frame_s, config.max_clip_s)
 
 
@@ -116,6 +116,36 @@ def _carve_sounds(turns: list[Turn], sounds: np.ndarray) -> list[Turn]:
         else:
             merged.append(t)
     return merged
+
+
+def _sound_onsets_to_sounds(turns: list[Turn], max_s: float) -> list[Turn]:
+    """A short stretch between a change of speaker and a loud sound, given to the speaker on
+    the sound's other side, is the sound's own edge: it joins the sound's `NON_SPEECH` turn.
+
+    silero-vad calls the onset of laughter or applause (and its tail) speech; those frames
+    are nearer one voice than the other only by chance, and the voice after the sound takes
+    them: the change of speaker then sits at the sound's edge instead of across it, and a
+    clip of the sound's onset is kept. Shorter than `max_s` only (`min_unknown_s`: what is too
+    short to be judged `other` by its voice); a stretch of a third speaker, or of the speaker
+    on its own side, stays.
+    """
+    out = list(turns)
+    k = 1
+    while k < len(out) - 1:
+        sliver = out[k]
+        if sliver.reason is None and sliver.speaker != OTHER and sliver.duration_s < max_s:
+            before, after = out[k - 1], out[k + 1]
+            for sound, away, across in ((after, before, k + 2), (before, after, k - 2)):
+                if (sound.reason == NON_SPEECH and away.reason is None
+                        and away.speaker != sliver.speaker and 0 <= across < len(out)
+                        and out[across].speaker == sliver.speaker):
+                    lo, hi = min(sound.start_s, sliver.start_s), max(sound.end_s, sliver.end_s)
+                    j = k + 1 if sound is after else k - 1
+                    out[min(j, k):max(j, k) + 1] = [Turn(lo, hi, OTHER, 0.0, NON_SPEECH)]
+                    k = max(min(j, k), 1) - 1
+                    break
+        k += 1
+    return out
 
 
 def _guard_overlaps(turns: list[Turn], cuts: set[float], guard_s: float) -> list[Turn]:

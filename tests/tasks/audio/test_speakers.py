@@ -523,3 +523,32 @@ def test_the_one_voice_host_gate_follows_the_embedder_unless_set() -> None:
     assert campplus.one_voice_host_match == 0.72  # CAM++ scores everyone lower
     assert replace(campplus, host_match=0.8).one_voice_host_match == 0.8
     assert replace(SegmentationConfig(host_match=None), embedder="campplus").host_match is None
+
+
+def test_a_sound_onset_given_to_the_next_speaker_joins_the_sound() -> None:
+    """The VAD calls the start of laughter speech and the voice after it takes those frames:
+    that short stretch is the sound's, so the change of speaker is across the sound."""
+    from tasks.audio.speakers.turns import NON_SPEECH as NS
+    from tasks.audio.speakers.turns import _sound_onsets_to_sounds
+
+    def run(*items):
+        turns = []
+        for speaker, a, b in items:
+            reason = NS if speaker == "sound" else None
+            turns.append(Turn(a, b, "other" if reason else speaker, 0.0 if reason else 0.9,
+                              reason))
+        return [(t.speaker if t.reason is None else "sound", t.start_s, t.end_s)
+                for t in _sound_onsets_to_sounds(turns, 1.5)]
+
+    # onset before the sound, given to the speaker after it
+    assert run(("guest", 0, 10), ("host", 10, 10.5), ("sound", 10.5, 12), ("host", 12, 15)) \
+        == [("guest", 0, 10), ("sound", 10, 12), ("host", 12, 15)]
+    # its tail after the sound, given to the speaker before it
+    assert run(("guest", 0, 10), ("sound", 10, 12), ("guest", 12, 12.4), ("host", 12.4, 15)) \
+        == [("guest", 0, 10), ("sound", 10, 12.4), ("host", 12.4, 15)]
+    # a backchannel of another voice just before laughter stays: the guest goes on after it
+    kept = [("guest", 0, 10), ("host", 10, 10.5), ("sound", 10.5, 12), ("guest", 12, 15)]
+    assert run(*kept) == kept
+    # a stretch long enough to be judged by its voice stays
+    long = [("guest", 0, 10), ("host", 10, 11.6), ("sound", 11.6, 12), ("host", 12, 15)]
+    assert run(*long) == long
