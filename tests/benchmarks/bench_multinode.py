@@ -16,7 +16,7 @@ automatically from its host's cores divided by the Dask task slots on that host
 the efficiency measures the overheads of spreading a build (the object store, scheduling),
 not a second machine's gain; >= 0.5 means 2 workers were not slower than 1.
 
-    .venv/bin/python tests/benchmarks/bench_multinode.py [--episodes 2] [--seconds 10]
+    .venv/bin/python tests/benchmarks/bench_multinode.py [--episodes 2] [--seconds 10] [--order 2,1]
 """
 
 from __future__ import annotations
@@ -45,7 +45,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--pose-workers", type=int, default=None)
+    parser.add_argument("--order", default="1,2",
+                        help="cluster sizes in the order they run (2,1: the larger first, to "
+                             "see whether running first or second favours one)")
     args = parser.parse_args()
+    order = [int(n) for n in args.order.split(",")]
+    if sorted(order) != [1, 2]:
+        raise SystemExit(f"--order {args.order}: write 1,2 or 2,1")
     print("load average at start (1, 5, 15 min): "
           + ", ".join(f"{x:.2f}" for x in os.getloadavg()), flush=True)
 
@@ -79,7 +85,7 @@ def main() -> None:
     walls: dict[int, float] = {}
     try:
         with prefect_test_harness(server_startup_timeout=300):
-            for nodes in (1, 2):
+            for nodes in order:
                 cluster = work / f"cluster-{nodes}"
                 cluster.mkdir()
                 address, processes = start_dask_nodes(cluster, nodes, dict(os.environ))
@@ -105,7 +111,7 @@ def main() -> None:
     print(f"RESULT multinode_build_1_worker_s={walls[1]:.1f} s")
     print(f"RESULT multinode_build_2_workers_s={walls[2]:.1f} s")
     print(f"RESULT multinode_scaling_efficiency={walls[1] / (2 * walls[2]):.2f} "
-          f"(t1 / (2 x t2); {args.episodes} episodes of {args.seconds:.0f} s, "
+          f"(t1 / (2 x t2); {args.episodes} episodes of {args.seconds:.0f} s, order {args.order}, "
           f"{os.cpu_count()} CPU cores)")
     print("load average (1, 5, 15 min): " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
 
