@@ -253,3 +253,23 @@ def test_a_training_killed_on_one_machine_resumes_from_the_store_on_another(
     history = mlflow_store.client(settings).get_metric_history(result.run_id, "train_loss")
     assert {m.step for m in history} == set(range(1, RESUME_CONFIG.max_epochs + 1))
     assert [m.step for m in history].count(1) == 1  # resumed, not trained again from epoch 1
+
+
+def test_refresh_replaces_a_stale_copy_and_background_uploads_send_the_newest(
+        s3_settings: Settings, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from storage_schemas import files
+
+    monkeypatch.chdir((tmp_path / "machine-a").mkdir() or tmp_path / "machine-a")
+    on_a = s3_settings.local_path("checkpoints", "run", "last.pt")
+    on_a.parent.mkdir(parents=True)
+    with files.BackgroundPublisher(s3_settings) as uploads:
+        for epoch in range(1, 6):  # rewritten faster than uploaded: the newest one arrives
+            on_a.write_bytes(b"epoch %d " % epoch * epoch)
+            uploads.offer(on_a)
+    monkeypatch.chdir((tmp_path / "machine-b").mkdir() or tmp_path / "machine-b")
+    on_b = files.refresh(s3_settings, s3_settings.local_path("checkpoints", "run", "last.pt"))
+    assert on_b.read_bytes() == b"epoch 5 " * 5
+    on_b.write_bytes(b"epoch 2 " * 2)  # a copy this machine kept from an earlier attempt
+    assert files.refresh(s3_settings, on_b).read_bytes() == b"epoch 5 " * 5  # the store wins
+    assert files.refresh(s3_settings, s3_settings.local_path("absent.pt")) \
+        == s3_settings.local_path("absent.pt")  # nothing on the store: left as it is
