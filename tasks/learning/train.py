@@ -284,6 +284,14 @@ def _plot_loss_curve(history: list[EpochRecord], title: str):
     return fig
 
 
+def _close_figure(figure) -> None:
+    """Release a figure from pyplot's registry (`clear()` keeps it there: a worker that trains
+    on a schedule would hold every loss curve it ever drew)."""
+    from matplotlib import pyplot as plt
+
+    plt.close(figure)
+
+
 def train(
     settings: Settings,
     show: str,
@@ -361,7 +369,7 @@ def train(
         mlflow.log_metrics({k: v for k, v in metrics.items() if not np.isnan(v)})
         figure = _plot_loss_curve(fitted.history, f"{show} {kind} ({method})")
         mlflow.log_figure(figure, "plots/loss_curve.png")
-        figure.clear()
+        _close_figure(figure)
         # A self-contained pyfunc model (text -> motion + Pepper timeline) carrying its word
         # vectors, statistics and card: tasks/learning/served_model.py.
         generator = served_model.generator_for(settings, model.eval(), show, kind, method,

@@ -203,8 +203,12 @@ def test_fit_resumes_after_a_crash_bit_identical_to_an_uninterrupted_run(setting
 
 
 def test_train_tracks_registers_and_logs_a_model_that_loads_as_its_class(settings):
+    from matplotlib import pyplot as plt
+
     write_samples(settings, kinds=("speaking",))
+    open_before = set(plt.get_fignums())
     result = train(settings, "tiny", "speaking", "vector", "both", SMALL)
+    assert set(plt.get_fignums()) <= open_before  # the loss curve is logged, then released
     client = mlflow_store.client(settings)
     run = client.get_run(result.run_id)
     assert run.info.status == "FINISHED"
