@@ -7,6 +7,7 @@ MediaPipe axes; `tasks.gesture.keypoints` converts both to the paper's 12 keypoi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -171,6 +172,26 @@ class PoseEstimator(Protocol):
     ) -> None: ...
 
 
+def _same_person(found: Detections, aspect: float, max_distance: float
+                 ) -> Callable[[int, int], bool]:
+    """`same(i, j)`: detections i and j are one person (their head and torso landmarks lie
+    within `max_distance` torso lengths of each other, on average).
+
+    aspect: frame height / width, so distances are measured in one unit on both axes.
+    """
+    scale = np.array([1.0, aspect], np.float32)
+    body = found.landmarks[:, _BODY_LANDMARKS] * scale  # (P, 5, 2)
+    shoulders = found.landmarks[:, _SHOULDERS].mean(axis=1) * scale  # (P, 2)
+    hips = found.landmarks[:, _HIPS].mean(axis=1) * scale
+    torso = np.linalg.norm(shoulders - hips, axis=-1)  # (P,)
+
+    def same(i: int, j: int) -> bool:
+        return bool(np.linalg.norm(body[i] - body[j], axis=-1).mean()
+                    < max_distance * max(torso[i], torso[j], 1e-6))
+
+    return same
+
+
 def remove_duplicates(found: Detections, aspect: float, max_distance: float) -> Detections:
     """Drop detections of a person already found (keep the more visible one).
 
@@ -178,20 +199,11 @@ def remove_duplicates(found: Detections, aspect: float, max_distance: float) -> 
     """
     if found.count < 2:
         return found
-    scale = np.array([1.0, aspect], np.float32)
-    body = found.landmarks[:, _BODY_LANDMARKS] * scale  # (P, 5, 2)
-    shoulders = found.landmarks[:, _SHOULDERS].mean(axis=1) * scale  # (P, 2)
-    hips = found.landmarks[:, _HIPS].mean(axis=1) * scale
-    torso = np.linalg.norm(shoulders - hips, axis=-1)  # (P,)
+    same = _same_person(found, aspect, max_distance)
     order = np.argsort(-found.visibility[:, _BODY_LANDMARKS].mean(axis=1), kind="stable")
     kept: list[int] = []
     for i in order:
-        duplicate = any(
-            np.linalg.norm(body[i] - body[j], axis=-1).mean()
-            < max_distance * max(torso[i], torso[j], 1e-6)
-            for j in kept
-        )
-        if not duplicate:
+        if not any(same(int(i), j) for j in kept):
             kept.append(int(i))
     return found.take(sorted(kept))
 
@@ -204,16 +216,12 @@ def add_missing(tracked: Detections, found: Detections, aspect: float, max_dista
     if found.count == 0 or tracked.count >= limit:
         return tracked
     both = Detections.joined([tracked, found])
-    scale = np.array([1.0, aspect], np.float32)
-    body = both.landmarks[:, _BODY_LANDMARKS] * scale
-    torso = np.linalg.norm(both.landmarks[:, _SHOULDERS].mean(axis=1) * scale
-                           - both.landmarks[:, _HIPS].mean(axis=1) * scale, axis=-1)
+    same = _same_person(both, aspect, max_distance)
     kept = list(range(tracked.count))
     for i in range(tracked.count, both.count):
         if len(kept) >= limit:
             break
-        if not any(np.linalg.norm(body[i] - body[j], axis=-1).mean()
-                   < max_distance * max(torso[i], torso[j], 1e-6) for j in kept):
+        if not any(same(i, j) for j in kept):
             kept.append(i)
     return tracked if len(kept) == tracked.count else both.take(kept)
 
