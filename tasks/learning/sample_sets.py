@@ -37,7 +37,7 @@ from storage_schemas.core.vocab import (
     VECTOR,
 )
 from tasks.core.splits import SplitConfig, videos_needed
-from tasks.learning.samples import select_learning_target
+from tasks.learning.samples import select_learning_target, words_in_span
 
 # The samples' default split (build_samples' SampleConfig.split): for the refusal's advice.
 SPLIT = SplitConfig()
@@ -154,7 +154,7 @@ def window_word_steps(frame: pl.DataFrame, words: pl.DataFrame) -> Tensor | None
             return None
         clip = clip.filter(pl.col("speaker").is_null() | (pl.col("speaker") == speaker))
         mid = clip.get_column("_mid").to_numpy()
-        inside = np.flatnonzero((mid >= start_s) & (mid < end_s))[:MAX_STEPS]
+        inside = words_in_span(mid, start_s, end_s)[:MAX_STEPS]
         if clip.get_column("word").gather(inside).to_list() != list(kept):
             return None
         steps[row, :len(inside)] = np.floor((mid[inside] - start_s) * FPS

@@ -186,11 +186,15 @@ def windows_in_run(start: int, stop: int, config: SampleConfig) -> list[tuple[in
     return windows
 
 
+def words_in_span(midpoints_s: np.ndarray, start_s: float, end_s: float) -> np.ndarray:
+    """Indices of the words whose midpoint lies in [start_s, end_s), in input order."""
+    return np.flatnonzero((midpoints_s >= start_s) & (midpoints_s < end_s))
+
+
 def words_in_window(midpoints_s: np.ndarray, start_frame: int, n_steps: int) -> np.ndarray:
     """Indices of the words whose midpoint lies in the window's time span, in input order."""
-    lo = start_frame / FPS
-    hi = (start_frame + n_steps * FRAMES_PER_STEP) / FPS
-    return np.flatnonzero((midpoints_s >= lo) & (midpoints_s < hi))
+    return words_in_span(midpoints_s, start_frame / FPS,
+                         (start_frame + n_steps * FRAMES_PER_STEP) / FPS)
 
 
 @dataclass(frozen=True, eq=False)
