@@ -131,7 +131,7 @@ def build_show(show: ShowManifest, settings: Settings, configs: BuildConfig) -> 
     # Per video: download -> audio -> clips -> words -> poses, each video its own branch.
     rows = [f.result() for f in download.map(name, sources, unmapped(settings),
                                              unmapped(configs.download))]
-    videos = plan_videos(show, rows, episodes)
+    videos = plan_videos(show, rows, episodes, sources)
     audio_futures = decode_audio.map(name, [v.video_id for v in videos],
                                      [v.media_path for v in videos], unmapped(settings))
     records = [*row_outcomes("download", [*listing_failures, *rows]),
@@ -142,7 +142,7 @@ def build_show(show: ShowManifest, settings: Settings, configs: BuildConfig) -> 
 
     decoded = [v for v in videos if v.video_id in audio and audio[v.video_id].ok]
     clips = [segment_speakers.submit(name, v.video_id, audio[v.video_id].audio_file(settings),
-                                     v.enrollment_path, v.enrollment_span, show.segmentation,
+                                     v.enrollment_path, v.enrollment_span, v.segmentation,
                                      settings)
              for v in decoded]
     asr = configs.asr if configs.asr.backend is not None else None  # manifest [asr]

@@ -17,7 +17,8 @@ TABLE = TableSpec(
         Column("show", pa.string(), doc="show name (manifest `name`)", unit=NO_UNIT),
         Column("video_id", pa.string(), doc="the video judged (videos.video_id)", unit=NO_UNIT),
         Column("guests", pa.int32(), bounds=(1, None),
-               doc="guests the manifest says the show has (`guests`, default 1)", unit="people"),
+               doc="guests the manifest says this video has (its [[sources]] entry's `guests`, "
+                   "else [show] `guests`, default 1)", unit="people"),
         Column("n_voices", pa.int32(), bounds=(0, None),
                doc="voices the clustering found (0: no speech)", unit="voices"),
         Column("voices", pa.string(),

@@ -78,7 +78,7 @@ def expand_source(source: Source, filters: Filters, config: DownloadConfig) -> l
                                              download=False, process=False) or entry
                 if passes_filters(entry, filters):
                     picked.append(Source("youtube", f"https://www.youtube.com/watch?v={vid}",
-                                         vid))
+                                         vid, guests=source.guests))
                 if filters.max_videos and len(picked) >= filters.max_videos:
                     break
     except yt_dlp.utils.YoutubeDLError as exc:

@@ -26,10 +26,16 @@ write instead. Paths in a manifest are relative to the manifest file. Example:
     [[sources]]
     channel = "https://www.youtube.com/@TheEllenShow"
 
+    [[sources]]                         # episodes with two guests
+    youtube = ["dQw4w9WgXcQ"]
+    guests = 2                          # overrides [show] guests for this entry's videos
+
 Source entries hold exactly one of: `youtube` (video ids), `url` (video/page urls), `playlist`,
 `channel`, `files` (local paths or globs; captions beside them with the same stem are used) or
-`synth` (options for the generated Synth Show). `youtube`, `url` and `files` take a string or a
-list of strings.
+`synth` (options for the generated Synth Show), and optionally `guests`: how many guests this
+entry's videos have (default: `[show] guests`; a `synth` entry's default is its own `guests`
+option, the number of guests its episodes are generated with). `youtube`, `url` and `files`
+take a string or a list of strings.
 """
 
 from __future__ import annotations
@@ -192,14 +198,6 @@ class ShowManifest:
         for i, entry in enumerate(raw_sources):
             sources.extend(_sources(entry, path.parent, f"{where} [[sources]] #{i + 1}"))
         sources, duplicates = _unique_sources(sources, where)
-        for source in sources:
-            wanted = synth_options(source.options).get("guests", 1) if source.kind == "synth" \
-                else 1
-            if wanted > guests:
-                raise ConfigError(
-                    f"{where} [[sources]] synth guests = {wanted} but [show] guests = {guests}: "
-                    f"write [show] guests = {wanted}, or the speaker stage takes the second "
-                    "guest for a third voice (`other`)")
         _check_enrollment(enrollment, sources, f"{where} [host_enrollment]", check_files)
         title = _string(show, "title", f"{where} [show]") if "title" in show else name
         return cls(path=path, name=name, title=title,
@@ -433,14 +431,49 @@ def sidecar_captions(media: Path) -> Path | None:
 
 
 def _sources(entry: Any, base: Path, where: str) -> list[Source]:
+    """The sources of one `[[sources]]` entry, each with the entry's `guests` (if it says)."""
     if not isinstance(entry, dict):
         raise ConfigError(f"{where}: each [[sources]] entry must be a table")
     kinds = [k for k in SOURCE_KEYS if k in entry]
-    if len(kinds) != 1 or set(entry) - set(SOURCE_KEYS):
-        raise ConfigError(f"{where}: give exactly one of {list(SOURCE_KEYS)} per entry "
-                          f"(found keys {sorted(entry)})")
+    if len(kinds) != 1 or set(entry) - {*SOURCE_KEYS, "guests"}:
+        raise ConfigError(f"{where}: give exactly one of {list(SOURCE_KEYS)} per entry, and "
+                          f"optionally `guests` (found keys {sorted(entry)})")
+    guests = _entry_guests(entry, where)
     kind = kinds[0]
-    value = entry[kind]
+    if kind == "synth":
+        value = entry[kind]
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} synth: a table of Synth Show options, e.g. "
+                              "synth = { n_episodes = 4, seed = 0 }")
+        _check_synth_options(value, f"{where} synth")
+        made = synth_options(value).get("guests")
+        if guests is not None and made is not None and guests < made:
+            raise ConfigError(
+                f"{where}: guests = {guests} but synth guests = {made} (episodes with {made} "
+                f"guests): write guests = {made}, or leave `guests` out (a synth source's "
+                "videos are segmented with its own `guests`)")
+        # A generated episode's guests are known: its own option says them.
+        return [Source("synth", "synth", options=dict(value),
+                       guests=guests if guests is not None else made)]
+    return [dataclasses.replace(source, guests=guests)
+            for source in _entry_sources(kind, entry[kind], base, where)]
+
+
+def _entry_guests(entry: dict[str, Any], where: str) -> int | None:
+    """A `[[sources]]` entry's `guests` (overrides `[show] guests` for its videos), or None."""
+    if "guests" not in entry:
+        return None
+    guests = entry["guests"]
+    if not isinstance(guests, int) or isinstance(guests, bool) or \
+            not 1 <= guests <= MAX_GUESTS:
+        raise ConfigError(f"{where} guests={guests!r}: the number of guests besides the host "
+                          f"in this source's videos, a whole number from 1 to {MAX_GUESTS} "
+                          "(leave it out for the show's `[show] guests`)")
+    return guests
+
+
+def _entry_sources(kind: str, value: Any, base: Path, where: str) -> list[Source]:
+    """The sources an entry of `kind` (not `synth`) lists."""
     if kind == "youtube":
         out = []
         for item in _strings(value, f"{where} youtube"):
@@ -467,12 +500,6 @@ def _sources(entry: Any, base: Path, where: str) -> list[Source]:
             raise ConfigError(f"{where} {kind}: {item!r} must be an http(s) url, e.g. "
                               "https://www.youtube.com/@TheEllenShow")
         return [Source(kind, item)]
-    if kind == "synth":
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where} synth: a table of Synth Show options, e.g. "
-                              "synth = { n_episodes = 4, seed = 0 }")
-        _check_synth_options(value, f"{where} synth")
-        return [Source("synth", "synth", options=dict(value))]
     out = []
     for pattern in _strings(value, f"{where} files"):
         full = pattern if Path(pattern).is_absolute() else str(base / pattern)

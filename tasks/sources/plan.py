@@ -8,8 +8,9 @@ flow run, log, and retry like every other step.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
 from storage_schemas.core.errors import ConfigError
+from tasks.audio.speakers import SegmentationConfig
 from tasks.core.retries import transient_only
 from tasks.learning.train_config import TrainConfig
 from tasks.sources.build_config import RECOMMENDED_TRAIN
@@ -56,6 +58,9 @@ class VideoInput:
     captions_format: str | None
     enrollment_path: str
     enrollment_span: tuple[float, float] | None
+    # The speaker stage's settings for this video: the show's `[segmentation]` with the
+    # video's own number of guests (its `[[sources]]` entry's `guests`, else `[show] guests`).
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
 
 
 @task(name="load_manifest", retry_condition_fn=transient_only, retries=1,
@@ -125,20 +130,46 @@ def merge_sources(listed: Sequence[Source], episodes: Sequence[EpisodeFiles]) ->
     return sources
 
 
+def video_guests(manifest: ShowManifest, sources: Sequence[Source]) -> dict[str, int]:
+    """Guests per video id, for the videos whose `[[sources]]` entry says `guests` (listed
+    channel and playlist videos carry their entry's) and every Synth Show episode (its
+    source's `guests`, else its own `guests` option). Videos not in it have `[show] guests`.
+    """
+    out: dict[str, int] = {}
+    for source in manifest.sources:
+        if source.kind == "synth":
+            config = synth_config(manifest.name, source.options)
+            guests = source.guests if source.guests is not None else config.guests
+            out.update((config.video_id(i), guests) for i in range(config.n_episodes))
+    for source in sources:
+        if source.video_id is not None and source.guests is not None:
+            out.setdefault(source.video_id, source.guests)
+    return out
+
+
 @task(name="plan_videos", cache_policy=NO_CACHE)
 def plan_videos(manifest: ShowManifest, records: Sequence[VideoRecord],
-                episodes: Sequence[EpisodeFiles]) -> list[VideoInput]:
+                episodes: Sequence[EpisodeFiles],
+                sources: Sequence[Source] = ()) -> list[VideoInput]:
     """Stage: the downloaded videos (status ok) with the inputs of their per-video stages.
 
     A Synth Show episode brings its own host sample; other shows name one in the manifest.
+    `sources` (the listed sources, `merge_sources`) carry their entries' `guests`: each
+    video's speaker settings say its own number of guests (`video_guests`).
     """
     generated = {e.video_id: e for e in episodes}
+    guests = video_guests(manifest, sources)
     ok = [r for r in records if r.ok]
     planned = []
     for record in ok:
         episode = generated.get(record.video_id)
         path, span = enrollment_input(manifest, ok, generated=str(Path(episode.enrollment))
                                       if episode else None)
+        segmentation = manifest.segmentation
+        wanted = guests.get(record.video_id, segmentation.guests)
+        if wanted != segmentation.guests:
+            segmentation = dataclasses.replace(segmentation, guests=wanted)
         planned.append(VideoInput(record.video_id, str(record.media_path),
-                                  record.captions_path, record.captions_format, path, span))
+                                  record.captions_path, record.captions_format, path, span,
+                                  segmentation))
     return planned

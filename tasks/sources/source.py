@@ -16,6 +16,9 @@ class Source:
     video_id: str | None = None  # known before any network call for youtube/url/local
     captions: Path | None = None  # sidecar captions of a local file
     options: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    # Guests in this source's videos (a `[[sources]]` entry's `guests`, or a `synth` source's
+    # own `guests` option); None: the show's `[show] guests`.
+    guests: int | None = None
 
     @property
     def is_collection(self) -> bool:

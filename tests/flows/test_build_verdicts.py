@@ -55,6 +55,7 @@ min_clip_s = 1.0
 max_clip_s = 20.0
 [[sources]]
 files = "videos/*.mp4"
+guests = 2
 [[sources]]
 synth = {{ episodes = 1, seed = 7, min_duration_s = 10.0, max_duration_s = 10.0 }}
 """)
@@ -78,6 +79,10 @@ def test_no_speech_and_one_frame_videos_get_verdicts_and_the_build_succeeds(
     assert "1 frame(s)" in one["detail"]
     assert verdicts["short"]["verdict"] in {"too short", "no speech", "no candidate clip"}, \
         verdicts["short"]
+    # Each video was segmented with its own source entry's guests (files: 2; synth: [show]'s 1).
+    guests = {r["video_id"]: r["guests"]
+              for r in io.read("segmentations", settings, show="odd").to_dicts()}
+    assert guests == {"odd-7-e000": 1, "quiet": 2, "one": 2, "short": 2}, guests
     assert verdicts["odd-7-e000"]["verdict"] == "clips judged"
     assert verdicts["odd-7-e000"]["clips_kept"] >= 1
     # the outcomes list every branch of the odd videos as completed

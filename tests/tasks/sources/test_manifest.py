@@ -191,14 +191,79 @@ def test_sidecar_prefers_json3_then_exact_stem(tmp_path: Path) -> None:
     assert sidecar_captions(media) == tmp_path / "show.en.json3"
 
 
-def test_a_synth_show_with_two_guests_needs_show_guests_two(tmp_path) -> None:
+def test_a_synth_source_with_two_guests_segments_its_episodes_with_two(tmp_path) -> None:
+    from tasks.sources.plan import synth_config, video_guests
+
     text = (SHOWS / "synth.toml").read_text().replace(
-        "synth = { n_episodes = 4, seed = 0 }", "synth = { n_episodes = 1, seed = 0, guests = 2 }")
+        "synth = { n_episodes = 4, seed = 0 }", "synth = { n_episodes = 2, seed = 0, guests = 2 }")
     path = tmp_path / "panel.toml"
     path.write_text(text)
-    with pytest.raises(ConfigError, match=r"synth guests = 2 but \[show\] guests = 1"):
-        ShowManifest.load(path)
-    path.write_text(text.replace('host_side = "left"', 'host_side = "left"\nguests = 2'))
     manifest = ShowManifest.load(path)
-    assert manifest.config.segmentation.guests == 2
-    assert manifest.sources[0].options["guests"] == 2
+    # The show says one guest; the source's own option says two: its episodes have two.
+    assert manifest.config.segmentation.guests == 1
+    (source,) = manifest.sources
+    assert source.options["guests"] == 2 and source.guests == 2
+    config = synth_config(manifest.name, source.options)
+    assert video_guests(manifest, []) == {config.video_id(0): 2, config.video_id(1): 2}
+    # An entry's `guests` below what its episodes are generated with is a mistake.
+    path.write_text(text.replace("guests = 2 }", "guests = 2 }\nguests = 1"))
+    with pytest.raises(ConfigError, match=r"guests = 1 but synth guests = 2"):
+        ShowManifest.load(path)
+
+
+def test_a_sources_entry_says_its_own_guests(tmp_path: Path) -> None:
+    from tasks.sources.manifest import Source
+    from tasks.sources.plan import video_guests
+
+    (tmp_path / "host.wav").write_bytes(b"x")
+    manifest = ShowManifest.load(write(tmp_path, BASE + """
+[[sources]]
+youtube = ["dQw4w9WgXcQ", "9bZkp7q19f0"]
+
+[[sources]]
+youtube = "aaaaaaaaaaa"
+guests = 2
+
+[[sources]]
+playlist = "https://www.youtube.com/playlist?list=PL2"
+guests = 3
+"""))
+    assert manifest.segmentation.guests == 1
+    assert [s.guests for s in manifest.sources] == [None, None, 2, 3]
+    # A playlist's videos are known once listed; they carry their entry's guests.
+    listed = [*manifest.sources[:3], Source("youtube", "https://www.youtube.com/watch?v="
+                                            "bbbbbbbbbbb", "bbbbbbbbbbb", guests=3)]
+    assert video_guests(manifest, listed) == {"aaaaaaaaaaa": 2, "bbbbbbbbbbb": 3}
+    for bad, message in (("0", r"#1 guests=0.*from 1 to 4"), ('"2"', r"#1 guests='2'"),
+                         ("true", r"#1 guests=True")):
+        with pytest.raises(ConfigError, match=message):
+            ShowManifest.load(write(tmp_path, BASE + f'[[sources]]\nyoutube = "dQw4w9WgXcQ"\n'
+                                                     f"guests = {bad}\n"))
+    with pytest.raises(ConfigError, match="exactly one of.*optionally `guests`"):
+        ShowManifest.load(write(tmp_path, BASE + '[[sources]]\nguests = 2\n'))
+
+
+def test_a_listed_channel_video_keeps_its_entrys_guests(monkeypatch) -> None:
+    import yt_dlp
+
+    from tasks.sources.listing import expand_source
+    from tasks.sources.manifest import Filters, Source
+    from tasks.sources.ytdlp import DownloadConfig
+
+    class Listing:  # yt-dlp's flat listing of a channel, without the network
+        def __init__(self, options) -> None:
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc) -> None:
+            pass
+
+        def extract_info(self, url, download=False, process=True):
+            return {"entries": [{"id": "aaaaaaaaaaa"}, {"id": "bbbbbbbbbbb"}]}
+
+    monkeypatch.setattr(yt_dlp, "YoutubeDL", Listing)
+    channel = Source("channel", "https://www.youtube.com/@panel", guests=2)
+    videos = expand_source(channel, Filters(), DownloadConfig())
+    assert [(v.video_id, v.guests) for v in videos] == [("aaaaaaaaaaa", 2), ("bbbbbbbbbbb", 2)]
