@@ -17,6 +17,7 @@ Conditions (the truth is exact: every turn's samples are placed by this script):
 - two_guests: host and two guests (all three long speakers), guest-to-guest changes included;
 - enroll3s: clean, enrollment cut to its first 3 s;
 - absent: clean, enrolled with a voice that is not in the dialogue (the host is absent);
+- absent_babble10: the same stranger's enrollment, the dialogue under babble10;
 - events: 6-9 broadcast sounds between turns (audience laughter and applause, a band's
   music sting; 1-4 s each, at -6 to +3 dB of the speech) and a music bed 15 dB under the
   first 30 s (the Synth Show's procedural sounds, tasks/sources/synth_show/sounds.py).
@@ -59,7 +60,7 @@ LONG_SEX = {"533": "F", "1998": "F", "1688": "M"}
 PAIRS = [("533", "1688"), ("1998", "533"), ("1688", "1998"), ("1688", "533"), ("533", "1998"),
          ("1998", "1688")]
 CONDITIONS = ("clean", "babble20", "babble15", "babble10", "overlap", "third", "two_guests",
-              "enroll3s", "absent", "events")
+              "enroll3s", "absent", "absent_babble10", "events")
 EVENT_KINDS = ("laughter", "applause", "music")
 TOLERANCE_S = 0.5
 
@@ -262,11 +263,12 @@ def build_dialogue(voices: Voices, index: int, condition: str) -> Dialogue:
     truth = [item for item in truth if item[2] not in EVENT_KINDS]
     if condition == "events":
         audio = add_music_bed(audio, truth, rng)
-    if condition.startswith("babble"):
-        audio = add_babble(audio, truth, third_pool, float(condition[6:]), rng, CROWD[0])
+    if "babble" in condition:
+        audio = add_babble(audio, truth, third_pool, float(condition.split("babble")[1]), rng,
+                           CROWD[0])
     if condition == "enroll3s":
         enrollment = enrollment[: 3 * SR]
-    if condition == "absent":
+    if condition.startswith("absent"):
         # Enrolled with someone who never speaks here (one of the 40).
         enrollment = third_pool[(11 * index + 3) % len(third_pool)][2][: 10 * SR]
     return Dialogue(f"{condition}-{index:02d}", audio, enrollment, truth,
@@ -400,8 +402,12 @@ def project_turns(wav: np.ndarray, enrollment: np.ndarray, models, config, guest
     from tasks.audio import speakers
 
     result = speakers.segment_signal(wav, speakers.embed_enrollment(enrollment, models, config),
-                                     models, config, guests=guests)
+                                     models, config, guests=guests, enrollment_wav=enrollment)
+    EVIDENCE.append(np.nan if result.evidence is None else result.evidence.relative)
     return list(result.turns), "|".join(result.verdicts) or "ok"
+
+
+EVIDENCE: list[float] = []  # per project run: where the enrollment lies (host_evidence)
 
 
 # --------------------------------------------------------------------------------------------
@@ -485,6 +491,15 @@ def score(turns, dialogue: Dialogue) -> dict[str, float]:
         if acc > best_acc:
             best_acc, best_map = acc, mapping
     out: dict[str, float] = {"label_accuracy": best_acc}
+    if len(truth_guests) >= 2:
+        # Strict: the stage's naming rule applied to the truth (guests by speech time, the
+        # most speech `guest`), names compared as they are.
+        seconds = {r: sum(b - a for a, b, role in dialogue.truth if role == r)
+                   for r in truth_guests}
+        named = {r: GUEST_NAMES[k] for k, r in enumerate(sorted(truth_guests,
+                                                                 key=lambda r: -seconds[r]))}
+        mapped = np.array([named.get(r, r) for r in ref[single]], dtype=object)
+        out["label_accuracy_strict"] = float(np.mean(guess[single] == mapped))
     # Boundaries: changes between main roles, as the reference marks them (`other` excluded
     # from the main sequence; a change around a third voice counts at its edges).
     truth_items = sorted(dialogue.truth)
@@ -627,6 +642,7 @@ def main() -> int:
         cpu = dict.fromkeys(systems, 0.0)
         audio_s = 0.0
         verdicts: dict[str, int] = {}
+        EVIDENCE.clear()
         for index in range(args.dialogues):
             d = build_dialogue(voices, index, condition)
             audio_s += len(d.audio) / SR
@@ -653,7 +669,9 @@ def main() -> int:
                 s = score(turns, d)
                 rows[system].append(s)
                 if args.verbose:
-                    print(f"# {d.name} {d.sexes} {len(d.audio) / SR:5.0f}s {system:8s} "
+                    extra = (f"verdict={verdict} evidence={EVIDENCE[-1]:.3f} "
+                             if system == "project" else "")
+                    print(f"# {d.name} {d.sexes} {len(d.audio) / SR:5.0f}s {system:8s} {extra}"
                           + " ".join(f"{k}={v:.3f}" for k, v in s.items()
                                      if not k.startswith("_")), flush=True)
         print(f"# {condition}: {args.dialogues} dialogues, {audio_s / 60:.1f} min of audio")
@@ -679,8 +697,13 @@ def main() -> int:
                   f"{audio_s / cpu[system]:.1f} x")
         clips = [c for r in rows["project"] for c in r["_clips"]]
         _print_calibration(f"{condition}_project", clips)
-        if condition != "absent":  # an absent host's clips are dropped by the verdict
+        if not condition.startswith("absent"):  # an absent host's clips: dropped by the verdict
             pooled += clips
+        measured = [e for e in EVIDENCE if np.isfinite(e)]
+        if measured:
+            print(f"RESULT {condition}_project_host_evidence={np.median(measured):.3f} (min "
+                  f"{np.min(measured):.3f}, max {np.max(measured):.3f}, measured on "
+                  f"{len(measured)} of {len(EVIDENCE)})")
         print(f"RESULT {condition}_project_verdicts="
               + ",".join(f"{k}:{v}" for k, v in sorted(verdicts.items())), flush=True)
     if pooled:

@@ -210,6 +210,19 @@ def _name(centroids: np.ndarray, durations: list[float], enrollment: np.ndarray,
                   tuple(verdicts))
 
 
+def without_host(voices: Voices, guests: int) -> Voices:
+    """The same voices with no host: `host not found`, every main voice a guest by speech time
+    (`guests` + 1 of them: the host's place is free), the rest `other`."""
+    k = len(voices.roles)
+    rest = sorted(range(k), key=lambda j: -voices.seconds[j])
+    roles = [OTHER] * k
+    for index, j in enumerate(rest[:guests + 1]):
+        roles[j] = guest_role(index)
+    verdicts = [HOST_NOT_FOUND] + ([MORE_VOICES] if k > guests + 1 else [])
+    return Voices(voices.centroids, tuple(roles), voices.seconds, voices.enrollment_similarity,
+                  tuple(verdicts))
+
+
 def cluster_into(embeddings: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
     """(N,) labels 0..k-1 by spectral clustering of each window's nearest neighbours."""
     from sklearn.cluster import SpectralClustering

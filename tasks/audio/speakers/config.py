@@ -49,6 +49,14 @@ class SegmentationConfig:
     # next voice; otherwise the video's verdict is "host not found". Relative: noise and the
     # channel move every voice's similarity together (tests/benchmarks/bench_speakers_broadcast.py).
     host_margin: float = 0.05
+    # ... and the enrollment must resemble that voice more than the video's other people do:
+    # where it lies between another voice's pieces (0) and the voice's own (1), each as long as
+    # the enrollment and with the enrollment laid in the video's own background noise
+    # (`verification.host_evidence`); below this, "host not found". Measured first on 20
+    # clean dialogues enrolled with a stranger (at most 0.01) and the host's own enrollment
+    # clean (at least 0.63) and under 10 dB babble (at least 0.39): 0.2 lies between
+    # (README "Speaker segmentation"). None turns the test off (the margin alone decides).
+    host_evidence: float | None = 0.2
     # Only when the video has one voice: it is the host's when at least this similar to the
     # enrollment (resemblyzer: the host's own voice 0.91-0.97 on clean audio, another's
     # 0.57-0.82). Unset: the embedder's own (0.86 for resemblyzer, 0.72 for CAM++).
@@ -107,6 +115,9 @@ class SegmentationConfig:
             problems.append(f"host_match={self.host_match} must lie in [-1, 1]")
         if not 1 <= self.guests <= MAX_GUESTS:
             problems.append(f"guests={self.guests} must lie in [1, {MAX_GUESTS}]")
+        if self.host_evidence is not None and not -1 <= self.host_evidence <= 1:
+            problems.append(f"host_evidence={self.host_evidence} must lie in [-1, 1] (or be "
+                            "unset: no test)")
         if not 0 <= self.host_margin < 1:
             problems.append(f"host_margin={self.host_margin} must lie in [0, 1)")
         if not 0 <= self.extra_voices <= 5:

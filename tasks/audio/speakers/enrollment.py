@@ -68,3 +68,41 @@ def _embed_enrollment(wav: np.ndarray, models: SpeakerModels,
         )
     means = [e.mean(axis=0) for _, e in embed_scales(wav, regions, models, config)]
     return unit(np.mean([unit(m) for m in means], axis=0))
+
+
+def in_the_videos_noise(enrollment_wav: np.ndarray, wav: np.ndarray, prob: np.ndarray,
+                        vad_frame_s: float, regions: np.ndarray, models: SpeakerModels,
+                        config: SegmentationConfig) -> tuple[np.ndarray, float] | None:
+    """(D,) the enrollment embedded as if recorded in the video's room, and its speech (s).
+
+    The enrollment's speech is brought to the video's speech level and the video's own
+    background (what the VAD calls silence: a crowd, noise, a music bed) is laid under it,
+    so the enrollment and the video's pieces are compared in the same noise
+    (`verification.host_evidence`). A clean enrollment against a noisy video otherwise
+    looks like a stranger: at 10 dB babble the host's clean enrollment scores below the
+    video's other voice (tests/benchmarks/bench_speakers_broadcast.py). None when the
+    enrollment holds no speech.
+    """
+    samples = np.ascontiguousarray(enrollment_wav, dtype=np.float32)
+    e_regions = speech_regions(models.vad.speech_probability(samples), models.vad.frame_s,
+                               config.vad_threshold)
+    if len(e_regions) == 0:
+        return None
+    speech_s = float(np.sum(e_regions[:, 1] - e_regions[:, 0]))
+
+    def speech_power(x: np.ndarray, spans: np.ndarray) -> float:
+        parts = [x[int(a * SAMPLE_RATE):int(b * SAMPLE_RATE)] for a, b in spans]
+        joined = np.concatenate(parts) if parts else np.zeros(1, np.float32)
+        return float(np.mean(joined.astype(np.float64) ** 2))
+
+    gain = np.sqrt(speech_power(wav, regions) / max(speech_power(samples, e_regions), 1e-12))
+    hop = max(int(round(vad_frame_s * SAMPLE_RATE)), 1)
+    silence = max(config.vad_threshold - 0.15, 0.01)  # silero's own end-of-speech level
+    quiet = np.repeat(prob < silence, hop)[:len(wav)]
+    background = np.asarray(wav[:len(quiet)][quiet], dtype=np.float32)
+    mixed = samples * np.float32(gain)
+    if len(background) >= 2 * SAMPLE_RATE:  # else too little room sound to lay under it
+        reps = int(np.ceil(len(samples) / len(background)))
+        mixed = mixed + np.tile(background, reps)[:len(samples)]
+    means = [e.mean(axis=0) for _, e in embed_scales(mixed, e_regions, models, config)]
+    return unit(np.mean([unit(m) for m in means], axis=0)), speech_s

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from storage_schemas.core.vocab import OTHER
+from storage_schemas.core.vocab import HOST, OTHER
 from tasks.audio.speakers.clustering import (
     Voices,
     find_voices,
@@ -24,11 +24,14 @@ from tasks.audio.speakers.clustering import (
     scale_centroids,
     unit,
     viterbi,
+    without_host,
 )
 from tasks.audio.speakers.config import SAMPLE_RATE, SegmentationConfig
 from tasks.audio.speakers.embedders import SpeakerModels, compute_threads, embed_scales
+from tasks.audio.speakers.enrollment import in_the_videos_noise
 from tasks.audio.speakers.speech import loud_non_speech, speech_regions
 from tasks.audio.speakers.turns import Turn, turns_from_frames
+from tasks.audio.speakers.verification import HostEvidence, host_evidence
 
 
 @dataclass(frozen=True)
@@ -38,17 +41,27 @@ class Segmentation:
     turns: tuple[Turn, ...]
     voices: Voices | None  # None when there is no speech
     verdicts: tuple[str, ...]
+    # The enrollment against the voice it named (None: not measured: no enrollment audio,
+    # one voice, or too little speech).
+    evidence: HostEvidence | None = None
 
 
 def segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,
-                   config: SegmentationConfig, guests: int = 1) -> Segmentation:
-    """Turns, voices and verdicts of a 16 kHz mono signal, host identified by `enrollment`."""
+                   config: SegmentationConfig, guests: int = 1,
+                   enrollment_wav: np.ndarray | None = None) -> Segmentation:
+    """Turns, voices and verdicts of a 16 kHz mono signal, host identified by `enrollment`.
+
+    With the enrollment's audio (`enrollment_wav`, 16 kHz) the voice it names is also
+    verified against the video's own evidence (`host_evidence`); without it, the margin
+    alone names the host.
+    """
     with compute_threads(config.torch_threads):
-        return _segment_signal(wav, enrollment, models, config, guests)
+        return _segment_signal(wav, enrollment, models, config, guests, enrollment_wav)
 
 
 def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerModels,
-                    config: SegmentationConfig, guests: int) -> Segmentation:
+                    config: SegmentationConfig, guests: int,
+                    enrollment_wav: np.ndarray | None = None) -> Segmentation:
     prob = models.vad.speech_probability(wav)
     regions = speech_regions(prob, models.vad.frame_s, config.vad_threshold)
     if len(regions) == 0:
@@ -60,8 +73,17 @@ def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerMode
     times = times[in_speech]
     scales = embed_scales(wav, regions, models, config)
     coarse = int(np.argmax(config.windows_s))
-    voices, _ = find_voices(scales[coarse][1], scales[coarse][0], unit(enrollment),
+    voices, coarse_path = find_voices(scales[coarse][1], scales[coarse][0], unit(enrollment),
                                       guests, config)
+    evidence = None
+    if enrollment_wav is not None and config.host_evidence is not None and HOST in voices.roles:
+        matched = in_the_videos_noise(enrollment_wav, wav, prob, models.vad.frame_s, regions,
+                                      models, config)
+        if matched is not None:
+            evidence = host_evidence(scales, coarse_path, voices.roles.index(HOST), matched[0],
+                                     matched[1], config.hop_s)
+        if evidence is not None and evidence.relative < config.host_evidence:
+            voices = without_host(voices, guests)
     k = len(voices.roles)
     scores = []
     for index, (_, embeddings) in enumerate(scales):
@@ -100,7 +122,7 @@ def _segment_signal(wav: np.ndarray, enrollment: np.ndarray, models: SpeakerMode
                              SAMPLE_RATE, config.min_sound_s) if config.min_sound_s > 0 else None
     turns = turns_from_frames(times, names, agreement, prob, models.vad.frame_s, config,
                               sounds)
-    return Segmentation(tuple(turns), voices, voices.verdicts)
+    return Segmentation(tuple(turns), voices, voices.verdicts, evidence)
 
 
 def unlike_its_voice(times: np.ndarray, chosen: np.ndarray, path: np.ndarray,

@@ -123,7 +123,7 @@ def segment_video(show: str, video_id: str, samples: np.ndarray, enrollment_wav:
     """The `clips` rows and the `segmentations` row of one video."""
     enrollment = embed_enrollment(enrollment_wav, models, config)
     result = segment_signal(np.ascontiguousarray(samples, dtype=np.float32), enrollment, models,
-                            config, guests=config.guests)
+                            config, guests=config.guests, enrollment_wav=enrollment_wav)
     return VideoSegmentation(clip_rows(show, video_id, result.turns, config, result.verdicts),
                              segmentation_row(show, video_id, result, config), result.verdicts)
 

@@ -3,6 +3,8 @@ the real two-speaker sample, and clip rows."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -552,3 +554,101 @@ def test_a_sound_onset_given_to_the_next_speaker_joins_the_sound() -> None:
     # a stretch long enough to be judged by its voice stays
     long = [("guest", 0, 10), ("host", 10, 11.6), ("sound", 11.6, 12), ("host", 12, 15)]
     assert run(*long) == long
+
+
+def _chord(parts: dict[float, float], seconds: float, seed: int = 0) -> np.ndarray:
+    """A 'voice' of several tones (frequency: amplitude): its band embedding lies between the
+    single tones' (BandEmbedder), so voices can be made near each other."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * SR)) / SR
+    wav = sum(a * np.sin(2 * np.pi * f * t) for f, a in parts.items())
+    return (wav + 0.002 * rng.standard_normal(len(t))).astype(np.float32)
+
+
+HOST_CHORD = {200.0: 0.3}
+GUEST_CHORD = {200.0: 0.21, 600.0: 0.21}  # 0.71 cosine to the host
+# Nearer the host (0.62) than the guest (0.44), by more than host_margin, yet further from the
+# host than the guest is: a stranger of the host's "sex".
+STRANGER_CHORD = {200.0: 0.24, 1500.0: 0.27}
+
+
+def _panel() -> np.ndarray:
+    pause = voices([("pause", 0.3)])
+    turns = [_chord(HOST_CHORD if k % 2 == 0 else GUEST_CHORD, 3.0, seed=k) for k in range(8)]
+    return np.concatenate([x for turn in turns for x in (turn, pause)])
+
+
+def test_a_stranger_nearer_one_voice_by_the_margin_is_still_not_the_host() -> None:
+    """The margin alone takes the stranger's nearest voice for the host; against the video's
+    own evidence (the voice's own pieces vs the other voice's) the stranger lies below the
+    other person, and the host is not found. The host's own enrollment passes."""
+    wav, config = _panel(), SegmentationConfig()
+    stranger_wav = _chord(STRANGER_CHORD, 2.0, seed=9)
+    stranger = embed_enrollment(stranger_wav, FAKE, config)
+    by_margin = segment_signal(wav, stranger, FAKE, config)  # no audio: the margin decides
+    assert HOST_NOT_FOUND not in by_margin.verdicts and by_margin.evidence is None
+    checked = segment_signal(wav, stranger, FAKE, config, enrollment_wav=stranger_wav)
+    assert checked.verdicts == (HOST_NOT_FOUND,)
+    assert checked.evidence is not None and checked.evidence.relative < config.host_evidence
+    assert checked.evidence.another > checked.evidence.similarity
+    assert sorted({t.speaker for t in checked.turns}) == ["guest", "guest2"]
+    rows = clip_rows("s", "v", checked.turns, config, checked.verdicts)
+    assert not any(r["kept"] for r in rows)
+    host_wav = _chord(HOST_CHORD, 2.0, seed=11)
+    own = segment_signal(wav, embed_enrollment(host_wav, FAKE, config), FAKE, config,
+                         enrollment_wav=host_wav)
+    assert own.verdicts == () and own.evidence.relative > 0.8
+    assert {t.speaker for t in own.turns} == {"host", "guest"}
+    off = segment_signal(wav, stranger, FAKE, SegmentationConfig(host_evidence=None),
+                         enrollment_wav=stranger_wav)
+    assert off.verdicts == () and off.evidence is None
+    with pytest.raises(ConfigError, match="host_evidence"):
+        SegmentationConfig(host_evidence=1.5)
+
+
+def test_the_enrollment_is_heard_in_the_videos_own_noise() -> None:
+    """The enrollment is brought to the video's speech level with the video's background laid
+    under it: in a humming video it takes on the hum; in a quiet one it stays itself."""
+    from tasks.audio.speakers.enrollment import in_the_videos_noise
+
+    config = SegmentationConfig()
+    rng = np.random.default_rng(3)
+    clean_video = _panel()
+    hum = (0.02 * np.sin(2 * np.pi * 1500.0 * np.arange(len(clean_video)) / SR)).astype(
+        np.float32)  # a steady room sound in the other band, under everything
+    noisy_video = clean_video + hum + 0.001 * rng.standard_normal(len(hum)).astype(np.float32)
+    enrollment = _chord(HOST_CHORD, 2.0, seed=4)
+    plain = embed_enrollment(enrollment, FAKE, config)
+    for video, moved in ((clean_video, False), (noisy_video, True)):
+        prob = FAKE.vad.speech_probability(video)
+        regions = speech_regions(prob, FAKE.vad.frame_s, config.vad_threshold)
+        vector, speech_s = in_the_videos_noise(enrollment, video, prob, FAKE.vad.frame_s,
+                                               regions, FAKE, config)
+        assert speech_s == pytest.approx(2.0, abs=0.1)
+        # the hum's band (the third) grows only where the video hums
+        assert (float(vector[2]) > 3 * float(plain[2])) == moved, (vector, plain)
+
+
+@pytest.mark.slow
+def test_real_voices_a_strangers_enrollment_finds_no_host_and_the_hosts_does() -> None:
+    """Real LibriSpeech dialogue (the broadcast benchmark's dialogue 4: two women), enrolled
+    with a third woman: by the margin alone she is the host's voice (0.707 vs 0.511); against
+    the video's own evidence she is not. The host's own held-out utterance passes."""
+    import importlib.util
+
+    shared_fixture("audio/librispeech/long")
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_speakers_broadcast.py"
+    spec = importlib.util.spec_from_file_location("bench_speakers_broadcast", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)  # type: ignore[union-attr]
+    voices_ = bench.load_voices()
+    models, config = SpeakerModels.load(), SegmentationConfig()
+    for condition, found in (("absent", False), ("clean", True)):
+        d = bench.build_dialogue(voices_, 4, condition)
+        enrollment = embed_enrollment(d.enrollment, models, config)
+        result = segment_signal(d.audio, enrollment, models, config,
+                                enrollment_wav=d.enrollment)
+        assert (HOST_NOT_FOUND not in result.verdicts) == found, (condition, result.evidence)
+        assert (result.evidence.relative >= config.host_evidence) == found
+        if not found:  # the margin alone would have named her the host
+            assert segment_signal(d.audio, enrollment, models, config).verdicts == ()
