@@ -49,13 +49,13 @@ class SegmentationConfig:
     # next voice; otherwise the video's verdict is "host not found". Relative: noise and the
     # channel move every voice's similarity together (tests/benchmarks/bench_speakers_broadcast.py).
     host_margin: float = 0.05
-    # ... and the enrollment must resemble that voice more than the video's other people do:
-    # where it lies between another voice's pieces (0) and the voice's own (1), each as long as
-    # the enrollment and with the enrollment laid in the video's own background noise
-    # (`verification.host_evidence`); below this, "host not found". Measured first on 20
-    # clean dialogues enrolled with a stranger (at most 0.01) and the host's own enrollment
-    # clean (at least 0.63) and under 10 dB babble (at least 0.39): 0.2 lies between
-    # (README "Speaker segmentation"). None turns the test off (the margin alone decides).
+    # The voice named host must also resemble the enrollment more than the video's other
+    # people do: where the enrollment (laid in the video's own background noise) lies between
+    # another voice's enrollment-length pieces (0) and the voice's own (1)
+    # (`verification.host_evidence`); below this, "host not found". Chosen from a first
+    # measurement: a stranger's enrollment at most 0.01 (20 clean dialogues), the host's own
+    # at least 0.63 (7 clean) and 0.39 (10 at 10 dB babble); 0.2 lies between (README
+    # "Speaker segmentation"). None turns the test off (the margin alone decides).
     host_evidence: float | None = 0.2
     # Only when the video has one voice: it is the host's when at least this similar to the
     # enrollment (resemblyzer: the host's own voice 0.91-0.97 on clean audio, another's
