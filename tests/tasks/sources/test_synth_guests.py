@@ -127,10 +127,12 @@ def test_real_speaker_stage_tells_the_two_guests_apart(truth) -> None:
         return resample_poly(x, sr // g, truth.sample_rate // g).astype(np.float32)
 
     models, config = SpeakerModels.load(), SegmentationConfig(guests=2)
-    result = segment_signal(to_16k(truth.audio), embed_enrollment(to_16k(truth.enrollment),
-                                                                  models, config),
-                            models, config, guests=2)
-    assert not result.verdicts, result.verdicts
+    enrollment = to_16k(truth.enrollment)
+    result = segment_signal(to_16k(truth.audio), embed_enrollment(enrollment, models, config),
+                            models, config, guests=2, enrollment_wav=enrollment)
+    # the host's own sample passes the verification against the episode's own voices
+    assert not result.verdicts, (result.verdicts, result.evidence)
+    assert result.evidence is not None and result.evidence.relative >= config.host_evidence
     times = np.arange(0, truth.duration_s, 0.05)
     pairs = []
     for x in times:
