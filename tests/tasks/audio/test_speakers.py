@@ -635,11 +635,13 @@ def test_real_voices_a_strangers_enrollment_finds_no_host_and_the_hosts_does() -
     with a third woman: by the margin alone she is the host's voice (0.707 vs 0.511); against
     the video's own evidence she is not. The host's own held-out utterance passes."""
     import importlib.util
+    import sys
 
     shared_fixture("audio/librispeech/long")
     path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_speakers_broadcast.py"
     spec = importlib.util.spec_from_file_location("bench_speakers_broadcast", path)
     bench = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(spec.name, bench)  # its dataclasses look their module up
     spec.loader.exec_module(bench)  # type: ignore[union-attr]
     voices_ = bench.load_voices()
     models, config = SpeakerModels.load(), SegmentationConfig()
