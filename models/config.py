@@ -52,9 +52,18 @@ class Seq2SeqConfig:
     # left-handed, and each points to the other's side); a model fitted to both without it
     # averages their gestures. Generation without a role makes role 0's.
     role_input: bool = False
+    # Beyond the paper (off = the paper's model). Word onsets: decoder step t also reads, for
+    # each frame of step t and of step t + 1, whether a word starts there and whether one
+    # ends there (4 x frames_per_step inputs). Word timing gives a step its words but not
+    # where in the step's 0.4 s they begin, while a gesture's stroke comes at a fixed lag
+    # after its word's onset (a question's palms-up at its last word's end).
+    word_onsets: bool = False
+    # Frames in one step (paper V: 10 at 25 fps); the word-onset input's resolution.
+    frames_per_step: int = 10
 
     def __post_init__(self) -> None:
-        for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers"):
+        for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers",
+                     "frames_per_step"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"Seq2SeqConfig.{name} must be a positive integer, got {value!r}")

@@ -13,8 +13,9 @@ S step dimension (360 = 10 frames x 36), H hidden size, N LSTM layers.
 
 Variants beyond the paper (`Seq2SeqConfig`; all off = the paper's model): attention over the
 words, dropout, word timing (each decoder step also reads the words spoken in its own and
-the next step, from `word_steps`: the step each word's midpoint falls in) and role input
-(each decoder step also reads whose motion it makes, `role`).
+the next step, from `word_steps`: the step each word's midpoint falls in), word onsets (each
+decoder step also reads in which frames of its own and the next step a word starts or ends,
+from `word_times`) and role input (each decoder step also reads whose motion it makes, `role`).
 
 Pure torch: no file I/O, no MLflow, no Prefect (docs/architecture.md, rule 8).
 """
@@ -85,6 +86,32 @@ def words_per_step(word_vectors: Tensor, word_mask: Tensor, word_steps: Tensor |
     sums = torch.einsum("bwt,bwd->btd", assign, word_vectors)  # (B, T + 1, W)
     counts = assign.sum(dim=1).clamp(min=1.0).unsqueeze(2)  # (B, T + 1, 1)
     return sums / counts
+
+
+def onset_frames(word_times: Tensor | None, word_mask: Tensor, max_steps: int,
+                 frames_per_step: int) -> Tensor:
+    """Where words start and end, frame by frame: (B, T_w, 2) start and end times in frames
+    from the window's first frame (float) and the (B, T_w) mask -> (B, max_steps + 1, 2F),
+    row t: F flags "a word starts in this frame of step t", then F flags "a word ends in it"
+    (the last row is always zero, the "next step" of the last step). Times outside the
+    window's max_steps x F frames are left out. `word_times` None: word i fills step i (starts
+    at its first frame, ends in its last), the served models' one 0.4 s step per word
+    (paper V).
+    """
+    batch, n_words = word_mask.shape
+    if word_times is None:
+        starts = torch.arange(n_words, device=word_mask.device, dtype=torch.float32)
+        starts = (starts * frames_per_step).expand(batch, n_words)
+        word_times = torch.stack([starts, starts + frames_per_step - 1], dim=2)
+    frames = max_steps * frames_per_step
+    index = torch.floor(word_times).long()  # (B, T_w, 2)
+    valid = word_mask.unsqueeze(2) & (index >= 0) & (index < frames)
+    slots = torch.where(valid, index, frames)  # invalid -> a spare slot, dropped below
+    flags = F.one_hot(slots, frames + 1)[..., :frames]  # (B, T_w, 2, frames)
+    flags = (flags * valid.unsqueeze(3)).amax(dim=1).to(torch.float32)  # (B, 2, frames)
+    flags = F.pad(flags, (0, frames_per_step))  # the zero row T
+    flags = flags.reshape(batch, 2, max_steps + 1, frames_per_step)
+    return flags.permute(0, 2, 1, 3).reshape(batch, max_steps + 1, 2 * frames_per_step)
 
 
 class _MaskedEncoder(nn.Module):
@@ -186,6 +213,8 @@ class KeypointDecoder(nn.Module):
         extra = config.hidden_size if config.attention else 0  # the attention context
         if getattr(config, "word_timing", False):
             extra += 2 * config.word_dim  # the words of this step and of the next
+        if getattr(config, "word_onsets", False):
+            extra += 4 * config.frames_per_step  # onset/end flags of this step and the next
         if getattr(config, "role_input", False):
             extra += ROLE_COUNT  # whose motion: one-hot role
         self.lstm = _CellStack(config.step_dim + extra, config)
@@ -206,7 +235,7 @@ class KeypointDecoder(nn.Module):
     def forward(self, state: State, memory: Tensor | None = None,
                 memory_mask: Tensor | None = None, targets: Tensor | None = None,
                 teacher: Tensor | None = None, timed_words: Tensor | None = None,
-                role: Tensor | None = None) -> Tensor:
+                role: Tensor | None = None, onsets: Tensor | None = None) -> Tensor:
         """(h, c) each (N, B, H) -> predicted steps (B, T, S).
 
         Step 1 starts from `state` with an all-zero "go" input; step t > 1 takes the
@@ -216,7 +245,8 @@ class KeypointDecoder(nn.Module):
         true step t - 1 from `targets` (B, T, S) instead of its own prediction. With word
         timing, `timed_words` (B, T + 1, W) are the words of each step (`words_per_step`);
         step t reads rows t and t + 1. With role input, `role` (B,) long is whose motion each
-        row makes (None: role 0).
+        row makes (None: role 0). With word onsets, `onsets` (B, T + 1, 2F) are each step's
+        frames where words start and end (`onset_frames`); step t reads rows t and t + 1.
         """
         h = state[0]
         previous = h.new_zeros(h.shape[1], self.config.step_dim)  # (B, S) go input
@@ -238,6 +268,11 @@ class KeypointDecoder(nn.Module):
                     raise ValueError("a word-timing decoder needs timed_words")
                 step_input = torch.cat([step_input, timed_words[:, t],
                                         timed_words[:, t + 1]], dim=1)  # (B, ... + 2W)
+            if getattr(self.config, "word_onsets", False):
+                if onsets is None:
+                    raise ValueError("a word-onset decoder needs onsets")
+                step_input = torch.cat([step_input, onsets[:, t], onsets[:, t + 1]],
+                                       dim=1)  # (B, ... + 4F)
             if one_hot is not None:
                 step_input = torch.cat([step_input, one_hot], dim=1)  # (B, ... + ROLE_COUNT)
             out, state = self.lstm(step_input, state)  # (B, H)
@@ -259,21 +294,26 @@ class SpeakingModel(nn.Module):
 
     def forward(self, word_vectors: Tensor, word_mask: Tensor, targets: Tensor | None = None,
                 teacher: Tensor | None = None, word_steps: Tensor | None = None,
-                role: Tensor | None = None) -> Tensor:
+                role: Tensor | None = None, word_times: Tensor | None = None) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T) bool -> steps (B, T, S); `targets` and
         `teacher` (B, T) only for scheduled sampling in training (KeypointDecoder);
         `word_steps` (B, T) long, each word's step, for word timing (None: word i in step i);
-        `role` (B,) long, whose motion, for role input (None: role 0)."""
+        `role` (B,) long, whose motion, for role input (None: role 0); `word_times` (B, T, 2)
+        each word's start and end frame in the window, for word onsets (None: word i fills
+        step i)."""
         memory, state = self.text_encoder.encode(word_vectors, word_mask)  # (B, T, H), (N, B, H)
         timed = _timed(self.config, word_vectors, word_mask, word_steps)
-        return self.decoder(state, memory, word_mask, targets, teacher, timed, role)
+        return self.decoder(state, memory, word_mask, targets, teacher, timed, role,
+                            _onsets(self.config, word_times, word_mask))
 
     @torch.inference_mode()
     def generate(self, word_vectors: Tensor, word_mask: Tensor,
-                 word_steps: Tensor | None = None, role: Tensor | None = None) -> Tensor:
+                 word_steps: Tensor | None = None, role: Tensor | None = None,
+                 word_times: Tensor | None = None) -> Tensor:
         """Inference: like forward, in eval mode without autograd; (B, T, S)."""
         self.eval()
-        return self(word_vectors, word_mask, word_steps=word_steps, role=role)
+        return self(word_vectors, word_mask, word_steps=word_steps, role=role,
+                    word_times=word_times)
 
 
 class ListeningModel(nn.Module):
@@ -292,26 +332,28 @@ class ListeningModel(nn.Module):
         self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
         targets: Tensor | None = None, teacher: Tensor | None = None,
         word_steps: Tensor | None = None, role: Tensor | None = None,
+        word_times: Tensor | None = None,
     ) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T), input_steps (B, T, S), step_mask (B, T)
-        -> listener's steps (B, T, S); `targets`/`teacher`/`word_steps`/`role` as in
-        SpeakingModel (`role`: the listener's)."""
+        -> listener's steps (B, T, S); `targets`/`teacher`/`word_steps`/`role`/`word_times`
+        as in SpeakingModel (`role`: the listener's)."""
         memory, (h_text, c_text) = self.text_encoder.encode(word_vectors, word_mask)
         h_keys, c_keys = self.keypoint_encoder(input_steps, step_mask)  # (N, B, H) each
         timed = _timed(self.config, word_vectors, word_mask, word_steps)
         # Paper V: "they are fused by element-wise addition and passed into the decoder".
         return self.decoder((h_text + h_keys, c_text + c_keys), memory, word_mask, targets,
-                            teacher, timed, role)
+                            teacher, timed, role, _onsets(self.config, word_times, word_mask))
 
     @torch.inference_mode()
     def generate(
         self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
         word_steps: Tensor | None = None, role: Tensor | None = None,
+        word_times: Tensor | None = None,
     ) -> Tensor:
         """Inference: like forward, in eval mode without autograd; (B, T, S)."""
         self.eval()
         return self(word_vectors, word_mask, input_steps, step_mask, word_steps=word_steps,
-                    role=role)
+                    role=role, word_times=word_times)
 
 
 def _timed(config: Seq2SeqConfig, word_vectors: Tensor, word_mask: Tensor,
@@ -320,6 +362,15 @@ def _timed(config: Seq2SeqConfig, word_vectors: Tensor, word_mask: Tensor,
     if not getattr(config, "word_timing", False):
         return None
     return words_per_step(word_vectors, word_mask, word_steps, config.max_steps)
+
+
+def _onsets(config: Seq2SeqConfig, word_times: Tensor | None,
+            word_mask: Tensor) -> Tensor | None:
+    # getattr: a network pickled before word onsets existed has no such config field
+    if not getattr(config, "word_onsets", False):
+        return None
+    return onset_frames(word_times, word_mask, config.max_steps,
+                        getattr(config, "frames_per_step", 10))
 
 
 MODEL_CLASSES: dict[str, type[SpeakingModel] | type[ListeningModel]] = {

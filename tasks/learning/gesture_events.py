@@ -315,14 +315,17 @@ def _rule_scores(true: int, found: int, paired: int, error_frames: float) -> Rul
 
 
 def event_scores(detector: FittedDetector, steps: Tensor, samples: SampleSet,
-                 events: Sequence[WindowEvents], config: EventConfig) -> EventScores:
+                 events: Sequence[WindowEvents], config: EventConfig,
+                 threshold: float | None = None) -> EventScores:
     """Detect events in windows `steps` (N, T, S) (masked by `samples.step_mask`) and pair them
-    with the true `events` of `samples`."""
+    with the true `events` of `samples`. `threshold`: the detector's own (None) or another,
+    as a diagnostic (does a lower one find gestures made too faintly?)."""
     frames, frame_mask = windows_as_frames(steps.float(), samples.step_mask, FRAME_DIM)
     with deterministic(config.num_threads):
         probs = probabilities(detector.model, frames)
     counts = _counts(probs, frame_mask.sum(1).tolist(), _indexed(events, detector.rules),
-                     len(detector.rules), detector.threshold, config)
+                     len(detector.rules),
+                     detector.threshold if threshold is None else threshold, config)
     rules = {rule: _rule_scores(counts.true[k], counts.found[k], counts.paired[k],
                                 counts.error_frames[k])
              for k, rule in enumerate(detector.rules)}

@@ -60,6 +60,10 @@ class SampleSet:
     # (N,) int64: whose motion the target is, the index of `target_role` in vocab.ROLES
     # (0 host, 1 guest; a role-input model reads it, `Seq2SeqConfig.role_input`)
     roles: Tensor | None = None
+    # (N, T, 2) float32: each kept word's start and end in frames from the window's first
+    # frame (-1 for padding), from the `words` table like `word_steps` (a model with word
+    # onsets, `Seq2SeqConfig.word_onsets`, reads it); None where the words are not at hand.
+    word_times: Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.sample_ids)
@@ -71,7 +75,8 @@ class SampleSet:
                          None if self.input_steps is None else self.input_steps[index],
                          self.step_mask[index], self.target_steps[index],
                          None if self.word_steps is None else self.word_steps[index],
-                         None if self.roles is None else self.roles[index])
+                         None if self.roles is None else self.roles[index],
+                         None if self.word_times is None else self.word_times[index])
 
     def batches(self, size: int) -> Iterator[SampleSet]:
         for start in range(0, len(self), size):
@@ -114,8 +119,8 @@ def _mask(frame: pl.DataFrame, column: str) -> Tensor:
     return mask
 
 
-def to_sample_set(frame: pl.DataFrame, kind: str,
-                  word_steps: Tensor | None = None) -> SampleSet:
+def to_sample_set(frame: pl.DataFrame, kind: str, word_steps: Tensor | None = None,
+                  word_times: Tensor | None = None) -> SampleSet:
     """`samples` rows (one kind) as tensors, in the frame's row order."""
     return SampleSet(
         sample_ids=tuple(frame.get_column("sample_id").to_list()),
@@ -127,6 +132,7 @@ def to_sample_set(frame: pl.DataFrame, kind: str,
         word_steps=word_steps,
         roles=torch.tensor([ROLES.index(r) for r in frame.get_column("target_role").to_list()],
                            dtype=torch.int64),
+        word_times=word_times,
     )
 
 
@@ -138,8 +144,17 @@ def window_word_steps(frame: pl.DataFrame, words: pl.DataFrame) -> Tensor | None
     midpoint falls in. `words`: the `words` rows of the samples' clips. None when any
     sample's words are not found there as the sample lists them (words rebuilt since).
     """
+    timing = window_word_timing(frame, words)
+    return None if timing is None else timing[0]
+
+
+def window_word_timing(frame: pl.DataFrame, words: pl.DataFrame
+                       ) -> tuple[Tensor, Tensor] | None:
+    """`window_word_steps` (N, 7) and each kept word's (start, end) in frames from the
+    window's first frame, (N, 7, 2) float32 (-1 for padding); None as there."""
+    times = np.full((len(frame), MAX_STEPS, 2), -1.0, dtype=np.float32)
     if not len(frame):
-        return torch.zeros(0, MAX_STEPS, dtype=torch.int64)
+        return torch.zeros(0, MAX_STEPS, dtype=torch.int64), torch.from_numpy(times)
     words = words.with_columns(((pl.col("start_s") + pl.col("end_s")) / 2).alias("_mid"))
     by_clip = {key[0]: group.sort("start_s", "word_index")
                for key, group in words.group_by("clip_id")}
@@ -159,7 +174,10 @@ def window_word_steps(frame: pl.DataFrame, words: pl.DataFrame) -> Tensor | None
             return None
         steps[row, :len(inside)] = np.floor((mid[inside] - start_s) * FPS
                                             / FRAMES_PER_STEP + 1e-9).astype(np.int64)
-    return torch.from_numpy(np.clip(steps, -1, MAX_STEPS - 1))
+        for column, name in enumerate(("start_s", "end_s")):
+            times[row, :len(inside), column] = (clip.get_column(name).to_numpy()[inside]
+                                                - start_s) * FPS
+    return torch.from_numpy(np.clip(steps, -1, MAX_STEPS - 1)), torch.from_numpy(times)
 
 
 def load_samples(
@@ -179,8 +197,8 @@ def load_samples(
     splits = {}
     for split in SPLITS:
         part = rows.filter(pl.col("split") == split)
-        steps = None if words is None else window_word_steps(part, words)
-        splits[split] = to_sample_set(part, kind, steps)
+        timing = None if words is None else window_word_timing(part, words)
+        splits[split] = to_sample_set(part, kind, *(timing or (None, None)))
     if not len(splits["train"]):
         raise InputError(
             f"samples: no training samples for show={show!r}, kind={kind!r}, method={method!r}, "
@@ -242,7 +260,7 @@ def mirrored(samples: SampleSet, method: str) -> SampleSet:
         samples.word_mask,
         None if samples.input_steps is None else mirror_steps(samples.input_steps, method),
         samples.step_mask, mirror_steps(samples.target_steps, method), samples.word_steps,
-        samples.roles)
+        samples.roles, samples.word_times)
 
 
 def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
@@ -257,7 +275,8 @@ def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
                      cat(first.step_mask, second.step_mask),
                      cat(first.target_steps, second.target_steps),
                      cat(first.word_steps, second.word_steps),
-                     cat(first.roles, second.roles))
+                     cat(first.roles, second.roles),
+                     cat(first.word_times, second.word_times))
 
 
 def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -> Tensor:
@@ -273,6 +292,12 @@ def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -
                              "words were not found in the `words` table as the samples list "
                              "them; rebuild the samples (build_samples) of this show")
         extra["word_steps"] = batch.word_steps
+    if getattr(model.config, "word_onsets", False):
+        if batch.word_times is None:
+            raise InputError("a model with word onsets needs each word's time: the samples' "
+                             "words were not found in the `words` table as the samples list "
+                             "them; rebuild the samples (build_samples) of this show")
+        extra["word_times"] = batch.word_times
     if getattr(model.config, "role_input", False):
         if batch.roles is None:
             raise InputError("a model with role input needs each sample's target_role")

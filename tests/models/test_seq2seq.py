@@ -275,3 +275,46 @@ def test_role_input_makes_each_roles_own_motion_and_defaults_to_role_0():
     assert sum(p.numel() for p in model.parameters()) - paper == 4 * 16 * 2
     listening = ListeningModel(config)
     assert listening(words, mask, torch.rand(2, 7, 360), mask, role=guest).shape == (2, 7, 360)
+
+
+ONSETS = Seq2SeqConfig(word_dim=360, step_dim=360, max_steps=7, hidden_size=16,
+                       word_onsets=True)
+
+
+def test_word_onsets_tell_each_step_in_which_frames_its_words_start_and_end():
+    from models.seq2seq import onset_frames
+
+    mask = _mask([3, 1])
+    times = torch.full((2, 7, 2), -1.0)
+    times[0, 0] = torch.tensor([2.0, 9.5])  # starts in frame 2 of step 0, ends in frame 9
+    times[0, 1] = torch.tensor([11.4, 23.0])  # step 1 frame 1 -> step 2 frame 3
+    times[0, 2] = torch.tensor([69.0, 75.0])  # ends after the window: only its start counts
+    times[1, 0] = torch.tensor([-3.0, 4.0])  # started before the window
+    flags = onset_frames(times, mask, 7, 10)  # (B, 8, 20)
+    assert flags.shape == (2, 8, 20)
+    starts, ends = flags[..., :10], flags[..., 10:]
+    assert torch.nonzero(starts[0]).tolist() == [[0, 2], [1, 1], [6, 9]]
+    assert torch.nonzero(ends[0]).tolist() == [[0, 9], [2, 3]]
+    assert torch.nonzero(starts[1]).tolist() == [] and torch.nonzero(ends[1]).tolist() == [[0, 4]]
+    assert torch.count_nonzero(flags[:, 7]) == 0  # the spare "next step" of the last step
+    served = onset_frames(None, mask, 7, 10)  # word i fills step i
+    assert torch.nonzero(served[0, :, :10]).tolist() == [[0, 0], [1, 0], [2, 0]]
+    assert torch.nonzero(served[0, :, 10:]).tolist() == [[0, 9], [1, 9], [2, 9]]
+
+    torch.manual_seed(0)
+    words, _ = _inputs(2)
+    model = SpeakingModel(ONSETS)
+    later = times.clone()
+    later[0, 1] = torch.tensor([11.4, 27.0])  # the second word ends 4 frames later, in step 2
+    a, b = model(words, mask, word_times=times), model(words, mask, word_times=later)
+    torch.testing.assert_close(a[0, :1], b[0, :1])  # step 0 reads steps 0 and 1 only
+    assert not torch.allclose(a[0, 1:], b[0, 1:])
+    torch.testing.assert_close(a[1], b[1])
+    torch.testing.assert_close(model.generate(words, mask),
+                               model.generate(words, mask, word_times=torch.stack(
+                                   [torch.arange(7.0) * 10, torch.arange(7.0) * 10 + 9],
+                                   dim=1).expand(2, 7, 2)))
+    paper = sum(p.numel() for p in SpeakingModel(SMALL).parameters())
+    assert sum(p.numel() for p in model.parameters()) - paper == 4 * 16 * 40
+    assert ListeningModel(ONSETS)(words, mask, torch.rand(2, 7, 360), mask,
+                                  word_times=times).shape == (2, 7, 360)
