@@ -10,6 +10,9 @@ from dataclasses import dataclass
 
 # Roles a role-input model tells apart (gesturebot: host, guest; `role_input`).
 ROLE_COUNT = 2
+# Prosody features per step a prosody-input model reads (`prosody`): whether the step's audio
+# is known, its energy, its voiced fraction and its pitch (0 where the audio is not known).
+PROSODY_DIM = 4
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,10 @@ class Seq2SeqConfig:
     word_onsets: bool = False
     # Frames in one step (paper V: 10 at 25 fps); the word-onset input's resolution.
     frames_per_step: int = 10
+    # Beyond the paper (off = the paper's model). Prosody input: decoder step t also reads
+    # the PROSODY_DIM prosody features (pitch and energy of the speech) of step t and of
+    # step t + 1, where speech stress is heard rather than read from the words.
+    prosody: bool = False
 
     def __post_init__(self) -> None:
         for name in ("word_dim", "step_dim", "max_steps", "hidden_size", "num_layers",

@@ -15,7 +15,9 @@ Variants beyond the paper (`Seq2SeqConfig`; all off = the paper's model): attent
 words, dropout, word timing (each decoder step also reads the words spoken in its own and
 the next step, from `word_steps`: the step each word's midpoint falls in), word onsets (each
 decoder step also reads in which frames of its own and the next step a word starts or ends,
-from `word_times`) and role input (each decoder step also reads whose motion it makes, `role`).
+from `word_times`), prosody (each decoder step also reads the pitch and energy of its own and
+the next step, `prosody`) and role input (each decoder step also reads whose motion it makes,
+`role`).
 
 Pure torch: no file I/O, no MLflow, no Prefect (docs/architecture.md, rule 8).
 """
@@ -28,7 +30,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from models.config import ROLE_COUNT, Seq2SeqConfig
+from models.config import PROSODY_DIM, ROLE_COUNT, Seq2SeqConfig
 
 State = tuple[Tensor, Tensor]  # (h, c), each (N, B, H)
 
@@ -215,6 +217,8 @@ class KeypointDecoder(nn.Module):
             extra += 2 * config.word_dim  # the words of this step and of the next
         if getattr(config, "word_onsets", False):
             extra += 4 * config.frames_per_step  # onset/end flags of this step and the next
+        if getattr(config, "prosody", False):
+            extra += 2 * PROSODY_DIM  # the prosody of this step and of the next
         if getattr(config, "role_input", False):
             extra += ROLE_COUNT  # whose motion: one-hot role
         self.lstm = _CellStack(config.step_dim + extra, config)
@@ -235,7 +239,8 @@ class KeypointDecoder(nn.Module):
     def forward(self, state: State, memory: Tensor | None = None,
                 memory_mask: Tensor | None = None, targets: Tensor | None = None,
                 teacher: Tensor | None = None, timed_words: Tensor | None = None,
-                role: Tensor | None = None, onsets: Tensor | None = None) -> Tensor:
+                role: Tensor | None = None, onsets: Tensor | None = None,
+                prosody: Tensor | None = None) -> Tensor:
         """(h, c) each (N, B, H) -> predicted steps (B, T, S).
 
         Step 1 starts from `state` with an all-zero "go" input; step t > 1 takes the
@@ -247,6 +252,8 @@ class KeypointDecoder(nn.Module):
         step t reads rows t and t + 1. With role input, `role` (B,) long is whose motion each
         row makes (None: role 0). With word onsets, `onsets` (B, T + 1, 2F) are each step's
         frames where words start and end (`onset_frames`); step t reads rows t and t + 1.
+        With prosody, `prosody` (B, T, PROSODY_DIM) are each step's features (None: all zero,
+        the audio unknown); step t reads rows t and t + 1 (zero after the last).
         """
         h = state[0]
         previous = h.new_zeros(h.shape[1], self.config.step_dim)  # (B, S) go input
@@ -255,6 +262,11 @@ class KeypointDecoder(nn.Module):
             if role is None:
                 role = torch.zeros(h.shape[1], dtype=torch.long, device=h.device)
             one_hot = F.one_hot(role.long(), ROLE_COUNT).to(h.dtype)  # (B, ROLE_COUNT)
+        timed_prosody = None
+        if getattr(self.config, "prosody", False):
+            if prosody is None:
+                prosody = h.new_zeros(h.shape[1], self.config.max_steps, PROSODY_DIM)
+            timed_prosody = F.pad(prosody.to(h.dtype), (0, 0, 0, 1))  # (B, T + 1, P)
         outputs = []
         for t in range(self.config.max_steps):
             if teacher is not None and targets is not None and t > 0:
@@ -273,6 +285,9 @@ class KeypointDecoder(nn.Module):
                     raise ValueError("a word-onset decoder needs onsets")
                 step_input = torch.cat([step_input, onsets[:, t], onsets[:, t + 1]],
                                        dim=1)  # (B, ... + 4F)
+            if timed_prosody is not None:
+                step_input = torch.cat([step_input, timed_prosody[:, t],
+                                        timed_prosody[:, t + 1]], dim=1)  # (B, ... + 2P)
             if one_hot is not None:
                 step_input = torch.cat([step_input, one_hot], dim=1)  # (B, ... + ROLE_COUNT)
             out, state = self.lstm(step_input, state)  # (B, H)
@@ -294,26 +309,27 @@ class SpeakingModel(nn.Module):
 
     def forward(self, word_vectors: Tensor, word_mask: Tensor, targets: Tensor | None = None,
                 teacher: Tensor | None = None, word_steps: Tensor | None = None,
-                role: Tensor | None = None, word_times: Tensor | None = None) -> Tensor:
+                role: Tensor | None = None, word_times: Tensor | None = None,
+                prosody: Tensor | None = None) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T) bool -> steps (B, T, S); `targets` and
         `teacher` (B, T) only for scheduled sampling in training (KeypointDecoder);
         `word_steps` (B, T) long, each word's step, for word timing (None: word i in step i);
         `role` (B,) long, whose motion, for role input (None: role 0); `word_times` (B, T, 2)
         each word's start and end frame in the window, for word onsets (None: word i fills
-        step i)."""
+        step i); `prosody` (B, T, PROSODY_DIM) per step, for prosody input (None: unknown)."""
         memory, state = self.text_encoder.encode(word_vectors, word_mask)  # (B, T, H), (N, B, H)
         timed = _timed(self.config, word_vectors, word_mask, word_steps)
         return self.decoder(state, memory, word_mask, targets, teacher, timed, role,
-                            _onsets(self.config, word_times, word_mask))
+                            _onsets(self.config, word_times, word_mask), prosody)
 
     @torch.inference_mode()
     def generate(self, word_vectors: Tensor, word_mask: Tensor,
                  word_steps: Tensor | None = None, role: Tensor | None = None,
-                 word_times: Tensor | None = None) -> Tensor:
+                 word_times: Tensor | None = None, prosody: Tensor | None = None) -> Tensor:
         """Inference: like forward, in eval mode without autograd; (B, T, S)."""
         self.eval()
         return self(word_vectors, word_mask, word_steps=word_steps, role=role,
-                    word_times=word_times)
+                    word_times=word_times, prosody=prosody)
 
 
 class ListeningModel(nn.Module):
@@ -332,28 +348,29 @@ class ListeningModel(nn.Module):
         self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
         targets: Tensor | None = None, teacher: Tensor | None = None,
         word_steps: Tensor | None = None, role: Tensor | None = None,
-        word_times: Tensor | None = None,
+        word_times: Tensor | None = None, prosody: Tensor | None = None,
     ) -> Tensor:
         """word_vectors (B, T, W), word_mask (B, T), input_steps (B, T, S), step_mask (B, T)
-        -> listener's steps (B, T, S); `targets`/`teacher`/`word_steps`/`role`/`word_times`
-        as in SpeakingModel (`role`: the listener's)."""
+        -> listener's steps (B, T, S); `targets`/`teacher`/`word_steps`/`role`/`word_times`/
+        `prosody` as in SpeakingModel (`role`: the listener's; `prosody`: the speaker's)."""
         memory, (h_text, c_text) = self.text_encoder.encode(word_vectors, word_mask)
         h_keys, c_keys = self.keypoint_encoder(input_steps, step_mask)  # (N, B, H) each
         timed = _timed(self.config, word_vectors, word_mask, word_steps)
         # Paper V: "they are fused by element-wise addition and passed into the decoder".
         return self.decoder((h_text + h_keys, c_text + c_keys), memory, word_mask, targets,
-                            teacher, timed, role, _onsets(self.config, word_times, word_mask))
+                            teacher, timed, role, _onsets(self.config, word_times, word_mask),
+                            prosody)
 
     @torch.inference_mode()
     def generate(
         self, word_vectors: Tensor, word_mask: Tensor, input_steps: Tensor, step_mask: Tensor,
         word_steps: Tensor | None = None, role: Tensor | None = None,
-        word_times: Tensor | None = None,
+        word_times: Tensor | None = None, prosody: Tensor | None = None,
     ) -> Tensor:
         """Inference: like forward, in eval mode without autograd; (B, T, S)."""
         self.eval()
         return self(word_vectors, word_mask, input_steps, step_mask, word_steps=word_steps,
-                    role=role, word_times=word_times)
+                    role=role, word_times=word_times, prosody=prosody)
 
 
 def _timed(config: Seq2SeqConfig, word_vectors: Tensor, word_mask: Tensor,

@@ -264,7 +264,8 @@ def evaluate(settings: Settings, trained: TrainResult,
                          "recorded): retrain it before evaluating (train_model)")
     lineage.require_available(settings, trained.lineage, trained.model_uri)
     splits = load_samples(settings, trained.show, trained.kind, trained.method,
-                          trained.learning_target, version=trained.lineage.samples_version)
+                          trained.learning_target, version=trained.lineage.samples_version,
+                          prosody=getattr(trained.config.model, "prosody", False))
     test_set = splits["test"]
     if not len(test_set):
         raise InputError(f"samples: no test samples for {trained.show}/{trained.kind}/"

@@ -180,14 +180,15 @@ def _scores_on_candidate_set(settings: Settings, champion: ModelVersion,
     from tasks.learning.fgd import load_autoencoder
 
     tags = candidate.tags
+    mlflow_store.configure(settings)
+    model = served_model.load_network(f"models:/{champion.name}/{champion.version}")
     test_set = load_samples(settings, tags["gesturebot.show"], tags["gesturebot.kind"],
-                            tags["gesturebot.method"], tags["gesturebot.learning_target"])["test"]
+                            tags["gesturebot.method"], tags["gesturebot.learning_target"],
+                            prosody=getattr(model.config, "prosody", False))["test"]
     if test_set.fingerprint() != tags[TEST_FINGERPRINT]:
         raise InputError(
             f"{candidate.name} version {candidate.version}: its test samples changed since it "
             "was evaluated; evaluate it again (evaluate_model) before promoting")
-    mlflow_store.configure(settings)
-    model = served_model.load_network(f"models:/{champion.name}/{champion.version}")
     pred = predict_all(model, test_set)
     scores = {TEST_L: score(pred, test_set.target_steps, test_set.step_mask, N_KEYPOINTS).L}
     if with_fgd and FGD_KEY in tags:

@@ -37,6 +37,7 @@ from storage_schemas.core.vocab import (
     VECTOR,
 )
 from tasks.core.splits import SplitConfig, videos_needed
+from tasks.learning.prosody import sample_prosody
 from tasks.learning.samples import select_learning_target, words_in_span
 
 # The samples' default split (build_samples' SampleConfig.split): for the refusal's advice.
@@ -64,6 +65,10 @@ class SampleSet:
     # frame (-1 for padding), from the `words` table like `word_steps` (a model with word
     # onsets, `Seq2SeqConfig.word_onsets`, reads it); None where the words are not at hand.
     word_times: Tensor | None = None
+    # (N, T, PROSODY_DIM) float32: each step's pitch and energy from the video's sound
+    # (tasks/learning/prosody.py; all zero where the sound is not decoded), loaded only for a
+    # model with prosody input (`Seq2SeqConfig.prosody`); None otherwise.
+    prosody: Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.sample_ids)
@@ -76,7 +81,8 @@ class SampleSet:
                          self.step_mask[index], self.target_steps[index],
                          None if self.word_steps is None else self.word_steps[index],
                          None if self.roles is None else self.roles[index],
-                         None if self.word_times is None else self.word_times[index])
+                         None if self.word_times is None else self.word_times[index],
+                         None if self.prosody is None else self.prosody[index])
 
     def batches(self, size: int) -> Iterator[SampleSet]:
         for start in range(0, len(self), size):
@@ -120,7 +126,8 @@ def _mask(frame: pl.DataFrame, column: str) -> Tensor:
 
 
 def to_sample_set(frame: pl.DataFrame, kind: str, word_steps: Tensor | None = None,
-                  word_times: Tensor | None = None) -> SampleSet:
+                  word_times: Tensor | None = None,
+                  prosody: Tensor | None = None) -> SampleSet:
     """`samples` rows (one kind) as tensors, in the frame's row order."""
     return SampleSet(
         sample_ids=tuple(frame.get_column("sample_id").to_list()),
@@ -133,6 +140,7 @@ def to_sample_set(frame: pl.DataFrame, kind: str, word_steps: Tensor | None = No
         roles=torch.tensor([ROLES.index(r) for r in frame.get_column("target_role").to_list()],
                            dtype=torch.int64),
         word_times=word_times,
+        prosody=prosody,
     )
 
 
@@ -182,11 +190,12 @@ def window_word_timing(frame: pl.DataFrame, words: pl.DataFrame
 
 def load_samples(
     settings: Settings, show: str, kind: str, method: str, learning_target: str,
-    version: int | None = None,
+    version: int | None = None, prosody: bool = False,
 ) -> dict[str, SampleSet]:
     """The train/val/test samples of one show, kind, method and learning target, by split.
 
     `version`: the `samples` table as of that version (a model's lineage); None: the current.
+    `prosody`: also each step's pitch and energy (`SampleSet.prosody`, from the videos' sound).
     """
     check_choices(kind, method, learning_target)
     frame = io.scan("samples", settings, version=version).filter(
@@ -198,7 +207,9 @@ def load_samples(
     for split in SPLITS:
         part = rows.filter(pl.col("split") == split)
         timing = None if words is None else window_word_timing(part, words)
-        splits[split] = to_sample_set(part, kind, *(timing or (None, None)))
+        splits[split] = to_sample_set(
+            part, kind, *(timing or (None, None)),
+            prosody=sample_prosody(settings, show, part) if prosody else None)
     if not len(splits["train"]):
         raise InputError(
             f"samples: no training samples for show={show!r}, kind={kind!r}, method={method!r}, "
@@ -260,7 +271,7 @@ def mirrored(samples: SampleSet, method: str) -> SampleSet:
         samples.word_mask,
         None if samples.input_steps is None else mirror_steps(samples.input_steps, method),
         samples.step_mask, mirror_steps(samples.target_steps, method), samples.word_steps,
-        samples.roles, samples.word_times)
+        samples.roles, samples.word_times, samples.prosody)
 
 
 def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
@@ -276,7 +287,8 @@ def concatenated(first: SampleSet, second: SampleSet) -> SampleSet:
                      cat(first.target_steps, second.target_steps),
                      cat(first.word_steps, second.word_steps),
                      cat(first.roles, second.roles),
-                     cat(first.word_times, second.word_times))
+                     cat(first.word_times, second.word_times),
+                     cat(first.prosody, second.prosody))
 
 
 def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -> Tensor:
@@ -298,6 +310,11 @@ def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -
                              "words were not found in the `words` table as the samples list "
                              "them; rebuild the samples (build_samples) of this show")
         extra["word_times"] = batch.word_times
+    if getattr(model.config, "prosody", False):
+        if batch.prosody is None:
+            raise InputError("a model with prosody input needs each step's prosody: load the "
+                             "samples with load_samples(..., prosody=True)")
+        extra["prosody"] = batch.prosody
     if getattr(model.config, "role_input", False):
         if batch.roles is None:
             raise InputError("a model with role input needs each sample's target_role")

@@ -305,12 +305,13 @@ class StepRequest:
 
 def _reads_whole_window(network: nn.Module) -> bool:
     """Variants whose decoder reads more than the encoders' final state: attention over every
-    word, word timing (each step's words), word onsets (where each step's words start); the
-    live fast paths do not cover them. (A role-input decoder reads a constant role, which
+    word, word timing (each step's words), word onsets (where each step's words start),
+    prosody (each step's pitch and energy: unknown, zero, when served from text); the live
+    fast paths do not cover them. (A role-input decoder reads a constant role, which
     they do cover.)"""
     config = network.config
     return any(getattr(config, name, False)
-               for name in ("attention", "word_timing", "word_onsets"))
+               for name in ("attention", "word_timing", "word_onsets", "prosody"))
 
 
 def _served_role(network: nn.Module, rows: int) -> torch.Tensor | None:

@@ -308,7 +308,8 @@ def train(
     config = config.for_kind(kind)
     # One snapshot of the samples for the whole run: its version is the model's lineage.
     samples_version = io.table_version("samples", settings)
-    splits = load_samples(settings, show, kind, method, learning_target, version=samples_version)
+    splits = load_samples(settings, show, kind, method, learning_target, version=samples_version,
+                          prosody=config.model.prosody)
     fingerprint = io.fingerprint("samples", settings, version=samples_version, method=method,
                                  kind=kind, show=show)
     key = run_key(show, kind, method, learning_target, config, fingerprint)

@@ -20,12 +20,14 @@ from tasks.core.caching import canonical
 
 def model_config(hidden_size: int = 360, num_layers: int = 1, attention: bool = False,
                  dropout: float = 0.0, word_timing: bool = False,
-                 role_input: bool = False, word_onsets: bool = False) -> Seq2SeqConfig:
+                 role_input: bool = False, word_onsets: bool = False,
+                 prosody: bool = False) -> Seq2SeqConfig:
     """The seq2seq sizes for gesturebot's samples (paper V: 360-D words and steps, 7 steps)."""
     return Seq2SeqConfig(word_dim=WORD_DIM, step_dim=STEP_DIM, max_steps=MAX_STEPS,
                          hidden_size=hidden_size, num_layers=num_layers, attention=attention,
                          dropout=dropout, word_timing=word_timing, role_input=role_input,
-                         word_onsets=word_onsets, frames_per_step=FRAMES_PER_STEP)
+                         word_onsets=word_onsets, frames_per_step=FRAMES_PER_STEP,
+                         prosody=prosody)
 
 
 @dataclass(frozen=True)

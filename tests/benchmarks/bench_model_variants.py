@@ -96,6 +96,11 @@ VARIANTS = {
                                                                 word_onsets=True)),
     "role_timing_onsets": dataclasses.replace(BASE, model=model_config(
         role_input=True, word_timing=True, word_onsets=True)),
+    # prosody: each decoder step reads the pitch and energy of its own and the next step
+    "role_prosody": dataclasses.replace(BASE, model=model_config(role_input=True,
+                                                                 prosody=True)),
+    "role_timing_prosody": dataclasses.replace(BASE, model=model_config(
+        role_input=True, word_timing=True, prosody=True)),
     # lr 0.001 was still improving validation L at the demo's 150th epoch; 0.01 stalled
     "lr_0.003": dataclasses.replace(BASE, learning_rate=0.003),
     "attention_ss_lr_0.003": dataclasses.replace(BASE, learning_rate=0.003,
@@ -175,7 +180,8 @@ def _diagnose(settings: Settings, trained, name: str, kind: str, with_baselines:
     """Print the event recall / precision of the model (and, once, of the nearest neighbour and
     the truth) as scored, with the threshold halved, within 0.8 s, and both; and per rule."""
     splits = load_samples(settings, trained.show, trained.kind, trained.method,
-                          trained.learning_target, version=trained.lineage.samples_version)
+                          trained.learning_target, version=trained.lineage.samples_version,
+                          prosody=trained.config.model.prosody)
     version = trained.lineage.samples_version
     events = {split: gesture_events.window_events(settings, trained.show, trained.kind,
                                                   trained.method, version, samples)

@@ -145,6 +145,29 @@ def test_a_word_timing_model_reads_each_words_step_from_the_words_table(settings
     assert params["model.word_timing"] == "True"
 
 
+def test_a_word_onset_model_reads_where_in_its_step_each_word_starts_and_ends(settings):
+    write_samples(settings, kinds=("speaking",), per_video=4)
+    onsets = dataclasses.replace(SMALL, model=model_config(hidden_size=16, word_onsets=True),
+                                 max_epochs=2)
+    with pytest.raises(InputError, match="word onsets needs each word's time"):
+        train(settings, "tiny", "speaking", "vector", "both", onsets)
+    write_words(settings, per_video=4, late=1)
+    data = load_samples(settings, "tiny", "speaking", "vector", "both")["train"]
+    mask = data.word_mask
+    # each word lasts 0.2 s around its step's middle: frames 2.5 to 7.5 of its step
+    torch.testing.assert_close(data.word_times[..., 0][mask],
+                               10.0 * data.word_steps[mask].float() + 2.5)
+    torch.testing.assert_close(data.word_times[..., 1][mask],
+                               10.0 * data.word_steps[mask].float() + 7.5)
+    assert (data.word_times[~mask] == -1).all()
+    result = train(settings, "tiny", "speaking", "vector", "both", onsets)
+    network = load_network(result.model_uri)
+    assert network.config.word_onsets
+    batch = data.take(torch.arange(4))
+    shifted = dataclasses.replace(batch, word_times=batch.word_times + 3.0)
+    assert not torch.allclose(predict_all(network, batch), predict_all(network, shifted))
+
+
 def test_a_role_input_model_reads_whose_motion_each_sample_is(settings):
     write_samples(settings, kinds=("speaking",), per_video=4)
     data = load_samples(settings, "tiny", "speaking", "vector", "both")["train"]
