@@ -150,6 +150,30 @@ def test_a_fresh_fit_of_the_detector_is_the_cached_one_to_the_bit(evaluated_with
         assert torch.equal(value, cached.model.state_dict()[name]), name
 
 
+def test_a_lower_threshold_finds_faint_gestures_the_detectors_own_misses(
+        evaluated_with_events):
+    settings, _, _ = evaluated_with_events
+    splits = load_samples(settings, SHOW, "speaking", "vector", "both")
+    events = {split: gesture_events.window_events(settings, SHOW, "speaking", "vector", None,
+                                                  splits[split]) for split in splits}
+    config = gesture_events.EventConfig()
+    detector = gesture_events.load_or_fit_detector(settings, splits["train"], events["train"],
+                                                   splits["val"], events["val"], config)
+    test = splits["test"]
+    still = test.target_steps.mean(dim=0, keepdim=True)
+    recalls = {}
+    for height in (0.1, 0.2, 0.3):  # every raise at a fraction of its height
+        faint = still + height * (test.target_steps - still)
+        recalls[height] = [gesture_events.event_scores(
+            detector, faint, test, events["test"], config, threshold).overall.recall
+            for threshold in (None, detector.threshold / 4)]
+    assert any(low > scored for scored, low in recalls.values())
+    assert all(low >= scored for scored, low in recalls.values())
+    assert gesture_events.event_scores(detector, test.target_steps, test, events["test"],
+                                       config, threshold=detector.threshold) == \
+        gesture_events.event_scores(detector, test.target_steps, test, events["test"], config)
+
+
 def test_the_report_has_a_gesture_event_table_only_for_shows_that_record_events(
         evaluated_with_events):
     _, _, result = evaluated_with_events
