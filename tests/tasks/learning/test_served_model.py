@@ -225,10 +225,12 @@ def test_mlflow_models_serve_answers_a_json_request_for_the_champion(settings, t
     assert len(timeline.time_lists[0]) == len(pepper.key_frame_indices(20, 5))
 
 
-VARIANTS = [{}, {"role_input": True}, {"word_timing": True}]
+VARIANTS = [{}, {"role_input": True}, {"word_timing": True}, {"word_onsets": True},
+            {"prosody": True}]
+VARIANT_IDS = ["paper", "role", "timing", "onsets", "prosody"]
 
 
-@pytest.mark.parametrize("variant", VARIANTS, ids=["paper", "role", "timing"])
+@pytest.mark.parametrize("variant", VARIANTS, ids=VARIANT_IDS)
 @pytest.mark.parametrize("kind", ["speaking", "listening"])
 def test_first_steps_equal_the_full_window_computed_only_that_far(kind, variant):
     generator = _generator(kind, seed=4, **variant)
@@ -259,7 +261,7 @@ def test_importing_the_pyfunc_model_warns_nothing_in_a_fresh_process():
     assert "type hints" not in done.stderr, done.stderr
 
 
-@pytest.mark.parametrize("variant", VARIANTS, ids=["paper", "role", "timing"])
+@pytest.mark.parametrize("variant", VARIANTS, ids=VARIANT_IDS)
 @pytest.mark.parametrize("kind", ["speaking", "listening"])
 def test_batched_last_steps_equal_each_windows_first_steps(kind, variant):
     """The live batch path (fused one-layer decoder) gives each request's step of its own
