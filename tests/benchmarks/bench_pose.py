@@ -131,12 +131,18 @@ def main() -> None:
     print(f"RESULT fps_640x360={results['640x360']:.1f} fps")
 
 
-def flag_scores(poses, truth, bad_at: float = 0.3) -> tuple[float, float, int, int]:
+def flag_scores(poses, truth, bad_at: float = 0.3, pixels: bool = False
+                ) -> tuple[float, float, int, int]:
     """(recall on bad frames, false-flag rate on good frames, n bad, n good) of `implausible`.
 
     A frame-person is bad when its 2D elbow or wrist lies more than `bad_at` (0.3) shoulder
     widths from the truth (after removing each joint's constant offset: MediaPipe marks joints
     a few pixels above the centres the truth uses).
+
+    pixels=False (the scoring every number before 2026-12-22 used): distances in normalised
+    image coordinates (x / width, y / height), so on a 16:9 frame a vertical error counts 16/9
+    times a horizontal one of the same pixels against a (mostly horizontal) shoulder width.
+    pixels=True measures the error and the shoulder width in pixels.
     """
     import numpy as np
     import polars as pl
@@ -152,6 +158,10 @@ def flag_scores(poses, truth, bad_at: float = 0.3) -> tuple[float, float, int, i
             continue
         ours = np.stack(rows["keypoints_2d"].to_numpy()).reshape(-1, 12, 2)
         gt = truth.arrays["keypoints_2d"][rows["frame"].to_numpy(), index]
+        if pixels:
+            camera = truth.document["scene"]["camera"]
+            scale = np.array([1.0, float(camera["height"]) / camera["width"]])
+            ours, gt = ours * scale, gt * scale
         width = np.linalg.norm(gt[:, ls] - gt[:, rs], axis=-1)[:, None]
         diff = ours[:, joints] - gt[:, joints]
         diff = diff - np.median(diff, axis=0)  # the constant marking offset
@@ -185,7 +195,7 @@ def before_after(args: argparse.Namespace) -> None:
     files = episode(640, 360, 600.0, args.seconds)
     truth = read_truth(files.folder)
     fps: dict[str, list[float]] = {"before": [], "after_no_count": [], "after": []}
-    scores = None
+    scores = scores_px = None
     for _ in range(args.repeat):
         for name, config in (("before", before), ("after_no_count", no_count),
                              ("after", after)):
@@ -196,18 +206,22 @@ def before_after(args: argparse.Namespace) -> None:
                                    video_id=files.video_id)
                 result = estimate_video_poses("bench", files.video_id, settings, config)
                 if name == "after" and scores is None:
-                    scores = flag_scores(io.read("poses", settings, show="bench",
-                                                 video_id=files.video_id), truth)
+                    poses = io.read("poses", settings, show="bench", video_id=files.video_id)
+                    scores = flag_scores(poses, truth)
+                    scores_px = flag_scores(poses, truth, pixels=True)
             fps[name].append(result.frames_decoded / result.seconds)
             print(f"# 640x360 {name}: {result.frames_decoded / result.seconds:.1f} fps, "
                   f"{1000 * result.cpu_s / result.frames_decoded:.1f} ms CPU/frame, "
                   f"{result.clips_kept}/{result.clips_judged} clips kept, load average "
                   f"{os.getloadavg()[0]:.1f}", flush=True)
-    assert scores is not None
+    assert scores is not None and scores_px is not None
     recall, false_rate, n_bad, n_good = scores
     print(f"# implausible flag: {n_bad} bad frame-persons, {n_good} good")
     print(f"RESULT implausible_recall={recall:.3f}")
     print(f"RESULT implausible_false_rate={false_rate:.4f}")
+    print(f"# scored in pixels: {scores_px[2]} bad, {scores_px[3]} good")
+    print(f"RESULT implausible_recall_px={scores_px[0]:.3f}")
+    print(f"RESULT implausible_false_rate_px={scores_px[1]:.4f}")
     for name, values in fps.items():
         print(f"RESULT fps_640x360_{name}={max(values):.1f} fps")
 

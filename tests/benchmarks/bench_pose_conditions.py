@@ -22,7 +22,10 @@ cache, never committed), their speaker turns as clips, through `estimate_video_p
   same scoring as bench_pose.py --before-after), and the share of the clips' frames with both
   people written at num_poses 2 and 4 (`plain_both_fraction_num_poses{2,4}`: whether up to 4
   people can be the default) with the stage's wall time; also the recall on gross errors only
-  (`implausible_recall_over_0.5`: frame-persons > 0.5 shoulder widths off).
+  (`implausible_recall_over_0.5`: frame-persons > 0.5 shoulder widths off), and both scored
+  with errors and shoulder widths in pixels (`implausible_recall_px`,
+  `implausible_false_rate_px`; the first ones measure in normalised x / width, y / height,
+  where a vertical error counts 16/9 times a horizontal one).
 
 `--mirror` turns on the plausibility check's mirrored second opinion
 (`PlausibilityConfig.mirror_check`); `--no-redetect` turns off the re-detection of people the
@@ -243,6 +246,7 @@ def score_plain(files_list, base: PoseStageConfig) -> None:
 
     bad = good = gross = 0
     recall_sum = false_sum = gross_sum = 0.0
+    px = [0.0, 0.0, 0, 0]  # the same scored in pixels: recall sum, false sum, n bad, n good
     both = {2: [0, 0, 0.0], 4: [0, 0, 0.0]}  # frames written, clip frames, seconds
     for files in files_list:
         truth = read_truth(files.folder)
@@ -265,10 +269,17 @@ def score_plain(files_list, base: PoseStageConfig) -> None:
             if n_gross:
                 gross_sum += gross_recall * n_gross
             gross += n_gross
+            recall_px, false_px, n_bad_px, n_good_px = flag_scores(poses, truth, pixels=True)
+            px[0] += 0.0 if not n_bad_px else recall_px * n_bad_px
+            px[1] += false_px * n_good_px
+            px[2], px[3] = px[2] + n_bad_px, px[3] + n_good_px
     print(f"# implausible flag: {bad} bad frame-persons, {good} good, {gross} > 0.5 off")
     print(f"RESULT implausible_recall={recall_sum / max(bad, 1):.3f}")
     print(f"RESULT implausible_false_rate={false_sum / max(good, 1):.4f}")
     print(f"RESULT implausible_recall_over_0.5={gross_sum / max(gross, 1):.3f}")
+    print(f"# scored in pixels (flag_scores(pixels=True)): {px[2]} bad, {px[3]} good")
+    print(f"RESULT implausible_recall_px={px[0] / max(px[2], 1):.3f}")
+    print(f"RESULT implausible_false_rate_px={px[1] / max(px[3], 1):.4f}")
     for num_poses, (written, total, seconds) in both.items():
         print(f"RESULT plain_both_fraction_num_poses{num_poses}={written / max(total, 1):.3f}")
         print(f"RESULT plain_seconds_num_poses{num_poses}={seconds:.1f} s")
