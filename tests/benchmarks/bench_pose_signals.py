@@ -237,12 +237,11 @@ def errors(arrays: dict[str, np.ndarray], estimate: np.ndarray, pixels: bool,
     groups = ([np.flatnonzero(arrays["role"] == r) for r in (0, 1)] if not per_clip else
               [np.flatnonzero((arrays["role"] == r) & (arrays["clip"] == c))
                for r in (0, 1) for c in np.unique(arrays["clip"])])
-    # the constant offset is the stage's own (bench_pose.py), never the second estimate's
-    own = (arrays["kp2d"][:, ARM] - arrays["truth"][:, ARM]) * scale
+    # each estimate's own constant offset, as bench_pose.py removes it from what it scores
     for rows in groups:
         if len(rows) == 0:
             continue
-        offset = np.median(own[rows], axis=0)
+        offset = np.median(diff[rows], axis=0)
         out[rows] = np.linalg.norm(diff[rows] - offset, axis=-1) / np.maximum(width[rows], 1e-6)
     return out
 
@@ -371,7 +370,10 @@ def analyse(all_arrays: list[dict[str, np.ndarray]]) -> None:
             disagree = np.nan_to_num(dis, nan=0.0) > REPLACE_AT[0]
             n_dis += int(disagree.sum())
             n_crop_nearer += int((crop < own)[disagree].sum())
-            replaced = np.where(disagree, crop, own)
+            use_crop = np.zeros(arrays["kp2d"].shape[:2], bool)
+            use_crop[:, ARM] = disagree
+            replaced = errors(arrays, np.where(use_crop[..., None], arrays["crop"],
+                                               arrays["kp2d"]), pixels)
             n_after += int((replaced > BAD_AT).any(1).sum())
         print(f"# (b, {name}) crop found the person in {n_seen} frame-persons; bad: frame "
               f"{n_bad}, crop {n_crop_bad}; joints disagreeing > {REPLACE_AT[0]}: {n_dis}, "
