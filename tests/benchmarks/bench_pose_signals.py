@@ -26,7 +26,8 @@ widths from the truth are "bad", after the per-person constant offset bench_pose
     disagreement), alone and combined in a small classifier (sklearn gradient boosting)
     fitted on all episodes but one and scored on the held-out one (its own seed stream):
     recall at the threshold that flags 2% of the *training* episodes' good frame-persons,
-    and the false-flag rate that threshold gives on the held-out one.
+    the false-flag rate that threshold gives on the held-out one, and the recall at the
+    held-out episode's own 2% threshold (an oracle: `..._recall_own_threshold_...`).
 
 Each pass's CPU per frame is printed (the cost a stage would pay for it).
 
@@ -398,7 +399,7 @@ def analyse(all_arrays: list[dict[str, np.ndarray]]) -> None:
                 ("gbm", lambda: HistGradientBoostingClassifier(
                     max_iter=150, max_depth=3, learning_rate=0.05, random_state=0)),
                 ("logistic", lambda: LogisticRegression(max_iter=2000, C=1.0))):
-            caught = bads_total = false_n = good_total = 0
+            caught = bads_total = false_n = good_total = caught_own = 0
             for held in range(len(all_arrays)):
                 train = [i for i in range(len(all_arrays)) if i != held]
                 xt, yt = np.concatenate([feats[i] for i in train]), np.concatenate(
@@ -410,12 +411,18 @@ def analyse(all_arrays: list[dict[str, np.ndarray]]) -> None:
                 score = model.predict_proba(xh)[:, 1]
                 yh = bads[held]
                 caught += int((score[yh] > threshold).sum())
+                # the held-out episode's own 2% threshold (an oracle): is the signal too weak,
+                # or does only the threshold not carry?
+                own = np.quantile(score[~yh], 1 - TARGET_FALSE)
+                caught_own += int((score[yh] > own).sum())
                 bads_total += int(yh.sum())
                 false_n += int((score[~yh] > threshold).sum())
                 good_total += int((~yh).sum())
             print(f"RESULT classifier_{model_name}_recall_{name}={caught / max(bads_total, 1):.3f}")
             print(f"RESULT classifier_{model_name}_false_rate_{name}="
                   f"{false_n / max(good_total, 1):.4f}")
+            print(f"RESULT classifier_{model_name}_recall_own_threshold_{name}="
+                  f"{caught_own / max(bads_total, 1):.3f}")
 
 
 REPLACE_AT = [0.3]
