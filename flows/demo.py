@@ -14,7 +14,14 @@ Everything is cached: a rerun regenerates nothing and trains nothing unless a se
 Small defaults keep it well under 30 minutes on 2 cores; bigger runs through the environment:
 GESTUREBOT_DEMO_EPISODES (rendered, default 2), GESTUREBOT_DEMO_EPISODE_S (20),
 GESTUREBOT_DEMO_FAST_EPISODES (60), GESTUREBOT_DEMO_EPOCHS (150), GESTUREBOT_DEMO_TEXT,
+GESTUREBOT_DEMO_BROADCAST (rendered episodes per broadcast condition, default 1; 0: none),
 GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
+
+Besides the plain two-shot episodes, the rendered part films one episode of each broadcast
+condition the stages must cope with (paper IV-A/IV-B: clips are cut at changes of speaker and
+kept only with exactly two people): broadcast sound with camera cuts, a split-screen remote
+interview, a walk-on third person. The summary shows, per condition, what the speaker and pose
+stages kept and dropped, and why.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 import sys
 import time
 from collections.abc import Mapping
@@ -36,7 +44,7 @@ apply_offline_env()
 from prefect import flow  # noqa: E402
 
 from flows import console  # noqa: E402
-from flows.reporting import table_counts  # noqa: E402
+from flows.reporting import ClipVerdicts, clip_verdicts, table_counts  # noqa: E402
 from flows.retrain import retrain  # noqa: E402
 from flows.runtime import RunnerConfig, resolve_settings, run_flow  # noqa: E402
 from flows.supervision import INTERRUPTED_EXIT, Interrupted, interruptible  # noqa: E402
@@ -67,6 +75,34 @@ SHOW = "synth"
 # small show can miss a split by chance: with this seed the default 60 + 2 episodes give
 # 46 train / 7 val / 9 test videos (seed 1000 gave no test video among 26 at all).
 FAST_SEED_OFFSET = 2
+# The rendered episodes' conditions: each is its own `[[sources]]` synth entry with its own seed
+# (seed + offset), so its video ids never collide with the plain or fast-mode episodes'.
+PLAIN = "plain two-shot"
+
+
+@dataclass(frozen=True)
+class DemoCondition:
+    """One broadcast condition of the demo's rendered part: SynthShowConfig options."""
+
+    name: str
+    seed_offset: int
+    options: tuple[tuple[str, object], ...]
+
+
+BROADCAST_CONDITIONS: tuple[DemoCondition, ...] = (
+    # A studio show's sound (the audience murmur and the band's bed under the speech, laughter,
+    # applause and stings after turns, speakers starting before the other stops) and its camera
+    # cutting between the two-shot and close-ups: the speaker stage drops the sounds and the
+    # overlaps, the pose stage leaves the close-ups out.
+    DemoCondition("broadcast sound + camera cuts", 10, (
+        ("audience_snr_db", 20.0), ("music_snr_db", 25.0), ("reactions_per_min", 5.0),
+        ("cross_talk", 0.5), ("camera_cuts", True))),
+    # A remote interview: each person in their own half of the frame.
+    DemoCondition("split screen", 11, (("split_screen", True),)),
+    # A walk-on guest sits down in the second half: the pose stage drops clips with three people.
+    DemoCondition("third person", 12, (("third_person", True),)),
+)
+
 # Test-split L of the baselines logged by tasks/learning/evaluate.py, printed beside each model's L.
 BASELINE_METRICS = {f"test_L_{name}": PREDICTOR_LABELS[name]
                     for name in (MEAN_POSE, NEAREST_NEIGHBOUR, MIMICRY)}
@@ -89,11 +125,15 @@ class DemoConfig:
     max_epochs: int = 150
     seed: int = 0
     text: str = DEFAULT_TEXT
+    broadcast_episodes: int = 1  # rendered episodes of each BROADCAST_CONDITIONS entry
 
     def __post_init__(self) -> None:
         problems = []
         if self.rendered_episodes < 1:
             problems.append(f"rendered episodes must be >= 1, got {self.rendered_episodes}")
+        if self.broadcast_episodes < 0:
+            problems.append("broadcast episodes (per condition) must be >= 0, got "
+                            f"{self.broadcast_episodes}")
         if self.fast_episodes < 0:
             problems.append(f"fast episodes must be >= 0, got {self.fast_episodes}")
         if self.episode_s < 10.0:
@@ -114,6 +154,8 @@ class DemoConfig:
                                   or cls.fast_episodes),
                 max_epochs=int(env("GESTUREBOT_DEMO_EPOCHS", environ) or cls.max_epochs),
                 text=env("GESTUREBOT_DEMO_TEXT", environ) or cls.text,
+                broadcast_episodes=int(env("GESTUREBOT_DEMO_BROADCAST", environ)
+                                       or cls.broadcast_episodes),
             )
         except ValueError as exc:
             raise ConfigError(f"demo settings: {exc} (GESTUREBOT_DEMO_* take numbers)") from None
@@ -128,11 +170,36 @@ class DemoConfig:
                                seed=self.seed + FAST_SEED_OFFSET, min_duration_s=low,
                                max_duration_s=high)
 
+    def conditions(self) -> dict[int, str]:
+        """The rendered episodes' seeds and the condition each seed films (plain first)."""
+        seeds = {self.seed: PLAIN}
+        if self.broadcast_episodes:
+            seeds |= {self.seed + c.seed_offset: c.name for c in BROADCAST_CONDITIONS}
+        return seeds
+
+    def condition_of(self, video_id: str) -> str | None:
+        """The condition of a rendered episode's video id (`<show>-<seed>-e<index>`), None
+        for any other video (the fast-mode episodes)."""
+        show, _, rest = video_id.partition("-")
+        seed, _, index = rest.partition("-e")
+        if show != SHOW or not seed.isdigit() or not index.isdigit():
+            return None
+        return self.conditions().get(int(seed))
+
+    def broadcast_sources(self) -> list[dict[str, object]]:
+        """The `[[sources]]` synth options of the broadcast conditions (none when off)."""
+        if not self.broadcast_episodes:
+            return []
+        low, high = self.durations
+        return [{"episodes": self.broadcast_episodes, "seed": self.seed + c.seed_offset,
+                 "min_duration_s": low, "max_duration_s": high, **dict(c.options)}
+                for c in BROADCAST_CONDITIONS]
+
     def manifest_text(self) -> str:
         low, high = self.durations
         return synth_manifest_text(
             SHOW, "The Synth Show (demo)", episodes=self.rendered_episodes, seed=self.seed,
-            min_duration_s=low, max_duration_s=high,
+            min_duration_s=low, max_duration_s=high, more_sources=self.broadcast_sources(),
             header=("# Written by `make demo` (flows/demo.py); "
                     "the full show: infra/shows/synth.toml"),
             sections=f"""[train]
@@ -223,12 +290,56 @@ def print_events(name: str, metrics: dict[str, float]) -> None:
             console.say(f"RESULT {kind}_{key}={metrics[key]:.4f}")
 
 
-def print_summary(settings: Settings, result: DemoResult, seconds: float) -> None:
+def _counted(counts: Mapping[str, int]) -> str:
+    return ", ".join(f"{n} {reason}" for reason, n in
+                     sorted(counts.items(), key=lambda item: (-item[1], item[0]))) or "-"
+
+
+def condition_lines(verdicts: Mapping[str, ClipVerdicts]) -> list[tuple[str, ...]]:
+    """One row per condition: videos, clips, what the speaker stage dropped and why, what the
+    pose stage kept / dropped and why, the layouts it saw, the speaker stage's video verdicts."""
+    rows = []
+    for name, v in verdicts.items():
+        rows.append((
+            name, str(v.videos), str(v.clips),
+            f"{v.speaker_kept} kept; dropped: {_counted(v.speaker_dropped)}",
+            f"{v.pose_kept} kept ({v.usable_s:.1f} s); dropped: {_counted(v.pose_dropped)}",
+            _counted(v.layouts) + (f"; {v.closeup_frames} close-up frames left out"
+                                   if v.closeup_frames else ""),
+            _counted(v.verdicts) if v.verdicts else "none",
+        ))
+    return rows
+
+
+def print_conditions(settings: Settings, config: DemoConfig) -> None:
+    """Per rendered condition, the speaker and pose stages' verdicts (clips / clip_poses /
+    segmentations), and RESULT lines of the usable clips per condition."""
+    verdicts = clip_verdicts(settings, SHOW, config.condition_of)
+    ordered = {name: verdicts[name] for name in config.conditions().values() if name in verdicts}
+    if not ordered:
+        return
+    view = console.table("rendered episodes: what the speaker and pose stages did, per condition",
+                         [("condition", {}), ("videos", {"justify": "right"}),
+                          ("clips", {"justify": "right"}), ("speaker stage", {}),
+                          ("pose stage", {}), ("pose layouts (clips)", {}),
+                          ("video verdicts", {})])
+    for row in condition_lines(ordered):
+        console.add_row(view, *row)
+    console.show(view)
+    for name, v in ordered.items():
+        slug = re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+        console.say(f"RESULT demo_{slug}_clips={v.clips}")
+        console.say(f"RESULT demo_{slug}_usable_clips={v.pose_kept}")
+
+
+def print_summary(settings: Settings, result: DemoResult, seconds: float,
+                  config: DemoConfig | None = None) -> None:
     rows = console.table(f"tables under {settings.data_root}",
                          [("table", {}), ("rows", {"justify": "right"})])
     for name, count in table_counts(settings).items():
         console.add_row(rows, name, count)
     console.show(rows)
+    print_conditions(settings, config or DemoConfig())
     registry = mlflow_store.client(settings)
     for promotion in result.promotions:
         verdict = "promoted to champion" if promotion.promoted else "not promoted"
@@ -271,7 +382,7 @@ def main() -> None:
     if not state.is_completed():
         console.note(("demo failed: ", "bold red"), str(state.message))
         sys.exit(1)
-    print_summary(settings, state.result(), time.monotonic() - started)
+    print_summary(settings, state.result(), time.monotonic() - started, config)
 
 
 if __name__ == "__main__":

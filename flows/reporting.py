@@ -7,8 +7,9 @@ table, as a Prefect table artifact plus a markdown artifact visible in the UI on
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 
 import polars as pl
 from prefect import get_run_logger, task
@@ -97,6 +98,88 @@ def speaker_verdicts(records: Sequence[Outcome], settings: Settings) -> list[dic
              .select("show", "video_id", "verdicts", "voices").sort("show", "video_id")
              .collect())
     return found.to_dicts()
+
+
+@dataclass
+class ClipVerdicts:
+    """What the speaker and pose stages made of one group of videos (paper IV-A, IV-B).
+
+    Counts of clips (speaker turns), by the stage that dropped them and its reason (the reason
+    up to its first parenthesis: `shorter than min_clip_s (0.6 s < 1.0 s)` counts as
+    `shorter than min_clip_s`); `layouts` counts the pose-judged clips per layout of their
+    usable shots; `verdicts` counts the videos per speaker-stage verdict (`segmentations`).
+    """
+
+    videos: int = 0
+    clips: int = 0
+    speaker_kept: int = 0
+    speaker_dropped: Counter[str] = field(default_factory=Counter)
+    pose_kept: int = 0
+    pose_dropped: Counter[str] = field(default_factory=Counter)
+    layouts: Counter[str] = field(default_factory=Counter)
+    closeup_frames: int = 0
+    usable_s: float = 0.0
+    verdicts: Counter[str] = field(default_factory=Counter)
+
+
+def _reason(text: str) -> str:
+    return text.split(" (", 1)[0].split(":", 1)[0].strip()
+
+
+def clip_verdicts(settings: Settings, show: str,
+                  group_of: Callable[[str], str | None]) -> dict[str, ClipVerdicts]:
+    """The speaker and pose stages' verdicts on the estimated clips of `show`'s videos, grouped
+    by `group_of(video_id)` (videos it maps to None are left out), groups in first-seen order
+    of the sorted video ids. Ground-truth clips (Synth Show fast mode) judge nothing: left out.
+    """
+    clips_spec, poses_spec, seg_spec = (TABLES[n] for n in ("clips", "clip_poses",
+                                                            "segmentations"))
+    if not io.partitions(clips_spec, settings):
+        return {}
+    clips = (io.scan(clips_spec, settings)
+             .filter((pl.col("show") == show) & (pl.col("source") == "estimated"))
+             .select("video_id", "clip_id", "start_s", "end_s", "kept", "drop_reason"))
+    if io.partitions(poses_spec, settings):
+        poses = io.scan(poses_spec, settings).filter(pl.col("show") == show).select(
+            "clip_id", pl.col("kept").alias("pose_kept"),
+            pl.col("drop_reason").alias("pose_drop_reason"), "layout", "closeup_frames")
+        clips = clips.join(poses, on="clip_id", how="left")
+    else:
+        clips = clips.with_columns(pl.lit(None, pl.Boolean).alias("pose_kept"),
+                                   pl.lit(None, pl.String).alias("pose_drop_reason"),
+                                   pl.lit(None, pl.String).alias("layout"),
+                                   pl.lit(None, pl.Int32).alias("closeup_frames"))
+    verdicts: dict[str, str | None] = {}
+    if io.partitions(seg_spec, settings):
+        verdicts = dict(io.scan(seg_spec, settings).filter(pl.col("show") == show)
+                        .select("video_id", "verdicts").collect().iter_rows())
+    groups: dict[str, ClipVerdicts] = {}
+    seen: set[str] = set()
+    for row in clips.sort("video_id", "start_s").collect().iter_rows(named=True):
+        group = group_of(row["video_id"])
+        if group is None:
+            continue
+        counts = groups.setdefault(group, ClipVerdicts())
+        if row["video_id"] not in seen:
+            seen.add(row["video_id"])
+            counts.videos += 1
+            for verdict in (verdicts.get(row["video_id"]) or "").split("; "):
+                if verdict:
+                    counts.verdicts[verdict] += 1
+        counts.clips += 1
+        if not row["kept"]:
+            counts.speaker_dropped[_reason(row["drop_reason"] or "dropped")] += 1
+            continue
+        counts.speaker_kept += 1
+        if row["layout"]:
+            counts.layouts[row["layout"]] += 1
+        counts.closeup_frames += row["closeup_frames"] or 0
+        if row["pose_kept"]:
+            counts.pose_kept += 1
+            counts.usable_s += row["end_s"] - row["start_s"]
+        elif row["pose_kept"] is not None:
+            counts.pose_dropped[_reason(row["pose_drop_reason"] or "dropped")] += 1
+    return groups
 
 
 def summary_markdown(title: str, records: Sequence[Outcome], counts: dict[str, int],

@@ -48,6 +48,8 @@ ENV_VARS: dict[str, tuple[str | None, str]] = {
     "GESTUREBOT_DEMO_FAST_EPISODES": ("60", "make demo: ground-truth (fast mode) episodes"),
     "GESTUREBOT_DEMO_EPOCHS": ("150", "make demo: most training epochs"),
     "GESTUREBOT_DEMO_TEXT": (None, "make demo: the sentence the avatar says"),
+    "GESTUREBOT_DEMO_BROADCAST": ("1", "make demo: rendered episodes per broadcast condition "
+                                  "(sound + camera cuts, split screen, third person); 0: none"),
     "GESTUREBOT_NATIVE_LOG": (None, "all: keep MediaPipe/LiteRT's informational stderr lines"),
 }
 

@@ -51,7 +51,7 @@ from storage_schemas import layout, videos
 from storage_schemas.core.errors import ConfigError, InvalidIdError
 from storage_schemas.core.vocab import MAX_GUESTS
 from tasks.audio.speakers import SegmentationConfig
-from tasks.core.config_fields import value_of
+from tasks.core.config_fields import toml_value, value_of
 from tasks.sources.build_config import SECTIONS, BuildConfig
 from tasks.sources.source import Source
 
@@ -563,15 +563,22 @@ def enrollment_input(manifest: ShowManifest, rows: Sequence[Mapping[str, object]
 
 def synth_manifest_text(name: str, title: str, *, episodes: int, seed: int,
                         min_duration_s: float, max_duration_s: float,
-                        sections: str = "", header: str = "") -> str:
+                        sections: str = "", header: str = "",
+                        more_sources: Sequence[Mapping[str, Any]] = ()) -> str:
     """The manifest of a small generated Synth Show (the demo, benchmarks and tests use it):
     a generated host enrollment, clips of 1-20 s, `episodes` episodes of the given lengths.
 
     `sections` is more TOML put before `[[sources]]` (e.g. a `[train]` table); `header` a
-    comment put first."""
+    comment put first; each of `more_sources` is one more `[[sources]] synth = {...}` entry
+    (SynthShowConfig options, e.g. `{"episodes": 1, "seed": 10, "split_screen": True}`),
+    checked like any manifest's when the manifest is loaded."""
     low, high = float(min_duration_s), float(max_duration_s)
     lead = f"{header.rstrip()}\n" if header else ""
     extra = f"{sections.strip()}\n\n" if sections.strip() else ""
+    more = "".join(
+        "\n[[sources]]\nsynth = { "
+        + ", ".join(f"{key} = {toml_value(value)}" for key, value in options.items()) + " }\n"
+        for options in more_sources)
     return f"""{lead}[show]
 name = "{name}"
 title = "{title}"
@@ -587,4 +594,4 @@ max_clip_s = 20.0
 
 {extra}[[sources]]
 synth = {{ episodes = {episodes}, seed = {seed}, min_duration_s = {low}, max_duration_s = {high} }}
-"""
+{more}"""

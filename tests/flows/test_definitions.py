@@ -50,7 +50,8 @@ def test_demo_config_from_env_and_its_manifest(tmp_path: Path) -> None:
                                   "GESTUREBOT_DEMO_EPISODE_S": "12"})
     assert (config.rendered_episodes, config.episode_s) == (3, 12.0)
     manifest = ShowManifest.load(write_manifest(config, Settings(data_root=str(tmp_path))))
-    (source,) = manifest.sources
+    source, *broadcast = manifest.sources  # the plain episodes first (tests/flows/test_demo.py)
+    assert len(broadcast) == 3
     assert source.options == {"episodes": 3, "seed": 0, "min_duration_s": 12.0,
                               "max_duration_s": 18.0}
     with pytest.raises(ConfigError, match="take numbers"):
