@@ -292,40 +292,37 @@ def print_events(name: str, metrics: dict[str, float]) -> None:
 
 def _counted(counts: Mapping[str, int]) -> str:
     return ", ".join(f"{n} {reason}" for reason, n in
-                     sorted(counts.items(), key=lambda item: (-item[1], item[0]))) or "-"
+                     sorted(counts.items(), key=lambda item: (-item[1], item[0]))) or "none"
 
 
-def condition_lines(verdicts: Mapping[str, ClipVerdicts]) -> list[tuple[str, ...]]:
-    """One row per condition: videos, clips, what the speaker stage dropped and why, what the
-    pose stage kept / dropped and why, the layouts it saw, the speaker stage's video verdicts."""
-    rows = []
+def condition_lines(verdicts: Mapping[str, ClipVerdicts]) -> list[str]:
+    """Per condition: its videos and clips, what the speaker stage kept and dropped (by reason),
+    what the pose stage kept and dropped (by reason) and the layouts it saw, and the speaker
+    stage's video verdicts (paper IV-A, IV-B)."""
+    lines = []
     for name, v in verdicts.items():
-        rows.append((
-            name, str(v.videos), str(v.clips),
-            f"{v.speaker_kept} kept; dropped: {_counted(v.speaker_dropped)}",
-            f"{v.pose_kept} kept ({v.usable_s:.1f} s); dropped: {_counted(v.pose_dropped)}",
-            _counted(v.layouts) + (f"; {v.closeup_frames} close-up frames left out"
-                                   if v.closeup_frames else ""),
-            _counted(v.verdicts) if v.verdicts else "none",
-        ))
-    return rows
+        closeups = f"; {v.closeup_frames} close-up frames left out" if v.closeup_frames else ""
+        lines += [
+            f"{name}: {v.videos} video{'s' if v.videos != 1 else ''}, {v.clips} clips",
+            f"  speaker stage: {v.speaker_kept} kept; dropped: {_counted(v.speaker_dropped)}",
+            f"  pose stage:    {v.pose_kept} kept ({v.usable_s:.1f} s usable); dropped: "
+            f"{_counted(v.pose_dropped)}; layouts: {_counted(v.layouts)}{closeups}",
+            f"  video verdicts: {_counted(v.verdicts)}",
+        ]
+    return lines
 
 
 def print_conditions(settings: Settings, config: DemoConfig) -> None:
     """Per rendered condition, the speaker and pose stages' verdicts (clips / clip_poses /
-    segmentations), and RESULT lines of the usable clips per condition."""
+    segmentations), and RESULT lines of the clips and usable clips per condition."""
     verdicts = clip_verdicts(settings, SHOW, config.condition_of)
     ordered = {name: verdicts[name] for name in config.conditions().values() if name in verdicts}
     if not ordered:
         return
-    view = console.table("rendered episodes: what the speaker and pose stages did, per condition",
-                         [("condition", {}), ("videos", {"justify": "right"}),
-                          ("clips", {"justify": "right"}), ("speaker stage", {}),
-                          ("pose stage", {}), ("pose layouts (clips)", {}),
-                          ("video verdicts", {})])
-    for row in condition_lines(ordered):
-        console.add_row(view, *row)
-    console.show(view)
+    console.say(("rendered episodes, per condition (every clip: the `clip_status` view)",
+                 "bold"))
+    for line in condition_lines(ordered):
+        console.say(line)
     for name, v in ordered.items():
         slug = re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
         console.say(f"RESULT demo_{slug}_clips={v.clips}")

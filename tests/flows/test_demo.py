@@ -150,10 +150,14 @@ def test_the_summary_counts_verdicts_and_reasons_per_condition(
     assert dict(t.pose_dropped) == {MORE_THAN_TWO: 1} and dict(t.verdicts) == {MORE_VOICES: 1}
 
     lines = condition_lines(verdicts)
-    assert lines[1][3] == "2 kept; dropped: 2 overlap, 1 not speech, 1 shorter than min_clip_s"
-    assert lines[1][4] == f"1 kept (1.5 s); dropped: 1 {CLOSE_UP_ONE}"
-    assert "40 close-up frames left out" in lines[1][5]
-    assert lines[2][6] == f"1 {MORE_VOICES}" and lines[0][6] == "none"
+    assert lines[:4] == [f"{PLAIN}: 1 video, 2 clips", "  speaker stage: 2 kept; dropped: none",
+                         "  pose stage:    2 kept (3.0 s usable); dropped: none; layouts: "
+                         "2 two-shot", "  video verdicts: none"]
+    assert lines[5] == ("  speaker stage: 2 kept; dropped: 2 overlap, 1 not speech, "
+                        "1 shorter than min_clip_s")
+    assert lines[6].startswith(f"  pose stage:    1 kept (1.5 s usable); dropped: 1 {CLOSE_UP_ONE}")
+    assert lines[6].endswith("; 40 close-up frames left out")
+    assert lines[11] == f"  video verdicts: 1 {MORE_VOICES}"
 
     console.out.width = 300  # rich wraps at the terminal's width; the test reads whole cells
     print_conditions(settings, config)
