@@ -298,18 +298,15 @@ def predict(model: nn.Module, batch: SampleSet, teacher: Tensor | None = None) -
     """
     extra: dict[str, Tensor] = ({} if teacher is None
                                 else {"targets": batch.target_steps, "teacher": teacher})
-    if getattr(model.config, "word_timing", False):
-        if batch.word_steps is None:
-            raise InputError("a model with word timing needs each word's time: the samples' "
-                             "words were not found in the `words` table as the samples list "
-                             "them; rebuild the samples (build_samples) of this show")
-        extra["word_steps"] = batch.word_steps
-    if getattr(model.config, "word_onsets", False):
-        if batch.word_times is None:
-            raise InputError("a model with word onsets needs each word's time: the samples' "
-                             "words were not found in the `words` table as the samples list "
-                             "them; rebuild the samples (build_samples) of this show")
-        extra["word_times"] = batch.word_times
+    for setting, name, timing in (("word_timing", "word_steps", batch.word_steps),
+                                  ("word_onsets", "word_times", batch.word_times)):
+        if getattr(model.config, setting, False):
+            if timing is None:
+                raise InputError(
+                    f"a model with {setting.replace('_', ' ')} needs each word's time: the "
+                    "samples' words were not found in the `words` table as the samples list "
+                    "them; rebuild the samples (build_samples) of this show")
+            extra[name] = timing
     if getattr(model.config, "prosody", False):
         if batch.prosody is None:
             raise InputError("a model with prosody input needs each step's prosody: load the "
