@@ -11,8 +11,8 @@
 5. A summary: tables and row counts, where the video is, how to open the MLflow UI.
 
 Everything is cached: a rerun regenerates nothing and trains nothing unless a setting changed.
-Small defaults keep it well under 30 minutes on 2 cores; bigger runs through the environment:
-GESTUREBOT_DEMO_EPISODES (rendered, default 2), GESTUREBOT_DEMO_EPISODE_S (20),
+Small defaults keep it to minutes on 2 cores (measured: README, "Demo"); bigger runs through
+the environment: GESTUREBOT_DEMO_EPISODES (rendered, default 2), GESTUREBOT_DEMO_EPISODE_S (20),
 GESTUREBOT_DEMO_FAST_EPISODES (60), GESTUREBOT_DEMO_EPOCHS (150), GESTUREBOT_DEMO_TEXT,
 GESTUREBOT_DEMO_BROADCAST (rendered episodes per broadcast condition, default 1; 0: none),
 GESTUREBOT_DATA (data root, default ./data), GESTUREBOT_TASK_RUNNER=dask.
@@ -117,7 +117,7 @@ DEMO_LEARNING_RATE = RECOMMENDED_LEARNING_RATE
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """How big the demo is (defaults: well under 30 minutes on 2 cores, setup included)."""
+    """How big the demo is (the defaults' measured times: README, "Demo")."""
 
     rendered_episodes: int = 2
     episode_s: float = 20.0
