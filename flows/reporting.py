@@ -16,7 +16,7 @@ from prefect import get_run_logger, task
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from prefect.futures import PrefectFuture, wait
 
-from storage_schemas import TABLES, io
+from storage_schemas import TABLES, io, views
 from storage_schemas.core.errors import GesturebotError
 from storage_schemas.core.settings import Settings
 from tasks.sources.video_rows import VideoRecord
@@ -132,27 +132,17 @@ def clip_verdicts(settings: Settings, show: str,
     by `group_of(video_id)` (videos it maps to None are left out), groups in first-seen order
     of the sorted video ids. Ground-truth clips (Synth Show fast mode) judge nothing: left out.
     """
-    clips_spec, poses_spec, seg_spec = (TABLES[n] for n in ("clips", "clip_poses",
-                                                            "segmentations"))
-    if not io.partitions(clips_spec, settings):
-        return {}
-    clips = (io.scan(clips_spec, settings)
+    # Both stages' verdicts are the `clip_status` view's; the pose stage's layouts and close-up
+    # frames are joined on. A table not written yet reads as empty.
+    clips = (views.clip_status(settings)
              .filter((pl.col("show") == show) & (pl.col("source") == "estimated"))
-             .select("video_id", "clip_id", "start_s", "end_s", "kept", "drop_reason"))
-    if io.partitions(poses_spec, settings):
-        poses = io.scan(poses_spec, settings).filter(pl.col("show") == show).select(
-            "clip_id", pl.col("kept").alias("pose_kept"),
-            pl.col("drop_reason").alias("pose_drop_reason"), "layout", "closeup_frames")
-        clips = clips.join(poses, on="clip_id", how="left")
-    else:
-        clips = clips.with_columns(pl.lit(None, pl.Boolean).alias("pose_kept"),
-                                   pl.lit(None, pl.String).alias("pose_drop_reason"),
-                                   pl.lit(None, pl.String).alias("layout"),
-                                   pl.lit(None, pl.Int32).alias("closeup_frames"))
-    verdicts: dict[str, str | None] = {}
-    if io.partitions(seg_spec, settings):
-        verdicts = dict(io.scan(seg_spec, settings).filter(pl.col("show") == show)
-                        .select("video_id", "verdicts").collect().iter_rows())
+             .select("video_id", "clip_id", "start_s", "end_s", "kept", "drop_reason",
+                     "pose_kept", "pose_drop_reason")
+             .join(io.scan("clip_poses", settings).select("clip_id", "layout", "closeup_frames"),
+                   on="clip_id", how="left"))
+    verdicts: dict[str, str | None] = dict(
+        io.scan("segmentations", settings).filter(pl.col("show") == show)
+        .select("video_id", "verdicts").collect().iter_rows())
     groups: dict[str, ClipVerdicts] = {}
     seen: set[str] = set()
     for row in clips.sort("video_id", "start_s").collect().iter_rows(named=True):
