@@ -27,17 +27,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from storage_schemas import io  # noqa: E402
-from storage_schemas.core.settings import Settings  # noqa: E402
 from tasks.pose.bundle import cache_dir, ensure_pose_bundle  # noqa: E402
-from tasks.pose.stage import PoseStageConfig, estimate_video_poses  # noqa: E402
-from tests.tasks.pose.media import register_video  # noqa: E402
+from tasks.pose.stage import PoseStageConfig  # noqa: E402
+from tests.tasks.pose.media import estimate_episode  # noqa: E402
 
 RESOLUTIONS = ((1280, 720, 1200.0), (640, 360, 600.0))  # width, height, focal length (px)
 
@@ -90,7 +87,6 @@ def main() -> None:
         return
 
     from tasks.sources.synth_show import read_truth
-    from tasks.sources.synth_show.tables import clip_rows
 
     ensure_pose_bundle()
     config = PoseStageConfig(workers=args.workers)
@@ -105,12 +101,7 @@ def main() -> None:
         # Repeats interleaved with the baseline, best of each reported: the 2 cores are shared,
         # so a single run mostly measures the neighbours' load.
         for _ in range(args.repeat):
-            with tempfile.TemporaryDirectory() as root:
-                settings = Settings(data_root=root)
-                register_video(settings, "bench", files.video_id, files.video)
-                io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
-                                   video_id=files.video_id)
-                result = estimate_video_poses("bench", files.video_id, settings, config)
+            result, _ = estimate_episode(files, truth, config)
             runs.append(result)
             print(f"# {name}: {result.frames_decoded} frames in {result.seconds:.1f} s "
                   f"({result.frames_decoded / result.seconds:.1f} fps, "
@@ -182,7 +173,6 @@ def before_after(args: argparse.Namespace) -> None:
     from tasks.pose.plausibility import PlausibilityConfig
     from tasks.pose.shots import ShotConfig
     from tasks.sources.synth_show import read_truth
-    from tasks.sources.synth_show.tables import clip_rows
 
     ensure_pose_bundle()
     after = PoseStageConfig(workers=args.workers)
@@ -199,16 +189,10 @@ def before_after(args: argparse.Namespace) -> None:
     for _ in range(args.repeat):
         for name, config in (("before", before), ("after_no_count", no_count),
                              ("after", after)):
-            with tempfile.TemporaryDirectory() as root:
-                settings = Settings(data_root=root)
-                register_video(settings, "bench", files.video_id, files.video)
-                io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
-                                   video_id=files.video_id)
-                result = estimate_video_poses("bench", files.video_id, settings, config)
-                if name == "after" and scores is None:
-                    poses = io.read("poses", settings, show="bench", video_id=files.video_id)
-                    scores = flag_scores(poses, truth)
-                    scores_px = flag_scores(poses, truth, pixels=True)
+            result, read = estimate_episode(files, truth, config, ("poses",))
+            if name == "after" and scores is None:
+                scores = flag_scores(read["poses"], truth)
+                scores_px = flag_scores(read["poses"], truth, pixels=True)
             fps[name].append(result.frames_decoded / result.seconds)
             print(f"# 640x360 {name}: {result.frames_decoded / result.seconds:.1f} fps, "
                   f"{1000 * result.cpu_s / result.frames_decoded:.1f} ms CPU/frame, "

@@ -43,7 +43,6 @@ import argparse
 import dataclasses
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -52,17 +51,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import numpy as np  # noqa: E402
 import polars as pl  # noqa: E402
 
-from storage_schemas import io  # noqa: E402
-from storage_schemas.core.settings import Settings  # noqa: E402
 from storage_schemas.core.skeleton import SKELETON  # noqa: E402
 from tasks.pose.bundle import cache_dir, ensure_pose_bundle  # noqa: E402
 from tasks.pose.crowd import CrowdConfig  # noqa: E402
 from tasks.pose.estimator import EstimatorConfig  # noqa: E402
 from tasks.pose.layout import LayoutConfig  # noqa: E402
 from tasks.pose.plausibility import PlausibilityConfig  # noqa: E402
-from tasks.pose.stage import PoseStageConfig, estimate_video_poses  # noqa: E402
+from tasks.pose.stage import PoseStageConfig  # noqa: E402
 from tests.benchmarks.bench_pose import flag_scores  # noqa: E402
-from tests.tasks.pose.media import register_video  # noqa: E402
+from tests.tasks.pose.media import estimate_episode  # noqa: E402
 
 KINDS = {"split": {"split_screen": True}, "cuts": {"camera_cuts": True},
          "third": {"third_person": True}, "plain": {}}
@@ -86,18 +83,10 @@ def run_stage(files, truth, config: PoseStageConfig, no_third: bool = True
     """(poses, clip_poses, seconds) of one episode through the stage, in a fresh data root.
 
     no_third: the episode has no third person (its clips are tallied in NO_THIRD)."""
-    from tasks.sources.synth_show.tables import clip_rows
-
-    with tempfile.TemporaryDirectory() as root:
-        settings = Settings(data_root=root)
-        register_video(settings, "bench", files.video_id, files.video)
-        io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
-                           video_id=files.video_id)
-        started = time.perf_counter()
-        result = estimate_video_poses("bench", files.video_id, settings, config)
-        seconds = time.perf_counter() - started
-        poses = io.read("poses", settings, show="bench", video_id=files.video_id)
-        verdicts = io.read("clip_poses", settings, show="bench", video_id=files.video_id)
+    started = time.perf_counter()
+    result, read = estimate_episode(files, truth, config, ("poses", "clip_poses"))
+    seconds = time.perf_counter() - started
+    poses, verdicts = read["poses"], read["clip_poses"]
     if no_third and config.crowd.enabled:
         NO_THIRD["clips"] += verdicts.height
         NO_THIRD["dropped"] += verdicts.filter(

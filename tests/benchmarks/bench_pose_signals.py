@@ -43,7 +43,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -101,28 +100,19 @@ def collect(files, crop_size: int, crop_margin: float) -> dict[str, np.ndarray]:
     """The stage's people of one episode with the mirror and crop passes and the truth."""
     import polars as pl
 
-    from storage_schemas import io
-    from storage_schemas.core.settings import Settings
     from tasks.gesture.keypoints import landmarks_to_keypoints
     from tasks.pose.batch import timestamp_ms
     from tasks.pose.bundle import ensure_pose_bundle
     from tasks.pose.decode import FrameRange, probe_video, sample_frames
     from tasks.pose.estimator import Detections, EstimatorConfig, MediaPipePoseEstimator
     from tasks.pose.native_log import filtered_native_stderr
-    from tasks.pose.stage import PoseStageConfig, estimate_video_poses
+    from tasks.pose.stage import PoseStageConfig
     from tasks.sources.synth_show import read_truth
-    from tasks.sources.synth_show.tables import clip_rows
-    from tests.tasks.pose.media import register_video
+    from tests.tasks.pose.media import estimate_episode
 
     truth = read_truth(files.folder)
-    config = PoseStageConfig()
-    with tempfile.TemporaryDirectory() as root:
-        settings = Settings(data_root=root)
-        register_video(settings, "bench", files.video_id, files.video)
-        io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
-                           video_id=files.video_id)
-        result = estimate_video_poses("bench", files.video_id, settings, config)
-        poses = io.read("poses", settings, show="bench", video_id=files.video_id)
+    result, read = estimate_episode(files, truth, PoseStageConfig(), ("poses",))
+    poses = read["poses"]
     print(f"# {files.video_id}: stage {1000 * result.cpu_s / max(result.frames_decoded, 1):.1f}"
           f" ms CPU/frame, {result.clips_kept}/{result.clips_judged} clips kept, "
           f"{poses.height} frame-persons, load {os.getloadavg()[0]:.1f}", flush=True)

@@ -113,3 +113,24 @@ def register_video(settings, show: str, video_id: str, media: Path,
         "start_s": start, "end_s": end, "speaker": speaker, "confidence": 0.9,
         "source": "estimated", "kept": True, "drop_reason": None,
     } for i, (start, end, speaker) in enumerate(turns)], settings, show=show, video_id=video_id)
+
+
+def estimate_episode(files, truth, config, tables: tuple[str, ...] = ()):
+    """A Synth Show episode (`files`, its `truth`) through the pose stage in a fresh data root,
+    its candidate clips taken from the truth: (the stage's result, {table: rows} of `tables`
+    read back for the episode), for the pose benchmarks."""
+    import tempfile
+
+    from storage_schemas import io
+    from storage_schemas.core.settings import Settings
+    from tasks.pose.stage import estimate_video_poses
+    from tasks.sources.synth_show.tables import clip_rows
+
+    with tempfile.TemporaryDirectory() as root:
+        settings = Settings(data_root=root)
+        register_video(settings, "bench", files.video_id, files.video)
+        io.write_partition("clips", clip_rows(truth, "bench"), settings, show="bench",
+                           video_id=files.video_id)
+        result = estimate_video_poses("bench", files.video_id, settings, config)
+        return result, {name: io.read(name, settings, show="bench", video_id=files.video_id)
+                        for name in tables}
